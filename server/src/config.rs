@@ -1,0 +1,197 @@
+//! Server configuration: `config/default.toml`, then a user file, then `VRGPS_*` environment
+//! variables, then command-line overrides, each layer over the last.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use figment::Figment;
+use figment::providers::{Env, Format, Serialized, Toml};
+use serde::{Deserialize, Serialize};
+use vrgps_transport::{ZenohSettings, validate_rig_id};
+
+use crate::ServerError;
+
+/// The embedded defaults; the same file is shipped as `config/default.toml`.
+pub const DEFAULT_CONFIG: &str = include_str!("../../config/default.toml");
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Where episodes and the catalog live.
+    pub data_dir: PathBuf,
+    /// The HTTP server.
+    pub http: HttpConfig,
+    /// The zenoh session.
+    pub zenoh: ZenohSettings,
+    /// Intake limits and timeouts.
+    pub ingest: IngestConfig,
+    /// Rigs allowed to send, by id.
+    pub rigs: BTreeMap<String, RigConfig>,
+}
+
+/// `[http]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HttpConfig {
+    /// Address of the HTTP API, page and headset WebSocket.
+    pub listen: SocketAddr,
+    /// Largest HTTP request body, bytes.
+    pub max_body_bytes: usize,
+    /// Largest WebSocket message from a headset, bytes.
+    pub max_ws_message_bytes: usize,
+}
+
+/// `[ingest]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IngestConfig {
+    /// Capacity of the bounded channel from intake to the pipeline, messages.
+    pub pipeline_capacity: usize,
+    /// Capacity of each zenoh subscriber's queue, samples.
+    pub zenoh_queue: usize,
+    /// A headset silent this long counts as gone, milliseconds.
+    pub headset_timeout_ms: u64,
+    /// A camera silent this long counts as gone, milliseconds.
+    pub camera_timeout_ms: u64,
+}
+
+/// `[rigs.<id>]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigConfig {
+    /// The token a headset presents on the WebSocket (`Authorization: Bearer`, or `?token=`).
+    pub token: String,
+}
+
+/// Values given on the command line; `None` leaves the layer below in force.
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    /// `--data-dir`.
+    pub data_dir: Option<PathBuf>,
+    /// `--http`.
+    pub http_listen: Option<SocketAddr>,
+    /// `--zenoh-listen` (replaces the list).
+    pub zenoh_listen: Option<Vec<String>>,
+    /// `--zenoh-connect` (replaces the list).
+    pub zenoh_connect: Option<Vec<String>>,
+}
+
+impl Overrides {
+    fn apply(&self, mut figment: Figment) -> Figment {
+        if let Some(v) = &self.data_dir {
+            figment = figment.merge(Serialized::default("data_dir", v));
+        }
+        if let Some(v) = &self.http_listen {
+            figment = figment.merge(Serialized::default("http.listen", v));
+        }
+        if let Some(v) = &self.zenoh_listen {
+            figment = figment.merge(Serialized::default("zenoh.listen", v));
+        }
+        if let Some(v) = &self.zenoh_connect {
+            figment = figment.merge(Serialized::default("zenoh.connect", v));
+        }
+        figment
+    }
+}
+
+/// The configuration's top-level keys; only `VRGPS_<KEY>...` variables are read, so other
+/// `VRGPS_` variables (`VRGPS_LOG`, `VRGPS_CONFIG`) do not trip the unknown-key check.
+const TOP_LEVEL_KEYS: [&str; 5] = ["data_dir", "http", "zenoh", "ingest", "rigs"];
+
+impl Config {
+    /// Loads the layers and checks the result.
+    ///
+    /// Environment variables use `__` between levels: `VRGPS_HTTP__LISTEN=127.0.0.1:9000`,
+    /// `VRGPS_RIGS__RIG_2__TOKEN=...`.
+    pub fn load(user_file: Option<&Path>, overrides: &Overrides) -> Result<Config, ServerError> {
+        let mut figment = Figment::from(Toml::string(DEFAULT_CONFIG));
+        if let Some(path) = user_file {
+            if !path.is_file() {
+                return Err(ServerError::Config(format!(
+                    "config file {} not found",
+                    path.display()
+                )));
+            }
+            figment = figment.merge(Toml::file(path));
+        }
+        let env = Env::prefixed("VRGPS_").split("__").filter(|key| {
+            let first = key.as_str().split("__").next().unwrap_or_default();
+            TOP_LEVEL_KEYS.iter().any(|k| first.eq_ignore_ascii_case(k))
+        });
+        let figment = overrides.apply(figment.merge(env));
+        let config: Config = figment.extract().map_err(|e| ServerError::Config(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The embedded defaults alone.
+    pub fn defaults() -> Result<Config, ServerError> {
+        let config: Config = Figment::from(Toml::string(DEFAULT_CONFIG))
+            .extract()
+            .map_err(|e| ServerError::Config(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn validate(&self) -> Result<(), ServerError> {
+        for (rig, rig_config) in &self.rigs {
+            validate_rig_id(rig).map_err(|e| ServerError::Config(e.to_string()))?;
+            if rig_config.token.len() < 8 {
+                return Err(ServerError::Config(format!(
+                    "rigs.{rig}.token must be at least 8 characters"
+                )));
+            }
+        }
+        if self.ingest.pipeline_capacity == 0 || self.ingest.zenoh_queue == 0 {
+            return Err(ServerError::Config("ingest queue capacities must be > 0".into()));
+        }
+        // Endpoints are checked here, not first when the session opens.
+        self.zenoh.to_zenoh_config().map_err(|e| ServerError::Config(e.to_string()))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_file_parses_and_is_loopback_only() {
+        let config = Config::defaults().expect("config/default.toml parses");
+        assert!(config.http.listen.ip().is_loopback());
+        assert!(!config.zenoh.multicast_scouting);
+        assert!(!config.zenoh.allow_remote);
+        assert!(config.rigs.contains_key("rig-1"));
+        assert_eq!(config, Config::load(None, &Overrides::default()).expect("loads"));
+    }
+
+    #[test]
+    fn layers_apply_in_order() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let file = dir.path().join("user.toml");
+        std::fs::write(&file, "data_dir = \"/srv/a\"\n[http]\nlisten = \"127.0.0.1:9001\"\n")
+            .expect("write");
+        let overrides = Overrides { data_dir: Some("/srv/b".into()), ..Overrides::default() };
+        let config = Config::load(Some(&file), &overrides).expect("loads");
+        assert_eq!(config.data_dir, PathBuf::from("/srv/b"));
+        assert_eq!(config.http.listen.port(), 9001);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let file = dir.path().join("user.toml");
+        std::fs::write(&file, "[http]\nlisten_typo = \"127.0.0.1:1\"\n").expect("write");
+        assert!(Config::load(Some(&file), &Overrides::default()).is_err());
+        std::fs::write(&file, "[rigs.\"bad rig\"]\ntoken = \"0123456789\"\n").expect("write");
+        assert!(Config::load(Some(&file), &Overrides::default()).is_err());
+        std::fs::write(&file, "[zenoh]\nlisten = [\"tcp/0.0.0.0:7447\"]\n").expect("write");
+        let err = Config::load(Some(&file), &Overrides::default()).expect_err("remote refused");
+        assert!(err.to_string().contains("not on loopback"), "{err}");
+        assert!(
+            Config::load(Some(&dir.path().join("missing.toml")), &Overrides::default()).is_err()
+        );
+    }
+}

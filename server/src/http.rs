@@ -1,0 +1,100 @@
+//! The HTTP surface: `app(state)` builds the router that tests drive with `oneshot` and the
+//! server serves. JSON errors carry a reason and the right status.
+
+use axum::Json;
+use axum::Router;
+use axum::extract::{DefaultBodyLimit, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use serde::Serialize;
+
+use crate::AppState;
+use crate::ingest::host_now_ns;
+
+/// An error answered as `{"error": {"status": N, "message": "..."}}`.
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    message: String,
+}
+
+impl ApiError {
+    /// 400.
+    pub fn bad_request(message: impl Into<String>) -> Self {
+        ApiError { status: StatusCode::BAD_REQUEST, message: message.into() }
+    }
+    /// 401.
+    pub fn unauthorized(message: impl Into<String>) -> Self {
+        ApiError { status: StatusCode::UNAUTHORIZED, message: message.into() }
+    }
+    /// 404.
+    pub fn not_found(message: impl Into<String>) -> Self {
+        ApiError { status: StatusCode::NOT_FOUND, message: message.into() }
+    }
+}
+
+#[derive(Serialize)]
+struct ErrorBody<'a> {
+    error: ErrorDetail<'a>,
+}
+
+#[derive(Serialize)]
+struct ErrorDetail<'a> {
+    status: u16,
+    message: &'a str,
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let body = ErrorBody {
+            error: ErrorDetail { status: self.status.as_u16(), message: &self.message },
+        };
+        (self.status, Json(body)).into_response()
+    }
+}
+
+/// The whole router.
+pub fn app(state: AppState) -> Router {
+    let body_limit = state.config.http.max_body_bytes;
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/metrics", get(metrics))
+        .route("/api/v1/rigs", get(rigs))
+        .route("/v1/rigs/{rig}/headset", get(crate::ws::headset_socket))
+        .fallback(|| async { ApiError::not_found("no such route") })
+        .layer(DefaultBodyLimit::max(body_limit))
+        .with_state(state)
+}
+
+#[derive(Serialize)]
+struct Health {
+    status: &'static str,
+    version: &'static str,
+    protocol_version: u16,
+}
+
+async fn healthz() -> Json<Health> {
+    Json(Health {
+        status: "ok",
+        version: env!("CARGO_PKG_VERSION"),
+        protocol_version: vrgps_protocol::PROTOCOL_VERSION,
+    })
+}
+
+async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
+    let metrics = state.ingest.metrics();
+    // Ages are as of this scrape, not of the last watchdog tick.
+    for t in state.ingest.rigs().tick(host_now_ns(), metrics) {
+        crate::ingest::log_transition(&t);
+    }
+    metrics.queue_depth.set((state.pipeline.max_capacity() - state.pipeline.capacity()) as i64);
+    (
+        [(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")],
+        metrics.render(),
+    )
+}
+
+async fn rigs(State(state): State<AppState>) -> Json<Vec<crate::rigs::RigState>> {
+    Json(state.ingest.rigs().snapshot())
+}

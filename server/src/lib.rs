@@ -1,0 +1,208 @@
+//! The vrgps server: configuration, intake over zenoh and the headset WebSocket, metrics,
+//! the HTTP surface, and a graceful stop.
+//!
+//! Data flows one way: transport edges ([`zenoh_edge`], [`ws`]) → [`ingest`] (decode, check,
+//! count) → a bounded channel → [`pipeline`]. [`Server::bind`] opens everything,
+//! [`Server::run`] serves until the shutdown future resolves, then closes intake, drains the
+//! pipeline and returns.
+
+pub mod config;
+pub mod http;
+pub mod ingest;
+pub mod metrics;
+mod pipeline;
+pub mod rigs;
+mod ws;
+pub mod zenoh_edge;
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio::sync::mpsc;
+use tokio::task::JoinSet;
+use tokio_util::sync::CancellationToken;
+
+pub use config::{Config, Overrides};
+pub use http::app;
+pub use ingest::{Ingest, Ingested};
+pub use metrics::Metrics;
+
+/// Server errors.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    /// The configuration is invalid.
+    #[error("configuration: {0}")]
+    Config(String),
+    /// Zenoh failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// The HTTP address could not be bound.
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        /// The address.
+        addr: SocketAddr,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The data directory could not be created.
+    #[error("data directory {path}: {source}")]
+    DataDir {
+        /// The directory.
+        path: std::path::PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Serving HTTP failed.
+    #[error("http: {0}")]
+    Http(std::io::Error),
+}
+
+/// What every handler shares.
+#[derive(Clone)]
+pub struct AppState {
+    /// The configuration in force.
+    pub config: Arc<Config>,
+    /// Intake, with its metrics and rig registry.
+    pub ingest: Arc<Ingest>,
+    /// The server's zenoh session.
+    pub zenoh: zenoh::Session,
+    /// Intake → pipeline.
+    pub pipeline: mpsc::Sender<Ingested>,
+    /// Cancelled when the server stops.
+    pub shutdown: CancellationToken,
+}
+
+/// A bound, not yet serving server.
+pub struct Server {
+    state: AppState,
+    listener: TcpListener,
+    pipeline_rx: mpsc::Receiver<Ingested>,
+}
+
+impl Server {
+    /// Creates the data directory, opens the zenoh session and binds the HTTP address.
+    pub async fn bind(config: Config) -> Result<Server, ServerError> {
+        std::fs::create_dir_all(&config.data_dir)
+            .map_err(|source| ServerError::DataDir { path: config.data_dir.clone(), source })?;
+        let zenoh = vrgps_transport::open(&config.zenoh)
+            .await
+            .map_err(|e| ServerError::Zenoh(e.to_string()))?;
+        let listener = TcpListener::bind(config.http.listen)
+            .await
+            .map_err(|source| ServerError::Bind { addr: config.http.listen, source })?;
+        let metrics = Arc::new(Metrics::new());
+        let rigs = Arc::new(rigs::RigRegistry::new(&config));
+        let (pipeline, pipeline_rx) = mpsc::channel(config.ingest.pipeline_capacity);
+        let state = AppState {
+            config: Arc::new(config),
+            ingest: Arc::new(Ingest::new(metrics, rigs)),
+            zenoh,
+            pipeline,
+            shutdown: CancellationToken::new(),
+        };
+        Ok(Server { state, listener, pipeline_rx })
+    }
+
+    /// The bound HTTP address (useful with port 0).
+    pub fn http_addr(&self) -> SocketAddr {
+        self.listener.local_addr().unwrap_or(self.state.config.http.listen)
+    }
+
+    /// The shared state, for tests and benchmarks that drive intake directly.
+    pub fn state(&self) -> &AppState {
+        &self.state
+    }
+
+    /// Serves until `shutdown` resolves, then stops intake, drains the pipeline and closes
+    /// the zenoh session.
+    pub async fn run(
+        self,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> Result<(), ServerError> {
+        let Server { state, listener, pipeline_rx } = self;
+        let cancel = state.shutdown.clone();
+        let queue = state.config.ingest.zenoh_queue;
+        let mut intake = JoinSet::new();
+        for key in vrgps_transport::ingest_wildcards() {
+            intake.spawn(zenoh_edge::run_subscriber(
+                state.zenoh.clone(),
+                key,
+                queue,
+                state.ingest.clone(),
+                state.pipeline.clone(),
+                cancel.clone(),
+            ));
+        }
+        intake.spawn(zenoh_edge::run_clock_queryable(
+            state.zenoh.clone(),
+            queue,
+            state.ingest.clone(),
+            cancel.clone(),
+        ));
+        intake.spawn(watchdog(state.ingest.clone(), cancel.clone()));
+        let pipeline = tokio::spawn(pipeline::run(pipeline_rx, state.ingest.metrics().clone()));
+
+        let http_cancel = cancel.clone();
+        tokio::spawn(async move {
+            shutdown.await;
+            tracing::info!("shutting down: closing intake, draining the pipeline");
+            http_cancel.cancel();
+        });
+        let router = app(state.clone());
+        let served = axum::serve(listener, router)
+            .with_graceful_shutdown(cancel.clone().cancelled_owned())
+            .await
+            .map_err(ServerError::Http);
+        cancel.cancel();
+        let mut first_error = served.err();
+        while let Some(joined) = intake.join_next().await {
+            match joined {
+                Ok(Err(e)) => {
+                    tracing::error!("intake task failed: {e}");
+                    first_error.get_or_insert(e);
+                }
+                Err(e) => tracing::error!("intake task panicked: {e}"),
+                Ok(Ok(())) => {}
+            }
+        }
+        // Every sender is dropped once `state` goes: the pipeline then ends after draining.
+        let zenoh = state.zenoh.clone();
+        drop(state);
+        if let Err(e) = pipeline.await {
+            tracing::error!("pipeline task panicked: {e}");
+        }
+        if let Err(e) = zenoh.close().await {
+            tracing::warn!("closing zenoh: {e}");
+        }
+        tracing::info!("stopped");
+        first_error.map_or(Ok(()), Err)
+    }
+}
+
+/// Marks silent streams as gone every 250 ms.
+async fn watchdog(ingest: Arc<Ingest>, cancel: CancellationToken) -> Result<(), ServerError> {
+    let mut interval = tokio::time::interval(Duration::from_millis(250));
+    loop {
+        tokio::select! {
+            () = cancel.cancelled() => return Ok(()),
+            _ = interval.tick() => {
+                for t in ingest.rigs().tick(ingest::host_now_ns(), ingest.metrics()) {
+                    ingest::log_transition(&t);
+                }
+            }
+        }
+    }
+}
+
+/// Binds and serves until `shutdown` resolves.
+pub async fn run(
+    config: Config,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServerError> {
+    let server = Server::bind(config).await?;
+    tracing::info!("http listening on {}", server.http_addr());
+    server.run(shutdown).await
+}

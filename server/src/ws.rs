@@ -1,0 +1,202 @@
+//! The headset WebSocket (`/v1/rigs/<rig>/headset`): the Quest cannot run zenoh, so it sends
+//! the same binary frames here. Each goes through intake, is answered where the protocol
+//! says so (clock pings, control acks, rejections), fed to the pipeline and republished on
+//! the rig's zenoh keys for other subscribers.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use axum::extract::ws::{CloseFrame, Message as WsMessage, WebSocket, WebSocketUpgrade};
+use axum::extract::{Path, Query, State};
+use axum::http::HeaderMap;
+use axum::response::Response;
+use bytes::Bytes;
+use serde::Deserialize;
+use vrgps_protocol::{Ack, Message, MessageType, RejectCode, encode};
+use vrgps_transport::{Source, stream_key, validate_rig_id};
+use zenoh::sample::Locality;
+
+use crate::AppState;
+use crate::http::ApiError;
+use crate::ingest::{Origin, Rejection, host_now_ns};
+use crate::metrics::Transport;
+use crate::zenoh_edge::answer_ping;
+
+/// `?token=` for clients that cannot set headers.
+#[derive(Debug, Deserialize)]
+pub(crate) struct TokenQuery {
+    token: Option<String>,
+}
+
+/// Checks the rig and its token, then upgrades.
+pub(crate) async fn headset_socket(
+    State(state): State<AppState>,
+    Path(rig): Path<String>,
+    Query(query): Query<TokenQuery>,
+    headers: HeaderMap,
+    upgrade: WebSocketUpgrade,
+) -> Result<Response, ApiError> {
+    validate_rig_id(&rig).map_err(|e| ApiError::bad_request(e.to_string()))?;
+    let expected = state
+        .config
+        .rigs
+        .get(&rig)
+        .map(|r| r.token.clone())
+        .ok_or_else(|| ApiError::not_found(format!("rig {rig:?} is not configured")))?;
+    let presented = headers
+        .get(axum::http::header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .map(str::to_owned)
+        .or(query.token);
+    match presented {
+        None => {
+            return Err(ApiError::unauthorized(
+                "a rig token is required (Authorization: Bearer, or ?token=)",
+            ));
+        }
+        Some(token) if !constant_time_eq(token.as_bytes(), expected.as_bytes()) => {
+            return Err(ApiError::unauthorized("wrong token for this rig"));
+        }
+        Some(_) => {}
+    }
+    let max = state.config.http.max_ws_message_bytes;
+    Ok(upgrade
+        .max_message_size(max)
+        .max_frame_size(max)
+        .on_upgrade(move |socket| serve_socket(state, rig.into(), socket)))
+}
+
+/// Compares without an early exit, so the time taken does not reveal the matching prefix.
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+async fn serve_socket(state: AppState, rig: Arc<str>, mut socket: WebSocket) {
+    let ingest = state.ingest.clone();
+    ingest.rigs().websocket(&rig, 1, ingest.metrics());
+    tracing::info!(rig = %rig, "headset WebSocket connected");
+    let origin = Origin {
+        rig: rig.clone(),
+        source: Source::Headset,
+        transport: Transport::Websocket,
+        key_kind: None,
+    };
+    let mut publishers: HashMap<MessageType, zenoh::pubsub::Publisher<'static>> = HashMap::new();
+    let close_reason = loop {
+        let incoming = tokio::select! {
+            () = state.shutdown.cancelled() => break "server shutting down",
+            m = socket.recv() => m,
+        };
+        let frame: Bytes = match incoming {
+            Some(Ok(WsMessage::Binary(b))) => b,
+            Some(Ok(WsMessage::Text(_))) => {
+                let rejection = Rejection {
+                    code: RejectCode::NotAllowed,
+                    reason: "text messages are not part of the protocol; send binary frames".into(),
+                    rejected_type: 0,
+                };
+                ingest.reject_unroutable(Transport::Websocket, 0, &rejection.reason);
+                if send(&mut socket, &rejection.to_message(0)).await.is_err() {
+                    break "send failed";
+                }
+                continue;
+            }
+            Some(Ok(WsMessage::Ping(_) | WsMessage::Pong(_))) => continue,
+            Some(Ok(WsMessage::Close(_))) | None => break "closed by headset",
+            Some(Err(e)) => {
+                tracing::info!(rig = %rig, "headset WebSocket error: {e}");
+                break "transport error";
+            }
+        };
+        let now = host_now_ns();
+        let reply = match ingest.accept(&origin, frame.clone(), now) {
+            Err(rejection) => {
+                let request_id = match vrgps_protocol::decode(frame.clone()) {
+                    Ok(Message::SessionControl(c)) => c.request_id,
+                    _ => 0,
+                };
+                Some(rejection.to_message(request_id))
+            }
+            Ok(ingested) => {
+                let reply = match &ingested.message {
+                    Message::ClockPing(ping) => {
+                        Some(Message::ClockPong(answer_ping(ping, now, host_now_ns())))
+                    }
+                    Message::SessionControl(c) => {
+                        Some(Message::Ack(Ack { request_id: c.request_id }))
+                    }
+                    _ => None,
+                };
+                let kind = ingested.message.message_type();
+                if kind != MessageType::ClockPing {
+                    republish(&state.zenoh, &mut publishers, &rig, kind, frame).await;
+                }
+                if state.pipeline.send(ingested).await.is_err() {
+                    break "server shutting down";
+                }
+                reply
+            }
+        };
+        if let Some(reply) = reply
+            && send(&mut socket, &reply).await.is_err()
+        {
+            break "send failed";
+        }
+    };
+    let _ = socket
+        .send(WsMessage::Close(Some(CloseFrame { code: 1000, reason: close_reason.into() })))
+        .await;
+    ingest.rigs().websocket(&rig, -1, ingest.metrics());
+    tracing::info!(rig = %rig, reason = close_reason, "headset WebSocket closed");
+}
+
+async fn send(socket: &mut WebSocket, message: &Message) -> Result<(), axum::Error> {
+    match encode(message) {
+        Ok(frame) => socket.send(WsMessage::Binary(frame.into())).await,
+        Err(e) => {
+            tracing::error!("could not encode a reply: {e}");
+            Ok(())
+        }
+    }
+}
+
+/// Puts an accepted headset frame on the rig's zenoh key, for remote subscribers only: the
+/// server's own subscriber must not count it a second time.
+async fn republish(
+    session: &zenoh::Session,
+    publishers: &mut HashMap<MessageType, zenoh::pubsub::Publisher<'static>>,
+    rig: &str,
+    kind: MessageType,
+    frame: Bytes,
+) {
+    if !publishers.contains_key(&kind) {
+        let key = stream_key(rig, Source::Headset, kind);
+        match session.declare_publisher(key).allowed_destination(Locality::Remote).await {
+            Ok(p) => {
+                publishers.insert(kind, p);
+            }
+            Err(e) => {
+                tracing::warn!("cannot republish {} on zenoh: {e}", kind.name());
+                return;
+            }
+        }
+    }
+    if let Some(publisher) = publishers.get(&kind)
+        && let Err(e) = publisher.put(frame).await
+    {
+        tracing::debug!("republish of {} failed: {e}", kind.name());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::constant_time_eq;
+
+    #[test]
+    fn token_comparison() {
+        assert!(constant_time_eq(b"abc", b"abc"));
+        assert!(!constant_time_eq(b"abc", b"abd"));
+        assert!(!constant_time_eq(b"abc", b"abcd"));
+    }
+}

@@ -1,0 +1,157 @@
+//! The zenoh edge: subscribers for every rig's headset and camera streams, the clock-sync
+//! queryable, and rejections published back to the sender's rig.
+
+use std::sync::Arc;
+
+use bytes::Bytes;
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+use vrgps_protocol::{ClockPong, Message, MessageType, encode};
+use vrgps_transport::{Source, StreamKey, clock_wildcard, stream_key, validate_rig_id};
+use zenoh::handlers::FifoChannel;
+
+use crate::ServerError;
+use crate::ingest::{Ingest, Ingested, Origin, Rejection, host_now_ns};
+use crate::metrics::Transport;
+
+/// Receives one wildcard's samples until cancelled; each goes through intake, accepted ones
+/// into the pipeline (waiting when it is full, which pushes back on zenoh).
+pub(crate) async fn run_subscriber(
+    session: zenoh::Session,
+    key: &'static str,
+    queue: usize,
+    ingest: Arc<Ingest>,
+    pipeline: mpsc::Sender<Ingested>,
+    cancel: CancellationToken,
+) -> Result<(), ServerError> {
+    let subscriber = session
+        .declare_subscriber(key)
+        .with(FifoChannel::new(queue))
+        .await
+        .map_err(|e| ServerError::Zenoh(format!("subscribe {key}: {e}")))?;
+    loop {
+        let sample = tokio::select! {
+            () = cancel.cancelled() => break,
+            sample = subscriber.recv_async() => match sample {
+                Ok(s) => s,
+                Err(_) => break,
+            },
+        };
+        let now = host_now_ns();
+        // The one copy of the payload: from zenoh's buffers into a frame we own.
+        let frame = Bytes::copy_from_slice(&sample.payload().to_bytes());
+        let stream = match StreamKey::parse(sample.key_expr().as_str()) {
+            Ok(k) => k,
+            Err(e) => {
+                ingest.reject_unroutable(Transport::Zenoh, frame.len(), &e.to_string());
+                continue;
+            }
+        };
+        let origin = Origin {
+            rig: stream.rig.as_str().into(),
+            source: stream.source,
+            transport: Transport::Zenoh,
+            key_kind: Some(stream.kind),
+        };
+        match ingest.accept(&origin, frame, now) {
+            Ok(ingested) => {
+                if pipeline.send(ingested).await.is_err() {
+                    break;
+                }
+            }
+            Err(rejection) => reply_rejection(&session, &stream.rig, &rejection).await,
+        }
+    }
+    Ok(())
+}
+
+/// Publishes a rejection on `vrgps/rig/<rig>/server/reject`, so the sender can read why.
+async fn reply_rejection(session: &zenoh::Session, rig: &str, rejection: &Rejection) {
+    let Ok(frame) = encode(&rejection.to_message(0)) else { return };
+    let key = stream_key(rig, Source::Server, MessageType::Reject);
+    if let Err(e) = session.put(key, frame).await {
+        tracing::debug!("could not publish a rejection: {e}");
+    }
+}
+
+/// Answers clock pings: a query on `vrgps/rig/<rig>/clock` carrying a `ClockPing` frame gets
+/// a `ClockPong` frame with T2 (query received) and T3 (reply sent) on the host clock.
+pub(crate) async fn run_clock_queryable(
+    session: zenoh::Session,
+    queue: usize,
+    ingest: Arc<Ingest>,
+    cancel: CancellationToken,
+) -> Result<(), ServerError> {
+    let queryable = session
+        .declare_queryable(clock_wildcard())
+        .with(FifoChannel::new(queue))
+        .await
+        .map_err(|e| ServerError::Zenoh(format!("queryable {}: {e}", clock_wildcard())))?;
+    loop {
+        let query = tokio::select! {
+            () = cancel.cancelled() => break,
+            query = queryable.recv_async() => match query {
+                Ok(q) => q,
+                Err(_) => break,
+            },
+        };
+        let t2_host_ns = host_now_ns();
+        let rig = query
+            .key_expr()
+            .as_str()
+            .strip_prefix("vrgps/rig/")
+            .and_then(|rest| rest.strip_suffix("/clock"))
+            .filter(|rig| validate_rig_id(rig).is_ok())
+            .map(str::to_owned);
+        let frame =
+            query.payload().map(|p| Bytes::copy_from_slice(&p.to_bytes())).unwrap_or_default();
+        let Some(rig) = rig else {
+            ingest.reject_unroutable(
+                Transport::Zenoh,
+                frame.len(),
+                "clock query on a key without a valid rig id",
+            );
+            continue;
+        };
+        let origin = Origin {
+            rig: rig.as_str().into(),
+            source: Source::Headset,
+            transport: Transport::Zenoh,
+            key_kind: Some(MessageType::ClockPing),
+        };
+        let result = match ingest.accept(&origin, frame, t2_host_ns) {
+            Ok(Ingested { message: Message::ClockPing(ping), .. }) => {
+                let pong = Message::ClockPong(answer_ping(&ping, t2_host_ns, host_now_ns()));
+                match encode(&pong) {
+                    Ok(f) => query.reply(query.key_expr().clone(), f).await,
+                    Err(_) => continue,
+                }
+            }
+            Ok(_) => continue, // intake checked the key's kind, so only pings get here
+            Err(rejection) => match encode(&rejection.to_message(0)) {
+                Ok(f) => query.reply_err(f).await,
+                Err(_) => continue,
+            },
+        };
+        if let Err(e) = result {
+            tracing::debug!("could not answer a clock query: {e}");
+        }
+    }
+    Ok(())
+}
+
+/// The server's half of an NTP exchange: T1 echoed, T2 and T3 from the host clock, T4 left
+/// for the headset to fill in.
+pub fn answer_ping(
+    ping: &vrgps_protocol::ClockPing,
+    t2_host_ns: i64,
+    t3_host_ns: i64,
+) -> ClockPong {
+    ClockPong {
+        seq: ping.seq,
+        t1_headset_ns: ping.t1_headset_ns,
+        t2_host_ns,
+        t3_host_ns,
+        t4_headset_ns: 0,
+    }
+}

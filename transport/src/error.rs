@@ -1,0 +1,35 @@
+//! Transport errors.
+
+/// What went wrong in key parsing or session setup.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// A key expression is not of the form `vrgps/rig/<rig>/<source>/<message>`.
+    #[error("key {key:?} is not a vrgps stream key: {problem}")]
+    BadKey {
+        /// The key.
+        key: String,
+        /// What is wrong with it.
+        problem: &'static str,
+    },
+    /// A rig id has characters outside `[A-Za-z0-9_-]` or is empty or too long.
+    #[error("rig id {rig:?} is invalid: use 1 to 64 of A-Z a-z 0-9 _ -")]
+    BadRigId {
+        /// The id.
+        rig: String,
+    },
+    /// An endpoint would reach beyond this machine and the settings do not allow it.
+    #[error("endpoint {endpoint:?} is not on loopback; set zenoh.allow_remote = true to use it")]
+    RemoteEndpoint {
+        /// The endpoint.
+        endpoint: String,
+    },
+    /// An endpoint is not of the form `tcp/HOST:PORT`.
+    #[error("endpoint {endpoint:?} is not of the form tcp/HOST:PORT")]
+    BadEndpoint {
+        /// The endpoint.
+        endpoint: String,
+    },
+    /// Zenoh refused the configuration or failed to open.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}

@@ -1,0 +1,19 @@
+//! Zenoh key expressions and session settings for vrgps rigs.
+//!
+//! Every stream of a rig lives under `vrgps/rig/<rig>/...`: the headset publishes on
+//! `headset/<message>`, the camera node on `camera/<message>`, the server answers on
+//! `server/<message>`, and clock sync is a queryable at `vrgps/rig/<rig>/clock`. The payload
+//! of every sample is one protocol frame (`vrgps-protocol`).
+//!
+//! Sessions are loopback-only unless the settings explicitly allow remote endpoints, and
+//! multicast scouting is off unless explicitly turned on.
+
+mod error;
+mod keys;
+mod session;
+
+pub use error::TransportError;
+pub use keys::{
+    Source, StreamKey, clock_key, clock_wildcard, ingest_wildcards, stream_key, validate_rig_id,
+};
+pub use session::{ZenohMode, ZenohSettings, open};
