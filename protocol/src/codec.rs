@@ -122,25 +122,54 @@ pub fn encoded_len(msg: &Message) -> usize {
 
 /// Appends one message's frame to `out`; on error `out` is left as it was.
 pub fn encode_into(msg: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError> {
+    let start = begin_frame(out, msg.message_type().id());
+    let written = encode_payload(msg, &mut Writer { out: &mut *out });
+    let payload_len = out.len() - start - HEADER_LEN;
+    let checked = written.and_then(|()| {
+        if payload_len > MAX_PAYLOAD_LEN {
+            Err(EncodeError::Oversize { length: payload_len, max: MAX_PAYLOAD_LEN })
+        } else {
+            Ok(())
+        }
+    });
+    match checked {
+        Ok(()) => {
+            finish_frame(out, start);
+            Ok(())
+        }
+        Err(e) => {
+            out.truncate(start);
+            Err(e)
+        }
+    }
+}
+
+/// Frames an arbitrary payload under `type_id` with a correct length and checksum, for
+/// tests and tools that need frames the encoder would not write (unknown types, bad fields).
+pub fn encode_raw(type_id: u16, payload: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+    begin_frame(&mut out, type_id);
+    out.extend_from_slice(payload);
+    finish_frame(&mut out, 0);
+    out
+}
+
+/// Writes a header with length and checksum zeroed; returns the frame's start in `out`.
+fn begin_frame(out: &mut Vec<u8>, type_id: u16) -> usize {
     let start = out.len();
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
-    out.extend_from_slice(&msg.message_type().id().to_le_bytes());
-    out.extend_from_slice(&[0; 8]); // length and CRC, patched below
-    let written = encode_payload(msg, &mut Writer { out: &mut *out });
-    if let Err(e) = written {
-        out.truncate(start);
-        return Err(e);
-    }
-    let payload_len = out.len() - start - HEADER_LEN;
-    if payload_len > MAX_PAYLOAD_LEN {
-        out.truncate(start);
-        return Err(EncodeError::Oversize { length: payload_len, max: MAX_PAYLOAD_LEN });
-    }
-    out[start + 8..start + 12].copy_from_slice(&(payload_len as u32).to_le_bytes());
+    out.extend_from_slice(&type_id.to_le_bytes());
+    out.extend_from_slice(&[0; 8]);
+    start
+}
+
+/// Patches the length and checksum of the frame that starts at `start` and runs to the end.
+fn finish_frame(out: &mut [u8], start: usize) {
+    let payload_len = (out.len() - start - HEADER_LEN) as u32;
+    out[start + 8..start + 12].copy_from_slice(&payload_len.to_le_bytes());
     let crc = frame_crc(&out[start + 4..start + 12], &out[start + HEADER_LEN..]);
     out[start + 12..start + 16].copy_from_slice(&crc.to_le_bytes());
-    Ok(())
 }
 
 fn encode_intrinsics(w: &mut Writer<'_>, i: &Intrinsics) {

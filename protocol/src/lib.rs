@@ -15,11 +15,12 @@
 pub mod codec;
 mod error;
 pub mod messages;
+pub mod samples;
 mod wire;
 
 pub use codec::{
     FrameDecoder, FrameHeader, HEADER_LEN, MAGIC, MAX_PAYLOAD_LEN, decode, decode_slice, encode,
-    encode_into, encoded_len,
+    encode_into, encode_raw, encoded_len,
 };
 pub use error::{DecodeError, EncodeError};
 pub use messages::*;
