@@ -123,25 +123,17 @@ pub fn encoded_len(msg: &Message) -> usize {
 /// Appends one message's frame to `out`; on error `out` is left as it was.
 pub fn encode_into(msg: &Message, out: &mut Vec<u8>) -> Result<(), EncodeError> {
     let start = begin_frame(out, msg.message_type().id());
-    let written = encode_payload(msg, &mut Writer { out: &mut *out });
-    let payload_len = out.len() - start - HEADER_LEN;
-    let checked = written.and_then(|()| {
-        if payload_len > MAX_PAYLOAD_LEN {
-            Err(EncodeError::Oversize { length: payload_len, max: MAX_PAYLOAD_LEN })
-        } else {
-            Ok(())
-        }
-    });
-    match checked {
-        Ok(()) => {
-            finish_frame(out, start);
-            Ok(())
-        }
-        Err(e) => {
-            out.truncate(start);
-            Err(e)
-        }
+    if let Err(e) = encode_payload(msg, &mut Writer { out: &mut *out }) {
+        out.truncate(start);
+        return Err(e);
     }
+    let payload_len = out.len() - start - HEADER_LEN;
+    if payload_len > MAX_PAYLOAD_LEN {
+        out.truncate(start);
+        return Err(EncodeError::Oversize { length: payload_len, max: MAX_PAYLOAD_LEN });
+    }
+    finish_frame(out, start);
+    Ok(())
 }
 
 /// Frames an arbitrary payload under `type_id` with a correct length and checksum, for

@@ -170,21 +170,20 @@ async fn republish(
     kind: MessageType,
     frame: Bytes,
 ) {
-    if !publishers.contains_key(&kind) {
-        let key = stream_key(rig, Source::Headset, kind);
-        match session.declare_publisher(key).allowed_destination(Locality::Remote).await {
-            Ok(p) => {
-                publishers.insert(kind, p);
-            }
-            Err(e) => {
-                tracing::warn!("cannot republish {} on zenoh: {e}", kind.name());
-                return;
+    let publisher = match publishers.entry(kind) {
+        std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+        std::collections::hash_map::Entry::Vacant(slot) => {
+            let key = stream_key(rig, Source::Headset, kind);
+            match session.declare_publisher(key).allowed_destination(Locality::Remote).await {
+                Ok(p) => slot.insert(p),
+                Err(e) => {
+                    tracing::warn!("cannot republish {} on zenoh: {e}", kind.name());
+                    return;
+                }
             }
         }
-    }
-    if let Some(publisher) = publishers.get(&kind)
-        && let Err(e) = publisher.put(frame).await
-    {
+    };
+    if let Err(e) = publisher.put(frame).await {
         tracing::debug!("republish of {} failed: {e}", kind.name());
     }
 }
