@@ -19,7 +19,10 @@ use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("port")
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("port")
 }
 
 fn frame() -> Bytes {
@@ -67,8 +70,9 @@ fn ingest(c: &mut Criterion) {
             })
             .wait()
             .expect("subscriber");
-        let pub_session =
-            runtime.block_on(vrgps_transport::open(&ZenohSettings::loopback(0, &[port]))).expect("zenoh");
+        let pub_session = runtime
+            .block_on(vrgps_transport::open(&ZenohSettings::loopback(0, &[port])))
+            .expect("zenoh");
         let publisher = pub_session
             .declare_publisher(key.clone())
             .congestion_control(CongestionControl::Block)
@@ -104,10 +108,15 @@ fn ingest(c: &mut Criterion) {
         let stop = Arc::new(tokio::sync::Notify::new());
         let stopped = stop.clone();
         let running = runtime.spawn(server.run(async move { stopped.notified().await }));
-        let labels = MessageLabels { rig: "rig-1".into(), kind: "rgbd_frame".into(), transport: Transport::Zenoh };
+        let labels = MessageLabels {
+            rig: "rig-1".into(),
+            kind: "rgbd_frame".into(),
+            transport: Transport::Zenoh,
+        };
         let delivered = move || metrics.delivered.get_or_create(&labels).get();
-        let pub_session =
-            runtime.block_on(vrgps_transport::open(&ZenohSettings::loopback(0, &[port]))).expect("zenoh");
+        let pub_session = runtime
+            .block_on(vrgps_transport::open(&ZenohSettings::loopback(0, &[port])))
+            .expect("zenoh");
         let publisher = pub_session
             .declare_publisher(key.clone())
             .congestion_control(CongestionControl::Block)

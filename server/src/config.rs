@@ -180,6 +180,21 @@ mod tests {
     }
 
     #[test]
+    fn shipped_deployment_configs_parse() {
+        let deploy = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy");
+        let mut n = 0;
+        for entry in std::fs::read_dir(deploy).expect("deploy/") {
+            let path = entry.expect("entry").path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                Config::load(Some(&path), &Overrides::default())
+                    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                n += 1;
+            }
+        }
+        assert!(n > 0, "deploy/ has example configs");
+    }
+
+    #[test]
     fn unknown_keys_and_bad_values_are_refused() {
         let dir = tempfile::tempdir().expect("tempdir");
         let file = dir.path().join("user.toml");

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Checks the invariants ARCHITECTURE.md states as absences, from the real dependency graph.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+fail=0
+forbid() { # crate, forbidden dependency, reason
+  if cargo tree --locked -p "$1" -e normal --prefix none 2>/dev/null | awk '{print $1}' | grep -qx "$2"; then
+    echo "architecture: $1 must not depend on $2 ($3)"
+    fail=1
+  fi
+}
+for dep in tokio zenoh axum nalgebra opencv; do
+  forbid vrgps-protocol "$dep" "protocol is plain data and pure functions"
+done
+for dep in axum prometheus-client figment; do
+  forbid vrgps-transport "$dep" "transport is keys and session settings only"
+done
+if grep -rnE 'std::(fs|net)|tokio' protocol/src; then
+  echo "architecture: protocol/src does IO"
+  fail=1
+fi
+[ "$fail" = 0 ] && echo "architecture: invariants hold"
+exit "$fail"
