@@ -314,6 +314,14 @@ async fn the_headset_websocket_needs_its_token_answers_and_republishes_on_zenoh(
         1.0,
         "{text}"
     );
+    assert_eq!(
+        metric(
+            &text,
+            r#"vrgps_messages_rejected_total{rig="rig-1",kind="text",transport="Websocket",reason="not_allowed"}"#
+        ),
+        1.0,
+        "{text}"
+    );
     assert_eq!(metric(&text, r#"vrgps_websocket_connections{rig="rig-1"}"#), 1.0, "{text}");
 
     let (_, rigs) = server.get("/api/v1/rigs");

@@ -46,6 +46,58 @@ fn matched(publisher: &zenoh::pubsub::Publisher<'_>) {
     }
 }
 
+fn raw(
+    runtime: &tokio::runtime::Runtime,
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    frame: &Bytes,
+    key: &str,
+    name: &str,
+    contiguous: bool,
+) {
+    let port = free_port();
+    let sub_session = runtime
+        .block_on(vrgps_transport::open(&ZenohSettings::loopback(port, &[])))
+        .expect("zenoh");
+    let count = Arc::new(AtomicU64::new(0));
+    let seen = count.clone();
+    let subscriber = sub_session
+        .declare_subscriber(key.to_owned())
+        .callback(move |sample| {
+            if contiguous {
+                std::hint::black_box(sample.payload().to_bytes().len());
+            } else {
+                std::hint::black_box(sample.payload().len());
+            }
+            seen.fetch_add(1, Ordering::Relaxed);
+        })
+        .wait()
+        .expect("subscriber");
+    let pub_session = runtime
+        .block_on(vrgps_transport::open(&ZenohSettings::loopback(0, &[port])))
+        .expect("zenoh");
+    let publisher = pub_session
+        .declare_publisher(key.to_owned())
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .expect("publisher");
+    matched(&publisher);
+    group.bench_function(name, |b| {
+        b.iter_custom(|iters| {
+            let start_count = count.load(Ordering::Relaxed);
+            let start = Instant::now();
+            for _ in 0..iters {
+                publisher.put(frame.clone()).wait().expect("put");
+            }
+            wait_until(|| count.load(Ordering::Relaxed), start_count + iters);
+            start.elapsed()
+        })
+    });
+    drop(publisher);
+    drop(subscriber);
+    let _ = pub_session.close().wait();
+    let _ = sub_session.close().wait();
+}
+
 fn ingest(c: &mut Criterion) {
     let runtime = tokio::runtime::Runtime::new().expect("runtime");
     let frame = frame();
@@ -54,46 +106,10 @@ fn ingest(c: &mut Criterion) {
     group.throughput(Throughput::Bytes(frame.len() as u64));
     group.sample_size(20).measurement_time(Duration::from_secs(8));
 
-    // Raw zenoh: subscriber that counts.
-    {
-        let port = free_port();
-        let sub_session = runtime
-            .block_on(vrgps_transport::open(&ZenohSettings::loopback(port, &[])))
-            .expect("zenoh");
-        let count = Arc::new(AtomicU64::new(0));
-        let seen = count.clone();
-        let _subscriber = sub_session
-            .declare_subscriber(key.clone())
-            .callback(move |sample| {
-                std::hint::black_box(sample.payload().len());
-                seen.fetch_add(1, Ordering::Relaxed);
-            })
-            .wait()
-            .expect("subscriber");
-        let pub_session = runtime
-            .block_on(vrgps_transport::open(&ZenohSettings::loopback(0, &[port])))
-            .expect("zenoh");
-        let publisher = pub_session
-            .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .expect("publisher");
-        matched(&publisher);
-        group.bench_function("raw_zenoh/rgbd_frame/848x480", |b| {
-            b.iter_custom(|iters| {
-                let start_count = count.load(Ordering::Relaxed);
-                let start = Instant::now();
-                for _ in 0..iters {
-                    publisher.put(frame.clone()).wait().expect("put");
-                }
-                wait_until(|| count.load(Ordering::Relaxed), start_count + iters);
-                start.elapsed()
-            })
-        });
-        drop(publisher);
-        let _ = pub_session.close().wait();
-        let _ = sub_session.close().wait();
-    }
+    // Raw zenoh: a subscriber that only counts, and one that also makes each payload
+    // contiguous (zenoh hands a 2 MB frame over in about 40 fragments), as intake must.
+    raw(&runtime, &mut group, &frame, &key, "raw_zenoh/rgbd_frame/848x480", false);
+    raw(&runtime, &mut group, &frame, &key, "raw_zenoh_contiguous/rgbd_frame/848x480", true);
 
     // The server's intake.
     {

@@ -64,13 +64,15 @@ pub struct Rejection {
     pub reason: String,
     /// The frame's type id from its header (0 if unreadable).
     pub rejected_type: u16,
+    /// The refused `SessionControl`'s request id, so the headset can match it; else 0.
+    pub request_id: u32,
 }
 
 impl Rejection {
     /// The protocol message that tells the sender.
-    pub fn to_message(&self, request_id: u32) -> Message {
+    pub fn to_message(&self) -> Message {
         Message::Reject(vrgps_protocol::Reject {
-            request_id,
+            request_id: self.request_id,
             rejected_type: self.rejected_type,
             code: self.code,
             reason: self.reason.clone(),
@@ -114,12 +116,12 @@ impl Ingest {
         let type_id = peek_type_id(&frame);
         let known_rig = self.rigs.contains(&origin.rig);
         let rig_label = if known_rig { origin.rig.to_string() } else { UNKNOWN_RIG.to_owned() };
-        let reject = |code: RejectCode, reason: String, kind: &str| {
+        let reject = |code: RejectCode, reason: String, kind: &str, request_id: u32| {
             self.count_rejection(&rig_label, kind, origin.transport, code, frame_len, &reason);
             if known_rig {
                 self.rigs.rejected(&origin.rig);
             }
-            Rejection { code, reason, rejected_type: type_id }
+            Rejection { code, reason, rejected_type: type_id, request_id }
         };
         let header_kind = MessageType::from_id(type_id).map_or("unknown", MessageType::name);
         if !known_rig {
@@ -127,6 +129,7 @@ impl Ingest {
                 RejectCode::Unauthorized,
                 format!("rig {:?} is not configured on this server", &*origin.rig),
                 header_kind,
+                0,
             ));
         }
         let message = match decode(frame) {
@@ -137,15 +140,20 @@ impl Ingest {
                     .decode_errors
                     .get_or_create(&ReasonLabels { reason: code.name().to_owned() })
                     .inc();
-                return Err(reject(code, e.to_string(), header_kind));
+                return Err(reject(code, e.to_string(), header_kind, 0));
             }
         };
         let kind = message.message_type();
+        let request_id = match &message {
+            Message::SessionControl(c) => c.request_id,
+            _ => 0,
+        };
         if !origin.source.may_send(kind) {
             return Err(reject(
                 RejectCode::NotAllowed,
                 format!("a {} may not send {}", origin.source.segment(), kind.name()),
                 kind.name(),
+                request_id,
             ));
         }
         if let Some(key_kind) = origin.key_kind
@@ -155,6 +163,7 @@ impl Ingest {
                 RejectCode::NotAllowed,
                 format!("key is for {} but the frame holds {}", key_kind.name(), kind.name()),
                 kind.name(),
+                request_id,
             ));
         }
         let labels = MessageLabels {
@@ -197,6 +206,22 @@ impl Ingest {
             frame_len as u64,
             reason,
         );
+    }
+
+    /// Counts and logs a message an edge refused before it reached [`Ingest::accept`]
+    /// (a WebSocket text message, say), under its rig and the label `kind`.
+    pub fn reject_at_edge(
+        &self,
+        origin: &Origin,
+        kind: &str,
+        code: RejectCode,
+        reason: String,
+    ) -> Rejection {
+        let known = self.rigs.contains(&origin.rig);
+        let rig = if known { origin.rig.to_string() } else { UNKNOWN_RIG.to_owned() };
+        self.count_rejection(&rig, kind, origin.transport, code, 0, &reason);
+        self.rigs.rejected(&origin.rig);
+        Rejection { code, reason, rejected_type: 0, request_id: 0 }
     }
 
     fn count_rejection(
@@ -279,6 +304,22 @@ mod tests {
         assert!(matches!(got.map(|i| i.message), Ok(Message::ClockPing(_))));
         let text = ingest.metrics().render();
         assert!(text.contains(r#"vrgps_messages_received_total{rig="rig-1",kind="clock_ping",transport="Zenoh"} 1"#), "{text}");
+    }
+
+    #[test]
+    fn a_refused_control_message_keeps_its_request_id() {
+        let ingest = ingest();
+        let control = Message::SessionControl(vrgps_protocol::SessionControl {
+            headset_ns: 0,
+            request_id: 77,
+            command: vrgps_protocol::ControlCommand::StopRecording,
+        });
+        let frame = Bytes::from(encode(&control).expect("encodes"));
+        let err =
+            ingest.accept(&origin("rig-1", Source::Camera, None), frame, 0).expect_err("refused");
+        assert_eq!((err.code, err.request_id), (RejectCode::NotAllowed, 77));
+        let Message::Reject(reject) = err.to_message() else { panic!("a Reject") };
+        assert_eq!(reject.request_id, 77);
     }
 
     #[test]

@@ -130,7 +130,6 @@ impl Server {
             intake.spawn(zenoh_edge::run_subscriber(
                 state.zenoh.clone(),
                 key,
-                queue,
                 state.ingest.clone(),
                 state.pipeline.clone(),
                 cancel.clone(),

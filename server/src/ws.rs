@@ -18,7 +18,7 @@ use zenoh::sample::Locality;
 
 use crate::AppState;
 use crate::http::ApiError;
-use crate::ingest::{Origin, Rejection, host_now_ns};
+use crate::ingest::{Origin, host_now_ns};
 use crate::metrics::Transport;
 use crate::zenoh_edge::answer_ping;
 
@@ -91,13 +91,13 @@ async fn serve_socket(state: AppState, rig: Arc<str>, mut socket: WebSocket) {
         let frame: Bytes = match incoming {
             Some(Ok(WsMessage::Binary(b))) => b,
             Some(Ok(WsMessage::Text(_))) => {
-                let rejection = Rejection {
-                    code: RejectCode::NotAllowed,
-                    reason: "text messages are not part of the protocol; send binary frames".into(),
-                    rejected_type: 0,
-                };
-                ingest.reject_unroutable(Transport::Websocket, 0, &rejection.reason);
-                if send(&mut socket, &rejection.to_message(0)).await.is_err() {
+                let rejection = ingest.reject_at_edge(
+                    &origin,
+                    "text",
+                    RejectCode::NotAllowed,
+                    "text messages are not part of the protocol; send binary frames".into(),
+                );
+                if send(&mut socket, &rejection.to_message()).await.is_err() {
                     break "send failed";
                 }
                 continue;
@@ -111,13 +111,7 @@ async fn serve_socket(state: AppState, rig: Arc<str>, mut socket: WebSocket) {
         };
         let now = host_now_ns();
         let reply = match ingest.accept(&origin, frame.clone(), now) {
-            Err(rejection) => {
-                let request_id = match vrgps_protocol::decode(frame.clone()) {
-                    Ok(Message::SessionControl(c)) => c.request_id,
-                    _ => 0,
-                };
-                Some(rejection.to_message(request_id))
-            }
+            Err(rejection) => Some(rejection.to_message()),
             Ok(ingested) => {
                 let reply = match &ingested.message {
                     Message::ClockPing(ping) => {

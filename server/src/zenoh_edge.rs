@@ -5,69 +5,103 @@ use std::sync::Arc;
 
 use bytes::Bytes;
 use tokio::sync::mpsc;
+use tokio::sync::mpsc::error::TrySendError;
 use tokio_util::sync::CancellationToken;
 use vrgps_protocol::{ClockPong, Message, MessageType, encode};
 use vrgps_transport::{Source, StreamKey, clock_wildcard, stream_key, validate_rig_id};
+use zenoh::bytes::ZBytes;
 use zenoh::handlers::FifoChannel;
 
 use crate::ServerError;
 use crate::ingest::{Ingest, Ingested, Origin, Rejection, host_now_ns};
 use crate::metrics::Transport;
 
-/// Receives one wildcard's samples until cancelled; each goes through intake, accepted ones
-/// into the pipeline (waiting when it is full, which pushes back on zenoh).
+/// Receives one wildcard's samples until cancelled. Each sample goes through intake in
+/// zenoh's receive callback, with no hop through another queue; accepted messages go into
+/// the pipeline. When the pipeline is full the callback waits, which pushes back on the
+/// zenoh session and, with congestion control "block", on publishers.
 pub(crate) async fn run_subscriber(
     session: zenoh::Session,
     key: &'static str,
-    queue: usize,
     ingest: Arc<Ingest>,
     pipeline: mpsc::Sender<Ingested>,
     cancel: CancellationToken,
 ) -> Result<(), ServerError> {
+    let runtime = tokio::runtime::Handle::current();
+    let replies = session.clone();
     let subscriber = session
         .declare_subscriber(key)
-        .with(FifoChannel::new(queue))
-        .await
-        .map_err(|e| ServerError::Zenoh(format!("subscribe {key}: {e}")))?;
-    loop {
-        let sample = tokio::select! {
-            () = cancel.cancelled() => break,
-            sample = subscriber.recv_async() => match sample {
-                Ok(s) => s,
-                Err(_) => break,
-            },
-        };
-        let now = host_now_ns();
-        // The one copy of the payload: from zenoh's buffers into a frame we own.
-        let frame = Bytes::copy_from_slice(&sample.payload().to_bytes());
-        let stream = match StreamKey::parse(sample.key_expr().as_str()) {
-            Ok(k) => k,
-            Err(e) => {
-                ingest.reject_unroutable(Transport::Zenoh, frame.len(), &e.to_string());
-                continue;
-            }
-        };
-        let origin = Origin {
-            rig: stream.rig.as_str().into(),
-            source: stream.source,
-            transport: Transport::Zenoh,
-            key_kind: Some(stream.kind),
-        };
-        match ingest.accept(&origin, frame, now) {
-            Ok(ingested) => {
-                if pipeline.send(ingested).await.is_err() {
-                    break;
+        .callback(move |sample| {
+            let now = host_now_ns();
+            let frame = frame_bytes(sample.payload());
+            let stream = match StreamKey::parse(sample.key_expr().as_str()) {
+                Ok(k) => k,
+                Err(e) => {
+                    ingest.reject_unroutable(Transport::Zenoh, frame.len(), &e.to_string());
+                    return;
+                }
+            };
+            let origin = Origin {
+                rig: stream.rig.as_str().into(),
+                source: stream.source,
+                transport: Transport::Zenoh,
+                key_kind: Some(stream.kind),
+            };
+            match ingest.accept(&origin, frame, now) {
+                Ok(ingested) => deliver(&pipeline, ingested),
+                Err(rejection) => {
+                    let session = replies.clone();
+                    runtime.spawn(async move {
+                        reply_rejection(&session, &stream.rig, &rejection).await
+                    });
                 }
             }
-            Err(rejection) => reply_rejection(&session, &stream.rig, &rejection).await,
-        }
+        })
+        .await
+        .map_err(|e| ServerError::Zenoh(format!("subscribe {key}: {e}")))?;
+    cancel.cancelled().await;
+    if let Err(e) = subscriber.undeclare().await {
+        tracing::debug!("undeclaring {key}: {e}");
     }
     Ok(())
 }
 
+/// Hands a message to the pipeline from a zenoh callback, waiting while the pipeline is full.
+fn deliver(pipeline: &mpsc::Sender<Ingested>, item: Ingested) {
+    match pipeline.try_send(item) {
+        Ok(()) => {}
+        // Blocking this zenoh thread is the backpressure, as zenoh's own FIFO handler does.
+        Err(TrySendError::Full(item)) => {
+            let _ = futures_executor::block_on(pipeline.send(item));
+        }
+        // The pipeline is gone only during shutdown.
+        Err(TrySendError::Closed(_)) => {}
+    }
+}
+
+/// A zenoh payload as one contiguous [`Bytes`]: shared without a copy when zenoh holds it in
+/// one slice, copied once when it arrived in fragments (large frames do: a 2 MB RGB-D frame
+/// comes in about 40 slices on TCP).
+fn frame_bytes(payload: &ZBytes) -> Bytes {
+    let mut slices = payload.slices();
+    match (slices.next(), slices.next()) {
+        (Some(_), None) => Bytes::from_owner(SingleSlice(payload.clone())),
+        _ => Bytes::from(payload.to_bytes().into_owned()),
+    }
+}
+
+/// Keeps a one-slice zenoh payload alive behind a [`Bytes`].
+struct SingleSlice(ZBytes);
+
+impl AsRef<[u8]> for SingleSlice {
+    fn as_ref(&self) -> &[u8] {
+        self.0.slices().next().unwrap_or_default()
+    }
+}
+
 /// Publishes a rejection on `vrgps/rig/<rig>/server/reject`, so the sender can read why.
 async fn reply_rejection(session: &zenoh::Session, rig: &str, rejection: &Rejection) {
-    let Ok(frame) = encode(&rejection.to_message(0)) else { return };
+    let Ok(frame) = encode(&rejection.to_message()) else { return };
     let key = stream_key(rig, Source::Server, MessageType::Reject);
     if let Err(e) = session.put(key, frame).await {
         tracing::debug!("could not publish a rejection: {e}");
@@ -128,7 +162,7 @@ pub(crate) async fn run_clock_queryable(
                 }
             }
             Ok(_) => continue, // intake checked the key's kind, so only pings get here
-            Err(rejection) => match encode(&rejection.to_message(0)) {
+            Err(rejection) => match encode(&rejection.to_message()) {
                 Ok(f) => query.reply_err(f).await,
                 Err(_) => continue,
             },
