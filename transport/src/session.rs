@@ -85,6 +85,10 @@ impl ZenohSettings {
         set(&mut config, "scouting/multicast/enabled", &self.multicast_scouting)?;
         // Keep trying configured peers instead of failing at start-up when one is not up yet.
         set(&mut config, "connect/exit_on_failure", &false)?;
+        // Bound the memory one incoming message can take (zenoh's default is 1 GiB): no
+        // valid frame is larger than the protocol's limit.
+        let max_message = vrgps_protocol::HEADER_LEN + vrgps_protocol::MAX_PAYLOAD_LEN + 64 * 1024;
+        set(&mut config, "transport/link/rx/max_message_size", &max_message)?;
         Ok(config)
     }
 }
