@@ -1,0 +1,22 @@
+//! The one place that decides precision and type aliases.
+
+/// Scalar type of all geometry.
+pub type Real = f64;
+/// A 3-vector.
+pub type Vec3 = nalgebra::Vector3<Real>;
+/// A 3-D point.
+pub type Point3 = nalgebra::Point3<Real>;
+/// A rigid transform `a_from_b`.
+pub type Iso3 = nalgebra::Isometry3<Real>;
+/// A unit quaternion.
+pub type UnitQuat = nalgebra::UnitQuaternion<Real>;
+
+/// `[f32; 3]` (wire) to [`Vec3`].
+pub fn vec3(v: [f32; 3]) -> Vec3 {
+    Vec3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2]))
+}
+
+/// [`Vec3`] to `[f32; 3]` (wire).
+pub fn to_f32(v: &Vec3) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}

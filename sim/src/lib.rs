@@ -1,0 +1,50 @@
+//! A simulated rig with ground truth: parametric articulated objects of the paper's six part
+//! classes, a RealSense D435 (colour, aligned depth with Intel's noise model), and the
+//! ground truth every accuracy test compares against.
+//!
+//! Sans-IO: scenes, rendering and truth are pure functions of a seed and a time; the
+//! publishing edge lives elsewhere.
+
+pub mod objects;
+pub mod render;
+pub mod rng;
+pub mod scene;
+
+use vrgps_geometry::CameraModel;
+use vrgps_protocol::DistortionModel;
+
+pub use objects::{Articulated, GpsWorld, JointKind, surroundings};
+pub use render::{DepthNoise, RenderedFrame, Renderer};
+pub use scene::{Label, Material, Primitive, Scene, Shape};
+
+/// A D435-like colour camera at `width` × `height` (intrinsics of a typical unit at
+/// 848×480, scaled; small Brown–Conrady coefficients as librealsense reports them).
+pub fn d435_colour(width: u32, height: u32) -> CameraModel {
+    let s = f64::from(width) / 848.0;
+    CameraModel {
+        width,
+        height,
+        fx: 610.0 * s,
+        fy: 610.0 * s,
+        cx: 424.5 * s - 0.5,
+        cy: 241.3 * s - 0.5,
+        model: DistortionModel::BrownConrady,
+        coeffs: [0.02, -0.05, 0.0005, -0.0003, 0.01],
+    }
+}
+
+/// `world_from_camera` for a camera at `eye` looking at `target`, image "up" towards the
+/// world's up (−y). `None` if the view direction is (near) vertical or `eye == target`.
+pub fn camera_looking_at(
+    eye: &vrgps_geometry::Point3,
+    target: &vrgps_geometry::Point3,
+) -> Option<vrgps_geometry::Iso3> {
+    use vrgps_geometry::{Iso3, UnitQuat, Vec3};
+    let z = (target - eye).try_normalize(1e-9)?;
+    // Camera +y (image down) is the world's +y projected off the view direction.
+    let down = Vec3::y();
+    let x = down.cross(&z).try_normalize(1e-6)?;
+    let y = z.cross(&x);
+    let rotation = nalgebra::Rotation3::from_basis_unchecked(&[x, y, z]);
+    Some(Iso3::from_parts(eye.coords.into(), UnitQuat::from_rotation_matrix(&rotation)))
+}

@@ -1,0 +1,388 @@
+//! Parametric articulated objects, one per part class of the paper, with sizes and colours
+//! drawn from a seed, standing on a table in a room with some clutter.
+//!
+//! Object frame: origin at the centre of the object's footprint on the table top, axes as
+//! the world's (+x right, +y down, +z away from the default viewer). Its front faces −z.
+
+use nalgebra::{Translation3, Unit};
+use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
+use vrgps_protocol::PartClass;
+
+use crate::rng::Rng;
+use crate::scene::{Label, Material, Primitive, Room, Scene, Shape};
+
+/// Height of the table top above the floor, metres (world y of the top is its negative).
+pub const TABLE_TOP_M: f64 = 0.75;
+
+/// A box in a parent frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoxPart {
+    /// `parent_from_box` (the box's centre and orientation).
+    pub parent_from_box: Iso3,
+    /// Half extents, metres.
+    pub half: Vec3,
+    /// Appearance.
+    pub material: Material,
+}
+
+/// How the part moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum JointKind {
+    /// Rotation about the axis, radians.
+    Revolute,
+    /// Translation along the axis, metres.
+    Prismatic,
+}
+
+/// The ground-truth GPS of one instant, in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GpsWorld {
+    /// First axis point.
+    pub q1: Point3,
+    /// Second axis point.
+    pub q2: Point3,
+    /// The part point (where thumb and index meet on the part).
+    pub p: Point3,
+    /// The contact point on the part's surface.
+    pub m: Point3,
+}
+
+/// An articulated object.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Articulated {
+    /// Its part class.
+    pub class: PartClass,
+    /// A stable id, e.g. `lid-0042`.
+    pub object_id: String,
+    /// `world_from_object`.
+    pub world_from_object: Iso3,
+    /// The static body, in the object frame.
+    pub base: Vec<BoxPart>,
+    /// The moving part, in the part frame.
+    pub part: Vec<BoxPart>,
+    /// `object_from_part` at joint state 0.
+    pub object_from_part0: Iso3,
+    /// Revolute or prismatic.
+    pub kind: JointKind,
+    /// A point on the axis, object frame (revolute: the hinge line).
+    pub axis_point: Vec3,
+    /// The axis direction, object frame.
+    pub axis_dir: Unit<Vec3>,
+    /// Length of the q1–q2 segment, metres (the hinge length).
+    pub axis_length: f64,
+    /// Joint range `(closed, open)`: radians or metres.
+    pub range: (f64, f64),
+    /// Contact point on the part's surface, part frame.
+    pub grasp_in_part: Vec3,
+    /// Centre of the part's geometry, part frame.
+    pub part_centre: Vec3,
+}
+
+fn material(rng: &mut Rng, base: [f32; 3], spread: f32, texture_m: f32) -> Material {
+    let mut albedo = base;
+    for c in &mut albedo {
+        *c = (*c + spread * (rng.unit() as f32 - 0.5)).clamp(0.05, 0.95);
+    }
+    Material { albedo, texture_m, contrast: 0.12 + 0.1 * rng.unit() as f32 }
+}
+
+fn at(x: f64, y: f64, z: f64) -> Iso3 {
+    Iso3::translation(x, y, z)
+}
+
+fn boxed(parent_from_box: Iso3, w: f64, h: f64, d: f64, material: Material) -> BoxPart {
+    BoxPart { parent_from_box, half: Vec3::new(w / 2.0, h / 2.0, d / 2.0), material }
+}
+
+impl Articulated {
+    /// A random object of `class` from `seed`, centred at `x, z` on the table top.
+    pub fn generate(class: PartClass, seed: u64) -> Articulated {
+        let mut rng = Rng::new(seed, class as u64 + 100);
+        let body = material(&mut rng, [0.55, 0.35, 0.2], 0.4, 0.02);
+        let accent = material(&mut rng, [0.3, 0.45, 0.6], 0.5, 0.01);
+        let metal = Material { albedo: [0.7, 0.7, 0.72], texture_m: 0.0, contrast: 0.0 };
+        let yaw = rng.range(-0.35, 0.35);
+        let world_from_object = Iso3::from_parts(
+            Translation3::new(rng.range(-0.08, 0.08), -TABLE_TOP_M, rng.range(0.45, 0.6)),
+            UnitQuat::from_axis_angle(&Vec3::y_axis(), yaw),
+        );
+        let x = Vec3::x_axis();
+        let minus_x = -Vec3::x_axis();
+        let minus_z = -Vec3::z_axis();
+        let y = Vec3::y_axis();
+        let (
+            base,
+            part,
+            object_from_part0,
+            kind,
+            axis_point,
+            axis_dir,
+            axis_length,
+            range,
+            grasp,
+            centre,
+        );
+        match class {
+            PartClass::Lid => {
+                let (w, d, h) =
+                    (rng.range(0.2, 0.34), rng.range(0.15, 0.28), rng.range(0.09, 0.18));
+                let t = 0.015;
+                base = vec![boxed(at(0.0, -h / 2.0, 0.0), w, h, d, body)];
+                // Part frame: on the hinge (back top edge); the lid extends towards −z.
+                object_from_part0 = at(0.0, -h, d / 2.0);
+                part = vec![boxed(at(0.0, -t / 2.0, -d / 2.0), w + 0.01, t, d + 0.01, accent)];
+                // Rotating about −x lifts the lid (−y is up).
+                (kind, axis_point, axis_dir, axis_length) =
+                    (JointKind::Revolute, Vec3::new(0.0, -h, d / 2.0), minus_x, w);
+                range = (0.0, rng.range(1.4, 1.9));
+                grasp = Vec3::new(0.0, -t, -d);
+                centre = Vec3::new(0.0, -t / 2.0, -d / 2.0);
+            }
+            PartClass::LidThin => {
+                let (w, d, h) = (0.05, rng.range(0.05, 0.08), rng.range(0.03, 0.05));
+                let len = rng.range(0.22, 0.34);
+                base = vec![
+                    boxed(at(0.0, -h / 2.0, 0.0), w, h, d, body),
+                    boxed(at(0.0, -0.006, -len / 2.0 + d / 2.0), w * 1.2, 0.012, len, body),
+                ];
+                object_from_part0 = at(0.0, -h - 0.012, d / 2.0);
+                part = vec![boxed(at(0.0, -0.012, -len / 2.0), 0.035, 0.024, len, accent)];
+                (kind, axis_point, axis_dir, axis_length) =
+                    (JointKind::Revolute, Vec3::new(0.0, -h - 0.012, d / 2.0), minus_x, w);
+                range = (0.0, rng.range(0.8, 1.2));
+                grasp = Vec3::new(0.0, -0.024, -len + 0.02);
+                centre = Vec3::new(0.0, -0.012, -len / 2.0);
+            }
+            PartClass::LidBook => {
+                let (w, d, h) =
+                    (rng.range(0.16, 0.24), rng.range(0.22, 0.3), rng.range(0.02, 0.04));
+                let t = 0.006;
+                base = vec![boxed(
+                    at(0.0, -h / 2.0, 0.0),
+                    w,
+                    h,
+                    d,
+                    Material { albedo: [0.9, 0.88, 0.82], ..body },
+                )];
+                // The spine is the left edge (−x), along z; the cover opens to the left.
+                object_from_part0 = at(-w / 2.0, -h, 0.0);
+                part = vec![boxed(at(w / 2.0, -t / 2.0, 0.0), w + 0.006, t, d + 0.006, accent)];
+                (kind, axis_point, axis_dir, axis_length) =
+                    (JointKind::Revolute, Vec3::new(-w / 2.0, -h, 0.0), minus_z, d);
+                range = (0.0, rng.range(2.0, 2.8));
+                grasp = Vec3::new(w, -t, -d / 4.0);
+                centre = Vec3::new(w / 2.0, -t / 2.0, 0.0);
+            }
+            PartClass::Handle => {
+                let (w, h) = (rng.range(0.2, 0.28), rng.range(0.18, 0.26));
+                base = vec![boxed(at(0.0, -h / 2.0, 0.0), w, h, w, body)];
+                // Pivots on the left and right faces near the top; the handle is a U of
+                // three bars. At state 0 it stands upright; it folds forward (towards −z).
+                let pivot_y = -h + 0.03;
+                let rise = rng.range(0.1, 0.16);
+                object_from_part0 = at(0.0, pivot_y, 0.0);
+                let bar = 0.012;
+                part = vec![
+                    boxed(at(0.0, -rise, 0.0), w + 2.0 * bar, bar, bar, metal),
+                    boxed(at(-w / 2.0 - bar / 2.0, -rise / 2.0, 0.0), bar, rise, bar, metal),
+                    boxed(at(w / 2.0 + bar / 2.0, -rise / 2.0, 0.0), bar, rise, bar, metal),
+                ];
+                (kind, axis_point, axis_dir, axis_length) =
+                    (JointKind::Revolute, Vec3::new(0.0, pivot_y, 0.0), x, w + 2.0 * bar);
+                range = (-rng.range(1.2, 1.5), 0.0);
+                grasp = Vec3::new(0.0, -rise - bar / 2.0, 0.0);
+                centre = Vec3::new(0.0, -rise / 2.0, 0.0);
+            }
+            PartClass::Door => {
+                let (w, d, h) = (rng.range(0.3, 0.45), rng.range(0.25, 0.35), rng.range(0.35, 0.5));
+                let t = 0.018;
+                base = vec![boxed(at(0.0, -h / 2.0, 0.0), w, h, d, body)];
+                // Hinge on the front-left vertical edge; the door covers the front face.
+                object_from_part0 = at(-w / 2.0, -h / 2.0, -d / 2.0);
+                part = vec![
+                    boxed(at(w / 2.0, 0.0, -t / 2.0), w, h - 0.01, t, accent),
+                    boxed(at(w - 0.04, 0.0, -t - 0.012), 0.015, 0.08, 0.024, metal),
+                ];
+                (kind, axis_point, axis_dir, axis_length) =
+                    (JointKind::Revolute, Vec3::new(-w / 2.0, -h / 2.0, -d / 2.0), y, h - 0.01);
+                range = (0.0, rng.range(1.3, 1.8));
+                grasp = Vec3::new(w - 0.04, 0.0, -t - 0.024);
+                centre = Vec3::new(w / 2.0, 0.0, -t / 2.0);
+            }
+            PartClass::Drawer => {
+                let (w, d, h) = (rng.range(0.3, 0.45), rng.range(0.3, 0.4), rng.range(0.15, 0.25));
+                base = vec![boxed(at(0.0, -h / 2.0, 0.0), w, h, d, body)];
+                // The drawer box sits inside the cabinet; its front panel is flush with the
+                // cabinet's front at state 0 and it slides out along −z.
+                object_from_part0 = at(0.0, -h / 2.0, -d / 2.0);
+                part = vec![
+                    boxed(at(0.0, 0.0, -0.01), w - 0.01, h - 0.01, 0.02, accent),
+                    boxed(at(0.0, 0.0, (d - 0.04) / 2.0), w - 0.04, h - 0.04, d - 0.04, accent),
+                    boxed(at(0.0, 0.0, -0.032), 0.1, 0.015, 0.024, metal),
+                ];
+                (kind, axis_point, axis_dir, axis_length) =
+                    (JointKind::Prismatic, Vec3::new(0.0, -h / 2.0, -d / 2.0), minus_z, 0.2);
+                range = (0.0, rng.range(0.18, 0.28));
+                grasp = Vec3::new(0.0, 0.0, -0.044);
+                centre = Vec3::new(0.0, 0.0, 0.0);
+            }
+        }
+        let object_id = format!("{}-{:04}", class.name(), seed % 10_000);
+        Articulated {
+            class,
+            object_id,
+            world_from_object,
+            base,
+            part,
+            object_from_part0,
+            kind,
+            axis_point,
+            axis_dir,
+            axis_length,
+            range,
+            grasp_in_part: grasp,
+            part_centre: centre,
+        }
+    }
+
+    /// `object_from_part` at joint state `q` (radians or metres).
+    pub fn object_from_part(&self, q: f64) -> Iso3 {
+        let motion = match self.kind {
+            JointKind::Revolute => {
+                let pivot =
+                    Iso3::translation(self.axis_point.x, self.axis_point.y, self.axis_point.z);
+                pivot * Iso3::rotation(self.axis_dir.into_inner() * q) * pivot.inverse()
+            }
+            JointKind::Prismatic => {
+                let t = self.axis_dir.into_inner() * q;
+                Iso3::translation(t.x, t.y, t.z)
+            }
+        };
+        motion * self.object_from_part0
+    }
+
+    /// `world_from_part` at joint state `q`.
+    pub fn world_from_part(&self, q: f64) -> Iso3 {
+        self.world_from_object * self.object_from_part(q)
+    }
+
+    /// The true GPS at joint state `q`, world frame, following the paper: q1, q2 on the
+    /// axis; for prismatic parts the axis passes through the part's geometric centre.
+    pub fn gps(&self, q: f64) -> GpsWorld {
+        let dir = self.world_from_object.rotation * self.axis_dir.into_inner();
+        let half = dir * (self.axis_length / 2.0);
+        let world_from_part = self.world_from_part(q);
+        let through = match self.kind {
+            JointKind::Revolute => self.world_from_object * Point3::from(self.axis_point),
+            JointKind::Prismatic => world_from_part * Point3::from(self.part_centre),
+        };
+        let m = world_from_part * Point3::from(self.grasp_in_part);
+        GpsWorld { q1: through - half, q2: through + half, p: m, m }
+    }
+
+    /// The object's primitives at joint state `q`.
+    pub fn primitives(&self, q: f64) -> Vec<Primitive> {
+        let world_from_part = self.world_from_part(q);
+        let place = |frame: &Iso3, b: &BoxPart, label| Primitive {
+            world_from_shape: frame * b.parent_from_box,
+            shape: Shape::Box { half: b.half },
+            material: b.material,
+            label,
+        };
+        self.base
+            .iter()
+            .map(|b| place(&self.world_from_object, b, Label::ObjectBase))
+            .chain(self.part.iter().map(|b| place(&world_from_part, b, Label::ObjectPart)))
+            .collect()
+    }
+}
+
+/// The static surroundings: a room, a table and clutter, from a seed.
+pub fn surroundings(seed: u64) -> Scene {
+    let mut rng = Rng::new(seed, 7);
+    let room = Room {
+        min: Vec3::new(-2.5, -2.6, -2.5),
+        max: Vec3::new(2.5, 0.0, 3.0),
+        wall: material(&mut rng, [0.78, 0.76, 0.7], 0.15, 0.4),
+        floor: material(&mut rng, [0.45, 0.4, 0.35], 0.2, 0.25),
+    };
+    let mut scene = Scene::empty(room);
+    let table = material(&mut rng, [0.62, 0.5, 0.38], 0.2, 0.05);
+    let (tw, td, tt) = (1.4, 0.9, 0.04);
+    scene.primitives.push(Primitive {
+        world_from_shape: Iso3::translation(0.0, -TABLE_TOP_M + tt / 2.0, 0.55),
+        shape: Shape::Box { half: Vec3::new(tw / 2.0, tt / 2.0, td / 2.0) },
+        material: table,
+        label: Label::Table,
+    });
+    for (x, z) in [(-0.65, 0.15), (0.65, 0.15), (-0.65, 0.95), (0.65, 0.95)] {
+        scene.primitives.push(Primitive {
+            world_from_shape: Iso3::translation(x, -(TABLE_TOP_M - tt) / 2.0, z),
+            shape: Shape::Box { half: Vec3::new(0.03, (TABLE_TOP_M - tt) / 2.0, 0.03) },
+            material: table,
+            label: Label::Table,
+        });
+    }
+    // Clutter away from the object: on the table's sides and on the floor.
+    for i in 0..4 {
+        let size = Vec3::new(rng.range(0.05, 0.14), rng.range(0.04, 0.16), rng.range(0.05, 0.14));
+        let side = if i % 2 == 0 { -1.0 } else { 1.0 };
+        let (x, y, z) = if i < 2 {
+            (side * rng.range(0.42, 0.62), -TABLE_TOP_M - size.y, rng.range(0.25, 0.9))
+        } else {
+            (side * rng.range(0.8, 1.6), -size.y, rng.range(0.2, 1.5))
+        };
+        scene.primitives.push(Primitive {
+            world_from_shape: Iso3::from_parts(
+                Translation3::new(x, y, z),
+                UnitQuat::from_axis_angle(&Vec3::y_axis(), rng.range(-1.0, 1.0)),
+            ),
+            shape: Shape::Box { half: size },
+            material: material(&mut rng, [0.5, 0.5, 0.5], 0.8, 0.02),
+            label: Label::Clutter,
+        });
+    }
+    scene
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_class_moves_its_part_and_keeps_the_axis() {
+        for class in PartClass::ALL {
+            let o = Articulated::generate(class, 3);
+            let (lo, hi) = o.range;
+            let closed = o.gps(lo);
+            let open = o.gps(hi);
+            assert!((closed.m - open.m).norm() > 0.03, "{class:?}: the contact point moves");
+            let axis = closed.q2 - closed.q1;
+            assert!((axis.norm() - o.axis_length).abs() < 1e-9);
+            match o.kind {
+                JointKind::Revolute => {
+                    assert!((closed.q1 - open.q1).norm() < 1e-9, "{class:?}: a hinge stays put");
+                    // The contact point keeps its distance to the hinge line.
+                    let dist = |p: Point3| (p - closed.q1).cross(&axis).norm() / axis.norm();
+                    assert!((dist(closed.m) - dist(open.m)).abs() < 1e-9, "{class:?}");
+                }
+                JointKind::Prismatic => {
+                    let moved = open.m - closed.m;
+                    assert!(moved.cross(&axis).norm() < 1e-9, "{class:?}: moves along the axis");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_object() {
+        assert_eq!(
+            Articulated::generate(PartClass::Door, 9),
+            Articulated::generate(PartClass::Door, 9)
+        );
+        assert_ne!(
+            Articulated::generate(PartClass::Door, 9),
+            Articulated::generate(PartClass::Door, 10)
+        );
+    }
+}

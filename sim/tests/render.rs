@@ -1,0 +1,135 @@
+//! The renderer against analytic truth: depth of a known plane within the noise model,
+//! object pixels on the object's surfaces, and byte-for-byte determinism.
+
+use vrgps_geometry::{Iso3, Point3, Vec3};
+use vrgps_protocol::PartClass;
+use vrgps_sim::objects::TABLE_TOP_M;
+use vrgps_sim::{
+    Articulated, Label, RenderedFrame, Renderer, Shape, camera_looking_at, d435_colour,
+    surroundings,
+};
+
+fn view_of(object: &Articulated, offset: Vec3) -> Iso3 {
+    let target = object.world_from_object * Point3::new(0.0, -0.12, 0.0);
+    camera_looking_at(&(target + offset), &target).expect("a view")
+}
+
+#[test]
+fn the_table_top_is_where_it_should_be_within_the_noise_model() {
+    let renderer = Renderer::new(d435_colour(848, 480));
+    let scene = surroundings(5);
+    // Looking down at the bare table from 0.5 m, tilted so no surface is at a grazing angle.
+    let target = Point3::new(0.0, -TABLE_TOP_M, 0.55);
+    let eye = target + Vec3::new(0.0, -0.45, -0.2);
+    let world_from_camera = camera_looking_at(&eye, &target).expect("view");
+    let mut frame = RenderedFrame::default();
+    renderer.render(&scene, &world_from_camera, 1, &mut frame);
+
+    let cam = renderer.camera();
+    let mut residuals_mm = Vec::new();
+    for v in (0..frame.height).step_by(2) {
+        for u in (0..frame.width).step_by(2) {
+            let i = (v * frame.width + u) as usize;
+            if frame.labels[i] != Label::Table as u8 || frame.depth_mm[i] == 0 {
+                continue;
+            }
+            // Independent of the renderer: intersect the pixel's ray with the plane y = −0.75.
+            let ray_cam = cam.deproject([f64::from(u), f64::from(v)], 1.0);
+            let dir_world = world_from_camera.rotation * ray_cam.coords;
+            let t = (-TABLE_TOP_M - eye.y) / dir_world.y;
+            let hit = eye + dir_world * t;
+            if hit.x.abs() > 0.68 || (hit.z - 0.55).abs() > 0.43 {
+                continue; // near the table's edge, where the top plane ends
+            }
+            residuals_mm.push(f64::from(frame.depth_mm[i]) - t * 1000.0);
+        }
+    }
+    assert!(residuals_mm.len() > 20_000, "most of the image is table: {}", residuals_mm.len());
+    let n = residuals_mm.len() as f64;
+    let mean = residuals_mm.iter().sum::<f64>() / n;
+    let std = (residuals_mm.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    // Depths here span about 0.45–0.6 m; the expected spread is the noise model at those
+    // depths plus 1 mm quantisation (variance 1/12 mm²).
+    let z_mid = 0.5;
+    let sigma_mm = renderer.noise.sigma_m(z_mid) * 1000.0;
+    let expected = (sigma_mm * sigma_mm + 1.0 / 12.0).sqrt();
+    assert!(mean.abs() < 0.2, "bias {mean:.3} mm");
+    assert!(
+        std > 0.7 * expected && std < 1.4 * expected,
+        "std {std:.3} mm, model {expected:.3} mm"
+    );
+}
+
+fn on_a_box_surface(p: &Point3, world_from_box: &Iso3, half: &Vec3, tol: f64) -> bool {
+    let q = world_from_box.inverse() * p;
+    let inside = (0..3).all(|k| q[k].abs() <= half[k] + tol);
+    let on_face = (0..3).any(|k| (q[k].abs() - half[k]).abs() <= tol);
+    inside && on_face
+}
+
+#[test]
+fn every_class_renders_its_object_and_only_its_object_is_labelled_so() {
+    let renderer = Renderer::new(d435_colour(424, 240));
+    let cam = renderer.camera().clone();
+    for class in PartClass::ALL {
+        let object = Articulated::generate(class, 11);
+        let q = 0.5 * (object.range.0 + object.range.1);
+        let mut scene = surroundings(11);
+        scene.primitives.extend(object.primitives(q));
+        // Far enough back that the whole part and its axis are in view.
+        let gps = object.gps(q);
+        let target = Point3::from((gps.q1.coords + gps.q2.coords + gps.p.coords) / 3.0);
+        let dist = 0.45 + 1.5 * (gps.q1 - gps.q2).norm().max((gps.p - gps.q1).norm());
+        let eye = target + Vec3::new(0.15, -0.45, -0.9).normalize() * dist;
+        let world_from_camera = camera_looking_at(&eye, &target).expect("view");
+        let mut frame = RenderedFrame::default();
+        renderer.render(&scene, &world_from_camera, 3, &mut frame);
+
+        let object_prims: Vec<_> = object.primitives(q);
+        let mut object_pixels = 0;
+        let mut part_pixels = 0;
+        for (i, label) in frame.labels.iter().enumerate() {
+            if *label != Label::ObjectBase as u8 && *label != Label::ObjectPart as u8 {
+                continue;
+            }
+            object_pixels += 1;
+            part_pixels += usize::from(*label == Label::ObjectPart as u8);
+            let (u, v) = ((i as u32 % frame.width) as f64, (i as u32 / frame.width) as f64);
+            let p = world_from_camera * cam.deproject([u, v], f64::from(frame.true_depth_m[i]));
+            let on_surface = object_prims.iter().any(|prim| match prim.shape {
+                Shape::Box { half } => on_a_box_surface(&p, &prim.world_from_shape, &half, 1e-3),
+                Shape::Capsule { .. } => false,
+            });
+            assert!(on_surface, "{class:?}: object pixel ({u}, {v}) is not on the object");
+        }
+        assert!(object_pixels > 2000, "{class:?}: object visible ({object_pixels} px)");
+        assert!(part_pixels > 100, "{class:?}: moving part visible ({part_pixels} px)");
+
+        // The true GPS points project into the image.
+        let camera_from_world = world_from_camera.inverse();
+        for point in [gps.q1, gps.q2, gps.p] {
+            let px = cam.project(&(camera_from_world * point)).expect("in front");
+            assert!(
+                px[0] >= 0.0 && px[0] < 424.0 && px[1] >= 0.0 && px[1] < 240.0,
+                "{class:?}: {px:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_same_key_gives_the_same_bytes() {
+    let renderer = Renderer::new(d435_colour(212, 120));
+    let object = Articulated::generate(PartClass::Lid, 2);
+    let mut scene = surroundings(2);
+    scene.primitives.extend(object.primitives(0.4));
+    let pose = view_of(&object, Vec3::new(0.0, -0.3, -0.5));
+    let (mut a, mut b, mut c) =
+        (RenderedFrame::default(), RenderedFrame::default(), RenderedFrame::default());
+    renderer.render(&scene, &pose, 42, &mut a);
+    renderer.render(&scene, &pose, 42, &mut b);
+    renderer.render(&scene, &pose, 43, &mut c);
+    assert_eq!(a, b);
+    assert_ne!(a.depth_mm, c.depth_mm, "another frame has other noise");
+    assert_eq!(a.labels, c.labels, "but the same truth");
+}
