@@ -5,7 +5,7 @@
 //! Each primitive is cast only over the pixels of its projected bounding box, so a frame
 //! costs about one room intersection per pixel plus the objects' screen area.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 use vrgps_geometry::{CameraModel, Iso3, Point3, Vec3};
 
 use crate::rng::{NormalTable, mix};
@@ -76,27 +76,42 @@ pub struct RenderedFrame {
     pub true_depth_m: Vec<f32>,
     /// [`Label`] of each pixel.
     pub labels: Vec<u8>,
+    /// Which surface each pixel shows: 0 the room, else primitive index + 1.
+    surface: Vec<u16>,
+    /// Which face: `axis * 2 + (1 if the +side)`, or [`CURVED`] for capsules.
+    face: Vec<u8>,
 }
+
+/// Face code of a curved surface, whose normal is computed per pixel.
+const CURVED: u8 = 255;
 
 /// Renders scenes through one camera.
 pub struct Renderer {
     camera: CameraModel,
-    /// Unit-depth ray `(x, y)` of every pixel, distortion included.
-    rays: Vec<[f32; 2]>,
+    /// Unit-depth ray `(x, y)` of every pixel, distortion included, and `1 / |(x, y, 1)|`.
+    rays: Vec<[f32; 3]>,
     normals: NormalTable,
     srgb: Vec<u8>,
+    /// 64 × 64 texture cells with values in `[−1, 1]`, tiled over every textured surface.
+    texture: Vec<f32>,
+    /// The largest distance, pixels, between a pixel and where it would be without lens
+    /// distortion, plus a safety pixel: screen bounds are widened by it.
+    distortion_margin_px: f64,
     /// The noise model.
     pub noise: DepthNoise,
 }
 
-/// Per-pixel nearest hit during a render.
-#[derive(Clone, Copy)]
-struct Hit {
-    t: f32,
-    normal: [f32; 3],
-    point: [f32; 3],
-    label: Label,
+/// What shading needs of one surface, in the camera frame.
+struct SurfaceInfo {
     material: Material,
+    label: Label,
+    /// `shape_from_camera` rotation (row-major) and translation, for texture coordinates.
+    rot: Matrix3<f32>,
+    trans: Vector3<f32>,
+    /// Camera-frame normals of the six faces (−x, +x, −y, +y, −z, +z).
+    face_normals: [Vector3<f32>; 6],
+    /// Capsule segment in the camera frame (curved surfaces only).
+    capsule: Option<(Vector3<f32>, Vector3<f32>, f32)>,
 }
 
 const LUT_SIZE: usize = 1024;
@@ -108,7 +123,8 @@ impl Renderer {
         for v in 0..camera.height {
             for u in 0..camera.width {
                 let [x, y] = camera.ray([f64::from(u), f64::from(v)]);
-                rays.push([x as f32, y as f32]);
+                let inv_norm = 1.0 / (x * x + y * y + 1.0).sqrt();
+                rays.push([x as f32, y as f32, inv_norm as f32]);
             }
         }
         let srgb = (0..LUT_SIZE)
@@ -122,7 +138,24 @@ impl Renderer {
                 (s * 255.0).round().clamp(0.0, 255.0) as u8
             })
             .collect();
-        Renderer { camera, rays, normals: NormalTable::new(), srgb, noise: DepthNoise::default() }
+        let mut margin: f64 = 0.0;
+        for (i, ray) in rays.iter().enumerate() {
+            let (u, v) = ((i as u32 % camera.width) as f64, (i as u32 / camera.width) as f64);
+            let (pu, pv) = (
+                f64::from(ray[0]) * camera.fx + camera.cx,
+                f64::from(ray[1]) * camera.fy + camera.cy,
+            );
+            margin = margin.max((pu - u).abs()).max((pv - v).abs());
+        }
+        Renderer {
+            camera,
+            rays,
+            normals: NormalTable::new(),
+            srgb,
+            texture: (0..64 * 64).map(|i| (mix(i) & 0xffff) as f32 / 32768.0 - 1.0).collect(),
+            distortion_margin_px: margin + 2.0,
+            noise: DepthNoise::default(),
+        }
     }
 
     /// The camera model.
@@ -139,210 +172,200 @@ impl Renderer {
         noise_key: u64,
         out: &mut RenderedFrame,
     ) {
-        let (w, h) = (self.camera.width as usize, self.camera.height as usize);
-        let n = w * h;
+        let n = (self.camera.width * self.camera.height) as usize;
+        out.width = self.camera.width;
+        out.height = self.camera.height;
+        out.true_depth_m.resize(n, 0.0);
+        out.surface.resize(n, 0);
+        out.face.resize(n, 0);
+        out.labels.resize(n, 0);
+        out.rgb.resize(n * 3, 0);
+        out.depth_mm.resize(n, 0);
         let camera_from_world = world_from_camera.inverse();
-        let mut hits = vec![
-            Hit {
-                t: f32::INFINITY,
-                normal: [0.0; 3],
-                point: [0.0; 3],
-                label: Label::Room,
-                material: scene.room.wall
-            };
-            n
-        ];
-        self.cast_room(scene, world_from_camera, &mut hits);
-        for prim in &scene.primitives {
+        let mut surfaces = Vec::with_capacity(scene.primitives.len() + 1);
+        surfaces.push(surface_info(
+            &camera_from_world,
+            &Iso3::identity(),
+            scene.room.wall,
+            Label::Room,
+            None,
+        ));
+        self.cast_room(scene, world_from_camera, out);
+        for (index, prim) in scene.primitives.iter().enumerate() {
+            let id = index as u16 + 1;
             let camera_from_shape = camera_from_world * prim.world_from_shape;
             match prim.shape {
                 Shape::Box { half } => {
-                    self.cast_box(&camera_from_shape, &half, prim.label, prim.material, &mut hits)
+                    surfaces.push(surface_info(
+                        &camera_from_world,
+                        &prim.world_from_shape,
+                        prim.material,
+                        prim.label,
+                        None,
+                    ));
+                    self.cast_box(&camera_from_shape, &half, id, out);
                 }
                 Shape::Capsule { a, b, radius } => {
                     let a = camera_from_shape * Point3::from(a);
                     let b = camera_from_shape * Point3::from(b);
-                    self.cast_capsule(&a, &b, radius, prim.label, prim.material, &mut hits);
+                    let segment = (a.coords.cast::<f32>(), b.coords.cast::<f32>(), radius as f32);
+                    surfaces.push(surface_info(
+                        &camera_from_world,
+                        &prim.world_from_shape,
+                        prim.material,
+                        prim.label,
+                        Some(segment),
+                    ));
+                    self.cast_capsule(&a, &b, radius, id, out);
                 }
             }
         }
-        let light = camera_from_world.rotation * scene.light_dir;
-        self.finish(&hits, &light, noise_key, out);
+        let light = (camera_from_world.rotation * scene.light_dir).cast::<f32>();
+        self.finish(scene, &surfaces, &light, noise_key, out);
     }
 
     /// The room seen from inside: the exit point of each ray from the room's box.
-    fn cast_room(&self, scene: &Scene, world_from_camera: &Iso3, hits: &mut [Hit]) {
-        let rot = world_from_camera.rotation.to_rotation_matrix();
-        let r = rot.matrix().cast::<f32>();
+    fn cast_room(&self, scene: &Scene, world_from_camera: &Iso3, out: &mut RenderedFrame) {
+        let r = world_from_camera.rotation.to_rotation_matrix().matrix().cast::<f32>();
         let o = world_from_camera.translation.vector.cast::<f32>();
         let (lo, hi) = (scene.room.min.cast::<f32>(), scene.room.max.cast::<f32>());
-        for (hit, ray) in hits.iter_mut().zip(&self.rays) {
+        for (i, ray) in self.rays.iter().enumerate() {
             let d = r * Vector3::new(ray[0], ray[1], 1.0);
             let mut best = f32::INFINITY;
-            let mut axis = 0;
+            let mut face = 0u8;
             for k in 0..3 {
                 if d[k].abs() > 1e-9 {
-                    let wall = if d[k] > 0.0 { hi[k] } else { lo[k] };
+                    let positive = d[k] > 0.0;
+                    let wall = if positive { hi[k] } else { lo[k] };
                     let t = (wall - o[k]) / d[k];
                     if t > 0.0 && t < best {
                         best = t;
-                        axis = k;
+                        // Seen from inside, the wall's normal points back along −d.
+                        face = k as u8 * 2 + u8::from(!positive);
                     }
                 }
             }
-            let mut normal_world = Vector3::zeros();
-            normal_world[axis] = -d[axis].signum();
-            let normal = r.transpose() * normal_world;
-            let p = o + d * best;
-            hit.t = best;
-            hit.normal = [normal.x, normal.y, normal.z];
-            hit.point = [p.x, p.y, p.z];
-            hit.material = if axis == 1 && d[1] > 0.0 { scene.room.floor } else { scene.room.wall };
+            out.true_depth_m[i] = best;
+            out.surface[i] = 0;
+            out.face[i] = face;
         }
     }
 
-    /// The pixel rectangle covering the camera-frame points, or everything if one is near
-    /// or behind the camera.
-    fn bbox(
-        &self,
-        corners: impl Iterator<Item = Point3>,
-        margin: f64,
-    ) -> Option<(usize, usize, usize, usize)> {
-        let (w, h) = (f64::from(self.camera.width), f64::from(self.camera.height));
-        let (mut u0, mut v0, mut u1, mut v1) =
+    /// The pixel rectangle covering a box given by its 8 camera-frame corners (corner `i`
+    /// has bit 0, 1, 2 for its x, y, z side), clipped to the near plane so boxes that reach
+    /// behind the camera are still bounded tightly. `None` if nothing is in front.
+    fn bbox(&self, corners: &[Point3; 8]) -> Option<(usize, usize, usize, usize)> {
+        const NEAR: f64 = 0.02;
+        let (mut x0, mut y0, mut x1, mut y1) =
             (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
-        let mut any_in_front = false;
-        for c in corners {
-            if c.z < 0.05 {
-                if c.z > -10.0 {
-                    // Straddles the camera: cast over the whole image.
-                    return Some((0, 0, w as usize, h as usize));
-                }
-                continue;
+        let mut add = |p: &Point3| {
+            let (x, y) = (p.x / p.z, p.y / p.z);
+            x0 = x0.min(x);
+            y0 = y0.min(y);
+            x1 = x1.max(x);
+            y1 = y1.max(y);
+        };
+        for (i, c) in corners.iter().enumerate() {
+            if c.z >= NEAR {
+                add(c);
             }
-            any_in_front = true;
-            let Some([u, v]) = self.camera.project(&c) else { continue };
-            u0 = u0.min(u);
-            v0 = v0.min(v);
-            u1 = u1.max(u);
-            v1 = v1.max(v);
+            for bit in [1, 2, 4] {
+                let j = i ^ bit;
+                let d = &corners[j];
+                if j > i && (c.z >= NEAR) != (d.z >= NEAR) {
+                    let t = (NEAR - c.z) / (d.z - c.z);
+                    add(&(c + (d - c) * t));
+                }
+            }
         }
-        if !any_in_front {
+        if x0 > x1 {
             return None;
         }
-        let clamp = |x: f64, hi: f64| (x.max(0.0).min(hi)) as usize;
-        let (a, b) = (clamp(u0 - margin, w), clamp(v0 - margin, h));
-        let (c, d) = (clamp(u1 + margin + 1.0, w), clamp(v1 + margin + 1.0, h));
+        // Bounds in undistorted pixels, widened by the most the lens moves any pixel.
+        let m = self.distortion_margin_px;
+        let cam = &self.camera;
+        let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+        let clamp = |x: f64, hi: f64| x.clamp(0.0, hi) as usize;
+        let (a, b) = (clamp(x0 * cam.fx + cam.cx - m, w), clamp(y0 * cam.fy + cam.cy - m, h));
+        let (c, d) =
+            (clamp(x1 * cam.fx + cam.cx + m + 1.0, w), clamp(y1 * cam.fy + cam.cy + m + 1.0, h));
         (a < c && b < d).then_some((a, b, c, d))
     }
 
-    fn cast_box(
-        &self,
-        camera_from_box: &Iso3,
-        half: &Vec3,
-        label: Label,
-        material: Material,
-        hits: &mut [Hit],
-    ) {
-        let corners = (0..8).map(|i| {
-            let s = |bit: i32| if i & bit == 0 { -1.0 } else { 1.0 };
+    fn cast_box(&self, camera_from_box: &Iso3, half: &Vec3, id: u16, out: &mut RenderedFrame) {
+        let corners: [Point3; 8] = std::array::from_fn(|i| {
+            let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
             camera_from_box * Point3::new(s(1) * half.x, s(2) * half.y, s(4) * half.z)
         });
-        let Some((u0, v0, u1, v1)) = self.bbox(corners, 3.0) else { return };
+        let Some((u0, v0, u1, v1)) = self.bbox(&corners) else { return };
         let box_from_camera = camera_from_box.inverse();
         let r = box_from_camera.rotation.to_rotation_matrix().matrix().cast::<f32>();
+        let (ca, cb, cc) =
+            (r.column(0).into_owned(), r.column(1).into_owned(), r.column(2).into_owned());
         let o = box_from_camera.translation.vector.cast::<f32>();
-        let rc = camera_from_box.rotation.to_rotation_matrix().matrix().cast::<f32>();
         let hb = half.cast::<f32>();
+        let (lo, hi) = (-hb - o, hb - o);
         let w = self.camera.width as usize;
         for v in v0..v1 {
+            let row = v * w;
             for u in u0..u1 {
-                let i = v * w + u;
+                let i = row + u;
                 let ray = self.rays[i];
-                let d = r * Vector3::new(ray[0], ray[1], 1.0);
-                let (mut t_near, mut t_far, mut axis, mut sign) =
-                    (0.0f32, hits[i].t, 3usize, 0.0f32);
-                let mut missed = false;
-                for k in 0..3 {
-                    if d[k].abs() < 1e-12 {
-                        if o[k].abs() > hb[k] {
-                            missed = true;
-                            break;
-                        }
-                        continue;
-                    }
-                    let inv = 1.0 / d[k];
-                    let (mut t0, mut t1) = ((-hb[k] - o[k]) * inv, (hb[k] - o[k]) * inv);
-                    let mut s = -1.0;
-                    if t0 > t1 {
-                        std::mem::swap(&mut t0, &mut t1);
-                        s = 1.0;
-                    }
-                    if t0 > t_near {
-                        t_near = t0;
-                        axis = k;
-                        sign = s;
-                    }
-                    t_far = t_far.min(t1);
-                    if t_near > t_far {
-                        missed = true;
-                        break;
-                    }
-                }
-                if missed || axis == 3 || t_near >= hits[i].t {
+                // Box-frame direction of the ray (x, y, 1); slab test without branches.
+                let d = ca * ray[0] + cb * ray[1] + cc;
+                let inv = Vector3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+                let ta = lo.component_mul(&inv);
+                let tb = hi.component_mul(&inv);
+                let t_near = ta.x.min(tb.x).max(ta.y.min(tb.y)).max(ta.z.min(tb.z));
+                let t_far = ta.x.max(tb.x).min(ta.y.max(tb.y)).min(ta.z.max(tb.z));
+                let best = out.true_depth_m[i];
+                if !(t_near > 0.0 && t_near <= t_far && t_near < best) {
                     continue;
                 }
-                let mut n_box = Vector3::zeros();
-                n_box[axis] = sign;
-                let n = rc * n_box;
-                let p = o + d * t_near;
-                hits[i] = Hit {
-                    t: t_near,
-                    normal: [n.x, n.y, n.z],
-                    point: [p.x, p.y, p.z],
-                    label,
-                    material,
+                // The entry face is the slab whose entry distance is t_near; entering
+                // through the +side means the ray runs towards −axis.
+                let k = if ta.x.min(tb.x) == t_near {
+                    0
+                } else if ta.y.min(tb.y) == t_near {
+                    1
+                } else {
+                    2
                 };
+                out.true_depth_m[i] = t_near;
+                out.surface[i] = id;
+                out.face[i] = k as u8 * 2 + u8::from(d[k] < 0.0);
             }
         }
     }
 
-    fn cast_capsule(
-        &self,
-        a: &Point3,
-        b: &Point3,
-        radius: f64,
-        label: Label,
-        material: Material,
-        hits: &mut [Hit],
-    ) {
-        let rr = Vec3::new(radius, radius, radius);
-        let corners = [a.coords - rr, a.coords + rr, b.coords - rr, b.coords + rr];
-        let cube = (0..16).map(|i| {
-            let (p, q) = (corners[(i >> 3) * 2], corners[(i >> 3) * 2 + 1]);
+    fn cast_capsule(&self, a: &Point3, b: &Point3, radius: f64, id: u16, out: &mut RenderedFrame) {
+        // The axis-aligned box around both end spheres.
+        let lo = a.coords.inf(&b.coords) - Vec3::repeat(radius);
+        let hi = a.coords.sup(&b.coords) + Vec3::repeat(radius);
+        let corners: [Point3; 8] = std::array::from_fn(|i| {
             Point3::new(
-                if i & 1 == 0 { p.x } else { q.x },
-                if i & 2 == 0 { p.y } else { q.y },
-                if i & 4 == 0 { p.z } else { q.z },
+                if i & 1 == 0 { lo.x } else { hi.x },
+                if i & 2 == 0 { lo.y } else { hi.y },
+                if i & 4 == 0 { lo.z } else { hi.z },
             )
         });
-        let Some((u0, v0, u1, v1)) = self.bbox(cube, 2.0) else { return };
+        let Some((u0, v0, u1, v1)) = self.bbox(&corners) else { return };
         let (pa, pb) = (a.coords.cast::<f32>(), b.coords.cast::<f32>());
         let ba = pb - pa;
         let baba = ba.dot(&ba);
         let r = radius as f32;
         let w = self.camera.width as usize;
-        // Ray origin is the camera centre (0, 0, 0); oa = −pa.
+        // The ray starts at the camera centre, so the vector from `a` to the origin is −a.
         let oa = -pa;
+        let baoa = ba.dot(&oa);
+        let oaoa = oa.dot(&oa);
         for v in v0..v1 {
             for u in u0..u1 {
                 let i = v * w + u;
                 let ray = self.rays[i];
                 let d = Vector3::new(ray[0], ray[1], 1.0f32);
                 let bard = ba.dot(&d);
-                let baoa = ba.dot(&oa);
                 let rdoa = d.dot(&oa);
-                let oaoa = oa.dot(&oa);
                 let dd = d.dot(&d);
                 let qa = baba * dd - bard * bard;
                 let qb = baba * rdoa - baoa * bard;
@@ -364,29 +387,26 @@ impl Renderer {
                     }
                     t = (-sb - sdisc.sqrt()) / dd;
                 }
-                if !(t > 0.0 && t < hits[i].t) {
+                if !(t > 0.0 && t < out.true_depth_m[i]) {
                     continue;
                 }
-                let p = d * t;
-                let along = ((p - pa).dot(&ba) / baba).clamp(0.0, 1.0);
-                let n = (p - (pa + ba * along)) / r;
-                hits[i] =
-                    Hit { t, normal: [n.x, n.y, n.z], point: [p.x, p.y, p.z], label, material };
+                out.true_depth_m[i] = t;
+                out.surface[i] = id;
+                out.face[i] = CURVED;
             }
         }
     }
 
-    /// Shading, texture, noise, holes and quantisation.
-    fn finish(&self, hits: &[Hit], light: &Vec3, noise_key: u64, out: &mut RenderedFrame) {
-        let (w, h) = (self.camera.width as usize, self.camera.height as usize);
-        let n = w * h;
-        out.width = self.camera.width;
-        out.height = self.camera.height;
-        out.rgb.resize(n * 3, 0);
-        out.depth_mm.resize(n, 0);
-        out.true_depth_m.resize(n, 0.0);
-        out.labels.resize(n, 0);
-        let light = light.cast::<f32>();
+    /// Labels, shading, texture, noise, holes and quantisation.
+    fn finish(
+        &self,
+        scene: &Scene,
+        surfaces: &[SurfaceInfo],
+        light: &Vector3<f32>,
+        noise_key: u64,
+        out: &mut RenderedFrame,
+    ) {
+        let w = self.camera.width as usize;
         let noise = &self.noise;
         let sigma_k = noise.sigma_m(1.0) as f32;
         let (min_z, max_z) = (noise.min_range_m as f32, noise.max_range_m as f32);
@@ -395,46 +415,114 @@ impl Renderer {
         let edge_p = (noise.edge_hole_probability * 65536.0) as u64;
         let colour_sigma = noise.colour_noise as f32 / 255.0;
         let key = mix(noise_key);
-        for i in 0..n {
-            let hit = &hits[i];
-            let z = hit.t;
-            let ray = self.rays[i];
-            out.true_depth_m[i] = z;
-            out.labels[i] = hit.label as u8;
-            let hash = mix(key ^ (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
-            let nrm = Vector3::new(hit.normal[0], hit.normal[1], hit.normal[2]);
-            let d = Vector3::new(ray[0], ray[1], 1.0);
-            let cos = -nrm.dot(&d) / d.norm();
-            let mut depth = 0u16;
-            if z.is_finite() && z >= min_z && z <= max_z && cos >= grazing {
-                let noisy = z + sigma_k * z * z * self.normals.sample(hash);
-                depth = (noisy * 1000.0).round().clamp(0.0, 65535.0) as u16;
-            }
-            if depth != 0 && (hash >> 16) & 0xffff < edge_p {
-                let right = if (i % w) + 1 < w { hits[i + 1].t } else { z };
-                let below = if i + w < n { hits[i + w].t } else { z };
-                if (right - z).abs() > edge || (below - z).abs() > edge {
-                    depth = 0;
+        let floor = scene.room.floor;
+        let h = self.camera.height as usize;
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                let z = out.true_depth_m[i];
+                let ray = self.rays[i];
+                let id = out.surface[i];
+                let s = &surfaces[id as usize];
+                let face = out.face[i];
+                let p_cam = Vector3::new(ray[0] * z, ray[1] * z, z);
+                let normal = if face == CURVED {
+                    match s.capsule {
+                        Some((a, b, r)) => {
+                            let ba = b - a;
+                            let along = ((p_cam - a).dot(&ba) / ba.dot(&ba)).clamp(0.0, 1.0);
+                            (p_cam - (a + ba * along)) / r
+                        }
+                        None => Vector3::zeros(),
+                    }
+                } else {
+                    s.face_normals[face as usize]
+                };
+                out.labels[i] = s.label as u8;
+                let hash = pixel_hash(key, i as u64);
+                let cos = -(normal.x * ray[0] + normal.y * ray[1] + normal.z) * ray[2];
+                let mut depth = 0u16;
+                if z >= min_z && z <= max_z && cos >= grazing {
+                    let noisy = z + sigma_k * z * z * self.normals.sample(hash);
+                    depth = (noisy * 1000.0 + 0.5).max(0.0) as u16;
+                }
+                if depth != 0 && (hash >> 16) & 0xffff < edge_p {
+                    let right = if u + 1 < w { out.true_depth_m[i + 1] } else { z };
+                    let below = if v + 1 < h { out.true_depth_m[i + w] } else { z };
+                    if (right - z).abs() > edge || (below - z).abs() > edge {
+                        depth = 0;
+                    }
+                }
+                out.depth_mm[i] = depth;
+
+                // The floor is the room's +y wall, seen with its normal −y (face 2).
+                let m = if id == 0 && face == 2 { &floor } else { &s.material };
+                let tex = if m.texture_m > 0.0 && face != CURVED {
+                    // Cells on the face's own plane: the two local axes other than its normal.
+                    let p = s.rot * p_cam + s.trans;
+                    let (a, b) = match face / 2 {
+                        0 => (p.y, p.z),
+                        1 => (p.x, p.z),
+                        _ => (p.x, p.y),
+                    };
+                    let inv = 1.0 / m.texture_m;
+                    let cell =
+                        ((fast_floor(a * inv) & 63) << 6 | (fast_floor(b * inv) & 63)) as usize;
+                    1.0 + m.contrast * self.texture[cell]
+                } else {
+                    1.0
+                };
+                let shade = (0.35 + 0.65 * (-normal.dot(light)).max(0.0)) * tex;
+                // One grain sample per pixel: sensor noise is mostly in luminance.
+                let grain = colour_sigma * self.normals.sample(hash >> 40);
+                let top = (LUT_SIZE - 1) as f32;
+                for c in 0..3 {
+                    let linear = (m.albedo[c] * shade + grain).max(0.0).min(1.0);
+                    out.rgb[i * 3 + c] = self.srgb[(linear * top) as usize];
                 }
             }
-            out.depth_mm[i] = depth;
-
-            let m = &hit.material;
-            let tex = if m.texture_m > 0.0 {
-                let s = 1.0 / m.texture_m;
-                let cell = mix(((hit.point[0] * s).floor() as i64 as u64).wrapping_mul(73_856_093)
-                    ^ ((hit.point[1] * s).floor() as i64 as u64).wrapping_mul(19_349_663)
-                    ^ ((hit.point[2] * s).floor() as i64 as u64).wrapping_mul(83_492_791));
-                1.0 + m.contrast * ((cell & 0xffff) as f32 / 32768.0 - 1.0)
-            } else {
-                1.0
-            };
-            let shade = 0.35 + 0.65 * (-nrm.dot(&light)).max(0.0);
-            for c in 0..3 {
-                let grain = colour_sigma * self.normals.sample(hash >> (20 + 12 * c));
-                let linear = (m.albedo[c] * tex * shade + grain).clamp(0.0, 1.0);
-                out.rgb[i * 3 + c] = self.srgb[(linear * (LUT_SIZE - 1) as f32) as usize];
-            }
         }
+    }
+}
+
+/// A cheap per-pixel hash of the frame's noise key (one multiply and a fold): enough to
+/// decorrelate neighbouring pixels' noise, and a pure function of its inputs.
+#[inline]
+fn pixel_hash(key: u64, i: u64) -> u64 {
+    let h = (key ^ i).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    h ^ (h >> 29)
+}
+
+/// `floor` without a libm call (the baseline x86-64 target has no rounding instruction).
+#[inline]
+fn fast_floor(x: f32) -> i64 {
+    let i = x as i64;
+    i - i64::from((i as f32) > x)
+}
+
+/// The camera-frame facts of one surface.
+fn surface_info(
+    camera_from_world: &Iso3,
+    world_from_shape: &Iso3,
+    material: Material,
+    label: Label,
+    capsule: Option<(Vector3<f32>, Vector3<f32>, f32)>,
+) -> SurfaceInfo {
+    let camera_from_shape = camera_from_world * world_from_shape;
+    let shape_from_camera = camera_from_shape.inverse();
+    let rc = camera_from_shape.rotation.to_rotation_matrix().matrix().cast::<f32>();
+    let mut face_normals = [Vector3::zeros(); 6];
+    for (k, n) in face_normals.iter_mut().enumerate() {
+        let mut local = Vector3::zeros();
+        local[k / 2] = if k % 2 == 1 { 1.0 } else { -1.0 };
+        *n = rc * local;
+    }
+    SurfaceInfo {
+        material,
+        label,
+        rot: shape_from_camera.rotation.to_rotation_matrix().matrix().cast::<f32>(),
+        trans: shape_from_camera.translation.vector.cast::<f32>(),
+        face_normals,
+        capsule,
     }
 }
