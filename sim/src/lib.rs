@@ -5,6 +5,8 @@
 //! Sans-IO: scenes, rendering and truth are pure functions of a seed and a time; the
 //! publishing edge lives elsewhere.
 
+pub mod annotator;
+pub mod hands;
 pub mod objects;
 pub mod render;
 pub mod rng;
