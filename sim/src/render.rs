@@ -477,7 +477,7 @@ impl Renderer {
                 let grain = colour_sigma * self.normals.sample(hash >> 40);
                 let top = (LUT_SIZE - 1) as f32;
                 for c in 0..3 {
-                    let linear = (m.albedo[c] * shade + grain).max(0.0).min(1.0);
+                    let linear = (m.albedo[c] * shade + grain).clamp(0.0, 1.0);
                     out.rgb[i * 3 + c] = self.srgb[(linear * top) as usize];
                 }
             }
