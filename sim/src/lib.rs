@@ -11,6 +11,7 @@ pub mod objects;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod session;
 
 use vrgps_geometry::CameraModel;
 use vrgps_protocol::DistortionModel;

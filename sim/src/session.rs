@@ -1,0 +1,603 @@
+//! A simulated session as a stream of protocol messages in delivery order, with the sensor
+//! and network realism of a real rig, and the ground truth of every camera frame.
+//!
+//! Times are session nanoseconds from 0 (`t`); the host clock is `host_start_ns + t`; the
+//! headset clock is `offset + t · (1 + drift)`. Headset packets are delivered in send order
+//! (one WebSocket), each after a random Wi-Fi latency; lost packets are not sent at all.
+//! Camera frames arrive in order after a random USB/driver lag; dropped frames are skipped
+//! (their frame numbers are not sent).
+
+use std::collections::{BTreeMap, VecDeque};
+
+use bytes::Bytes;
+use serde::Serialize;
+use vrgps_geometry::unity::{position_to_unity, rotation_to_unity};
+use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
+use vrgps_protocol::{
+    CameraInfo, ColourEncoding, ColourImage, DepthEncoding, DepthImage, Extrinsics, Hand,
+    Handedness, Hands, HeadsetPose, Hello, Joint, Message, PartClass, PointAction, RgbdFrame,
+    SessionControl, Status, TimeSource, TrackingOrigin, TrackingState, VirtualPoint, joint_flags,
+};
+
+use crate::annotator::{Annotator, TrueState};
+use crate::objects::{Articulated, surroundings};
+use crate::render::{RenderedFrame, Renderer};
+use crate::rng::Rng;
+use crate::scene::{Material, Scene};
+
+/// Every knob of a simulated session, with defaults from the figures in `../shared/FACTS.md`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimConfig {
+    /// Seed of everything random: object, noise, timing.
+    pub seed: u64,
+    /// Part class of the object.
+    pub part_class: PartClass,
+    /// Number of takes (one view each, 9 s per take).
+    pub takes: u32,
+    /// Camera resolution.
+    pub width: u32,
+    /// Camera resolution.
+    pub height: u32,
+    /// Camera frame rate.
+    pub fps: u32,
+    /// Headset pose rate, Hz (72–90 on a Quest 3).
+    pub pose_hz: f64,
+    /// Hand-tracking rate, Hz (30, or 60 in fast-motion mode).
+    pub hand_hz: f64,
+    /// Hand-tracking error, metres RMS (about 1 cm).
+    pub hand_noise_m: f64,
+    /// Hand-tracking delay, seconds (about 40 ms).
+    pub hand_delay_s: f64,
+    /// SLAM jitter of the head pose, metres RMS.
+    pub slam_jitter_m: f64,
+    /// Placement error of q1 and q2, metres RMS.
+    pub placement_error_m: f64,
+    /// Headset clock minus host clock at the session start, seconds.
+    pub clock_offset_s: f64,
+    /// Headset clock rate error, parts per million.
+    pub clock_drift_ppm: f64,
+    /// Wi-Fi latency range, seconds.
+    pub wifi_latency_s: (f64, f64),
+    /// Probability that a headset pose or hands packet is lost.
+    pub wifi_loss: f64,
+    /// Camera arrival lag range, seconds (15–50 ms).
+    pub camera_lag_s: (f64, f64),
+    /// Probability that a camera frame is dropped.
+    pub camera_drop: f64,
+    /// A tracking-origin jump: (session time s, translation m, yaw rad); none by default.
+    pub origin_jump: Option<(f64, f64, f64)>,
+    /// `camera_from_headset` of the bracket: translation (m) and rotation vector (rad).
+    pub camera_from_headset: ([f64; 3], [f64; 3]),
+    /// The hand that touches the object.
+    pub interacting_hand: Handedness,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            seed: 1,
+            part_class: PartClass::Lid,
+            takes: 2,
+            width: 848,
+            height: 480,
+            fps: 30,
+            pose_hz: 72.0,
+            hand_hz: 30.0,
+            hand_noise_m: 0.01,
+            hand_delay_s: 0.04,
+            slam_jitter_m: 0.002,
+            placement_error_m: 0.005,
+            clock_offset_s: 12.5,
+            clock_drift_ppm: 80.0,
+            wifi_latency_s: (0.001, 0.04),
+            wifi_loss: 0.002,
+            camera_lag_s: (0.015, 0.05),
+            camera_drop: 0.01,
+            origin_jump: None,
+            // The camera sits 6 cm above and 3 cm in front of the eyes, tilted 12° down.
+            camera_from_headset: ([0.0, 0.06, -0.03], [-0.21, 0.0, 0.0]),
+            interacting_hand: Handedness::Right,
+        }
+    }
+}
+
+impl SimConfig {
+    /// `camera_from_headset` as a transform.
+    pub fn camera_from_headset(&self) -> Iso3 {
+        let (t, r) = self.camera_from_headset;
+        Iso3::new(Vec3::from(t), Vec3::from(r))
+    }
+}
+
+/// Where an event goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    /// The headset's WebSocket.
+    Headset,
+    /// The camera node's zenoh publisher.
+    Camera,
+}
+
+/// Ground truth of one camera frame, camera frame of reference, metres.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrameTruth {
+    /// The frame number the camera gave it.
+    pub frame_number: u64,
+    /// Session time of mid-exposure, seconds.
+    pub t_s: f64,
+    /// Host clock of mid-exposure, nanoseconds.
+    pub host_ns: i64,
+    /// Whether the frame was dropped (never sent).
+    pub dropped: bool,
+    /// Whether a take was being recorded.
+    pub recording: bool,
+    /// Joint state (radians or metres).
+    pub joint_q: f64,
+    /// True q1, q2, p and contact point m.
+    pub q1: [f64; 3],
+    /// See `q1`.
+    pub q2: [f64; 3],
+    /// See `q1`.
+    pub p: [f64; 3],
+    /// See `q1`.
+    pub m: [f64; 3],
+    /// `world_from_camera` translation and rotation (x, y, z, w).
+    pub world_from_camera: ([f64; 3], [f64; 4]),
+    /// Pixel labels as runs `[label, count, label, count, …]`, row-major (labels in
+    /// `scene::Label`).
+    pub label_runs: Vec<u32>,
+}
+
+/// One message to deliver.
+#[derive(Debug, Clone)]
+pub struct Event {
+    /// Session time of delivery, nanoseconds.
+    pub deliver_ns: i64,
+    /// Where it goes.
+    pub target: Target,
+    /// The message.
+    pub message: Message,
+    /// Truth, for camera frames.
+    pub truth: Option<FrameTruth>,
+}
+
+/// Counts per message type name.
+pub type Counts = BTreeMap<&'static str, u64>;
+
+/// The session: an iterator of [`Event`]s in delivery order.
+pub struct Session {
+    /// The configuration.
+    pub config: SimConfig,
+    /// The annotator (and through it the object).
+    pub annotator: Annotator,
+    /// Host clock at session time 0, nanoseconds.
+    pub host_start_ns: i64,
+    headset: VecDeque<Event>,
+    renderer: Renderer,
+    surroundings: Scene,
+    skin: Material,
+    next_frame: u64,
+    frame_count: u64,
+    last_camera_deliver_ns: i64,
+    camera_rng: Rng,
+    pending_frame: Option<Event>,
+    frame: RenderedFrame,
+    /// What was dropped or lost, by message type.
+    pub dropped: Counts,
+    /// Truth of dropped frames (they never become events).
+    pub dropped_truth: Vec<FrameTruth>,
+}
+
+fn ns(s: f64) -> i64 {
+    (s * 1e9).round() as i64
+}
+
+fn arr(p: &Point3) -> [f64; 3] {
+    [p.x, p.y, p.z]
+}
+
+impl Session {
+    /// A session for `config`, with the host clock reading `host_start_ns` at its start.
+    pub fn new(config: SimConfig, host_start_ns: i64) -> Session {
+        let object = Articulated::generate(config.part_class, config.seed);
+        let head_from_camera = config.camera_from_headset().inverse();
+        let annotator = Annotator::new(
+            object,
+            config.interacting_hand,
+            head_from_camera,
+            config.takes,
+            config.placement_error_m,
+            config.seed,
+        );
+        let mut session = Session {
+            renderer: Renderer::new(crate::d435_colour(config.width, config.height)),
+            surroundings: surroundings(config.seed),
+            skin: Material { albedo: [0.8, 0.6, 0.5], texture_m: 0.0, contrast: 0.0 },
+            frame_count: (annotator.duration_s() * f64::from(config.fps)) as u64,
+            next_frame: 0,
+            last_camera_deliver_ns: 0,
+            camera_rng: Rng::new(config.seed, 51),
+            pending_frame: None,
+            frame: RenderedFrame::default(),
+            dropped: Counts::new(),
+            dropped_truth: Vec::new(),
+            headset: VecDeque::new(),
+            annotator,
+            host_start_ns,
+            config,
+        };
+        session.headset = session.headset_events();
+        session
+    }
+
+    /// The object's id as the annotator selects it.
+    pub fn object_id(&self) -> &str {
+        &self.annotator.object.object_id
+    }
+
+    /// The camera description the camera node sends.
+    pub fn camera_info(&self) -> CameraInfo {
+        let intrinsics = self.renderer.camera().to_intrinsics();
+        CameraInfo {
+            host_ns: self.host_start_ns,
+            serial: format!("SIM{:09}", self.config.seed % 1_000_000_000),
+            model: "Intel RealSense D435 (simulated)".into(),
+            firmware: "sim".into(),
+            fps: self.config.fps as u16,
+            colour: intrinsics.clone(),
+            depth: intrinsics,
+            depth_scale_m: 0.001,
+            colour_from_depth: Extrinsics {
+                rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                translation_m: [0.0; 3],
+            },
+            time_source: TimeSource::SensorMidExposure,
+        }
+    }
+
+    /// Headset clock at session time `t_s`, nanoseconds.
+    pub fn headset_ns(&self, t_s: f64) -> i64 {
+        ns(self.config.clock_offset_s + t_s * (1.0 + self.config.clock_drift_ppm * 1e-6))
+    }
+
+    /// The transform from the true world to the world the headset reports at `t_s` (the
+    /// tracking-origin jump, if configured and past).
+    fn reported_from_world(&self, t_s: f64) -> Iso3 {
+        match self.config.origin_jump {
+            Some((at, metres, yaw)) if t_s >= at => Iso3::from_parts(
+                nalgebra::Translation3::new(metres, 0.0, 0.0),
+                UnitQuat::from_axis_angle(&Vec3::y_axis(), yaw),
+            ),
+            _ => Iso3::identity(),
+        }
+    }
+
+    fn count_drop(&mut self, kind: &'static str) {
+        *self.dropped.entry(kind).or_default() += 1;
+    }
+
+    /// All headset messages with send times, then delivery times in send order.
+    fn headset_events(&mut self) -> VecDeque<Event> {
+        let c = self.config.clone();
+        let mut rng = Rng::new(c.seed, 41);
+        let duration = self.annotator.duration_s();
+        let mut sends: Vec<(f64, Message)> = Vec::new();
+        sends.push((
+            0.0,
+            Message::Hello(Hello {
+                protocol_version: vrgps_protocol::PROTOCOL_VERSION,
+                device_id: format!("sim-quest3-{}", c.seed),
+                app_version: concat!("vrgps-sim ", env!("CARGO_PKG_VERSION")).into(),
+                tracking_origin: TrackingOrigin::Stage,
+                interacting_hand: c.interacting_hand,
+            }),
+        ));
+        let object_id = self.object_id().to_owned();
+        for (i, (t, command)) in self.annotator.commands(&object_id).into_iter().enumerate() {
+            sends.push((
+                t,
+                Message::SessionControl(SessionControl {
+                    headset_ns: self.headset_ns(t),
+                    request_id: i as u32 + 1,
+                    command,
+                }),
+            ));
+        }
+        for (t, point, position) in self.annotator.placements() {
+            let reported = self.reported_from_world(t) * position;
+            sends.push((
+                t,
+                Message::VirtualPoint(VirtualPoint {
+                    headset_ns: self.headset_ns(t),
+                    point,
+                    action: PointAction::Placed,
+                    position: position_to_unity(&reported.coords),
+                }),
+            ));
+        }
+        let mut t = 0.0;
+        let mut status_k = 0u32;
+        while t <= duration {
+            let recentre = u32::from(c.origin_jump.is_some_and(|(at, ..)| t >= at));
+            sends.push((
+                t,
+                Message::Status(Status {
+                    headset_ns: self.headset_ns(t),
+                    battery_level: (0.9 - 0.001 * f64::from(status_k)) as f32,
+                    charging: false,
+                    tracking_lost: false,
+                    recentre_count: recentre,
+                }),
+            ));
+            status_k += 1;
+            t += 5.0;
+        }
+        // Poses at pose_hz, with SLAM jitter.
+        let n_poses = (duration * c.pose_hz) as u32;
+        let mut lost_poses = 0u32;
+        for i in 0..n_poses {
+            let t = f64::from(i) / c.pose_hz;
+            if rng.unit() < c.wifi_loss {
+                lost_poses += 1;
+                continue;
+            }
+            let state = self.annotator.state(t);
+            let jitter = Vec3::new(rng.normal(), rng.normal(), rng.normal())
+                * (c.slam_jitter_m / 3f64.sqrt());
+            let rot_jitter =
+                UnitQuat::new(Vec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.0009);
+            let mut reported = self.reported_from_world(t) * state.world_from_head;
+            reported.translation.vector += jitter;
+            reported.rotation = rot_jitter * reported.rotation;
+            sends.push((
+                t,
+                Message::HeadsetPose(HeadsetPose {
+                    headset_ns: self.headset_ns(t),
+                    seq: i,
+                    position: position_to_unity(&reported.translation.vector),
+                    rotation: rotation_to_unity(&reported.rotation),
+                    tracking: TrackingState::Tracked,
+                    recording: state.recording,
+                }),
+            ));
+        }
+        // Hands at hand_hz, delayed and with slowly varying error (AR(1), 0.2 s).
+        let n_hands = (duration * c.hand_hz) as u32;
+        let alpha = (-1.0 / (c.hand_hz * 0.2)).exp();
+        let sigma = c.hand_noise_m / 3f64.sqrt();
+        let mut error = [Vec3::zeros(); 2];
+        let mut lost_hands = 0u32;
+        for j in 0..n_hands {
+            let t = f64::from(j) / c.hand_hz;
+            for e in &mut error {
+                let fresh = Vec3::new(rng.normal(), rng.normal(), rng.normal()) * sigma;
+                *e = *e * alpha + fresh * (1.0 - alpha * alpha).sqrt();
+            }
+            if rng.unit() < c.wifi_loss {
+                lost_hands += 1;
+                continue;
+            }
+            let seen = self.annotator.state((t - c.hand_delay_s).max(0.0));
+            let reported_from_world = self.reported_from_world(t);
+            let hand = |k: usize| {
+                let pose = &seen.hands[k];
+                let mut out = Hand {
+                    tracked: true,
+                    confidence: 0.9,
+                    pinch_strength: pose.pinch.clamp(0.0, 1.0) as f32,
+                    ..Hand::default()
+                };
+                for (joint, truth) in out.joints.iter_mut().zip(pose.joints()) {
+                    let p = reported_from_world * (truth.position + error[k]);
+                    *joint = Joint {
+                        position: position_to_unity(&p.coords),
+                        rotation: rotation_to_unity(
+                            &(reported_from_world.rotation * truth.rotation),
+                        ),
+                        radius_m: truth.radius as f32,
+                        flags: joint_flags::ALL,
+                    };
+                }
+                out
+            };
+            sends.push((
+                t,
+                Message::Hands(Hands {
+                    headset_ns: self.headset_ns(t),
+                    seq: j,
+                    left: hand(0),
+                    right: hand(1),
+                }),
+            ));
+        }
+        for _ in 0..lost_poses {
+            self.count_drop("headset_pose");
+        }
+        for _ in 0..lost_hands {
+            self.count_drop("hands");
+        }
+        sends.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut last = 0i64;
+        sends
+            .into_iter()
+            .map(|(t, message)| {
+                let latency = rng.range(c.wifi_latency_s.0, c.wifi_latency_s.1);
+                last = last.max(ns(t + latency));
+                Event { deliver_ns: last, target: Target::Headset, message, truth: None }
+            })
+            .collect()
+    }
+
+    fn state_scene(&self, state: &TrueState) -> Scene {
+        let mut scene = self.surroundings.clone();
+        scene.primitives.extend(self.annotator.object.primitives(state.joint_q));
+        for hand in &state.hands {
+            scene.primitives.extend(hand.primitives(self.skin));
+        }
+        scene
+    }
+
+    fn truth_of(
+        &self,
+        frame_number: u64,
+        t_s: f64,
+        state: &TrueState,
+        dropped: bool,
+        labels: &[u8],
+    ) -> FrameTruth {
+        let camera_from_world = state.world_from_camera.inverse();
+        let gps = self.annotator.object.gps(state.joint_q);
+        let mut label_runs = Vec::new();
+        for chunk in labels.chunk_by(|a, b| a == b) {
+            label_runs.extend([u32::from(chunk[0]), chunk.len() as u32]);
+        }
+        let r = state.world_from_camera.rotation;
+        FrameTruth {
+            frame_number,
+            t_s,
+            host_ns: self.host_start_ns + ns(t_s),
+            dropped,
+            recording: state.recording,
+            joint_q: state.joint_q,
+            q1: arr(&(camera_from_world * gps.q1)),
+            q2: arr(&(camera_from_world * gps.q2)),
+            p: arr(&(camera_from_world * gps.p)),
+            m: arr(&(camera_from_world * gps.m)),
+            world_from_camera: (
+                state.world_from_camera.translation.vector.into(),
+                [r.i, r.j, r.k, r.w],
+            ),
+            label_runs,
+        }
+    }
+
+    /// The next camera frame to deliver, rendering it; skips (and records) dropped frames.
+    fn next_camera_event(&mut self) -> Option<Event> {
+        while self.next_frame < self.frame_count {
+            let k = self.next_frame;
+            self.next_frame += 1;
+            let t_s = (k as f64 + 0.5) / f64::from(self.config.fps);
+            let state = self.annotator.state(t_s);
+            let dropped = self.camera_rng.unit() < self.config.camera_drop;
+            let lag = self.camera_rng.range(self.config.camera_lag_s.0, self.config.camera_lag_s.1);
+            if dropped {
+                // Truth without pixels: the frame never existed for the server.
+                let truth = self.truth_of(k, t_s, &state, true, &[]);
+                self.dropped_truth.push(truth);
+                self.count_drop("rgbd_frame");
+                continue;
+            }
+            let scene = self.state_scene(&state);
+            let mut frame = std::mem::take(&mut self.frame);
+            self.renderer.render(
+                &scene,
+                &state.world_from_camera,
+                self.config.seed ^ (k << 20),
+                &mut frame,
+            );
+            let truth = self.truth_of(k, t_s, &state, false, &frame.labels);
+            let depth: Vec<u8> = frame.depth_mm.iter().flat_map(|d| d.to_le_bytes()).collect();
+            let message = Message::RgbdFrame(RgbdFrame {
+                host_ns: self.host_start_ns + ns(t_s),
+                sensor_timestamp_us: t_s * 1e6,
+                colour_frame_number: k,
+                depth_frame_number: k,
+                colour: ColourImage {
+                    encoding: ColourEncoding::Rgb8,
+                    width: frame.width as u16,
+                    height: frame.height as u16,
+                    data: Bytes::copy_from_slice(&frame.rgb),
+                },
+                depth: DepthImage {
+                    encoding: DepthEncoding::Z16,
+                    width: frame.width as u16,
+                    height: frame.height as u16,
+                    aligned_to_colour: true,
+                    data: Bytes::from(depth),
+                },
+            });
+            self.frame = frame;
+            self.last_camera_deliver_ns = self.last_camera_deliver_ns.max(ns(t_s + lag));
+            return Some(Event {
+                deliver_ns: self.last_camera_deliver_ns,
+                target: Target::Camera,
+                message,
+                truth: Some(truth),
+            });
+        }
+        None
+    }
+}
+
+impl Iterator for Session {
+    type Item = Event;
+
+    fn next(&mut self) -> Option<Event> {
+        if self.pending_frame.is_none() {
+            self.pending_frame = self.next_camera_event();
+        }
+        let headset_first = match (&self.headset.front(), &self.pending_frame) {
+            (Some(h), Some(c)) => h.deliver_ns <= c.deliver_ns,
+            (Some(_), None) => true,
+            (None, _) => false,
+        };
+        if headset_first { self.headset.pop_front() } else { self.pending_frame.take() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> SimConfig {
+        SimConfig { width: 106, height: 60, takes: 1, ..SimConfig::default() }
+    }
+
+    #[test]
+    fn events_come_in_delivery_order_and_counts_add_up() {
+        let config = small();
+        let session = Session::new(config.clone(), 1_000_000_000_000);
+        let dropped = session.dropped.clone();
+        let events: Vec<Event> = Session::new(config.clone(), 1_000_000_000_000).collect();
+        assert!(events.windows(2).all(|w| w[0].deliver_ns <= w[1].deliver_ns));
+        let count = |kind: &str| {
+            events.iter().filter(|e| e.message.message_type().name() == kind).count() as u64
+        };
+        let poses = (9.0 * config.pose_hz) as u64;
+        assert_eq!(
+            count("headset_pose") + dropped.get("headset_pose").copied().unwrap_or(0),
+            poses
+        );
+        assert_eq!(
+            count("hands") + dropped.get("hands").copied().unwrap_or(0),
+            (9.0 * config.hand_hz) as u64
+        );
+        let frames = count("rgbd_frame");
+        assert!(frames > 250 && frames <= 270, "{frames}");
+        assert_eq!(count("session_control"), 4);
+        assert_eq!(count("virtual_point"), 2);
+        // Every message is valid on the wire.
+        for e in &events {
+            let frame = vrgps_protocol::encode(&e.message).expect("encodes");
+            vrgps_protocol::decode(Bytes::from(frame)).expect("decodes");
+        }
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_bytes() {
+        let run = || -> Vec<Vec<u8>> {
+            Session::new(small(), 5)
+                .take(400)
+                .map(|e| vrgps_protocol::encode(&e.message).expect("encodes"))
+                .collect()
+        };
+        assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn the_headset_clock_runs_fast_by_the_drift() {
+        let s = Session::new(small(), 0);
+        let elapsed = s.headset_ns(60.0) - s.headset_ns(0.0);
+        assert_eq!(elapsed, 60_004_800_000, "80 ppm over a minute is 4.8 ms");
+    }
+}
