@@ -21,6 +21,88 @@ struct Cli {
 enum Command {
     /// Run the server: zenoh intake, headset WebSocket, HTTP API, metrics.
     Serve(ServeArgs),
+    /// Play a simulated rig (headset, hands, D435, articulated object) into a running server.
+    Simulate(SimulateArgs),
+    /// Start the server on the embedded defaults and play a simulated rig into it.
+    Demo(DemoArgs),
+}
+
+/// The simulated session: which object and how much.
+#[derive(Debug, clap::Args)]
+struct SessionArgs {
+    /// Part class of the simulated object.
+    #[arg(long, default_value = "lid", value_parser = parse_part_class)]
+    class: vrgps_protocol::PartClass,
+    /// Seed of everything random; the same seed gives the same bytes.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Number of takes (views), 9 s each.
+    #[arg(long, default_value_t = 2)]
+    takes: u32,
+    /// Camera width, pixels.
+    #[arg(long, default_value_t = 848)]
+    width: u32,
+    /// Camera height, pixels.
+    #[arg(long, default_value_t = 480)]
+    height: u32,
+    /// Send as fast as the server takes it instead of in real time.
+    #[arg(long)]
+    fast: bool,
+    /// Write the ground truth (session.json, frames.jsonl) into this directory.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+}
+
+impl SessionArgs {
+    fn config(&self) -> vrgps_sim::session::SimConfig {
+        vrgps_sim::session::SimConfig {
+            seed: self.seed,
+            part_class: self.class,
+            takes: self.takes,
+            width: self.width,
+            height: self.height,
+            ..Default::default()
+        }
+    }
+}
+
+#[derive(Debug, clap::Args)]
+struct SimulateArgs {
+    #[command(flatten)]
+    session: SessionArgs,
+    /// The server's HTTP address (the headset WebSocket).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    server: SocketAddr,
+    /// The server's zenoh endpoint to connect the camera node to, `tcp/127.0.0.1:PORT`.
+    #[arg(long = "zenoh-connect", default_value = "tcp/127.0.0.1:7447")]
+    zenoh_connect: String,
+    /// Rig id.
+    #[arg(long, default_value = "rig-1")]
+    rig: String,
+    /// The rig's WebSocket token.
+    #[arg(long, env = "VRGPS_RIG_TOKEN", default_value = "rig-1-dev-token")]
+    token: String,
+}
+
+#[derive(Debug, clap::Args)]
+struct DemoArgs {
+    #[command(flatten)]
+    session: SessionArgs,
+    /// A TOML file layered over the embedded defaults.
+    #[arg(long, env = "VRGPS_CONFIG")]
+    config: Option<PathBuf>,
+    /// Where episodes and the catalog are written.
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+    /// Stop the server when the simulated session ends, instead of serving on.
+    #[arg(long)]
+    exit: bool,
+}
+
+fn parse_part_class(s: &str) -> Result<vrgps_protocol::PartClass, String> {
+    vrgps_protocol::PartClass::ALL.into_iter().find(|c| c.name() == s).ok_or_else(|| {
+        format!("unknown part class {s:?}: use lid, lid-thin, lid-book, handle, door or drawer")
+    })
 }
 
 #[derive(Debug, clap::Args)]
@@ -54,6 +136,8 @@ fn main() -> anyhow::Result<()> {
     let runtime = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     match cli.command {
         Command::Serve(args) => runtime.block_on(serve(args)),
+        Command::Simulate(args) => runtime.block_on(simulate(args)),
+        Command::Demo(args) => runtime.block_on(demo(args)),
     }
 }
 
@@ -67,6 +151,84 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     let config = Config::load(args.config.as_deref(), &overrides)?;
     tracing::info!(data_dir = %config.data_dir.display(), zenoh_listen = ?config.zenoh.listen, "starting vrgps serve");
     vrgps_server::run(config, shutdown_signal()).await.context("vrgps serve")
+}
+
+fn rig_options(
+    session: &SessionArgs,
+    rig: String,
+    token: String,
+    server: SocketAddr,
+    zenoh_connect: Vec<String>,
+) -> vrgps_sim::rig::RigOptions {
+    vrgps_sim::rig::RigOptions {
+        rig,
+        token,
+        server,
+        zenoh: vrgps_transport::ZenohSettings {
+            listen: Vec::new(),
+            connect: zenoh_connect,
+            ..Default::default()
+        },
+        real_time: !session.fast,
+        truth_dir: session.truth.clone(),
+    }
+}
+
+fn print_report(report: &vrgps_sim::rig::RigReport) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut stdout = std::io::stdout().lock();
+    serde_json::to_writer(&mut stdout, report)?;
+    writeln!(stdout)?;
+    Ok(())
+}
+
+async fn simulate(args: SimulateArgs) -> anyhow::Result<()> {
+    let options =
+        rig_options(&args.session, args.rig, args.token, args.server, vec![args.zenoh_connect]);
+    tracing::info!(
+        class = args.session.class.name(),
+        seed = args.session.seed,
+        "simulated rig starting"
+    );
+    let report =
+        vrgps_sim::rig::run(args.session.config(), options).await.context("simulated rig")?;
+    print_report(&report)
+}
+
+async fn demo(args: DemoArgs) -> anyhow::Result<()> {
+    let overrides = Overrides { data_dir: args.data_dir, ..Overrides::default() };
+    let config = Config::load(args.config.as_deref(), &overrides)?;
+    let (rig, token) = config
+        .rigs
+        .iter()
+        .next()
+        .map(|(id, rig)| (id.clone(), rig.token.clone()))
+        .context("the configuration has no rig to simulate")?;
+    let zenoh_connect = config.zenoh.listen.clone();
+    let server = vrgps_server::Server::bind(config).await?;
+    let http = server.http_addr();
+    tracing::info!("http listening on {http}");
+    let stop = std::sync::Arc::new(tokio::sync::Notify::new());
+    let stopped = stop.clone();
+    let serving = tokio::spawn(server.run(async move {
+        tokio::select! {
+            () = shutdown_signal() => {}
+            () = stopped.notified() => {}
+        }
+    }));
+    let options = rig_options(&args.session, rig, token, http, zenoh_connect);
+    let report =
+        vrgps_sim::rig::run(args.session.config(), options).await.context("simulated rig")?;
+    print_report(&report)?;
+    if args.exit {
+        stop.notify_one();
+    } else {
+        tracing::info!(
+            "simulated session done; serving on (Ctrl-C to stop): curl http://{http}/metrics"
+        );
+    }
+    serving.await.context("server task")??;
+    Ok(())
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

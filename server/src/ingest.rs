@@ -20,12 +20,7 @@ pub const UNKNOWN_RIG: &str = "_unknown";
 /// Label for keys that do not parse.
 pub const INVALID_RIG: &str = "_invalid";
 
-/// Host wall clock, nanoseconds since the Unix epoch: the time base of `host_ns` fields.
-pub fn host_now_ns() -> i64 {
-    let now =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-    i64::try_from(now.as_nanos()).unwrap_or(i64::MAX)
-}
+pub use vrgps_transport::host_now_ns;
 
 /// Where a frame came from.
 #[derive(Debug, Clone)]

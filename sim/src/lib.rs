@@ -9,6 +9,7 @@ pub mod annotator;
 pub mod hands;
 pub mod objects;
 pub mod render;
+pub mod rig;
 pub mod rng;
 pub mod scene;
 pub mod session;

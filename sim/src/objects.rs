@@ -325,7 +325,7 @@ pub fn surroundings(seed: u64) -> Scene {
     }
     // Clutter away from the object: on the table's sides and on the floor.
     for i in 0..4 {
-        let size = Vec3::new(rng.range(0.05, 0.14), rng.range(0.04, 0.16), rng.range(0.05, 0.14));
+        let size = Vec3::new(rng.range(0.03, 0.07), rng.range(0.02, 0.08), rng.range(0.03, 0.07));
         let side = if i % 2 == 0 { -1.0 } else { 1.0 };
         let (x, y, z) = if i < 2 {
             (side * rng.range(0.42, 0.62), -TABLE_TOP_M - size.y, rng.range(0.25, 0.9))

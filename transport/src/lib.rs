@@ -17,3 +17,11 @@ pub use keys::{
     Source, StreamKey, clock_key, clock_wildcard, ingest_wildcards, stream_key, validate_rig_id,
 };
 pub use session::{ZenohMode, ZenohSettings, open};
+
+/// The host clock of every `host_ns` field: wall-clock nanoseconds since the Unix epoch
+/// (the time base of librealsense's global time and Python's `time.time_ns()`).
+pub fn host_now_ns() -> i64 {
+    let now =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    i64::try_from(now.as_nanos()).unwrap_or(i64::MAX)
+}

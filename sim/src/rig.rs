@@ -1,0 +1,289 @@
+//! The simulated rig's IO edge: it plays a [`Session`] into a server the way the real rig
+//! would: camera frames over zenoh as the camera node publishes them, headset streams over
+//! the WebSocket as the Quest sends them (with clock pings answered and completed), and
+//! the ground truth written beside it. The only module of this crate that does IO.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use bytes::Bytes;
+use futures_util::{SinkExt, StreamExt};
+use serde::Serialize;
+use tokio_tungstenite::tungstenite::{self, client::IntoClientRequest};
+use vrgps_protocol::{ClockPing, ClockPong, Message, MessageType, decode, encode};
+use vrgps_transport::{Source, ZenohSettings, host_now_ns, stream_key};
+use zenoh::qos::CongestionControl;
+
+use crate::session::{Counts, Session, SimConfig, Target};
+
+/// Where and how to play the session.
+#[derive(Debug, Clone)]
+pub struct RigOptions {
+    /// Rig id on the server.
+    pub rig: String,
+    /// The rig's WebSocket token.
+    pub token: String,
+    /// The server's HTTP address (for the headset WebSocket).
+    pub server: SocketAddr,
+    /// The camera node's zenoh session.
+    pub zenoh: ZenohSettings,
+    /// Deliver each message at its time (true), or as fast as the server takes them.
+    pub real_time: bool,
+    /// Where to write the ground truth (`session.json`, `frames.jsonl`); none to skip.
+    pub truth_dir: Option<PathBuf>,
+}
+
+/// What the rig did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RigReport {
+    /// Messages sent, by type.
+    pub sent: Counts,
+    /// Messages the simulated sensors or network dropped (never sent), by type.
+    pub dropped: Counts,
+    /// `Ack`s received for control messages.
+    pub acks: u64,
+    /// `Reject`s received, with their reasons.
+    pub rejects: Vec<String>,
+    /// Completed clock exchanges reported back to the server.
+    pub clock_exchanges: u64,
+    /// Wall time taken, seconds.
+    pub wall_s: f64,
+}
+
+/// Why the rig stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// Zenoh failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// The server's zenoh subscriber did not appear.
+    #[error("no server is subscribed to {0} (is `vrgps serve` running and connected?)")]
+    NoSubscriber(String),
+    /// The WebSocket failed.
+    #[error("headset WebSocket: {0}")]
+    WebSocket(String),
+    /// Writing the truth failed.
+    #[error("writing ground truth: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// The session-level truth written to `session.json`.
+#[derive(Serialize)]
+struct SessionTruth<'a> {
+    format: &'static str,
+    config: &'a SimConfig,
+    object_id: &'a str,
+    host_start_ns: i64,
+    clock_offset_s: f64,
+    clock_drift_ppm: f64,
+    camera_from_headset: ([f64; 3], [f64; 3]),
+    placed_q1_world: [f64; 3],
+    placed_q2_world: [f64; 3],
+}
+
+/// Plays a session into a server and returns what was sent.
+pub async fn run(config: SimConfig, options: RigOptions) -> Result<RigReport, SimError> {
+    let started = std::time::Instant::now();
+    let host_start_ns = host_now_ns();
+    let mut session = Session::new(config, host_start_ns);
+    let mut report = RigReport::default();
+
+    let zenoh =
+        vrgps_transport::open(&options.zenoh).await.map_err(|e| SimError::Zenoh(e.to_string()))?;
+    let frames =
+        publisher(&zenoh, stream_key(&options.rig, Source::Camera, MessageType::RgbdFrame)).await?;
+    let info = publisher(&zenoh, stream_key(&options.rig, Source::Camera, MessageType::CameraInfo))
+        .await?;
+
+    let url = format!("ws://{}/v1/rigs/{}/headset", options.server, options.rig);
+    let mut request = url.into_client_request().map_err(|e| SimError::WebSocket(e.to_string()))?;
+    let bearer = format!("Bearer {}", options.token)
+        .parse()
+        .map_err(|_| SimError::WebSocket("token is not a valid header".into()))?;
+    request.headers_mut().insert("Authorization", bearer);
+    let (ws, _) = tokio_tungstenite::connect_async(request)
+        .await
+        .map_err(|e| SimError::WebSocket(e.to_string()))?;
+    let (mut ws_tx, mut ws_rx) = ws.split();
+
+    let mut truth = match &options.truth_dir {
+        Some(dir) => {
+            std::fs::create_dir_all(dir)?;
+            let c = &session.config;
+            let placed = session.annotator.placed;
+            let header = SessionTruth {
+                format: "vrgps-sim-truth/1",
+                config: c,
+                object_id: session.object_id(),
+                host_start_ns,
+                clock_offset_s: c.clock_offset_s,
+                clock_drift_ppm: c.clock_drift_ppm,
+                camera_from_headset: c.camera_from_headset,
+                placed_q1_world: placed[0].coords.into(),
+                placed_q2_world: placed[1].coords.into(),
+            };
+            std::fs::write(
+                dir.join("session.json"),
+                serde_json::to_vec_pretty(&header).map_err(std::io::Error::other)?,
+            )?;
+            Some(std::io::BufWriter::new(std::fs::File::create(dir.join("frames.jsonl"))?))
+        }
+        None => None,
+    };
+
+    let t0 = tokio::time::Instant::now();
+    let mut next_info_ns = 0i64;
+    let mut next_ping_ns = 0i64;
+    let mut ping_seq = 0u32;
+    let elapsed_s = |t0: tokio::time::Instant| t0.elapsed().as_secs_f64();
+    loop {
+        let Some(event) = session.next() else { break };
+        if options.real_time {
+            tokio::time::sleep_until(t0 + Duration::from_nanos(event.deliver_ns.max(0) as u64))
+                .await;
+            // Clock sync every 2 s, as the headset app does, on the real host clock.
+            if event.deliver_ns >= next_ping_ns {
+                next_ping_ns += 2_000_000_000;
+                ping_seq += 1;
+                let ping = Message::ClockPing(ClockPing {
+                    seq: ping_seq,
+                    t1_headset_ns: session.headset_ns(elapsed_s(t0)),
+                });
+                send_ws(&mut ws_tx, &ping, &mut report).await?;
+            }
+        }
+        if event.deliver_ns >= next_info_ns {
+            next_info_ns += 5_000_000_000;
+            let camera_info = Message::CameraInfo(vrgps_protocol::CameraInfo {
+                host_ns: host_now_ns(),
+                ..session.camera_info()
+            });
+            put(&info, &camera_info, &mut report).await?;
+        }
+        match event.target {
+            Target::Headset => send_ws(&mut ws_tx, &event.message, &mut report).await?,
+            Target::Camera => put(&frames, &event.message, &mut report).await?,
+        }
+        if let (Some(out), Some(t)) = (truth.as_mut(), &event.truth) {
+            serde_json::to_writer(&mut *out, t).map_err(std::io::Error::other)?;
+            std::io::Write::write_all(out, b"\n")?;
+        }
+        // Take what the server said so far without waiting.
+        while let Some(Some(Ok(reply))) = futures_util::FutureExt::now_or_never(ws_rx.next()) {
+            handle_reply(reply, &session, t0, &mut ws_tx, &mut report).await?;
+        }
+    }
+    if let Some(out) = truth.as_mut() {
+        for t in &session.dropped_truth {
+            serde_json::to_writer(&mut *out, t).map_err(std::io::Error::other)?;
+            std::io::Write::write_all(out, b"\n")?;
+        }
+        std::io::Write::flush(out)?;
+    }
+    // Wait for the acks of every control message, then close.
+    let controls = report.sent.get("session_control").copied().unwrap_or(0);
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    while report.acks + (report.rejects.len() as u64) < controls
+        && tokio::time::Instant::now() < deadline
+    {
+        match tokio::time::timeout_at(deadline, ws_rx.next()).await {
+            Ok(Some(Ok(reply))) => {
+                handle_reply(reply, &session, t0, &mut ws_tx, &mut report).await?
+            }
+            _ => break,
+        }
+    }
+    let _ = ws_tx.send(tungstenite::Message::Close(None)).await;
+    drop(frames);
+    drop(info);
+    let _ = zenoh.close().await;
+    report.dropped = session.dropped.clone();
+    report.wall_s = started.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+async fn publisher(
+    session: &zenoh::Session,
+    key: String,
+) -> Result<zenoh::pubsub::Publisher<'static>, SimError> {
+    let publisher = session
+        .declare_publisher(key.clone())
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(|e| SimError::Zenoh(e.to_string()))?;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(15);
+    loop {
+        let matching = publisher
+            .matching_status()
+            .await
+            .map_err(|e| SimError::Zenoh(e.to_string()))?
+            .matching();
+        if matching {
+            return Ok(publisher);
+        }
+        if tokio::time::Instant::now() > deadline {
+            return Err(SimError::NoSubscriber(key));
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+fn count(report: &mut RigReport, message: &Message) {
+    *report.sent.entry(message.message_type().name()).or_default() += 1;
+}
+
+async fn put(
+    publisher: &zenoh::pubsub::Publisher<'static>,
+    message: &Message,
+    report: &mut RigReport,
+) -> Result<(), SimError> {
+    let frame = encode(message).map_err(|e| SimError::Zenoh(e.to_string()))?;
+    publisher.put(Bytes::from(frame)).await.map_err(|e| SimError::Zenoh(e.to_string()))?;
+    count(report, message);
+    Ok(())
+}
+
+type WsSink = futures_util::stream::SplitSink<
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>,
+    tungstenite::Message,
+>;
+
+async fn send_ws(
+    ws: &mut WsSink,
+    message: &Message,
+    report: &mut RigReport,
+) -> Result<(), SimError> {
+    let frame = encode(message).map_err(|e| SimError::WebSocket(e.to_string()))?;
+    ws.send(tungstenite::Message::Binary(frame.into()))
+        .await
+        .map_err(|e| SimError::WebSocket(e.to_string()))?;
+    count(report, message);
+    Ok(())
+}
+
+async fn handle_reply(
+    reply: tungstenite::Message,
+    session: &Session,
+    t0: tokio::time::Instant,
+    ws: &mut WsSink,
+    report: &mut RigReport,
+) -> Result<(), SimError> {
+    let tungstenite::Message::Binary(bytes) = reply else { return Ok(()) };
+    match decode(bytes) {
+        Ok(Message::Ack(_)) => report.acks += 1,
+        Ok(Message::Reject(r)) => {
+            tracing::warn!(code = r.code.name(), "server rejected a headset message: {}", r.reason);
+            report.rejects.push(r.reason);
+        }
+        Ok(Message::ClockPong(pong)) => {
+            let completed =
+                ClockPong { t4_headset_ns: session.headset_ns(t0.elapsed().as_secs_f64()), ..pong };
+            send_ws(ws, &Message::ClockPong(completed), report).await?;
+            report.clock_exchanges += 1;
+        }
+        Ok(_) => {}
+        Err(e) => tracing::warn!("undecodable frame from the server: {e}"),
+    }
+    Ok(())
+}
