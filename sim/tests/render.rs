@@ -133,3 +133,67 @@ fn the_same_key_gives_the_same_bytes() {
     assert_ne!(a.depth_mm, c.depth_mm, "another frame has other noise");
     assert_eq!(a.labels, c.labels, "but the same truth");
 }
+
+fn distance_to_segment(p: &Point3, a: &Vec3, b: &Vec3) -> f64 {
+    let ab = b - a;
+    let s = ((p.coords - a).dot(&ab) / ab.dot(&ab)).clamp(0.0, 1.0);
+    (p.coords - (a + ab * s)).norm()
+}
+
+#[test]
+fn a_grasping_hand_is_labelled_hand_and_kept_out_of_the_object_mask() {
+    use vrgps_protocol::Handedness;
+    use vrgps_sim::annotator::Annotator;
+    let renderer = Renderer::new(d435_colour(424, 240));
+    let cam = renderer.camera().clone();
+    for class in PartClass::ALL {
+        let object = Articulated::generate(class, 21);
+        let annotator = Annotator::new(
+            object.clone(),
+            Handedness::Right,
+            Iso3::translation(0.0, -0.06, 0.03),
+            1,
+            0.005,
+            21,
+        );
+        let state = annotator.state(5.6); // mid-opening, hand on the part
+        let mut scene = surroundings(21);
+        scene.primitives.extend(object.primitives(state.joint_q));
+        let skin = vrgps_sim::Material { albedo: [0.8, 0.6, 0.5], texture_m: 0.0, contrast: 0.0 };
+        let hand_prims = state.hands[1].primitives(skin);
+        scene.primitives.extend(hand_prims.iter().cloned());
+        let mut frame = RenderedFrame::default();
+        renderer.render(&scene, &state.world_from_camera, 9, &mut frame);
+        let mut hand_pixels = 0;
+        for (i, label) in frame.labels.iter().enumerate() {
+            let (u, v) = ((i as u32 % frame.width) as f64, (i as u32 / frame.width) as f64);
+            let p =
+                state.world_from_camera * cam.deproject([u, v], f64::from(frame.true_depth_m[i]));
+            let on_hand = hand_prims.iter().any(|prim| match prim.shape {
+                Shape::Capsule { a, b, radius } => {
+                    (distance_to_segment(&p, &a, &b) - radius).abs() < 1e-3
+                }
+                Shape::Box { .. } => false,
+            });
+            if *label == Label::RightHand as u8 {
+                hand_pixels += 1;
+                assert!(on_hand, "{class:?}: hand pixel ({u}, {v}) is not on the hand");
+            } else if *label == Label::ObjectBase as u8 || *label == Label::ObjectPart as u8 {
+                // Where skin touches the part a point can be on both; an object pixel must
+                // at least be on the object.
+                let on_object =
+                    object.primitives(state.joint_q).iter().any(|prim| match prim.shape {
+                        Shape::Box { half } => {
+                            on_a_box_surface(&p, &prim.world_from_shape, &half, 1e-3)
+                        }
+                        Shape::Capsule { .. } => false,
+                    });
+                assert!(
+                    on_object,
+                    "{class:?}: object pixel ({u}, {v}) is not on the object (on the hand: {on_hand})"
+                );
+            }
+        }
+        assert!(hand_pixels > 150, "{class:?}: the hand is in view ({hand_pixels} px)");
+    }
+}
