@@ -316,17 +316,18 @@ impl Renderer {
                 let inv = Vector3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
                 let ta = lo.component_mul(&inv);
                 let tb = hi.component_mul(&inv);
-                let t_near = ta.x.min(tb.x).max(ta.y.min(tb.y)).max(ta.z.min(tb.z));
-                let t_far = ta.x.max(tb.x).min(ta.y.max(tb.y)).min(ta.z.max(tb.z));
+                let (nx, ny, nz) = (fmin(ta.x, tb.x), fmin(ta.y, tb.y), fmin(ta.z, tb.z));
+                let t_near = fmax(fmax(nx, ny), nz);
+                let t_far = fmin(fmin(fmax(ta.x, tb.x), fmax(ta.y, tb.y)), fmax(ta.z, tb.z));
                 let best = out.true_depth_m[i];
                 if !(t_near > 0.0 && t_near <= t_far && t_near < best) {
                     continue;
                 }
                 // The entry face is the slab whose entry distance is t_near; entering
                 // through the +side means the ray runs towards −axis.
-                let k = if ta.x.min(tb.x) == t_near {
+                let k = if nx == t_near {
                     0
-                } else if ta.y.min(tb.y) == t_near {
+                } else if ny == t_near {
                     1
                 } else {
                     2
@@ -444,14 +445,15 @@ impl Renderer {
                 let mut depth = 0u16;
                 if z >= min_z && z <= max_z && cos >= grazing {
                     let noisy = z + sigma_k * z * z * self.normals.sample(hash);
-                    depth = (noisy * 1000.0 + 0.5).max(0.0) as u16;
+                    depth = fmax(noisy * 1000.0 + 0.5, 0.0) as u16;
                 }
-                if depth != 0 && (hash >> 16) & 0xffff < edge_p {
-                    let right = if u + 1 < w { out.true_depth_m[i + 1] } else { z };
-                    let below = if v + 1 < h { out.true_depth_m[i + w] } else { z };
-                    if (right - z).abs() > edge || (below - z).abs() > edge {
-                        depth = 0;
-                    }
+                // The depth-edge test first: it is rarely true and so predictable, the coin
+                // toss after it is not.
+                let right = if u + 1 < w { out.true_depth_m[i + 1] } else { z };
+                let below = if v + 1 < h { out.true_depth_m[i + w] } else { z };
+                let at_edge = (right - z).abs() > edge || (below - z).abs() > edge;
+                if at_edge && (hash >> 16) & 0xffff < edge_p {
+                    depth = 0;
                 }
                 out.depth_mm[i] = depth;
 
@@ -472,12 +474,12 @@ impl Renderer {
                 } else {
                     1.0
                 };
-                let shade = (0.35 + 0.65 * (-normal.dot(light)).max(0.0)) * tex;
+                let shade = (0.35 + 0.65 * fmax(-normal.dot(light), 0.0)) * tex;
                 // One grain sample per pixel: sensor noise is mostly in luminance.
                 let grain = colour_sigma * self.normals.sample(hash >> 40);
                 let top = (LUT_SIZE - 1) as f32;
                 for c in 0..3 {
-                    let linear = (m.albedo[c] * shade + grain).clamp(0.0, 1.0);
+                    let linear = fmin(fmax(m.albedo[c] * shade + grain, 0.0), 1.0);
                     out.rgb[i * 3 + c] = self.srgb[(linear * top) as usize];
                 }
             }
@@ -491,6 +493,19 @@ impl Renderer {
 fn pixel_hash(key: u64, i: u64) -> u64 {
     let h = (key ^ i).wrapping_mul(0x9e37_79b9_7f4a_7c15);
     h ^ (h >> 29)
+}
+
+/// `min` for values that are never NaN here (the IEEE-careful `f32::min` costs several
+/// instructions in the innermost loop).
+#[inline]
+fn fmin(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b }
+}
+
+/// `max` counterpart of [`fmin`].
+#[inline]
+fn fmax(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
 }
 
 /// `floor` without a libm call (the baseline x86-64 target has no rounding instruction).
