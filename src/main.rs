@@ -51,9 +51,21 @@ struct SessionArgs {
     /// Write the ground truth (session.json, frames.jsonl) into this directory.
     #[arg(long)]
     truth: Option<PathBuf>,
+    /// Play a calibration session instead: a chessboard in view, the headset held still at
+    /// 20 poses (30 s).
+    #[arg(long)]
+    calibration: bool,
 }
 
 impl SessionArgs {
+    fn kind(&self) -> vrgps_sim::rig::SessionKind {
+        if self.calibration {
+            vrgps_sim::rig::SessionKind::Calibrate
+        } else {
+            vrgps_sim::rig::SessionKind::Annotate
+        }
+    }
+
     fn config(&self) -> vrgps_sim::session::SimConfig {
         vrgps_sim::session::SimConfig {
             seed: self.seed,
@@ -190,8 +202,9 @@ async fn simulate(args: SimulateArgs) -> anyhow::Result<()> {
         seed = args.session.seed,
         "simulated rig starting"
     );
-    let report =
-        vrgps_sim::rig::run(args.session.config(), options).await.context("simulated rig")?;
+    let report = vrgps_sim::rig::run(args.session.config(), args.session.kind(), options)
+        .await
+        .context("simulated rig")?;
     print_report(&report)
 }
 
@@ -217,8 +230,9 @@ async fn demo(args: DemoArgs) -> anyhow::Result<()> {
         }
     }));
     let options = rig_options(&args.session, rig, token, http, zenoh_connect);
-    let report =
-        vrgps_sim::rig::run(args.session.config(), options).await.context("simulated rig")?;
+    let report = vrgps_sim::rig::run(args.session.config(), args.session.kind(), options)
+        .await
+        .context("simulated rig")?;
     print_report(&report)?;
     if args.exit {
         stop.notify_one();

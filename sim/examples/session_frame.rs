@@ -1,6 +1,6 @@
 //! Writes the colour image of one frame of a simulated session (with the hands) as PNG.
 //!
-//! `cargo run --release -p vrgps-sim --example session_frame CLASS FRAME PATH`
+//! `cargo run --release -p vrgps-sim --example session_frame CLASS|calibration FRAME PATH`
 use std::io::BufWriter;
 use vrgps_protocol::{Message, PartClass};
 use vrgps_sim::session::{Session, SimConfig};
@@ -14,7 +14,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let wanted: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(150);
     let path = args.get(3).cloned().unwrap_or_else(|| "session-frame.png".into());
     let config = SimConfig { part_class: class, takes: 1, ..SimConfig::default() };
-    for event in Session::new(config, 0) {
+    let session = if args.get(1).map(String::as_str) == Some("calibration") {
+        Session::calibration(config, 0)
+    } else {
+        Session::new(config, 0)
+    };
+    for event in session {
         if let Message::RgbdFrame(f) = &event.message
             && f.colour_frame_number >= wanted
         {

@@ -6,6 +6,7 @@
 //! publishing edge lives elsewhere.
 
 pub mod annotator;
+pub mod calibration;
 pub mod hands;
 pub mod objects;
 pub mod render;

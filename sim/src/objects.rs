@@ -83,7 +83,7 @@ fn material(rng: &mut Rng, base: [f32; 3], spread: f32, texture_m: f32) -> Mater
     for c in &mut albedo {
         *c = (*c + spread * (rng.unit() as f32 - 0.5)).clamp(0.05, 0.95);
     }
-    Material { albedo, texture_m, contrast: 0.12 + 0.1 * rng.unit() as f32 }
+    Material { albedo, texture_m, contrast: 0.12 + 0.1 * rng.unit() as f32, checker: false }
 }
 
 fn at(x: f64, y: f64, z: f64) -> Iso3 {
@@ -100,7 +100,7 @@ impl Articulated {
         let mut rng = Rng::new(seed, class as u64 + 100);
         let body = material(&mut rng, [0.55, 0.35, 0.2], 0.4, 0.02);
         let accent = material(&mut rng, [0.3, 0.45, 0.6], 0.5, 0.01);
-        let metal = Material { albedo: [0.7, 0.7, 0.72], texture_m: 0.0, contrast: 0.0 };
+        let metal = Material::plain([0.7, 0.7, 0.72]);
         let yaw = rng.range(-0.35, 0.35);
         let world_from_object = Iso3::from_parts(
             Translation3::new(rng.range(-0.08, 0.08), -TABLE_TOP_M, rng.range(0.45, 0.6)),

@@ -468,9 +468,12 @@ impl Renderer {
                         _ => (p.x, p.y),
                     };
                     let inv = 1.0 / m.texture_m;
-                    let cell =
-                        ((fast_floor(a * inv) & 63) << 6 | (fast_floor(b * inv) & 63)) as usize;
-                    1.0 + m.contrast * self.texture[cell]
+                    let (ca, cb) = (fast_floor(a * inv), fast_floor(b * inv));
+                    if m.checker {
+                        if (ca + cb) & 1 == 0 { 1.0 } else { 0.06 }
+                    } else {
+                        1.0 + m.contrast * self.texture[((ca & 63) << 6 | (cb & 63)) as usize]
+                    }
                 } else {
                     1.0
                 };

@@ -78,15 +78,40 @@ struct SessionTruth<'a> {
     clock_offset_s: f64,
     clock_drift_ppm: f64,
     camera_from_headset: ([f64; 3], [f64; 3]),
-    placed_q1_world: [f64; 3],
-    placed_q2_world: [f64; 3],
+    placed_q1_world: Option<[f64; 3]>,
+    placed_q2_world: Option<[f64; 3]>,
+    calibration_board: Option<BoardTruth>,
+}
+
+/// The board of a calibration session.
+#[derive(Serialize)]
+struct BoardTruth {
+    squares: (u32, u32),
+    square_m: f64,
+    world_from_board: ([f64; 3], [f64; 4]),
+}
+
+/// Which session to play.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SessionKind {
+    /// Annotation takes of an articulated object.
+    Annotate,
+    /// A calibration session with a board.
+    Calibrate,
 }
 
 /// Plays a session into a server and returns what was sent.
-pub async fn run(config: SimConfig, options: RigOptions) -> Result<RigReport, SimError> {
+pub async fn run(
+    config: SimConfig,
+    kind: SessionKind,
+    options: RigOptions,
+) -> Result<RigReport, SimError> {
     let started = std::time::Instant::now();
     let host_start_ns = host_now_ns();
-    let mut session = Session::new(config, host_start_ns);
+    let mut session = match kind {
+        SessionKind::Annotate => Session::new(config, host_start_ns),
+        SessionKind::Calibrate => Session::calibration(config, host_start_ns),
+    };
     let mut report = RigReport::default();
 
     let zenoh =
@@ -111,7 +136,21 @@ pub async fn run(config: SimConfig, options: RigOptions) -> Result<RigReport, Si
         Some(dir) => {
             std::fs::create_dir_all(dir)?;
             let c = &session.config;
-            let placed = session.annotator.placed;
+            let placed = session.script.placed();
+            let calibration_board = match &session.script {
+                crate::session::Script::Calibrate(c) => {
+                    let r = c.board.world_from_board.rotation;
+                    Some(BoardTruth {
+                        squares: c.board.squares,
+                        square_m: c.board.square_m,
+                        world_from_board: (
+                            c.board.world_from_board.translation.vector.into(),
+                            [r.i, r.j, r.k, r.w],
+                        ),
+                    })
+                }
+                crate::session::Script::Annotate(_) => None,
+            };
             let header = SessionTruth {
                 format: "vrgps-sim-truth/1",
                 config: c,
@@ -120,8 +159,9 @@ pub async fn run(config: SimConfig, options: RigOptions) -> Result<RigReport, Si
                 clock_offset_s: c.clock_offset_s,
                 clock_drift_ppm: c.clock_drift_ppm,
                 camera_from_headset: c.camera_from_headset,
-                placed_q1_world: placed[0].coords.into(),
-                placed_q2_world: placed[1].coords.into(),
+                placed_q1_world: placed.map(|p| p[0].coords.into()),
+                placed_q2_world: placed.map(|p| p[1].coords.into()),
+                calibration_board,
             };
             std::fs::write(
                 dir.join("session.json"),

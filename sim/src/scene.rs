@@ -23,6 +23,8 @@ pub enum Label {
     LeftHand = 5,
     /// The right hand.
     RightHand = 6,
+    /// A calibration board.
+    Board = 7,
 }
 
 impl Label {
@@ -46,6 +48,16 @@ pub struct Material {
     pub texture_m: f32,
     /// Texture contrast in `[0, 1]`.
     pub contrast: f32,
+    /// A chessboard instead: black and white squares of `texture_m`, aligned with the
+    /// face's local axes and its centre on a square corner.
+    pub checker: bool,
+}
+
+impl Material {
+    /// A plain, untextured surface.
+    pub fn plain(albedo: [f32; 3]) -> Self {
+        Material { albedo, texture_m: 0.0, contrast: 0.0, checker: false }
+    }
 }
 
 /// A shape in its own frame.

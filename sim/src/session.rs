@@ -20,6 +20,7 @@ use vrgps_protocol::{
 };
 
 use crate::annotator::{Annotator, TrueState};
+use crate::calibration::CalibrationScript;
 use crate::objects::{Articulated, surroundings};
 use crate::render::{RenderedFrame, Renderer};
 use crate::rng::Rng;
@@ -133,14 +134,19 @@ pub struct FrameTruth {
     pub recording: bool,
     /// Joint state (radians or metres).
     pub joint_q: f64,
-    /// True q1, q2, p and contact point m.
-    pub q1: [f64; 3],
+    /// True q1, q2, p and contact point m (none in a calibration session).
+    pub q1: Option<[f64; 3]>,
     /// See `q1`.
-    pub q2: [f64; 3],
+    pub q2: Option<[f64; 3]>,
     /// See `q1`.
-    pub p: [f64; 3],
+    pub p: Option<[f64; 3]>,
     /// See `q1`.
-    pub m: [f64; 3],
+    pub m: Option<[f64; 3]>,
+    /// Calibration sessions: the board's inner corners, camera frame, row-major, and
+    /// whether the headset is held still.
+    pub board_corners: Option<Vec<[f64; 3]>>,
+    /// See `board_corners`.
+    pub still: Option<bool>,
     /// `world_from_camera` translation and rotation (x, y, z, w).
     pub world_from_camera: ([f64; 3], [f64; 4]),
     /// Pixel labels as runs `[label, count, label, count, …]`, row-major (labels in
@@ -164,12 +170,55 @@ pub struct Event {
 /// Counts per message type name.
 pub type Counts = BTreeMap<&'static str, u64>;
 
+/// What the simulated person does.
+#[derive(Debug, Clone)]
+pub enum Script {
+    /// Annotates an articulated object.
+    Annotate(Box<Annotator>),
+    /// Holds the headset still at poses around a calibration board.
+    Calibrate(CalibrationScript),
+}
+
+impl Script {
+    /// The true state at `t_s`.
+    pub fn state(&self, t_s: f64) -> TrueState {
+        match self {
+            Script::Annotate(a) => a.state(t_s),
+            Script::Calibrate(c) => c.state(t_s),
+        }
+    }
+
+    /// Length, seconds.
+    pub fn duration_s(&self) -> f64 {
+        match self {
+            Script::Annotate(a) => a.duration_s(),
+            Script::Calibrate(c) => c.duration_s(),
+        }
+    }
+
+    /// The object being annotated, if any.
+    pub fn object(&self) -> Option<&Articulated> {
+        match self {
+            Script::Annotate(a) => Some(&a.object),
+            Script::Calibrate(_) => None,
+        }
+    }
+
+    /// Where q1 and q2 were placed, world frame, if this is an annotation session.
+    pub fn placed(&self) -> Option<[Point3; 2]> {
+        match self {
+            Script::Annotate(a) => Some(a.placed),
+            Script::Calibrate(_) => None,
+        }
+    }
+}
+
 /// The session: an iterator of [`Event`]s in delivery order.
 pub struct Session {
     /// The configuration.
     pub config: SimConfig,
-    /// The annotator (and through it the object).
-    pub annotator: Annotator,
+    /// What the simulated person does.
+    pub script: Script,
     /// Host clock at session time 0, nanoseconds.
     pub host_start_ns: i64,
     headset: VecDeque<Event>,
@@ -197,7 +246,8 @@ fn arr(p: &Point3) -> [f64; 3] {
 }
 
 impl Session {
-    /// A session for `config`, with the host clock reading `host_start_ns` at its start.
+    /// An annotation session for `config`, with the host clock reading `host_start_ns` at
+    /// its start.
     pub fn new(config: SimConfig, host_start_ns: i64) -> Session {
         let object = Articulated::generate(config.part_class, config.seed);
         let head_from_camera = config.camera_from_headset().inverse();
@@ -209,11 +259,21 @@ impl Session {
             config.placement_error_m,
             config.seed,
         );
+        Self::with_script(config, Script::Annotate(Box::new(annotator)), host_start_ns)
+    }
+
+    /// A calibration session: the board in view, the headset still at 20 poses.
+    pub fn calibration(config: SimConfig, host_start_ns: i64) -> Session {
+        let script = CalibrationScript::new(config.camera_from_headset().inverse(), config.seed);
+        Self::with_script(config, Script::Calibrate(script), host_start_ns)
+    }
+
+    fn with_script(config: SimConfig, script: Script, host_start_ns: i64) -> Session {
         let mut session = Session {
             renderer: Renderer::new(crate::d435_colour(config.width, config.height)),
             surroundings: surroundings(config.seed),
-            skin: Material { albedo: [0.8, 0.6, 0.5], texture_m: 0.0, contrast: 0.0 },
-            frame_count: (annotator.duration_s() * f64::from(config.fps)) as u64,
+            skin: Material::plain([0.8, 0.6, 0.5]),
+            frame_count: (script.duration_s() * f64::from(config.fps)) as u64,
             next_frame: 0,
             last_camera_deliver_ns: 0,
             camera_rng: Rng::new(config.seed, 51),
@@ -222,7 +282,7 @@ impl Session {
             dropped: Counts::new(),
             dropped_truth: Vec::new(),
             headset: VecDeque::new(),
-            annotator,
+            script,
             host_start_ns,
             config,
         };
@@ -232,7 +292,7 @@ impl Session {
 
     /// The object's id as the annotator selects it.
     pub fn object_id(&self) -> &str {
-        &self.annotator.object.object_id
+        self.script.object().map_or("calibration-board", |o| o.object_id.as_str())
     }
 
     /// The camera description the camera node sends.
@@ -280,7 +340,7 @@ impl Session {
     fn headset_events(&mut self) -> VecDeque<Event> {
         let c = self.config.clone();
         let mut rng = Rng::new(c.seed, 41);
-        let duration = self.annotator.duration_s();
+        let duration = self.script.duration_s();
         let mut sends: Vec<(f64, Message)> = Vec::new();
         sends.push((
             0.0,
@@ -292,28 +352,30 @@ impl Session {
                 interacting_hand: c.interacting_hand,
             }),
         ));
-        let object_id = self.object_id().to_owned();
-        for (i, (t, command)) in self.annotator.commands(&object_id).into_iter().enumerate() {
-            sends.push((
-                t,
-                Message::SessionControl(SessionControl {
-                    headset_ns: self.headset_ns(t),
-                    request_id: i as u32 + 1,
-                    command,
-                }),
-            ));
-        }
-        for (t, point, position) in self.annotator.placements() {
-            let reported = self.reported_from_world(t) * position;
-            sends.push((
-                t,
-                Message::VirtualPoint(VirtualPoint {
-                    headset_ns: self.headset_ns(t),
-                    point,
-                    action: PointAction::Placed,
-                    position: position_to_unity(&reported.coords),
-                }),
-            ));
+        if let Script::Annotate(annotator) = &self.script {
+            let object_id = self.object_id().to_owned();
+            for (i, (t, command)) in annotator.commands(&object_id).into_iter().enumerate() {
+                sends.push((
+                    t,
+                    Message::SessionControl(SessionControl {
+                        headset_ns: self.headset_ns(t),
+                        request_id: i as u32 + 1,
+                        command,
+                    }),
+                ));
+            }
+            for (t, point, position) in annotator.placements() {
+                let reported = self.reported_from_world(t) * position;
+                sends.push((
+                    t,
+                    Message::VirtualPoint(VirtualPoint {
+                        headset_ns: self.headset_ns(t),
+                        point,
+                        action: PointAction::Placed,
+                        position: position_to_unity(&reported.coords),
+                    }),
+                ));
+            }
         }
         let mut t = 0.0;
         let mut status_k = 0u32;
@@ -341,7 +403,7 @@ impl Session {
                 lost_poses += 1;
                 continue;
             }
-            let state = self.annotator.state(t);
+            let state = self.script.state(t);
             let jitter = Vec3::new(rng.normal(), rng.normal(), rng.normal())
                 * (c.slam_jitter_m / 3f64.sqrt());
             let rot_jitter =
@@ -377,7 +439,7 @@ impl Session {
                 lost_hands += 1;
                 continue;
             }
-            let seen = self.annotator.state((t - c.hand_delay_s).max(0.0));
+            let seen = self.script.state((t - c.hand_delay_s).max(0.0));
             let reported_from_world = self.reported_from_world(t);
             let hand = |k: usize| {
                 let pose = &seen.hands[k];
@@ -430,7 +492,10 @@ impl Session {
 
     fn state_scene(&self, state: &TrueState) -> Scene {
         let mut scene = self.surroundings.clone();
-        scene.primitives.extend(self.annotator.object.primitives(state.joint_q));
+        match &self.script {
+            Script::Annotate(a) => scene.primitives.extend(a.object.primitives(state.joint_q)),
+            Script::Calibrate(c) => scene.primitives.push(c.board.primitive()),
+        }
         for hand in &state.hands {
             scene.primitives.extend(hand.primitives(self.skin));
         }
@@ -446,7 +511,8 @@ impl Session {
         labels: &[u8],
     ) -> FrameTruth {
         let camera_from_world = state.world_from_camera.inverse();
-        let gps = self.annotator.object.gps(state.joint_q);
+        let in_camera = |p: Point3| Some(arr(&(camera_from_world * p)));
+        let gps = self.script.object().map(|o| o.gps(state.joint_q));
         let mut label_runs = Vec::new();
         for chunk in labels.chunk_by(|a, b| a == b) {
             label_runs.extend([u32::from(chunk[0]), chunk.len() as u32]);
@@ -459,10 +525,24 @@ impl Session {
             dropped,
             recording: state.recording,
             joint_q: state.joint_q,
-            q1: arr(&(camera_from_world * gps.q1)),
-            q2: arr(&(camera_from_world * gps.q2)),
-            p: arr(&(camera_from_world * gps.p)),
-            m: arr(&(camera_from_world * gps.m)),
+            q1: gps.and_then(|g| in_camera(g.q1)),
+            q2: gps.and_then(|g| in_camera(g.q2)),
+            p: gps.and_then(|g| in_camera(g.p)),
+            m: gps.and_then(|g| in_camera(g.m)),
+            board_corners: match &self.script {
+                Script::Calibrate(c) => Some(
+                    c.board
+                        .inner_corners()
+                        .into_iter()
+                        .map(|p| arr(&(camera_from_world * p)))
+                        .collect(),
+                ),
+                Script::Annotate(_) => None,
+            },
+            still: match &self.script {
+                Script::Calibrate(c) => Some(c.still_pose(t_s).is_some()),
+                Script::Annotate(_) => None,
+            },
             world_from_camera: (
                 state.world_from_camera.translation.vector.into(),
                 [r.i, r.j, r.k, r.w],
@@ -477,7 +557,7 @@ impl Session {
             let k = self.next_frame;
             self.next_frame += 1;
             let t_s = (k as f64 + 0.5) / f64::from(self.config.fps);
-            let state = self.annotator.state(t_s);
+            let state = self.script.state(t_s);
             let dropped = self.camera_rng.unit() < self.config.camera_drop;
             let lag = self.camera_rng.range(self.config.camera_lag_s.0, self.config.camera_lag_s.1);
             if dropped {

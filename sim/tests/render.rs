@@ -159,7 +159,7 @@ fn a_grasping_hand_is_labelled_hand_and_kept_out_of_the_object_mask() {
         let state = annotator.state(5.6); // mid-opening, hand on the part
         let mut scene = surroundings(21);
         scene.primitives.extend(object.primitives(state.joint_q));
-        let skin = vrgps_sim::Material { albedo: [0.8, 0.6, 0.5], texture_m: 0.0, contrast: 0.0 };
+        let skin = vrgps_sim::Material::plain([0.8, 0.6, 0.5]);
         let hand_prims = state.hands[1].primitives(skin);
         scene.primitives.extend(hand_prims.iter().cloned());
         let mut frame = RenderedFrame::default();
