@@ -418,14 +418,28 @@ impl Renderer {
         let key = mix(noise_key);
         let floor = scene.room.floor;
         let h = self.camera.height as usize;
+        let n = w * h;
+        let RenderedFrame { true_depth_m, surface, face: faces, labels, depth_mm, rgb, .. } = out;
+        let (true_depth, surface, faces) = (&true_depth_m[..n], &surface[..n], &faces[..n]);
+        let (labels, depth_mm, rgb) = (&mut labels[..n], &mut depth_mm[..n], &mut rgb[..n * 3]);
+        let top = (LUT_SIZE - 1) as f32;
         for v in 0..h {
-            for u in 0..w {
-                let i = v * w + u;
-                let z = out.true_depth_m[i];
-                let ray = self.rays[i];
-                let id = out.surface[i];
+            let row = v * w;
+            // Row slices of length w let the compiler drop the bounds checks below.
+            let depth_row = &true_depth[row..row + w];
+            let below_row = if v + 1 < h { &true_depth[row + w..row + 2 * w] } else { depth_row };
+            let rays_row = &self.rays[row..row + w];
+            let (surface_row, face_row) = (&surface[row..row + w], &faces[row..row + w]);
+            let labels_row = &mut labels[row..row + w];
+            let out_depth_row = &mut depth_mm[row..row + w];
+            let rgb_row = &mut rgb[row * 3..(row + w) * 3];
+            for (u, px) in rgb_row.chunks_exact_mut(3).enumerate().take(w) {
+                let i = row + u;
+                let z = depth_row[u];
+                let ray = rays_row[u];
+                let id = surface_row[u];
                 let s = &surfaces[id as usize];
-                let face = out.face[i];
+                let face = face_row[u];
                 let p_cam = Vector3::new(ray[0] * z, ray[1] * z, z);
                 let normal = if face == CURVED {
                     match s.capsule {
@@ -439,7 +453,7 @@ impl Renderer {
                 } else {
                     s.face_normals[face as usize]
                 };
-                out.labels[i] = s.label as u8;
+                labels_row[u] = s.label as u8;
                 let hash = pixel_hash(key, i as u64);
                 let cos = -(normal.x * ray[0] + normal.y * ray[1] + normal.z) * ray[2];
                 let mut depth = 0u16;
@@ -449,13 +463,12 @@ impl Renderer {
                 }
                 // The depth-edge test first: it is rarely true and so predictable, the coin
                 // toss after it is not.
-                let right = if u + 1 < w { out.true_depth_m[i + 1] } else { z };
-                let below = if v + 1 < h { out.true_depth_m[i + w] } else { z };
-                let at_edge = (right - z).abs() > edge || (below - z).abs() > edge;
+                let right = if u + 1 < w { depth_row[u + 1] } else { z };
+                let at_edge = (right - z).abs() > edge || (below_row[u] - z).abs() > edge;
                 if at_edge && (hash >> 16) & 0xffff < edge_p {
                     depth = 0;
                 }
-                out.depth_mm[i] = depth;
+                out_depth_row[u] = depth;
 
                 // The floor is the room's +y wall, seen with its normal −y (face 2).
                 let m = if id == 0 && face == 2 { &floor } else { &s.material };
@@ -480,10 +493,9 @@ impl Renderer {
                 let shade = (0.35 + 0.65 * fmax(-normal.dot(light), 0.0)) * tex;
                 // One grain sample per pixel: sensor noise is mostly in luminance.
                 let grain = colour_sigma * self.normals.sample(hash >> 40);
-                let top = (LUT_SIZE - 1) as f32;
-                for c in 0..3 {
+                for (c, out) in px.iter_mut().enumerate() {
                     let linear = fmin(fmax(m.albedo[c] * shade + grain, 0.0), 1.0);
-                    out.rgb[i * 3 + c] = self.srgb[(linear * top) as usize];
+                    *out = self.srgb[(linear * top) as usize & (LUT_SIZE - 1)];
                 }
             }
         }
