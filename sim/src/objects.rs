@@ -375,6 +375,36 @@ mod tests {
     }
 
     #[test]
+    fn q1_q2_are_the_axis_the_part_really_moves_about() {
+        // Independent of how `gps` computes them: moving the joint by δ must equal rotating
+        // the part by δ about the line q1 → q2 (revolute), or sliding it along q1 → q2 by δ
+        // (prismatic), for every point of the part.
+        for class in PartClass::ALL {
+            let o = Articulated::generate(class, 8);
+            let (lo, hi) = o.range;
+            let q = lo + 0.3 * (hi - lo);
+            let delta = 0.1 * (hi - lo);
+            let gps = o.gps(q);
+            let dir = (gps.q2 - gps.q1).normalize();
+            let before = o.world_from_part(q);
+            let after = o.world_from_part(q + delta);
+            for corner in
+                [Point3::new(0.05, -0.02, 0.03), Point3::new(-0.1, 0.01, -0.2), Point3::origin()]
+            {
+                let p0 = before * corner;
+                let expected = match o.kind {
+                    JointKind::Revolute => {
+                        let r = UnitQuat::from_axis_angle(&Unit::new_normalize(dir), delta);
+                        gps.q1 + r * (p0 - gps.q1)
+                    }
+                    JointKind::Prismatic => p0 + dir * delta,
+                };
+                assert!((after * corner - expected).norm() < 1e-9, "{class:?}");
+            }
+        }
+    }
+
+    #[test]
     fn the_same_seed_gives_the_same_object() {
         assert_eq!(
             Articulated::generate(PartClass::Door, 9),
