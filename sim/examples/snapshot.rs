@@ -5,11 +5,8 @@
 
 use std::io::BufWriter;
 
-use vrgps_geometry::{Point3, Vec3};
 use vrgps_protocol::PartClass;
-use vrgps_sim::{
-    Articulated, RenderedFrame, Renderer, camera_looking_at, d435_colour, surroundings,
-};
+use vrgps_sim::{Articulated, RenderedFrame, Renderer, d435_colour, framed_scene};
 
 fn dot(img: &mut [u8], stride: usize, w: usize, h: usize, at: [f64; 2], rgb: [u8; 3]) {
     for dy in -4i64..=4 {
@@ -37,13 +34,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (row, class) in classes.into_iter().enumerate() {
         let object = Articulated::generate(class, 11);
         let q = 0.6 * object.range.1 + 0.4 * object.range.0;
-        let mut scene = surroundings(11);
-        scene.primitives.extend(object.primitives(q));
+        let (scene, world_from_camera) = framed_scene(class, 11, q).ok_or("no view")?;
         let gps = object.gps(q);
-        let target = Point3::from((gps.q1.coords + gps.q2.coords + gps.p.coords) / 3.0);
-        let dist = 0.45 + 1.5 * (gps.q1 - gps.q2).norm().max((gps.p - gps.q1).norm());
-        let eye = target + Vec3::new(0.15, -0.45, -0.9).normalize() * dist;
-        let world_from_camera = camera_looking_at(&eye, &target).ok_or("no view")?;
         let mut frame = RenderedFrame::default();
         renderer.render(&scene, &world_from_camera, row as u64, &mut frame);
         let image = &mut sheet[row * stride * h..(row + 1) * stride * h];

@@ -92,18 +92,6 @@ impl Annotator {
         let sigma = placement_error_m / 3f64.sqrt();
         let mut err = || Vec3::new(rng.normal(), rng.normal(), rng.normal()) * sigma;
         let placed = [truth.q1 + err(), truth.q2 + err()];
-        // Look at the middle of the GPS points from far enough back, at 30° elevation, that
-        // the whole part, its axis and the hand stay in the D435's 43° vertical field of view.
-        let open = object.gps(object.range.1);
-        let centre = Point3::from(
-            (truth.q1.coords + truth.q2.coords + truth.p.coords + open.p.coords) / 4.0,
-        );
-        let extent = [truth.q1, truth.q2, truth.p, open.p]
-            .iter()
-            .map(|p| (p - centre).norm())
-            .fold(0.0, f64::max);
-        let distance = 0.45 + 2.2 * extent;
-        let elevation: f64 = 0.52;
         let takes = takes.max(1);
         let views = (0..takes)
             .map(|k| {
@@ -112,13 +100,8 @@ impl Annotator {
                 } else {
                     -0.45 + 0.9 * f64::from(k) / f64::from(takes - 1)
                 };
-                let flat = distance * elevation.cos();
-                let eye = centre
-                    + Vec3::new(
-                        flat * azimuth.sin(),
-                        -distance * elevation.sin(),
-                        -flat * azimuth.cos(),
-                    );
+                // 30° above horizontal, far enough back to keep part, axis and hand in view.
+                let (eye, centre) = object.framing_view(azimuth, 0.52);
                 let world_from_camera = camera_looking_at(&eye, &centre)
                     .unwrap_or_else(|| Iso3::translation(eye.x, eye.y, eye.z));
                 world_from_camera * head_from_camera.inverse()

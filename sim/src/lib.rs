@@ -53,3 +53,18 @@ pub fn camera_looking_at(
     let rotation = nalgebra::Rotation3::from_basis_unchecked(&[x, y, z]);
     Some(Iso3::from_parts(eye.coords.into(), UnitQuat::from_rotation_matrix(&rotation)))
 }
+
+/// One class's object at joint state `q` on the table, with its surroundings, and a camera
+/// pose that frames it: the scene of the README picture, the render benchmark and the
+/// profiling example.
+pub fn framed_scene(
+    class: vrgps_protocol::PartClass,
+    seed: u64,
+    q: f64,
+) -> Option<(Scene, vrgps_geometry::Iso3)> {
+    let object = Articulated::generate(class, seed);
+    let mut scene = surroundings(seed);
+    scene.primitives.extend(object.primitives(q));
+    let (eye, target) = object.framing_view(0.17, 0.45);
+    Some((scene, camera_looking_at(&eye, &target)?))
+}

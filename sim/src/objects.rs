@@ -280,6 +280,24 @@ impl Articulated {
         GpsWorld { q1: through - half, q2: through + half, p: m, m }
     }
 
+    /// A viewpoint `(eye, target)`, world frame, that keeps the whole part, its axis and
+    /// the hand's reach in the D435's 43° vertical field of view: it looks at the middle of
+    /// the GPS points (closed and open) from `azimuth` (radians, 0 = straight in front) and
+    /// `elevation` (radians above horizontal).
+    pub fn framing_view(&self, azimuth: f64, elevation: f64) -> (Point3, Point3) {
+        let closed = self.gps(self.range.0);
+        let open = self.gps(self.range.1);
+        let points = [closed.q1, closed.q2, closed.p, open.p];
+        let target =
+            Point3::from(points.iter().map(|p| p.coords).sum::<Vec3>() / points.len() as f64);
+        let extent = points.iter().map(|p| (p - target).norm()).fold(0.0, f64::max);
+        let distance = 0.45 + 2.2 * extent;
+        let flat = distance * elevation.cos();
+        let eye = target
+            + Vec3::new(flat * azimuth.sin(), -distance * elevation.sin(), -flat * azimuth.cos());
+        (eye, target)
+    }
+
     /// The object's primitives at joint state `q`.
     pub fn primitives(&self, q: f64) -> Vec<Primitive> {
         let world_from_part = self.world_from_part(q);

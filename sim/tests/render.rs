@@ -78,9 +78,7 @@ fn every_class_renders_its_object_and_only_its_object_is_labelled_so() {
         scene.primitives.extend(object.primitives(q));
         // Far enough back that the whole part and its axis are in view.
         let gps = object.gps(q);
-        let target = Point3::from((gps.q1.coords + gps.q2.coords + gps.p.coords) / 3.0);
-        let dist = 0.45 + 1.5 * (gps.q1 - gps.q2).norm().max((gps.p - gps.q1).norm());
-        let eye = target + Vec3::new(0.15, -0.45, -0.9).normalize() * dist;
+        let (eye, target) = object.framing_view(0.17, 0.45);
         let world_from_camera = camera_looking_at(&eye, &target).expect("view");
         let mut frame = RenderedFrame::default();
         renderer.render(&scene, &world_from_camera, 3, &mut frame);
