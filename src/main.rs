@@ -55,6 +55,10 @@ struct SessionArgs {
     /// 20 poses (30 s).
     #[arg(long)]
     calibration: bool,
+    /// Every simulator setting from a TOML file (docs/sim-config.toml lists them); the
+    /// flags above override it.
+    #[arg(long)]
+    sim_config: Option<PathBuf>,
 }
 
 impl SessionArgs {
@@ -66,15 +70,22 @@ impl SessionArgs {
         }
     }
 
-    fn config(&self) -> vrgps_sim::session::SimConfig {
-        vrgps_sim::session::SimConfig {
+    fn config(&self) -> anyhow::Result<vrgps_sim::session::SimConfig> {
+        use figment::providers::Format as _;
+        let base: vrgps_sim::session::SimConfig = match &self.sim_config {
+            Some(path) => figment::Figment::from(figment::providers::Toml::file_exact(path))
+                .extract()
+                .with_context(|| format!("simulator settings {}", path.display()))?,
+            None => Default::default(),
+        };
+        Ok(vrgps_sim::session::SimConfig {
             seed: self.seed,
             part_class: self.class,
             takes: self.takes,
             width: self.width,
             height: self.height,
-            ..Default::default()
-        }
+            ..base
+        })
     }
 }
 
@@ -202,7 +213,7 @@ async fn simulate(args: SimulateArgs) -> anyhow::Result<()> {
         seed = args.session.seed,
         "simulated rig starting"
     );
-    let report = vrgps_sim::rig::run(args.session.config(), args.session.kind(), options)
+    let report = vrgps_sim::rig::run(args.session.config()?, args.session.kind(), options)
         .await
         .context("simulated rig")?;
     print_report(&report)
@@ -230,7 +241,7 @@ async fn demo(args: DemoArgs) -> anyhow::Result<()> {
         }
     }));
     let options = rig_options(&args.session, rig, token, http, zenoh_connect);
-    let report = vrgps_sim::rig::run(args.session.config(), args.session.kind(), options)
+    let report = vrgps_sim::rig::run(args.session.config()?, args.session.kind(), options)
         .await
         .context("simulated rig")?;
     print_report(&report)?;

@@ -10,7 +10,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use bytes::Bytes;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use vrgps_geometry::unity::{position_to_unity, rotation_to_unity};
 use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
 use vrgps_protocol::{
@@ -27,7 +27,10 @@ use crate::rng::Rng;
 use crate::scene::{Material, Scene};
 
 /// Every knob of a simulated session, with defaults from the figures in `../shared/FACTS.md`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// `docs/sim-config.toml` lists every key with its default; `vrgps simulate --sim-config
+/// FILE` reads such a file (keys left out keep their defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     /// Seed of everything random: object, noise, timing.
     pub seed: u64,
@@ -672,6 +675,16 @@ mod tests {
                 .collect()
         };
         assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn the_documented_settings_file_is_the_default() {
+        use figment::providers::Format as _;
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/sim-config.toml");
+        let parsed: SimConfig = figment::Figment::from(figment::providers::Toml::file_exact(path))
+            .extract()
+            .expect("docs/sim-config.toml parses");
+        assert_eq!(parsed, SimConfig::default());
     }
 
     #[test]
