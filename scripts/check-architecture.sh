@@ -13,11 +13,19 @@ forbid() { # crate, forbidden dependency, reason
 for dep in tokio zenoh axum nalgebra opencv; do
   forbid vrgps-protocol "$dep" "protocol is plain data and pure functions"
 done
+for dep in tokio zenoh axum opencv; do
+  forbid vrgps-geometry "$dep" "geometry is pure"
+done
 for dep in axum prometheus-client figment; do
   forbid vrgps-transport "$dep" "transport is keys and session settings only"
 done
-if grep -rnE 'std::(fs|net)|tokio' protocol/src; then
-  echo "architecture: protocol/src does IO"
+if grep -rnE 'std::(fs|net)|tokio' protocol/src geometry/src; then
+  echo "architecture: protocol/src or geometry/src does IO"
+  fail=1
+fi
+# In sim, only the rig edge does IO.
+if grep -lE 'std::(fs|net)|tokio(_tungstenite)?::|zenoh::' sim/src/*.rs | grep -v '^sim/src/rig.rs$'; then
+  echo "architecture: sim does IO outside sim/src/rig.rs"
   fail=1
 fi
 [ "$fail" = 0 ] && echo "architecture: invariants hold"
