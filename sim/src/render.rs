@@ -91,7 +91,6 @@ pub struct Renderer {
     /// Unit-depth ray `(x, y)` of every pixel, distortion included, and `1 / |(x, y, 1)|`.
     rays: Vec<[f32; 3]>,
     normals: NormalTable,
-    srgb: Vec<u8>,
     /// 64 × 64 texture cells with values in `[−1, 1]`, tiled over every textured surface.
     texture: Vec<f32>,
     /// The largest distance, pixels, between a pixel and where it would be without lens
@@ -114,8 +113,6 @@ struct SurfaceInfo {
     capsule: Option<(Vector3<f32>, Vector3<f32>, f32)>,
 }
 
-const LUT_SIZE: usize = 1024;
-
 impl Renderer {
     /// A renderer for `camera` with the default noise model.
     pub fn new(camera: CameraModel) -> Self {
@@ -127,17 +124,6 @@ impl Renderer {
                 rays.push([x as f32, y as f32, inv_norm as f32]);
             }
         }
-        let srgb = (0..LUT_SIZE)
-            .map(|i| {
-                let linear = i as f64 / (LUT_SIZE - 1) as f64;
-                let s = if linear <= 0.003_130_8 {
-                    12.92 * linear
-                } else {
-                    1.055 * linear.powf(1.0 / 2.4) - 0.055
-                };
-                (s * 255.0).round().clamp(0.0, 255.0) as u8
-            })
-            .collect();
         let mut margin: f64 = 0.0;
         for (i, ray) in rays.iter().enumerate() {
             let (u, v) = ((i as u32 % camera.width) as f64, (i as u32 / camera.width) as f64);
@@ -151,7 +137,6 @@ impl Renderer {
             camera,
             rays,
             normals: NormalTable::new(),
-            srgb,
             texture: (0..64 * 64).map(|i| (mix(i) & 0xffff) as f32 / 32768.0 - 1.0).collect(),
             distortion_margin_px: margin + 2.0,
             noise: DepthNoise::default(),
@@ -422,7 +407,6 @@ impl Renderer {
         let RenderedFrame { true_depth_m, surface, face: faces, labels, depth_mm, rgb, .. } = out;
         let (true_depth, surface, faces) = (&true_depth_m[..n], &surface[..n], &faces[..n]);
         let (labels, depth_mm, rgb) = (&mut labels[..n], &mut depth_mm[..n], &mut rgb[..n * 3]);
-        let top = (LUT_SIZE - 1) as f32;
         for v in 0..h {
             let row = v * w;
             // Row slices of length w let the compiler drop the bounds checks below.
@@ -459,7 +443,7 @@ impl Renderer {
                 let mut depth = 0u16;
                 if z >= min_z && z <= max_z && cos >= grazing {
                     let noisy = z + sigma_k * z * z * self.normals.sample(hash);
-                    depth = fmax(noisy * 1000.0 + 0.5, 0.0) as u16;
+                    depth = round_bits(fmax(noisy * 1000.0, 0.0)) as u16;
                 }
                 // The depth-edge test first: it is rarely true and so predictable, the coin
                 // toss after it is not.
@@ -495,7 +479,10 @@ impl Renderer {
                 let grain = colour_sigma * self.normals.sample(hash >> 40);
                 for (c, out) in px.iter_mut().enumerate() {
                     let linear = fmin(fmax(m.albedo[c] * shade + grain, 0.0), 1.0);
-                    *out = self.srgb[(linear * top) as usize & (LUT_SIZE - 1)];
+                    // Display gamma 2 (a square root, one instruction) instead of the sRGB
+                    // curve: within a few levels of it, and the camera's own curve is not
+                    // sRGB either.
+                    *out = round_bits(linear.sqrt() * 255.0) as u8;
                 }
             }
         }
@@ -523,11 +510,20 @@ fn fmax(a: f32, b: f32) -> f32 {
     if a > b { a } else { b }
 }
 
-/// `floor` without a libm call (the baseline x86-64 target has no rounding instruction).
+/// `x` in `[0, 2²²)` rounded to the nearest integer, read from the mantissa of `x + 2²³`:
+/// no float-to-integer conversion, whose saturating form costs a handful of instructions
+/// in the innermost loop.
+#[inline]
+fn round_bits(x: f32) -> u32 {
+    (x + 8_388_608.0).to_bits() & 0x7f_ffff
+}
+
+/// `floor` of `x` in `(−2²¹, 2²¹)` by the same trick, off by one only at exact integers
+/// (which does not matter for texture cells): `x − 0.5 + 1.5 · 2²³` holds `round(x − 0.5)`
+/// in its mantissa, offset by 2²².
 #[inline]
 fn fast_floor(x: f32) -> i64 {
-    let i = x as i64;
-    i - i64::from((i as f32) > x)
+    i64::from((x - 0.5 + 12_582_912.0).to_bits() & 0x7f_ffff) - 4_194_304
 }
 
 /// The camera-frame facts of one surface.
