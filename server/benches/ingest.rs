@@ -72,10 +72,26 @@ fn raw(
         })
         .wait()
         .expect("subscriber");
-    let pub_session = runtime
+    publish_and_count(runtime, group, name, frame, key, port, || count.load(Ordering::Relaxed));
+    drop(subscriber);
+    let _ = sub_session.close().wait();
+}
+
+/// Times `iters` blocking puts of `frame` from a fresh session connected to `port`, until
+/// `arrived` has counted them all.
+fn publish_and_count(
+    runtime: &tokio::runtime::Runtime,
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    frame: &Bytes,
+    key: &str,
+    port: u16,
+    arrived: impl Fn() -> u64,
+) {
+    let session = runtime
         .block_on(vrgps_transport::open(&ZenohSettings::loopback(0, &[port])))
         .expect("zenoh");
-    let publisher = pub_session
+    let publisher = session
         .declare_publisher(key.to_owned())
         .congestion_control(CongestionControl::Block)
         .wait()
@@ -83,19 +99,17 @@ fn raw(
     matched(&publisher);
     group.bench_function(name, |b| {
         b.iter_custom(|iters| {
-            let start_count = count.load(Ordering::Relaxed);
+            let start_count = arrived();
             let start = Instant::now();
             for _ in 0..iters {
                 publisher.put(frame.clone()).wait().expect("put");
             }
-            wait_until(|| count.load(Ordering::Relaxed), start_count + iters);
+            wait_until(&arrived, start_count + iters);
             start.elapsed()
         })
     });
     drop(publisher);
-    drop(subscriber);
-    let _ = pub_session.close().wait();
-    let _ = sub_session.close().wait();
+    let _ = session.close().wait();
 }
 
 fn ingest(c: &mut Criterion) {
@@ -130,28 +144,15 @@ fn ingest(c: &mut Criterion) {
             transport: Transport::Zenoh,
         };
         let delivered = move || metrics.delivered.get_or_create(&labels).get();
-        let pub_session = runtime
-            .block_on(vrgps_transport::open(&ZenohSettings::loopback(0, &[port])))
-            .expect("zenoh");
-        let publisher = pub_session
-            .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .expect("publisher");
-        matched(&publisher);
-        group.bench_function("server_zenoh/rgbd_frame/848x480", |b| {
-            b.iter_custom(|iters| {
-                let start_count = delivered();
-                let start = Instant::now();
-                for _ in 0..iters {
-                    publisher.put(frame.clone()).wait().expect("put");
-                }
-                wait_until(&delivered, start_count + iters);
-                start.elapsed()
-            })
-        });
-        drop(publisher);
-        let _ = pub_session.close().wait();
+        publish_and_count(
+            &runtime,
+            &mut group,
+            "server_zenoh/rgbd_frame/848x480",
+            &frame,
+            &key,
+            port,
+            delivered,
+        );
         stop.notify_one();
         runtime.block_on(running).expect("joins").expect("server stops cleanly");
     }
