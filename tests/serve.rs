@@ -346,3 +346,39 @@ async fn the_headset_websocket_needs_its_token_answers_and_republishes_on_zenoh(
     assert!(closed, "the server closes the WebSocket on shutdown; log:\n{log}");
     session.close().await.expect("close");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flood_of_malformed_frames_is_counted_and_the_server_goes_on() {
+    let server = RunningServer::start();
+    let session = zenoh_client(&server).await;
+    let pose =
+        publisher(&session, stream_key(RIG, Source::Headset, MessageType::HeadsetPose)).await;
+    let good = frame(&samples::headset_pose(1, false));
+    let n = 3000u32;
+    for i in 0..n {
+        let mut bad = good.clone();
+        // Every kind of damage in turn: payload bit, header length, magic, truncation.
+        match i % 4 {
+            0 => bad[20 + (i as usize % 30)] ^= 0x10,
+            1 => bad[8] = bad[8].wrapping_add(1),
+            2 => bad[0] = b'X',
+            _ => bad.truncate(i as usize % 16),
+        }
+        pose.put(bad).await.expect("put");
+    }
+    pose.put(good).await.expect("put");
+    let received =
+        r#"vrgps_messages_received_total{rig="rig-1",kind="headset_pose",transport="Zenoh"}"#;
+    let text = wait_for_metric(&server, received, 1.0, WAIT);
+    assert_eq!(metric(&text, received), 1.0, "{text}");
+    let rejected: f64 = text
+        .lines()
+        .filter(|l| l.starts_with("vrgps_messages_rejected_total{rig=\"rig-1\""))
+        .filter_map(|l| l.rsplit(' ').next().and_then(|v| v.parse::<f64>().ok()))
+        .sum();
+    assert_eq!(rejected, f64::from(n), "every bad frame is counted once:\n{text}");
+    assert_eq!(server.get("/healthz").0, 200);
+    let warnings = server.log().matches("rejected message").count();
+    assert!(warnings < 20, "rejections are logged once per reason per 10 s, not {warnings} times");
+    session.close().await.expect("close");
+}

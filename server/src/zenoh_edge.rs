@@ -29,6 +29,9 @@ pub(crate) async fn run_subscriber(
 ) -> Result<(), ServerError> {
     let runtime = tokio::runtime::Handle::current();
     let replies = session.clone();
+    // At most this many rejection replies in flight: a flood of bad frames gets its
+    // rejections counted and logged, but cannot pile up unbounded reply tasks.
+    let in_flight = Arc::new(tokio::sync::Semaphore::new(MAX_REPLIES_IN_FLIGHT));
     let subscriber = session
         .declare_subscriber(key)
         .callback(move |sample| {
@@ -50,9 +53,11 @@ pub(crate) async fn run_subscriber(
             match ingest.accept(&origin, frame, now) {
                 Ok(ingested) => deliver(&pipeline, ingested),
                 Err(rejection) => {
+                    let Ok(permit) = in_flight.clone().try_acquire_owned() else { return };
                     let session = replies.clone();
                     runtime.spawn(async move {
-                        reply_rejection(&session, &stream.rig, &rejection).await
+                        reply_rejection(&session, &stream.rig, &rejection).await;
+                        drop(permit);
                     });
                 }
             }
@@ -65,6 +70,9 @@ pub(crate) async fn run_subscriber(
     }
     Ok(())
 }
+
+/// Rejection replies that may be in flight at once (see [`run_subscriber`]).
+const MAX_REPLIES_IN_FLIGHT: usize = 64;
 
 /// Hands a message to the pipeline from a zenoh callback, waiting while the pipeline is full.
 fn deliver(pipeline: &mpsc::Sender<Ingested>, item: Ingested) {
