@@ -5,7 +5,7 @@
 //! Each primitive is cast only over the pixels of its projected bounding box, so a frame
 //! costs about one room intersection per pixel plus the objects' screen area.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 use vrgps_geometry::{CameraModel, Iso3, Point3, Vec3};
 
 use crate::rng::{NormalTable, mix};
@@ -104,9 +104,14 @@ pub struct Renderer {
 struct SurfaceInfo {
     material: Material,
     label: Label,
-    /// `shape_from_camera` rotation (row-major) and translation, for texture coordinates.
-    rot: Matrix3<f32>,
-    trans: Vector3<f32>,
+    /// For a face along each axis, the two `shape_from_camera` rows (and offsets) that give
+    /// its in-plane coordinates, for texture cells.
+    plane_rows: [[Vector3<f32>; 2]; 3],
+    plane_offsets: [[f32; 2]; 3],
+    /// `1 / texture_m` of the material (0 when untextured).
+    inv_texture: f32,
+    /// Lambert shading of the six faces under the scene's light.
+    face_shade: [f32; 6],
     /// Camera-frame normals of the six faces (−x, +x, −y, +y, −z, +z).
     face_normals: [Vector3<f32>; 6],
     /// Capsule segment in the camera frame (curved surfaces only).
@@ -167,9 +172,11 @@ impl Renderer {
         out.rgb.resize(n * 3, 0);
         out.depth_mm.resize(n, 0);
         let camera_from_world = world_from_camera.inverse();
+        let light = (camera_from_world.rotation * scene.light_dir).cast::<f32>();
         let mut surfaces = Vec::with_capacity(scene.primitives.len() + 1);
         surfaces.push(surface_info(
             &camera_from_world,
+            &light,
             &Iso3::identity(),
             scene.room.wall,
             Label::Room,
@@ -183,6 +190,7 @@ impl Renderer {
                 Shape::Box { half } => {
                     surfaces.push(surface_info(
                         &camera_from_world,
+                        &light,
                         &prim.world_from_shape,
                         prim.material,
                         prim.label,
@@ -196,6 +204,7 @@ impl Renderer {
                     let segment = (a.coords.cast::<f32>(), b.coords.cast::<f32>(), radius as f32);
                     surfaces.push(surface_info(
                         &camera_from_world,
+                        &light,
                         &prim.world_from_shape,
                         prim.material,
                         prim.label,
@@ -205,7 +214,6 @@ impl Renderer {
                 }
             }
         }
-        let light = (camera_from_world.rotation * scene.light_dir).cast::<f32>();
         self.finish(scene, &surfaces, &light, noise_key, out);
     }
 
@@ -402,6 +410,7 @@ impl Renderer {
         let colour_sigma = noise.colour_noise as f32 / 255.0;
         let key = mix(noise_key);
         let floor = scene.room.floor;
+        let floor_inv = if floor.texture_m > 0.0 { 1.0 / floor.texture_m } else { 0.0 };
         let h = self.camera.height as usize;
         let n = w * h;
         let RenderedFrame { true_depth_m, surface, face: faces, labels, depth_mm, rgb, .. } = out;
@@ -458,14 +467,13 @@ impl Renderer {
                 let m = if id == 0 && face == 2 { &floor } else { &s.material };
                 let tex = if m.texture_m > 0.0 && face != CURVED {
                     // Cells on the face's own plane: the two local axes other than its normal.
-                    let p = s.rot * p_cam + s.trans;
-                    let (a, b) = match face / 2 {
-                        0 => (p.y, p.z),
-                        1 => (p.x, p.z),
-                        _ => (p.x, p.y),
-                    };
-                    let inv = 1.0 / m.texture_m;
-                    let (ca, cb) = (fast_floor(a * inv), fast_floor(b * inv));
+                    let axis = face as usize / 2;
+                    let [ra, rb] = &s.plane_rows[axis];
+                    let [oa, ob] = s.plane_offsets[axis];
+                    let inv = if id == 0 && face == 2 { floor_inv } else { s.inv_texture };
+                    let a = (ra.dot(&p_cam) + oa) * inv;
+                    let b = (rb.dot(&p_cam) + ob) * inv;
+                    let (ca, cb) = (fast_floor(a), fast_floor(b));
                     if m.checker {
                         if (ca + cb) & 1 == 0 { 1.0 } else { 0.06 }
                     } else {
@@ -474,7 +482,12 @@ impl Renderer {
                 } else {
                     1.0
                 };
-                let shade = (0.35 + 0.65 * fmax(-normal.dot(light), 0.0)) * tex;
+                let lit = if face == CURVED {
+                    0.35 + 0.65 * fmax(-normal.dot(light), 0.0)
+                } else {
+                    s.face_shade[face as usize]
+                };
+                let shade = lit * tex;
                 // One grain sample per pixel: sensor noise is mostly in luminance.
                 let grain = colour_sigma * self.normals.sample(hash >> 40);
                 for (c, out) in px.iter_mut().enumerate() {
@@ -529,6 +542,7 @@ fn fast_floor(x: f32) -> i64 {
 /// The camera-frame facts of one surface.
 fn surface_info(
     camera_from_world: &Iso3,
+    light: &Vector3<f32>,
     world_from_shape: &Iso3,
     material: Material,
     label: Label,
@@ -543,11 +557,17 @@ fn surface_info(
         local[k / 2] = if k % 2 == 1 { 1.0 } else { -1.0 };
         *n = rc * local;
     }
+    let rot = shape_from_camera.rotation.to_rotation_matrix().matrix().cast::<f32>();
+    let trans = shape_from_camera.translation.vector.cast::<f32>();
+    let row = |k: usize| rot.row(k).transpose();
+    let plane_axes = [(1, 2), (0, 2), (0, 1)];
     SurfaceInfo {
+        plane_rows: plane_axes.map(|(a, b)| [row(a), row(b)]),
+        plane_offsets: plane_axes.map(|(a, b)| [trans[a], trans[b]]),
+        inv_texture: if material.texture_m > 0.0 { 1.0 / material.texture_m } else { 0.0 },
+        face_shade: face_normals.map(|n| 0.35 + 0.65 * fmax(-n.dot(light), 0.0)),
         material,
         label,
-        rot: shape_from_camera.rotation.to_rotation_matrix().matrix().cast::<f32>(),
-        trans: shape_from_camera.translation.vector.cast::<f32>(),
         face_normals,
         capsule,
     }
