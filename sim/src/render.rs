@@ -174,45 +174,30 @@ impl Renderer {
         let camera_from_world = world_from_camera.inverse();
         let light = (camera_from_world.rotation * scene.light_dir).cast::<f32>();
         let mut surfaces = Vec::with_capacity(scene.primitives.len() + 1);
-        surfaces.push(surface_info(
-            &camera_from_world,
-            &light,
-            &Iso3::identity(),
-            scene.room.wall,
-            Label::Room,
-            None,
-        ));
+        surfaces.push(surface_info(&camera_from_world, &light, scene.room.wall, Label::Room, None));
         self.cast_room(scene, world_from_camera, out);
         for (index, prim) in scene.primitives.iter().enumerate() {
             let id = index as u16 + 1;
             let camera_from_shape = camera_from_world * prim.world_from_shape;
-            match prim.shape {
+            let capsule = match prim.shape {
                 Shape::Box { half } => {
-                    surfaces.push(surface_info(
-                        &camera_from_world,
-                        &light,
-                        &prim.world_from_shape,
-                        prim.material,
-                        prim.label,
-                        None,
-                    ));
                     self.cast_box(&camera_from_shape, &half, id, out);
+                    None
                 }
                 Shape::Capsule { a, b, radius } => {
                     let a = camera_from_shape * Point3::from(a);
                     let b = camera_from_shape * Point3::from(b);
-                    let segment = (a.coords.cast::<f32>(), b.coords.cast::<f32>(), radius as f32);
-                    surfaces.push(surface_info(
-                        &camera_from_world,
-                        &light,
-                        &prim.world_from_shape,
-                        prim.material,
-                        prim.label,
-                        Some(segment),
-                    ));
                     self.cast_capsule(&a, &b, radius, id, out);
+                    Some((a.coords.cast::<f32>(), b.coords.cast::<f32>(), radius as f32))
                 }
-            }
+            };
+            surfaces.push(surface_info(
+                &camera_from_shape,
+                &light,
+                prim.material,
+                prim.label,
+                capsule,
+            ));
         }
         self.finish(scene, &surfaces, &light, noise_key, out);
     }
@@ -541,14 +526,12 @@ fn fast_floor(x: f32) -> i64 {
 
 /// The camera-frame facts of one surface.
 fn surface_info(
-    camera_from_world: &Iso3,
+    camera_from_shape: &Iso3,
     light: &Vector3<f32>,
-    world_from_shape: &Iso3,
     material: Material,
     label: Label,
     capsule: Option<(Vector3<f32>, Vector3<f32>, f32)>,
 ) -> SurfaceInfo {
-    let camera_from_shape = camera_from_world * world_from_shape;
     let shape_from_camera = camera_from_shape.inverse();
     let rc = camera_from_shape.rotation.to_rotation_matrix().matrix().cast::<f32>();
     let mut face_normals = [Vector3::zeros(); 6];
