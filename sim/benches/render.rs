@@ -20,6 +20,15 @@ fn render(c: &mut Criterion) {
             black_box(frame.depth_mm[1000])
         })
     });
+    // The same frame without the run-time choice of instruction set (SSE2 only), for CPUs
+    // without AVX2.
+    group.bench_function("render/rgbd_frame/848x480/baseline", |b| {
+        b.iter(|| {
+            key += 1;
+            renderer.render_baseline(black_box(&scene), &world_from_camera, key, &mut frame);
+            black_box(frame.depth_mm[1000])
+        })
+    });
     group.finish();
 }
 

@@ -8,7 +8,7 @@
 use nalgebra::Vector3;
 use vrgps_geometry::{CameraModel, Iso3, Point3, Vec3};
 
-use crate::rng::{NormalTable, mix};
+use crate::rng::{mix, normal_from_bytes};
 use crate::scene::{Label, Material, Scene, Shape};
 
 /// Depth-noise and hole parameters (defaults from Intel's figures, `../shared/FACTS.md`).
@@ -76,26 +76,31 @@ pub struct RenderedFrame {
     pub true_depth_m: Vec<f32>,
     /// [`Label`] of each pixel.
     pub labels: Vec<u8>,
-    /// Which surface each pixel shows: 0 the room, else primitive index + 1.
-    surface: Vec<u16>,
-    /// Which face: `axis * 2 + (1 if the +side)`, or [`CURVED`] for capsules.
-    face: Vec<u8>,
+    /// What each pixel shows: `surface << 8 | face`, where surface 0 is the room and
+    /// otherwise primitive index + 1, and face is `axis * 2 + (1 if the −side is seen)`, or
+    /// [`CURVED`] for capsules. One 32-bit word, so the casting loops stay one lane wide.
+    hit: Vec<u32>,
 }
 
 /// Face code of a curved surface, whose normal is computed per pixel.
-const CURVED: u8 = 255;
+const CURVED: u32 = 255;
 
 /// Renders scenes through one camera.
 pub struct Renderer {
     camera: CameraModel,
-    /// Unit-depth ray `(x, y)` of every pixel, distortion included, and `1 / |(x, y, 1)|`.
-    rays: Vec<[f32; 3]>,
-    normals: NormalTable,
-    /// 64 × 64 texture cells with values in `[−1, 1]`, tiled over every textured surface.
-    texture: Vec<f32>,
+    /// Unit-depth ray `(x, y)` of every pixel, distortion included, as separate arrays so
+    /// that the per-pixel loops vectorise.
+    ray_x: Vec<f32>,
+    ray_y: Vec<f32>,
+    /// `1 / |(x, y, 1)|` of every pixel's ray.
+    ray_inv_norm: Vec<f32>,
     /// The largest distance, pixels, between a pixel and where it would be without lens
     /// distortion, plus a safety pixel: screen bounds are widened by it.
     distortion_margin_px: f64,
+    /// The widest SIMD instruction set of this CPU, chosen once. Every operation is exactly
+    /// rounded IEEE arithmetic (no fused multiply-add, no approximate reciprocals), so each
+    /// instruction set gives the same bytes.
+    arch: pulp::Arch,
     /// The noise model.
     pub noise: DepthNoise,
 }
@@ -108,8 +113,6 @@ struct SurfaceInfo {
     /// its in-plane coordinates, for texture cells.
     plane_rows: [[Vector3<f32>; 2]; 3],
     plane_offsets: [[f32; 2]; 3],
-    /// `1 / texture_m` of the material (0 when untextured).
-    inv_texture: f32,
     /// Lambert shading of the six faces under the scene's light.
     face_shade: [f32; 6],
     /// Camera-frame normals of the six faces (−x, +x, −y, +y, −z, +z).
@@ -118,32 +121,59 @@ struct SurfaceInfo {
     capsule: Option<(Vector3<f32>, Vector3<f32>, f32)>,
 }
 
+/// Per-row working arrays of the finishing pass: what the surface runs of a row hand to the
+/// per-pixel noise and colour loop.
+#[derive(Default)]
+struct RowScratch {
+    /// Cosine between the surface normal and the ray back to the camera.
+    cos: Vec<f32>,
+    /// Lighting times texture.
+    shade: Vec<f32>,
+    /// Linear albedo per channel.
+    albedo: [Vec<f32>; 3],
+    /// Depth of the right-hand neighbour (the pixel itself at the row's end).
+    right: Vec<f32>,
+    /// 8-bit colour per channel, before interleaving.
+    colour: [Vec<u8>; 3],
+}
+
+impl RowScratch {
+    fn new(w: usize) -> Self {
+        let v = || vec![0.0f32; w];
+        RowScratch {
+            cos: v(),
+            shade: v(),
+            albedo: [v(), v(), v()],
+            right: v(),
+            colour: [vec![0; w], vec![0; w], vec![0; w]],
+        }
+    }
+}
+
 impl Renderer {
     /// A renderer for `camera` with the default noise model.
     pub fn new(camera: CameraModel) -> Self {
-        let mut rays = Vec::with_capacity((camera.width * camera.height) as usize);
+        let n = (camera.width * camera.height) as usize;
+        let (mut ray_x, mut ray_y, mut ray_inv_norm) =
+            (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut margin: f64 = 0.0;
         for v in 0..camera.height {
             for u in 0..camera.width {
                 let [x, y] = camera.ray([f64::from(u), f64::from(v)]);
-                let inv_norm = 1.0 / (x * x + y * y + 1.0).sqrt();
-                rays.push([x as f32, y as f32, inv_norm as f32]);
+                ray_x.push(x as f32);
+                ray_y.push(y as f32);
+                ray_inv_norm.push((1.0 / (x * x + y * y + 1.0).sqrt()) as f32);
+                let (pu, pv) = (x * camera.fx + camera.cx, y * camera.fy + camera.cy);
+                margin = margin.max((pu - f64::from(u)).abs()).max((pv - f64::from(v)).abs());
             }
-        }
-        let mut margin: f64 = 0.0;
-        for (i, ray) in rays.iter().enumerate() {
-            let (u, v) = ((i as u32 % camera.width) as f64, (i as u32 / camera.width) as f64);
-            let (pu, pv) = (
-                f64::from(ray[0]) * camera.fx + camera.cx,
-                f64::from(ray[1]) * camera.fy + camera.cy,
-            );
-            margin = margin.max((pu - u).abs()).max((pv - v).abs());
         }
         Renderer {
             camera,
-            rays,
-            normals: NormalTable::new(),
-            texture: (0..64 * 64).map(|i| (mix(i) & 0xffff) as f32 / 32768.0 - 1.0).collect(),
+            ray_x,
+            ray_y,
+            ray_inv_norm,
             distortion_margin_px: margin + 2.0,
+            arch: pulp::Arch::new(),
             noise: DepthNoise::default(),
         }
     }
@@ -162,12 +192,36 @@ impl Renderer {
         noise_key: u64,
         out: &mut RenderedFrame,
     ) {
+        self.arch.dispatch(RenderOp { renderer: self, scene, world_from_camera, noise_key, out });
+    }
+
+    /// [`Renderer::render`] on the baseline instruction set, for the test that every
+    /// instruction set gives the same bytes.
+    #[doc(hidden)]
+    pub fn render_baseline(
+        &self,
+        scene: &Scene,
+        world_from_camera: &Iso3,
+        noise_key: u64,
+        out: &mut RenderedFrame,
+    ) {
+        self.render_inlined(scene, world_from_camera, noise_key, out);
+    }
+
+    /// The whole frame, inlined into the dispatcher's instruction-set-specific copy.
+    #[inline(always)]
+    fn render_inlined(
+        &self,
+        scene: &Scene,
+        world_from_camera: &Iso3,
+        noise_key: u64,
+        out: &mut RenderedFrame,
+    ) {
         let n = (self.camera.width * self.camera.height) as usize;
         out.width = self.camera.width;
         out.height = self.camera.height;
         out.true_depth_m.resize(n, 0.0);
-        out.surface.resize(n, 0);
-        out.face.resize(n, 0);
+        out.hit.resize(n, 0);
         out.labels.resize(n, 0);
         out.rgb.resize(n * 3, 0);
         out.depth_mm.resize(n, 0);
@@ -177,7 +231,7 @@ impl Renderer {
         surfaces.push(surface_info(&camera_from_world, &light, scene.room.wall, Label::Room, None));
         self.cast_room(scene, world_from_camera, out);
         for (index, prim) in scene.primitives.iter().enumerate() {
-            let id = index as u16 + 1;
+            let id = index as u32 + 1;
             let camera_from_shape = camera_from_world * prim.world_from_shape;
             let capsule = match prim.shape {
                 Shape::Box { half } => {
@@ -203,29 +257,32 @@ impl Renderer {
     }
 
     /// The room seen from inside: the exit point of each ray from the room's box.
+    #[inline(always)]
     fn cast_room(&self, scene: &Scene, world_from_camera: &Iso3, out: &mut RenderedFrame) {
         let r = world_from_camera.rotation.to_rotation_matrix().matrix().cast::<f32>();
         let o = world_from_camera.translation.vector.cast::<f32>();
         let (lo, hi) = (scene.room.min.cast::<f32>(), scene.room.max.cast::<f32>());
-        for (i, ray) in self.rays.iter().enumerate() {
-            let d = r * Vector3::new(ray[0], ray[1], 1.0);
+        // Distances from the camera to the walls on either side, both positive inside.
+        let (to_hi, to_lo) = (hi - o, o - lo);
+        let n = self.ray_x.len();
+        let (rx, ry) = (&self.ray_x[..n], &self.ray_y[..n]);
+        let (depth, hit) = (&mut out.true_depth_m[..n], &mut out.hit[..n]);
+        for i in 0..n {
+            let (x, y) = (rx[i], ry[i]);
             let mut best = f32::INFINITY;
-            let mut face = 0u8;
+            let mut face = 0u32;
             for k in 0..3 {
-                if d[k].abs() > 1e-9 {
-                    let positive = d[k] > 0.0;
-                    let wall = if positive { hi[k] } else { lo[k] };
-                    let t = (wall - o[k]) / d[k];
-                    if t > 0.0 && t < best {
-                        best = t;
-                        // Seen from inside, the wall's normal points back along −d.
-                        face = k as u8 * 2 + u8::from(!positive);
-                    }
-                }
+                let d = r[(k, 0)] * x + r[(k, 1)] * y + r[(k, 2)];
+                let positive = d > 0.0;
+                // A ray parallel to the walls divides by +0 and gets +∞.
+                let t = if positive { to_hi[k] } else { to_lo[k] } / d.abs();
+                // Seen from inside, the wall's normal points back along −d.
+                let code = k as u32 * 2 + u32::from(!positive);
+                face = if t < best { code } else { face };
+                best = fmin(t, best);
             }
-            out.true_depth_m[i] = best;
-            out.surface[i] = 0;
-            out.face[i] = face;
+            depth[i] = best;
+            hit[i] = face;
         }
     }
 
@@ -270,7 +327,8 @@ impl Renderer {
         (a < c && b < d).then_some((a, b, c, d))
     }
 
-    fn cast_box(&self, camera_from_box: &Iso3, half: &Vec3, id: u16, out: &mut RenderedFrame) {
+    #[inline(always)]
+    fn cast_box(&self, camera_from_box: &Iso3, half: &Vec3, id: u32, out: &mut RenderedFrame) {
         let corners: [Point3; 8] = std::array::from_fn(|i| {
             let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
             camera_from_box * Point3::new(s(1) * half.x, s(2) * half.y, s(4) * half.z)
@@ -284,40 +342,50 @@ impl Renderer {
         let hb = half.cast::<f32>();
         let (lo, hi) = (-hb - o, hb - o);
         let w = self.camera.width as usize;
+        let id = id << 8;
         for v in v0..v1 {
-            let row = v * w;
-            for u in u0..u1 {
-                let i = row + u;
-                let ray = self.rays[i];
+            let (a, b) = (v * w + u0, v * w + u1);
+            let (rx, ry) = (&self.ray_x[a..b], &self.ray_y[a..b]);
+            let depth = &mut out.true_depth_m[a..b];
+            let hit = &mut out.hit[a..b];
+            let len = rx.len().min(ry.len()).min(depth.len()).min(hit.len());
+            for j in 0..len {
+                let (x, y) = (rx[j], ry[j]);
                 // Box-frame direction of the ray (x, y, 1); slab test without branches.
-                let d = ca * ray[0] + cb * ray[1] + cc;
-                let inv = Vector3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
-                let ta = lo.component_mul(&inv);
-                let tb = hi.component_mul(&inv);
-                let (nx, ny, nz) = (fmin(ta.x, tb.x), fmin(ta.y, tb.y), fmin(ta.z, tb.z));
+                let (dx, dy, dz) = (
+                    ca.x * x + cb.x * y + cc.x,
+                    ca.y * x + cb.y * y + cc.y,
+                    ca.z * x + cb.z * y + cc.z,
+                );
+                let (ix, iy, iz) = (1.0 / dx, 1.0 / dy, 1.0 / dz);
+                let (ax, bx) = (lo.x * ix, hi.x * ix);
+                let (ay, by) = (lo.y * iy, hi.y * iy);
+                let (az, bz) = (lo.z * iz, hi.z * iz);
+                let (nx, ny, nz) = (fmin(ax, bx), fmin(ay, by), fmin(az, bz));
                 let t_near = fmax(fmax(nx, ny), nz);
-                let t_far = fmin(fmin(fmax(ta.x, tb.x), fmax(ta.y, tb.y)), fmax(ta.z, tb.z));
-                let best = out.true_depth_m[i];
-                if !(t_near > 0.0 && t_near <= t_far && t_near < best) {
-                    continue;
-                }
+                let t_far = fmin(fmin(fmax(ax, bx), fmax(ay, by)), fmax(az, bz));
+                let best = depth[j];
+                let seen = (t_near > 0.0) & (t_near <= t_far) & (t_near < best);
                 // The entry face is the slab whose entry distance is t_near; entering
                 // through the +side means the ray runs towards −axis.
-                let k = if nx == t_near {
-                    0
+                let fx = u32::from(dx < 0.0);
+                let fy = 2 + u32::from(dy < 0.0);
+                let fz = 4 + u32::from(dz < 0.0);
+                let face = if nx == t_near {
+                    fx
                 } else if ny == t_near {
-                    1
+                    fy
                 } else {
-                    2
+                    fz
                 };
-                out.true_depth_m[i] = t_near;
-                out.surface[i] = id;
-                out.face[i] = k as u8 * 2 + u8::from(d[k] < 0.0);
+                depth[j] = if seen { t_near } else { best };
+                hit[j] = if seen { id | face } else { hit[j] };
             }
         }
     }
 
-    fn cast_capsule(&self, a: &Point3, b: &Point3, radius: f64, id: u16, out: &mut RenderedFrame) {
+    #[inline(always)]
+    fn cast_capsule(&self, a: &Point3, b: &Point3, radius: f64, id: u32, out: &mut RenderedFrame) {
         // The axis-aligned box around both end spheres.
         let lo = a.coords.inf(&b.coords) - Vec3::repeat(radius);
         let hi = a.coords.sup(&b.coords) + Vec3::repeat(radius);
@@ -338,11 +406,11 @@ impl Renderer {
         let oa = -pa;
         let baoa = ba.dot(&oa);
         let oaoa = oa.dot(&oa);
+        let code = id << 8 | CURVED;
         for v in v0..v1 {
             for u in u0..u1 {
                 let i = v * w + u;
-                let ray = self.rays[i];
-                let d = Vector3::new(ray[0], ray[1], 1.0f32);
+                let d = Vector3::new(self.ray_x[i], self.ray_y[i], 1.0f32);
                 let bard = ba.dot(&d);
                 let rdoa = d.dot(&oa);
                 let dd = d.dot(&d);
@@ -370,13 +438,15 @@ impl Renderer {
                     continue;
                 }
                 out.true_depth_m[i] = t;
-                out.surface[i] = id;
-                out.face[i] = CURVED;
+                out.hit[i] = code;
             }
         }
     }
 
-    /// Labels, shading, texture, noise, holes and quantisation.
+    /// Labels, shading, texture, noise, holes and quantisation, row by row: first each run
+    /// of pixels that show the same face (whose constants are then loop-invariant), then one
+    /// uniform per-pixel loop for noise and colour.
+    #[inline(always)]
     fn finish(
         &self,
         scene: &Scene,
@@ -386,124 +456,246 @@ impl Renderer {
         out: &mut RenderedFrame,
     ) {
         let w = self.camera.width as usize;
+        let h = self.camera.height as usize;
         let noise = &self.noise;
         let sigma_k = noise.sigma_m(1.0) as f32;
         let (min_z, max_z) = (noise.min_range_m as f32, noise.max_range_m as f32);
         let grazing = noise.grazing_cos as f32;
         let edge = noise.edge_jump_m as f32;
-        let edge_p = (noise.edge_hole_probability * 65536.0) as u64;
+        let edge_p = (noise.edge_hole_probability * 256.0).round() as u32;
         let colour_sigma = noise.colour_noise as f32 / 255.0;
-        let key = mix(noise_key);
+        let key = {
+            let k = mix(noise_key);
+            (k ^ (k >> 32)) as u32
+        };
         let floor = scene.room.floor;
-        let floor_inv = if floor.texture_m > 0.0 { 1.0 / floor.texture_m } else { 0.0 };
-        let h = self.camera.height as usize;
-        let n = w * h;
-        let RenderedFrame { true_depth_m, surface, face: faces, labels, depth_mm, rgb, .. } = out;
-        let (true_depth, surface, faces) = (&true_depth_m[..n], &surface[..n], &faces[..n]);
-        let (labels, depth_mm, rgb) = (&mut labels[..n], &mut depth_mm[..n], &mut rgb[..n * 3]);
+        let mut scratch = RowScratch::new(w);
+        let RenderedFrame { true_depth_m, hit, labels, depth_mm, rgb, .. } = out;
         for v in 0..h {
             let row = v * w;
-            // Row slices of length w let the compiler drop the bounds checks below.
-            let depth_row = &true_depth[row..row + w];
-            let below_row = if v + 1 < h { &true_depth[row + w..row + 2 * w] } else { depth_row };
-            let rays_row = &self.rays[row..row + w];
-            let (surface_row, face_row) = (&surface[row..row + w], &faces[row..row + w]);
+            let depth_row = &true_depth_m[row..row + w];
+            let below_row = if v + 1 < h { &true_depth_m[row + w..row + 2 * w] } else { depth_row };
+            let hit_row = &hit[row..row + w];
+            let rx = &self.ray_x[row..row + w];
+            let ry = &self.ray_y[row..row + w];
+            let inv_norm = &self.ray_inv_norm[row..row + w];
             let labels_row = &mut labels[row..row + w];
-            let out_depth_row = &mut depth_mm[row..row + w];
-            let rgb_row = &mut rgb[row * 3..(row + w) * 3];
-            for (u, px) in rgb_row.chunks_exact_mut(3).enumerate().take(w) {
-                let i = row + u;
-                let z = depth_row[u];
-                let ray = rays_row[u];
-                let id = surface_row[u];
-                let s = &surfaces[id as usize];
-                let face = face_row[u];
-                let p_cam = Vector3::new(ray[0] * z, ray[1] * z, z);
-                let normal = if face == CURVED {
-                    match s.capsule {
-                        Some((a, b, r)) => {
-                            let ba = b - a;
-                            let along = ((p_cam - a).dot(&ba) / ba.dot(&ba)).clamp(0.0, 1.0);
-                            (p_cam - (a + ba * along)) / r
-                        }
-                        None => Vector3::zeros(),
-                    }
-                } else {
-                    s.face_normals[face as usize]
-                };
-                labels_row[u] = s.label as u8;
-                let hash = pixel_hash(key, i as u64);
-                let cos = -(normal.x * ray[0] + normal.y * ray[1] + normal.z) * ray[2];
-                let mut depth = 0u16;
-                if z >= min_z && z <= max_z && cos >= grazing {
-                    let noisy = z + sigma_k * z * z * self.normals.sample(hash);
-                    depth = round_bits(fmax(noisy * 1000.0, 0.0)) as u16;
+            // The runs of one face.
+            let mut start = 0;
+            while start < w {
+                let code = hit_row[start];
+                let mut end = start + 1;
+                while end < w && hit_row[end] == code {
+                    end += 1;
                 }
-                // The depth-edge test first: it is rarely true and so predictable, the coin
-                // toss after it is not.
-                let right = if u + 1 < w { depth_row[u + 1] } else { z };
-                let at_edge = (right - z).abs() > edge || (below_row[u] - z).abs() > edge;
-                if at_edge && (hash >> 16) & 0xffff < edge_p {
-                    depth = 0;
-                }
-                out_depth_row[u] = depth;
-
+                let s = &surfaces[(code >> 8) as usize];
+                let face = code & 0xff;
                 // The floor is the room's +y wall, seen with its normal −y (face 2).
-                let m = if id == 0 && face == 2 { &floor } else { &s.material };
-                let tex = if m.texture_m > 0.0 && face != CURVED {
-                    // Cells on the face's own plane: the two local axes other than its normal.
-                    let axis = face as usize / 2;
-                    let [ra, rb] = &s.plane_rows[axis];
-                    let [oa, ob] = s.plane_offsets[axis];
-                    let inv = if id == 0 && face == 2 { floor_inv } else { s.inv_texture };
-                    let a = (ra.dot(&p_cam) + oa) * inv;
-                    let b = (rb.dot(&p_cam) + ob) * inv;
-                    let (ca, cb) = (fast_floor(a), fast_floor(b));
-                    if m.checker {
-                        if (ca + cb) & 1 == 0 { 1.0 } else { 0.06 }
-                    } else {
-                        1.0 + m.contrast * self.texture[((ca & 63) << 6 | (cb & 63)) as usize]
+                let material = if code == 2 { &floor } else { &s.material };
+                labels_row[start..end].fill(s.label as u8);
+                for (c, albedo) in scratch.albedo.iter_mut().enumerate() {
+                    albedo[start..end].fill(material.albedo[c]);
+                }
+                let run = Run {
+                    rx: &rx[start..end],
+                    ry: &ry[start..end],
+                    inv_norm: &inv_norm[start..end],
+                    z: &depth_row[start..end],
+                    cos: &mut scratch.cos[start..end],
+                    shade: &mut scratch.shade[start..end],
+                };
+                if face == CURVED {
+                    if let Some(capsule) = s.capsule {
+                        run.curved(capsule, light);
                     }
                 } else {
-                    1.0
-                };
-                let lit = if face == CURVED {
-                    0.35 + 0.65 * fmax(-normal.dot(light), 0.0)
-                } else {
-                    s.face_shade[face as usize]
-                };
-                let shade = lit * tex;
-                // One grain sample per pixel: sensor noise is mostly in luminance.
-                let grain = colour_sigma * self.normals.sample(hash >> 40);
-                for (c, out) in px.iter_mut().enumerate() {
-                    let linear = fmin(fmax(m.albedo[c] * shade + grain, 0.0), 1.0);
-                    // Display gamma 2 (a square root, one instruction) instead of the sRGB
-                    // curve: within a few levels of it, and the camera's own curve is not
-                    // sRGB either.
-                    *out = round_bits(linear.sqrt() * 255.0) as u8;
+                    let face = face as usize;
+                    let axis = face / 2;
+                    let inv_texture =
+                        if material.texture_m > 0.0 { 1.0 / material.texture_m } else { 0.0 };
+                    let texture = (material.texture_m > 0.0).then_some(TextureRun {
+                        rows: &s.plane_rows[axis],
+                        offsets: s.plane_offsets[axis],
+                        inv_cell: inv_texture,
+                        material,
+                    });
+                    run.flat(&s.face_normals[face], s.face_shade[face], texture);
                 }
+                start = end;
+            }
+
+            // Noise, holes, quantisation and colour: the same work for every pixel.
+            scratch.right[..w - 1].copy_from_slice(&depth_row[1..]);
+            scratch.right[w - 1] = depth_row[w - 1];
+            let out_depth = &mut depth_mm[row..row + w];
+            let cos = &scratch.cos[..w];
+            let shade = &scratch.shade[..w];
+            let right = &scratch.right[..w];
+            let [ar, ag, ab] = &scratch.albedo;
+            let (ar, ag, ab) = (&ar[..w], &ag[..w], &ab[..w]);
+            let [cr, cg, cb] = &mut scratch.colour;
+            let (cr, cg, cb) = (&mut cr[..w], &mut cg[..w], &mut cb[..w]);
+            for u in 0..w {
+                let z = depth_row[u];
+                let hash = pixel_hash(key, (row + u) as u32);
+                let hash2 = rehash(hash);
+                let measured = (z >= min_z) & (z <= max_z) & (cos[u] >= grazing);
+                let noisy = z + sigma_k * z * z * normal_from_bytes(hash);
+                let depth = round_bits(fmax(noisy * 1000.0, 0.0));
+                let at_edge = ((right[u] - z).abs() > edge) | ((below_row[u] - z).abs() > edge);
+                let hole = at_edge & (rehash(hash2) >> 24 < edge_p);
+                out_depth[u] = if measured & !hole { depth as u16 } else { 0 };
+                // One grain sample per pixel: sensor noise is mostly in luminance.
+                let grain = colour_sigma * normal_from_bytes(hash2);
+                cr[u] = encode_colour(ar[u] * shade[u] + grain);
+                cg[u] = encode_colour(ag[u] * shade[u] + grain);
+                cb[u] = encode_colour(ab[u] * shade[u] + grain);
+            }
+            let rgb_row = &mut rgb[row * 3..(row + w) * 3];
+            for (px, ((r, g), b)) in rgb_row.chunks_exact_mut(3).zip(cr.iter().zip(&*cg).zip(&*cb))
+            {
+                px[0] = *r;
+                px[1] = *g;
+                px[2] = *b;
             }
         }
     }
 }
 
-/// A cheap per-pixel hash of the frame's noise key (one multiply and a fold): enough to
-/// decorrelate neighbouring pixels' noise, and a pure function of its inputs.
-#[inline]
-fn pixel_hash(key: u64, i: u64) -> u64 {
-    let h = (key ^ i).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-    h ^ (h >> 29)
+/// One [`Renderer::render`] call as a `pulp` operation: `with_simd` is compiled once per
+/// instruction set and everything below it is inlined into that copy.
+struct RenderOp<'a> {
+    renderer: &'a Renderer,
+    scene: &'a Scene,
+    world_from_camera: &'a Iso3,
+    noise_key: u64,
+    out: &'a mut RenderedFrame,
+}
+
+impl pulp::WithSimd for RenderOp<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let RenderOp { renderer, scene, world_from_camera, noise_key, out } = self;
+        renderer.render_inlined(scene, world_from_camera, noise_key, out);
+    }
+}
+
+/// The pixels of one row that show the same face, and where their shading goes.
+struct Run<'a> {
+    rx: &'a [f32],
+    ry: &'a [f32],
+    inv_norm: &'a [f32],
+    z: &'a [f32],
+    cos: &'a mut [f32],
+    shade: &'a mut [f32],
+}
+
+/// What a textured flat face needs to find its texture cells.
+struct TextureRun<'a> {
+    rows: &'a [Vector3<f32>; 2],
+    offsets: [f32; 2],
+    inv_cell: f32,
+    material: &'a Material,
+}
+
+impl Run<'_> {
+    /// A flat face: one normal and one lighting value for the whole run.
+    #[inline(always)]
+    fn flat(self, normal: &Vector3<f32>, lit: f32, texture: Option<TextureRun<'_>>) {
+        let n = self.rx.len();
+        let (rx, ry, inv_norm, z) =
+            (&self.rx[..n], &self.ry[..n], &self.inv_norm[..n], &self.z[..n]);
+        let (cos, shade) = (&mut self.cos[..n], &mut self.shade[..n]);
+        for j in 0..n {
+            cos[j] = -(normal.x * rx[j] + normal.y * ry[j] + normal.z) * inv_norm[j];
+        }
+        let Some(t) = texture else {
+            shade.fill(lit);
+            return;
+        };
+        // Cells on the face's own plane: the two local axes other than its normal.
+        let [ra, rb] = t.rows;
+        let [oa, ob] = t.offsets;
+        let (checker, contrast) = (t.material.checker, t.material.contrast);
+        for j in 0..n {
+            let (px, py, pz) = (rx[j] * z[j], ry[j] * z[j], z[j]);
+            let a = (ra.x * px + ra.y * py + ra.z * pz + oa) * t.inv_cell;
+            let b = (rb.x * px + rb.y * py + rb.z * pz + ob) * t.inv_cell;
+            let (ca, cb) = (fast_floor(a), fast_floor(b));
+            let tex = if checker {
+                if (ca + cb) & 1 == 0 { 1.0 } else { 0.06 }
+            } else {
+                1.0 + contrast * texture_cell(ca, cb)
+            };
+            shade[j] = lit * tex;
+        }
+    }
+
+    /// A capsule: the normal and lighting of every pixel from the segment.
+    #[inline(always)]
+    fn curved(self, (a, b, r): (Vector3<f32>, Vector3<f32>, f32), light: &Vector3<f32>) {
+        let ba = b - a;
+        let inv_baba = 1.0 / ba.dot(&ba);
+        let inv_r = 1.0 / r;
+        for j in 0..self.rx.len() {
+            let (rx, ry, z) = (self.rx[j], self.ry[j], self.z[j]);
+            let p = Vector3::new(rx * z, ry * z, z);
+            let along = ((p - a).dot(&ba) * inv_baba).clamp(0.0, 1.0);
+            let normal = (p - (a + ba * along)) * inv_r;
+            self.cos[j] = -(normal.x * rx + normal.y * ry + normal.z) * self.inv_norm[j];
+            self.shade[j] = 0.35 + 0.65 * fmax(-normal.dot(light), 0.0);
+        }
+    }
+}
+
+/// Linear intensity to an 8-bit level: clamped, then display gamma 2 (a square root, one
+/// instruction) instead of the sRGB curve: within a few levels of it, and the camera's own
+/// curve is not sRGB either.
+#[inline(always)]
+fn encode_colour(linear: f32) -> u8 {
+    round_bits(fmin(fmax(linear, 0.0), 1.0).sqrt() * 255.0) as u8
+}
+
+/// A cheap per-pixel hash of the frame's noise key (two multiplies and folds, 32-bit so that
+/// it vectorises): enough to decorrelate neighbouring pixels' noise, and a pure function of
+/// its inputs. Its four bytes give the depth noise.
+#[inline(always)]
+fn pixel_hash(key: u32, i: u32) -> u32 {
+    let mut h = (key ^ i).wrapping_mul(0x9e37_79b9);
+    h ^= h >> 16;
+    h = h.wrapping_mul(0x85eb_ca6b);
+    h ^ (h >> 13)
+}
+
+/// A further hash from one: the colour grain's, and from that the edge-hole coin's (its top
+/// byte).
+#[inline(always)]
+fn rehash(h: u32) -> u32 {
+    let h = h.wrapping_mul(0xc2b2_ae35);
+    h ^ (h >> 16)
+}
+
+/// The texture value in `[−1, 1)` of cell `(a, b)`: a hash of the cell, computed rather than
+/// looked up because table gathers are slow on current x86 microcode.
+#[inline(always)]
+fn texture_cell(a: i32, b: i32) -> f32 {
+    let mut h = (a as u32).wrapping_mul(0x8da6_b343) ^ (b as u32).wrapping_mul(0xd816_3841);
+    h = h.wrapping_mul(0x9e37_79b9);
+    h ^= h >> 15;
+    (h & 0xffff) as f32 / 32768.0 - 1.0
 }
 
 /// `min` for values that are never NaN here (the IEEE-careful `f32::min` costs several
 /// instructions in the innermost loop).
-#[inline]
+#[inline(always)]
 fn fmin(a: f32, b: f32) -> f32 {
     if a < b { a } else { b }
 }
 
 /// `max` counterpart of [`fmin`].
-#[inline]
+#[inline(always)]
 fn fmax(a: f32, b: f32) -> f32 {
     if a > b { a } else { b }
 }
@@ -511,7 +703,7 @@ fn fmax(a: f32, b: f32) -> f32 {
 /// `x` in `[0, 2²²)` rounded to the nearest integer, read from the mantissa of `x + 2²³`:
 /// no float-to-integer conversion, whose saturating form costs a handful of instructions
 /// in the innermost loop.
-#[inline]
+#[inline(always)]
 fn round_bits(x: f32) -> u32 {
     (x + 8_388_608.0).to_bits() & 0x7f_ffff
 }
@@ -519,9 +711,9 @@ fn round_bits(x: f32) -> u32 {
 /// `floor` of `x` in `(−2²¹, 2²¹)` by the same trick, off by one only at exact integers
 /// (which does not matter for texture cells): `x − 0.5 + 1.5 · 2²³` holds `round(x − 0.5)`
 /// in its mantissa, offset by 2²².
-#[inline]
-fn fast_floor(x: f32) -> i64 {
-    i64::from((x - 0.5 + 12_582_912.0).to_bits() & 0x7f_ffff) - 4_194_304
+#[inline(always)]
+fn fast_floor(x: f32) -> i32 {
+    ((x - 0.5 + 12_582_912.0).to_bits() & 0x7f_ffff) as i32 - 4_194_304
 }
 
 /// The camera-frame facts of one surface.
@@ -547,7 +739,6 @@ fn surface_info(
     SurfaceInfo {
         plane_rows: plane_axes.map(|(a, b)| [row(a), row(b)]),
         plane_offsets: plane_axes.map(|(a, b)| [trans[a], trans[b]]),
-        inv_texture: if material.texture_m > 0.0 { 1.0 / material.texture_m } else { 0.0 },
         face_shade: face_normals.map(|n| 0.35 + 0.65 * fmax(-n.dot(light), 0.0)),
         material,
         label,

@@ -51,74 +51,16 @@ impl Rng {
     }
 }
 
-/// 4096 standard-normal quantiles, for fast per-pixel Gaussian noise by table lookup.
-pub struct NormalTable {
-    values: Vec<f32>,
-}
-
-impl Default for NormalTable {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl NormalTable {
-    /// Builds the table (quantiles at the centres of 4096 equal-probability bins).
-    pub fn new() -> Self {
-        let n = 4096;
-        let values =
-            (0..n).map(|i| inverse_normal_cdf((i as f64 + 0.5) / n as f64) as f32).collect();
-        NormalTable { values }
-    }
-
-    /// A standard-normal sample chosen by the low 12 bits of `hash`.
-    #[inline]
-    pub fn sample(&self, hash: u64) -> f32 {
-        self.values[(hash & 4095) as usize]
-    }
-}
-
-/// Acklam's rational approximation of the inverse normal CDF (relative error < 1.2e-9).
-fn inverse_normal_cdf(p: f64) -> f64 {
-    const A: [f64; 6] = [
-        -3.969683028665376e1,
-        2.209460984245205e2,
-        -2.759285104469687e2,
-        1.38357751867269e2,
-        -3.066479806614716e1,
-        2.506628277459239,
-    ];
-    const B: [f64; 5] = [
-        -5.447609879822406e1,
-        1.615858368580409e2,
-        -1.556989798598866e2,
-        6.680131188771972e1,
-        -1.328068155288572e1,
-    ];
-    const C: [f64; 6] = [
-        -7.784894002430293e-3,
-        -3.223964580411365e-1,
-        -2.400758277161838,
-        -2.549732539343734,
-        4.374664141464968,
-        2.938163982698783,
-    ];
-    const D: [f64; 4] =
-        [7.784695709041462e-3, 3.224671290700398e-1, 2.445134137142996, 3.754408661907416];
-    let tail = |q: f64| {
-        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
-            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
-    };
-    if p < 0.02425 {
-        tail((-2.0 * p.ln()).sqrt())
-    } else if p > 1.0 - 0.02425 {
-        -tail((-2.0 * (1.0 - p).ln()).sqrt())
-    } else {
-        let q = p - 0.5;
-        let r = q * q;
-        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
-            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
-    }
+/// An approximately standard-normal sample from the four bytes of a 32-bit hash: their sum
+/// (Irwin–Hall with four terms) centred and scaled to unit variance. Exact mean and variance,
+/// tails cut at ±3.45σ, and only shifts and adds, so per-pixel loops vectorise without table
+/// gathers (slow on current x86 microcode).
+#[inline(always)]
+pub fn normal_from_bytes(hash: u32) -> f32 {
+    let sum = (hash & 0xff) + (hash >> 8 & 0xff) + (hash >> 16 & 0xff) + (hash >> 24);
+    // Each byte has mean 127.5 and variance (256² − 1) / 12.
+    const SIGMA: f32 = 147.800_54;
+    (sum as f32 - 510.0) * (1.0 / SIGMA)
 }
 
 #[cfg(test)]
@@ -135,12 +77,35 @@ mod tests {
     }
 
     #[test]
-    fn the_normal_table_is_standard() {
-        let t = NormalTable::new();
-        let n = t.values.len() as f64;
-        let mean: f64 = t.values.iter().map(|v| f64::from(*v)).sum::<f64>() / n;
-        let var: f64 = t.values.iter().map(|v| (f64::from(*v) - mean).powi(2)).sum::<f64>() / n;
-        assert!(mean.abs() < 1e-6, "{mean}");
+    fn bytes_give_a_standard_normal() {
+        let mut rng = Rng::new(3, 0);
+        let n = 200_000;
+        let samples: Vec<f64> =
+            (0..n).map(|_| f64::from(normal_from_bytes(rng.next_u64() as u32))).collect();
+        let mean = samples.iter().sum::<f64>() / n as f64;
+        let var = samples.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
+        let within_one = samples.iter().filter(|v| v.abs() < 1.0).count() as f64 / n as f64;
+        assert!(mean.abs() < 0.01, "{mean}");
         assert!((var - 1.0).abs() < 0.01, "{var}");
+        // The exact share within one sigma of a sum of four bytes (by convolution): 67.0 %,
+        // against a normal's 68.3 %, the price of no table.
+        let mut dist = vec![1.0f64];
+        for _ in 0..4 {
+            let mut next = vec![0.0; dist.len() + 255];
+            for (s, p) in dist.iter().enumerate() {
+                for b in 0..256 {
+                    next[s + b] += p / 256.0;
+                }
+            }
+            dist = next;
+        }
+        let expected: f64 = dist
+            .iter()
+            .enumerate()
+            .filter(|(s, _)| ((*s as f64 - 510.0) / 147.800_54).abs() < 1.0)
+            .map(|(_, p)| p)
+            .sum();
+        assert!((expected - 0.683).abs() < 0.02, "{expected}");
+        assert!((within_one - expected).abs() < 0.005, "{within_one} vs {expected}");
     }
 }

@@ -6,7 +6,7 @@ use vrgps_protocol::PartClass;
 use vrgps_sim::objects::TABLE_TOP_M;
 use vrgps_sim::{
     Articulated, Label, RenderedFrame, Renderer, Shape, camera_looking_at, d435_colour,
-    surroundings,
+    framed_scene, surroundings,
 };
 
 fn view_of(object: &Articulated, offset: Vec3) -> Iso3 {
@@ -130,6 +130,21 @@ fn the_same_key_gives_the_same_bytes() {
     assert_eq!(a, b);
     assert_ne!(a.depth_mm, c.depth_mm, "another frame has other noise");
     assert_eq!(a.labels, c.labels, "but the same truth");
+}
+
+#[test]
+fn every_instruction_set_gives_the_same_bytes() {
+    // `render` runs the widest SIMD copy this CPU has; the baseline copy must agree bit for
+    // bit (exactly rounded arithmetic only), or recordings would depend on the machine.
+    let renderer = Renderer::new(d435_colour(424, 240));
+    for (k, class) in PartClass::ALL.into_iter().enumerate() {
+        let (scene, pose) = framed_scene(class, k as u64 + 11, 0.5).expect("a view");
+        let (mut wide, mut baseline) = (RenderedFrame::default(), RenderedFrame::default());
+        renderer.render(&scene, &pose, 7, &mut wide);
+        renderer.render_baseline(&scene, &pose, 7, &mut baseline);
+        assert!(wide.labels.contains(&(Label::ObjectPart as u8)), "{class:?} part in view");
+        assert_eq!(wide, baseline, "{class:?}");
+    }
 }
 
 fn distance_to_segment(p: &Point3, a: &Vec3, b: &Vec3) -> f64 {
