@@ -25,6 +25,9 @@ enum Command {
     Simulate(SimulateArgs),
     /// Start the server on the embedded defaults and play a simulated rig into it.
     Demo(DemoArgs),
+    /// Publish a librealsense .db3 recording (RealSense Viewer, librealsense 2.59) to a
+    /// running server, as the camera node would: CameraInfo, then every RgbdFrame.
+    ImportRealsense(ImportArgs),
 }
 
 /// The simulated session: which object and how much.
@@ -108,6 +111,22 @@ struct SimulateArgs {
 }
 
 #[derive(Debug, clap::Args)]
+struct ImportArgs {
+    /// The recording, a `.db3` file.
+    file: PathBuf,
+    /// The server's zenoh endpoint, `tcp/127.0.0.1:PORT`; repeat to also reach other
+    /// subscribers.
+    #[arg(long = "zenoh-connect", default_value = "tcp/127.0.0.1:7447")]
+    zenoh_connect: Vec<String>,
+    /// Rig id.
+    #[arg(long, default_value = "rig-1")]
+    rig: String,
+    /// Pace frames by their timestamps instead of as fast as the server takes them.
+    #[arg(long)]
+    realtime: bool,
+}
+
+#[derive(Debug, clap::Args)]
 struct DemoArgs {
     #[command(flatten)]
     session: SessionArgs,
@@ -161,6 +180,7 @@ fn main() -> anyhow::Result<()> {
         Command::Serve(args) => runtime.block_on(serve(args)),
         Command::Simulate(args) => runtime.block_on(simulate(args)),
         Command::Demo(args) => runtime.block_on(demo(args)),
+        Command::ImportRealsense(args) => runtime.block_on(import_realsense(args)),
     }
 }
 
@@ -217,6 +237,65 @@ async fn simulate(args: SimulateArgs) -> anyhow::Result<()> {
         .await
         .context("simulated rig")?;
     print_report(&report)
+}
+
+async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
+    use vrgps_protocol::{Message, MessageType};
+    use vrgps_transport::{Source, host_now_ns, matched_publisher, stream_key};
+
+    vrgps_transport::validate_rig_id(&args.rig)?;
+    let mut recording = vrgps_realsense::Recording::open(&args.file)?;
+    let settings = vrgps_transport::ZenohSettings {
+        listen: Vec::new(),
+        connect: args.zenoh_connect.clone(),
+        ..Default::default()
+    };
+    let session = vrgps_transport::open(&settings).await?;
+    let wait = std::time::Duration::from_secs(15);
+    let key = |kind| stream_key(&args.rig, Source::Camera, kind);
+    let info_pub = matched_publisher(&session, key(MessageType::CameraInfo), wait).await?;
+    let frame_pub = matched_publisher(&session, key(MessageType::RgbdFrame), wait).await?;
+    if args.zenoh_connect.len() > 1 {
+        // The first match may be any one of them: let the others declare too.
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    }
+    tracing::info!(file = %args.file.display(), rig = args.rig, "importing recording");
+    let (mut frames, mut info_sent_for, mut first) = (0u64, None, None);
+    let started = std::time::Instant::now();
+    while let Some(frame) = recording.next_frame(host_now_ns())? {
+        // CameraInfo first, and again whenever the frames' time source changes.
+        let info = recording.camera_info(host_now_ns())?;
+        if info_sent_for != Some(info.time_source) {
+            info_sent_for = Some(info.time_source);
+            put(&info_pub, &Message::CameraInfo(info)).await?;
+        }
+        if args.realtime {
+            let t0 = *first.get_or_insert(frame.host_ns);
+            let due = std::time::Duration::from_nanos((frame.host_ns - t0).max(0) as u64);
+            tokio::time::sleep(due.saturating_sub(started.elapsed())).await;
+        }
+        put(&frame_pub, &Message::RgbdFrame(frame)).await?;
+        frames += 1;
+    }
+    session.close().await.map_err(|e| anyhow::anyhow!("zenoh close: {e}"))?;
+    let report = serde_json::json!({
+        "frames": frames,
+        "unpaired": recording.unpaired(),
+        "time_source": info_sent_for,
+    });
+    tracing::info!(%report, "recording imported");
+    use std::io::Write as _;
+    let mut stdout = std::io::stdout().lock();
+    writeln!(stdout, "{report}")?;
+    Ok(())
+}
+
+async fn put(
+    publisher: &zenoh::pubsub::Publisher<'static>,
+    message: &vrgps_protocol::Message,
+) -> anyhow::Result<()> {
+    let bytes = vrgps_protocol::encode(message).context("encoding")?;
+    publisher.put(bytes::Bytes::from(bytes)).await.map_err(|e| anyhow::anyhow!("zenoh put: {e}"))
 }
 
 async fn demo(args: DemoArgs) -> anyhow::Result<()> {

@@ -175,11 +175,7 @@ impl Ingest {
                 .get_or_create(&RigLabels { rig: origin.rig.to_string() })
                 .observe(lag_s);
         }
-        let hello = match &message {
-            Message::Hello(h) => Some(h),
-            _ => None,
-        };
-        if let Some(t) = self.rigs.accepted(&origin.rig, origin.source, kind, hello, now_host_ns) {
+        if let Some(t) = self.rigs.accepted(&origin.rig, origin.source, &message, now_host_ns) {
             log_transition(&t);
         }
         Ok(Ingested {

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::sync::Mutex;
 
 use serde::Serialize;
-use vrgps_protocol::{Hello, MessageType};
+use vrgps_protocol::{CameraInfo, Message};
 use vrgps_transport::Source;
 
 use crate::config::Config;
@@ -50,10 +50,42 @@ pub struct RigState {
     pub websocket_connections: u32,
     /// From the last `Hello`.
     pub headset_info: Option<HeadsetInfo>,
+    /// The camera node's last `CameraInfo`.
+    pub camera_info: Option<CameraInfo>,
+    /// Frame counting of the camera stream.
+    pub camera_frames: FrameCount,
     /// Accepted messages by type name.
     pub received: BTreeMap<&'static str, u64>,
     /// Rejected messages.
     pub rejected: u64,
+}
+
+/// Frame numbers of the camera stream, for drop counting.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FrameCount {
+    /// `RgbdFrame`s accepted.
+    pub frames: u64,
+    /// Colour frame number of the last one.
+    pub last_colour_frame_number: Option<u64>,
+    /// Frames missing between consecutive frame numbers (the camera's or the network's
+    /// drops), summed.
+    pub dropped: u64,
+    /// Frames whose number did not increase (a camera restart or reordering).
+    pub restarts: u64,
+}
+
+impl FrameCount {
+    fn add(&mut self, colour_frame_number: u64) {
+        self.frames += 1;
+        match self.last_colour_frame_number {
+            Some(last) if colour_frame_number > last => {
+                self.dropped += colour_frame_number - last - 1
+            }
+            Some(_) => self.restarts += 1,
+            None => {}
+        }
+        self.last_colour_frame_number = Some(colour_frame_number);
+    }
 }
 
 /// A stream that changed between live and gone.
@@ -104,20 +136,24 @@ impl RigRegistry {
         &self,
         rig: &str,
         source: Source,
-        kind: MessageType,
-        hello: Option<&Hello>,
+        message: &Message,
         now_host_ns: i64,
     ) -> Option<Transition> {
         let mut rigs = self.lock();
         let state = rigs.get_mut(rig)?;
-        *state.received.entry(kind.name()).or_default() += 1;
-        if let Some(h) = hello {
-            state.headset_info = Some(HeadsetInfo {
-                device_id: h.device_id.clone(),
-                app_version: h.app_version.clone(),
-                tracking_origin: h.tracking_origin,
-                interacting_hand: h.interacting_hand,
-            });
+        *state.received.entry(message.message_type().name()).or_default() += 1;
+        match message {
+            Message::Hello(h) => {
+                state.headset_info = Some(HeadsetInfo {
+                    device_id: h.device_id.clone(),
+                    app_version: h.app_version.clone(),
+                    tracking_origin: h.tracking_origin,
+                    interacting_hand: h.interacting_hand,
+                });
+            }
+            Message::CameraInfo(info) => state.camera_info = Some(info.clone()),
+            Message::RgbdFrame(frame) => state.camera_frames.add(frame.colour_frame_number),
+            _ => {}
         }
         let stream = match source {
             Source::Headset => &mut state.headset,
@@ -188,13 +224,19 @@ fn ms_to_ns(ms: u64) -> i64 {
 mod tests {
     use super::*;
 
+    use vrgps_protocol::samples;
+
+    fn frame(number: u64) -> Message {
+        Message::RgbdFrame(samples::rgbd_frame(4, 2, number))
+    }
+
     #[test]
     fn silence_past_the_timeout_is_gone_and_a_message_brings_it_back() {
         let config = crate::Config::defaults().expect("defaults");
         let registry = RigRegistry::new(&config);
         let metrics = Metrics::new();
         let t0 = 1_000_000_000_000;
-        let back = registry.accepted("rig-1", Source::Camera, MessageType::RgbdFrame, None, t0);
+        let back = registry.accepted("rig-1", Source::Camera, &frame(1), t0);
         assert_eq!(
             back,
             Some(Transition { rig: "rig-1".into(), source: Source::Camera, live: true })
@@ -206,19 +248,27 @@ mod tests {
             vec![Transition { rig: "rig-1".into(), source: Source::Camera, live: false }]
         );
         assert!(registry.tick(t0 + 3_000_000_000, &metrics).is_empty(), "reported once");
-        let back = registry.accepted(
-            "rig-1",
-            Source::Camera,
-            MessageType::RgbdFrame,
-            None,
-            t0 + 4_000_000_000,
-        );
+        let back = registry.accepted("rig-1", Source::Camera, &frame(2), t0 + 4_000_000_000);
         assert!(back.is_some_and(|t| t.live));
         let snap = registry.snapshot();
         assert_eq!(snap[0].camera.gone_count, 1);
         assert_eq!(snap[0].received.get("rgbd_frame"), Some(&2));
-        assert!(
-            registry.accepted("nope", Source::Camera, MessageType::RgbdFrame, None, t0).is_none()
-        );
+        assert!(registry.accepted("nope", Source::Camera, &frame(3), t0).is_none());
+    }
+
+    #[test]
+    fn gaps_in_frame_numbers_are_drops_and_a_decrease_is_a_restart() {
+        let config = crate::Config::defaults().expect("defaults");
+        let registry = RigRegistry::new(&config);
+        for n in [10, 11, 14, 15, 3, 4] {
+            registry.accepted("rig-1", Source::Camera, &frame(n), 0);
+        }
+        let info = Message::CameraInfo(samples::camera_info(4, 2));
+        registry.accepted("rig-1", Source::Camera, &info, 0);
+        let snap = registry.snapshot();
+        let count = &snap[0].camera_frames;
+        assert_eq!((count.frames, count.dropped, count.restarts), (6, 2, 1));
+        assert_eq!(count.last_colour_frame_number, Some(4));
+        assert_eq!(snap[0].camera_info.as_ref().map(|c| c.fps), Some(30));
     }
 }

@@ -13,7 +13,6 @@ use serde::Serialize;
 use tokio_tungstenite::tungstenite::{self, client::IntoClientRequest};
 use vrgps_protocol::{ClockPing, ClockPong, Message, MessageType, decode, encode};
 use vrgps_transport::{Source, ZenohSettings, host_now_ns, stream_key};
-use zenoh::qos::CongestionControl;
 
 use crate::session::{Counts, Session, SimConfig, Target};
 
@@ -247,26 +246,12 @@ async fn publisher(
     session: &zenoh::Session,
     key: String,
 ) -> Result<zenoh::pubsub::Publisher<'static>, SimError> {
-    let publisher = session
-        .declare_publisher(key.clone())
-        .congestion_control(CongestionControl::Block)
-        .await
-        .map_err(|e| SimError::Zenoh(e.to_string()))?;
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(15);
-    loop {
-        let matching = publisher
-            .matching_status()
-            .await
-            .map_err(|e| SimError::Zenoh(e.to_string()))?
-            .matching();
-        if matching {
-            return Ok(publisher);
+    vrgps_transport::matched_publisher(session, key, Duration::from_secs(15)).await.map_err(|e| {
+        match e {
+            vrgps_transport::TransportError::NoSubscriber { key } => SimError::NoSubscriber(key),
+            other => SimError::Zenoh(other.to_string()),
         }
-        if tokio::time::Instant::now() > deadline {
-            return Err(SimError::NoSubscriber(key));
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    })
 }
 
 fn count(report: &mut RigReport, message: &Message) {

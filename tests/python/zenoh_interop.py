@@ -16,7 +16,7 @@ import time
 
 import zenoh
 
-import vrgps_wire as wire
+from vrgps_camera import wire
 
 
 def main():

@@ -23,6 +23,12 @@ pub enum TransportError {
         /// The endpoint.
         endpoint: String,
     },
+    /// No subscriber matched a publisher in time (is the server running and connected?).
+    #[error("no subscriber for {key} (is the server running, and is this its zenoh endpoint?)")]
+    NoSubscriber {
+        /// The key published on.
+        key: String,
+    },
     /// An endpoint is not of the form `tcp/HOST:PORT`.
     #[error("endpoint {endpoint:?} is not of the form tcp/HOST:PORT")]
     BadEndpoint {

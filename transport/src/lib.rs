@@ -16,7 +16,7 @@ pub use error::TransportError;
 pub use keys::{
     Source, StreamKey, clock_key, clock_wildcard, ingest_wildcards, stream_key, validate_rig_id,
 };
-pub use session::{ZenohMode, ZenohSettings, open};
+pub use session::{ZenohMode, ZenohSettings, matched_publisher, open};
 
 /// The host clock of every `host_ns` field: wall-clock nanoseconds since the Unix epoch
 /// (the time base of librealsense's global time and Python's `time.time_ns()`).

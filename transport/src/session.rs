@@ -127,6 +127,32 @@ pub async fn open(settings: &ZenohSettings) -> Result<zenoh::Session, TransportE
     zenoh::open(config).await.map_err(|e| TransportError::Zenoh(e.to_string()))
 }
 
+/// A publisher on `key` that blocks rather than drops when the network is congested,
+/// returned once a subscriber (the server's) matches it, so no first frame is lost; an error
+/// if none does within `wait`.
+pub async fn matched_publisher(
+    session: &zenoh::Session,
+    key: String,
+    wait: std::time::Duration,
+) -> Result<zenoh::pubsub::Publisher<'static>, TransportError> {
+    let zenoh_error = |e: zenoh::Error| TransportError::Zenoh(e.to_string());
+    let publisher = session
+        .declare_publisher(key.clone())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .map_err(zenoh_error)?;
+    let deadline = std::time::Instant::now() + wait;
+    loop {
+        if publisher.matching_status().await.map_err(zenoh_error)?.matching() {
+            return Ok(publisher);
+        }
+        if std::time::Instant::now() > deadline {
+            return Err(TransportError::NoSubscriber { key });
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

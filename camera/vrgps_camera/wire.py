@@ -1,5 +1,6 @@
 """An independent Python implementation of the vrgps wire protocol, written from
-docs/protocol.md alone (not from the Rust code), for the interop tests.
+docs/protocol.md alone (not from the Rust code): the camera node's encoder, and the
+interop tests' (tests/python/).
 
 Encodes the messages a headset or camera node sends, decodes what the server answers.
 Only the standard library: struct for little-endian fields, zlib for CRC-32.
@@ -44,10 +45,18 @@ REJECT_CODES = [
 
 def frame(type_name, payload):
     """Wraps a payload in a frame: header, then CRC-32 over header bytes 4..12 and payload."""
+    return frame_parts(type_name, [payload])
+
+
+def frame_parts(type_name, parts):
+    """As frame() for a payload given in pieces (bytes-like), copied once into the result."""
     type_id = TYPE_IDS[type_name]
-    fields = struct.pack("<HHI", VERSION, type_id, len(payload))
-    crc = zlib.crc32(payload, zlib.crc32(fields)) & 0xFFFFFFFF
-    return MAGIC + fields + struct.pack("<I", crc) + payload
+    length = sum(len(p) for p in parts)
+    fields = struct.pack("<HHI", VERSION, type_id, length)
+    crc = zlib.crc32(fields)
+    for p in parts:
+        crc = zlib.crc32(p, crc)
+    return b"".join([MAGIC, fields, struct.pack("<I", crc & 0xFFFFFFFF)] + list(parts))
 
 
 def _string(s):
@@ -96,16 +105,30 @@ def camera_info(body):
     return frame("camera_info", payload)
 
 
+def _bytes_like(data):
+    """bytes stay; base64 text is decoded; a buffer (a contiguous numpy array, say) is viewed
+    as its bytes without copying."""
+    if isinstance(data, bytes):
+        return data
+    if isinstance(data, str):
+        return base64.b64decode(data)
+    return memoryview(data).cast("B")
+
+
 def rgbd_frame(body):
+    """Encodes an RgbdFrame; image data may be bytes, a contiguous buffer or base64 text."""
     c, d = body["colour"], body["depth"]
-    cdata = c["data"] if isinstance(c["data"], bytes) else base64.b64decode(c["data"])
-    ddata = d["data"] if isinstance(d["data"], bytes) else base64.b64decode(d["data"])
-    payload = (struct.pack("<qdQQ", body["host_ns"], body["sensor_timestamp_us"],
-                           body["colour_frame_number"], body["depth_frame_number"])
-               + struct.pack("<BHH", COLOUR_ENCODING[c["encoding"]], c["width"], c["height"]) + _blob(cdata)
-               + struct.pack("<BHHB", DEPTH_ENCODING[d["encoding"]], d["width"], d["height"], int(d["aligned_to_colour"]))
-               + _blob(ddata))
-    return frame("rgbd_frame", payload)
+    cdata, ddata = _bytes_like(c["data"]), _bytes_like(d["data"])
+    parts = [
+        struct.pack("<qdQQ", body["host_ns"], body["sensor_timestamp_us"],
+                    body["colour_frame_number"], body["depth_frame_number"])
+        + struct.pack("<BHHI", COLOUR_ENCODING[c["encoding"]], c["width"], c["height"], len(cdata)),
+        cdata,
+        struct.pack("<BHHBI", DEPTH_ENCODING[d["encoding"]], d["width"], d["height"],
+                    int(d["aligned_to_colour"]), len(ddata)),
+        ddata,
+    ]
+    return frame_parts("rgbd_frame", parts)
 
 
 def clock_ping(seq, t1_headset_ns):

@@ -1,0 +1,5 @@
+import sys
+
+from vrgps_camera.node import main
+
+sys.exit(main())
