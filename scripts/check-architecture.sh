@@ -28,5 +28,13 @@ if grep -lE 'std::(fs|net)|tokio(_tungstenite)?::|zenoh::' sim/src/*.rs | grep -
   echo "architecture: sim does IO outside sim/src/rig.rs"
   fail=1
 fi
+for dep in tokio zenoh axum opencv; do
+  forbid vrgps-realsense "$dep" "realsense reads files into protocol messages, nothing more"
+done
+# In realsense, only the SQLite edge does IO.
+if grep -lE 'std::(fs|net)|use rusqlite|rusqlite::Connection' realsense/src/*.rs | grep -v '^realsense/src/db3.rs$'; then
+  echo "architecture: realsense does IO outside realsense/src/db3.rs"
+  fail=1
+fi
 [ "$fail" = 0 ] && echo "architecture: invariants hold"
 exit "$fail"

@@ -9,4 +9,5 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt ./camera
 
+.venv/bin/python -m unittest discover -s camera/tests
 cargo test --workspace --locked

@@ -37,7 +37,11 @@ fn expected_depth(i: usize) -> Vec<u8> {
     let mut out = Vec::with_capacity(WIDTH * HEIGHT * 2);
     for v in 0..HEIGHT {
         for u in 0..WIDTH {
-            let d = if (u + v + i) % 29 == 0 { 0 } else { 300 + (7 * u + 13 * v + 17 * i) % 2000 };
+            let d = if (u + v + i).is_multiple_of(29) {
+                0
+            } else {
+                300 + (7 * u + 13 * v + 17 * i) % 2000
+            };
             out.extend((d as u16).to_le_bytes());
         }
     }
@@ -182,6 +186,19 @@ async fn a_pyrealsense2_recording_reaches_the_server_through_the_node_and_the_im
     check_info(&infos[0]);
     check_frames(&by_node);
 
+    // The recording ended: the server marks the camera gone once it is silent past its
+    // timeout, and back when the next source starts.
+    let camera = |key: &str| {
+        let rigs: serde_json::Value =
+            serde_json::from_str(&server.get("/api/v1/rigs").1).expect("json");
+        rigs[0]["camera"][key].clone()
+    };
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while camera("live") == true && std::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert_eq!((camera("live"), camera("gone_count")), (false.into(), 1.into()));
+
     let import = Command::new(env!("CARGO_BIN_EXE_vrgps"))
         .arg("import-realsense")
         .arg(&recording)
@@ -205,7 +222,8 @@ async fn a_pyrealsense2_recording_reaches_the_server_through_the_node_and_the_im
     assert_eq!(rig["camera_frames"]["last_colour_frame_number"], 1059, "{rig}");
     assert_eq!(rig["camera_info"]["colour"]["fx"], 421.5, "{rig}");
     assert_eq!(rig["camera_info"]["serial"], "832112070255", "{rig}");
-    assert_eq!(rig["camera"]["live"], true, "{rig}");
+    assert_eq!(rig["camera"]["live"], true, "back: {rig}");
+    assert_eq!(rig["camera"]["gone_count"], 1, "{rig}");
 }
 
 #[test]

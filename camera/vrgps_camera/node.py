@@ -415,6 +415,7 @@ def run(args):
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     sent, time_source, last_info = 0, None, 0.0
+    first_wall = first_cpu = None
     started = time.time()
     try:
         while not stop.is_set():
@@ -434,6 +435,8 @@ def run(args):
                                                          time_source=time_source)))
                 last_info = time.time()
             publisher.frames.put(encode_pair(args, colour, depth, source.aligned, jpeg))
+            if sent == 0:
+                first_wall, first_cpu = time.monotonic(), time.process_time()
             sent += 1
     except KeyboardInterrupt:
         pass
@@ -442,8 +445,14 @@ def run(args):
     elapsed = time.time() - started
     log("done: %d frames in %.1f s, %d unpaired, %d lost to a full queue, host time from %s" % (
         sent, elapsed, source.pairer.unpaired, source.lost, time_source))
-    return {"frames": sent, "unpaired": source.pairer.unpaired, "lost": source.lost,
-            "time_source": time_source}
+    report = {"frames": sent, "unpaired": source.pairer.unpaired, "lost": source.lost,
+              "time_source": time_source}
+    if sent > 1:
+        # This process's CPU time (all threads, librealsense's included) while streaming.
+        wall, cpu = time.monotonic() - first_wall, time.process_time() - first_cpu
+        report.update(stream_wall_s=round(wall, 3), stream_cpu_s=round(cpu, 3),
+                      fps=round((sent - 1) / wall, 2), cpu_share=round(cpu / wall, 3))
+    return report
 
 
 def main(argv=None):

@@ -218,7 +218,6 @@ mod tests {
         assert_eq!(push(Stream::Colour, 1, 34.0), Some((1, 11)), "the nearest partner");
         assert_eq!(push(Stream::Colour, 2, 66.7), None);
         assert_eq!(push(Stream::Depth, 12, 67.0), Some((2, 12)));
-        drop(push);
         assert_eq!(p.unpaired, 1, "depth 10 lost its chance");
     }
 }
