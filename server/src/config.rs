@@ -27,8 +27,26 @@ pub struct Config {
     pub zenoh: ZenohSettings,
     /// Intake limits and timeouts.
     pub ingest: IngestConfig,
+    /// Episode recording.
+    pub recording: RecordingConfig,
     /// Rigs allowed to send, by id.
     pub rigs: BTreeMap<String, RigConfig>,
+}
+
+/// `[recording]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingConfig {
+    /// Kept before the start of each take, milliseconds.
+    pub pre_roll_ms: u64,
+    /// Episode files are flushed (chunk closed, file synced) at least this often, ms.
+    pub flush_interval_ms: u64,
+    /// A headset or camera silent this long ends a take as incomplete, milliseconds.
+    pub silence_ms: u64,
+    /// Start/stop evidence this close to the last transition is the same gesture, ms.
+    pub merge_ms: u64,
+    /// Capacity of the channel to the episode writer thread, messages.
+    pub writer_capacity: usize,
 }
 
 /// `[http]`.
@@ -98,7 +116,7 @@ impl Overrides {
 
 /// The configuration's top-level keys; only `VRGPS_<KEY>...` variables are read, so other
 /// `VRGPS_` variables (`VRGPS_LOG`, `VRGPS_CONFIG`) do not trip the unknown-key check.
-const TOP_LEVEL_KEYS: [&str; 5] = ["data_dir", "http", "zenoh", "ingest", "rigs"];
+const TOP_LEVEL_KEYS: [&str; 6] = ["data_dir", "http", "zenoh", "ingest", "recording", "rigs"];
 
 impl Config {
     /// Loads the layers and checks the result.

@@ -11,6 +11,7 @@ pub mod http;
 pub mod ingest;
 pub mod metrics;
 mod pipeline;
+mod recorder;
 pub mod rigs;
 mod ws;
 pub mod zenoh_edge;
@@ -58,6 +59,9 @@ pub enum ServerError {
     /// Serving HTTP failed.
     #[error("http: {0}")]
     Http(std::io::Error),
+    /// The catalog or episode storage could not be opened.
+    #[error("storage: {0}")]
+    Storage(#[from] vrgps_storage::StorageError),
 }
 
 /// What every handler shares.
@@ -80,6 +84,8 @@ pub struct Server {
     state: AppState,
     listener: TcpListener,
     pipeline_rx: mpsc::Receiver<Ingested>,
+    recorder: recorder::Recorder,
+    writer: std::thread::JoinHandle<()>,
 }
 
 impl Server {
@@ -87,6 +93,8 @@ impl Server {
     pub async fn bind(config: Config) -> Result<Server, ServerError> {
         std::fs::create_dir_all(&config.data_dir)
             .map_err(|source| ServerError::DataDir { path: config.data_dir.clone(), source })?;
+        // Torn episodes are recovered before anything new arrives.
+        let (recorder, writer) = recorder::Recorder::start(&config)?;
         let zenoh = vrgps_transport::open(&config.zenoh)
             .await
             .map_err(|e| ServerError::Zenoh(e.to_string()))?;
@@ -103,7 +111,7 @@ impl Server {
             pipeline,
             shutdown: CancellationToken::new(),
         };
-        Ok(Server { state, listener, pipeline_rx })
+        Ok(Server { state, listener, pipeline_rx, recorder, writer })
     }
 
     /// The bound HTTP address (useful with port 0).
@@ -122,7 +130,7 @@ impl Server {
         self,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServerError> {
-        let Server { state, listener, pipeline_rx } = self;
+        let Server { state, listener, pipeline_rx, recorder, writer } = self;
         let cancel = state.shutdown.clone();
         let queue = state.config.ingest.zenoh_queue;
         let mut intake = JoinSet::new();
@@ -142,7 +150,8 @@ impl Server {
             cancel.clone(),
         ));
         intake.spawn(watchdog(state.ingest.clone(), cancel.clone()));
-        let pipeline = tokio::spawn(pipeline::run(pipeline_rx, state.ingest.metrics().clone()));
+        let pipeline =
+            tokio::spawn(pipeline::run(pipeline_rx, state.ingest.metrics().clone(), recorder));
 
         let http_cancel = cancel.clone();
         tokio::spawn(async move {
@@ -172,6 +181,10 @@ impl Server {
         drop(state);
         if let Err(e) = pipeline.await {
             tracing::error!("pipeline task panicked: {e}");
+        }
+        // The pipeline's end dropped the recorder: the writer finishes open episodes.
+        if tokio::task::spawn_blocking(move || writer.join()).await.is_err() {
+            tracing::error!("episode writer panicked");
         }
         if let Err(e) = zenoh.close().await {
             tracing::warn!("closing zenoh: {e}");

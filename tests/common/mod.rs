@@ -28,7 +28,11 @@ pub struct RunningServer {
 impl RunningServer {
     /// Starts the binary and waits until it logs its HTTP address.
     pub fn start() -> RunningServer {
-        let data_dir = tempfile::tempdir().expect("tempdir");
+        Self::start_in(tempfile::tempdir().expect("tempdir"))
+    }
+
+    /// Starts the binary on an existing data directory (`<dir>/data`), as after a restart.
+    pub fn start_in(data_dir: tempfile::TempDir) -> RunningServer {
         let zenoh_port = free_port();
         let mut child = Command::new(env!("CARGO_BIN_EXE_vrgps"))
             .args(["serve", "--http", "127.0.0.1:0"])
@@ -101,6 +105,16 @@ impl RunningServer {
             assert!(Instant::now() < deadline, "server did not stop within 20 s of SIGTERM");
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+
+    /// SIGKILL: no chance to clean up. Returns the data directory for a restart.
+    pub fn kill(mut self) -> (tempfile::TempDir, String) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        std::thread::sleep(Duration::from_millis(100));
+        let log = self.log();
+        let dir = std::mem::replace(&mut self.data_dir, tempfile::tempdir().expect("tempdir"));
+        (dir, log)
     }
 
     pub fn data_path(&self) -> PathBuf {

@@ -1,0 +1,334 @@
+//! The episode state machine of one rig: Idle → Armed (object, part class and view chosen,
+//! q1 and q2 placed) → Recording (start) → Finishing (stop) → Armed again for the next take.
+//!
+//! Start and stop come from three sources that may each be lost or late: the headset's
+//! `StartRecording` / `StopRecording` commands, the server's own pinch detector on the
+//! non-interacting hand, and the recording flag repeated in every pose. The first one
+//! toggles; the others that follow within `merge_ns` are the same gesture and are ignored,
+//! so one pinch is one transition however many of the three arrive. A headset or camera
+//! silent for longer than `silence_ns` ends a take as incomplete.
+//!
+//! Times: start/stop evidence is stamped with the headset's clock (so network jitter and a
+//! backlog cannot stretch or squeeze one gesture), liveness and ticks with the host's. The
+//! two are never compared. Sans-IO: inputs in, actions out.
+
+use serde::{Deserialize, Serialize};
+use vrgps_protocol::{AxisPoint, ControlCommand, PartClass, PointAction, RecState};
+
+/// Settings of the machine (the `[recording]` config table).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeConfig {
+    /// Start/stop evidence this close to the last transition is the same gesture.
+    pub merge_ns: i64,
+    /// A stream silent this long ends a take as incomplete.
+    pub silence_ns: i64,
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig { merge_ns: 1_500_000_000, silence_ns: 3_000_000_000 }
+    }
+}
+
+/// Where a start or stop came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Trigger {
+    /// A `StartRecording` / `StopRecording` command.
+    Command,
+    /// The server's pinch detector.
+    Pinch,
+    /// The recording flag of a pose.
+    PoseFlag,
+    /// A stream went silent.
+    Silence,
+}
+
+/// What the machine is told.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Input {
+    /// A session command from the headset.
+    Command(ControlCommand),
+    /// q1 or q2 placed, moved or deleted (world frame, Unity coordinates as sent).
+    Point {
+        /// Which point.
+        point: AxisPoint,
+        /// What happened to it.
+        action: PointAction,
+    },
+    /// A pose arrived with this recording flag.
+    PoseFlag(bool),
+    /// The non-interacting hand pinched.
+    Pinch,
+    /// The headset was heard from.
+    HeadsetAlive,
+    /// The camera was heard from.
+    CameraAlive,
+    /// Time passes (checks silence).
+    Tick,
+}
+
+/// What the recorder must do.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Open a new episode (with the pre-roll the recorder keeps).
+    Start {
+        /// Take number on this rig, from 1.
+        take: u32,
+        /// The chosen object.
+        object_id: String,
+        /// Its part class.
+        part_class: PartClass,
+        /// The chosen view.
+        view_index: u16,
+        /// What started it.
+        trigger: Trigger,
+    },
+    /// Close the open episode.
+    Stop {
+        /// Take number.
+        take: u32,
+        /// False when a stream went silent.
+        complete: bool,
+        /// What stopped it.
+        trigger: Trigger,
+    },
+    /// Mark the last finished take discarded.
+    Discard {
+        /// Take number.
+        take: u32,
+    },
+}
+
+/// One rig's machine.
+#[derive(Debug, Clone)]
+pub struct EpisodeMachine {
+    config: EpisodeConfig,
+    object: Option<(String, PartClass)>,
+    view_index: Option<u16>,
+    q1: bool,
+    q2: bool,
+    recording: bool,
+    take: u32,
+    last_finished: Option<u32>,
+    /// Headset clock of the last start or stop.
+    last_transition_ns: Option<i64>,
+    /// Host clock of the first tick of the take in progress.
+    take_first_tick_ns: Option<i64>,
+    headset_seen_ns: Option<i64>,
+    camera_seen_ns: Option<i64>,
+}
+
+impl EpisodeMachine {
+    /// A machine in Idle.
+    pub fn new(config: EpisodeConfig) -> Self {
+        EpisodeMachine {
+            config,
+            object: None,
+            view_index: None,
+            q1: false,
+            q2: false,
+            recording: false,
+            take: 0,
+            last_finished: None,
+            last_transition_ns: None,
+            take_first_tick_ns: None,
+            headset_seen_ns: None,
+            camera_seen_ns: None,
+        }
+    }
+
+    /// The state the headset is shown.
+    pub fn state(&self) -> RecState {
+        if self.recording {
+            RecState::Recording
+        } else if self.armed() {
+            RecState::Armed
+        } else {
+            RecState::Idle
+        }
+    }
+
+    /// Takes started so far.
+    pub fn take_count(&self) -> u32 {
+        self.take
+    }
+
+    fn armed(&self) -> bool {
+        self.object.is_some() && self.view_index.is_some() && self.q1 && self.q2
+    }
+
+    fn merged(&self, now_ns: i64) -> bool {
+        self.last_transition_ns.is_some_and(|t| now_ns - t < self.config.merge_ns)
+    }
+
+    fn start(&mut self, now_ns: i64, trigger: Trigger) -> Option<Action> {
+        if self.recording || !self.armed() || self.merged(now_ns) {
+            return None;
+        }
+        let (object_id, part_class) = self.object.clone()?;
+        self.recording = true;
+        self.take += 1;
+        self.last_transition_ns = Some(now_ns);
+        self.take_first_tick_ns = None;
+        Some(Action::Start {
+            take: self.take,
+            object_id,
+            part_class,
+            view_index: self.view_index.unwrap_or(0),
+            trigger,
+        })
+    }
+
+    fn stop(&mut self, now_ns: i64, trigger: Trigger, complete: bool) -> Option<Action> {
+        if !self.recording || (complete && self.merged(now_ns)) {
+            return None;
+        }
+        self.recording = false;
+        if complete {
+            self.last_transition_ns = Some(now_ns);
+        }
+        self.last_finished = Some(self.take);
+        Some(Action::Stop { take: self.take, complete, trigger })
+    }
+
+    /// Applies one input: `now_ns` is the headset clock for commands, points, pose flags and
+    /// pinches, the host clock for liveness and ticks.
+    pub fn apply(&mut self, now_ns: i64, input: Input) -> Option<Action> {
+        match input {
+            Input::Command(command) => match command {
+                ControlCommand::SelectObject { object_id, part_class } => {
+                    self.object = Some((object_id, part_class));
+                    None
+                }
+                ControlCommand::SetView { view_index } => {
+                    self.view_index = Some(view_index);
+                    None
+                }
+                ControlCommand::StartRecording => self.start(now_ns, Trigger::Command),
+                ControlCommand::StopRecording => self.stop(now_ns, Trigger::Command, true),
+                ControlCommand::DiscardLastTake => {
+                    if self.recording {
+                        // Discarding the take in progress: stop it, then discard it.
+                        self.stop(now_ns, Trigger::Command, true);
+                    }
+                    self.last_finished.take().map(|take| Action::Discard { take })
+                }
+            },
+            Input::Point { point, action } => {
+                let placed = action != PointAction::Removed;
+                match point {
+                    AxisPoint::Q1 => self.q1 = placed,
+                    AxisPoint::Q2 => self.q2 = placed,
+                }
+                None
+            }
+            Input::PoseFlag(true) => self.start(now_ns, Trigger::PoseFlag),
+            Input::PoseFlag(false) => self.stop(now_ns, Trigger::PoseFlag, true),
+            Input::Pinch => {
+                if self.recording {
+                    self.stop(now_ns, Trigger::Pinch, true)
+                } else {
+                    self.start(now_ns, Trigger::Pinch)
+                }
+            }
+            Input::HeadsetAlive => {
+                self.headset_seen_ns = Some(now_ns);
+                None
+            }
+            Input::CameraAlive => {
+                self.camera_seen_ns = Some(now_ns);
+                None
+            }
+            Input::Tick => {
+                if !self.recording {
+                    return None;
+                }
+                let silent =
+                    |seen: Option<i64>| seen.is_some_and(|t| now_ns - t > self.config.silence_ns);
+                let start = *self.take_first_tick_ns.get_or_insert(now_ns);
+                let never =
+                    |seen: Option<i64>| seen.is_none() && now_ns - start > self.config.silence_ns;
+                let gone = silent(self.headset_seen_ns)
+                    || silent(self.camera_seen_ns)
+                    || never(self.camera_seen_ns)
+                    || never(self.headset_seen_ns);
+                if self.recording && gone {
+                    self.stop(now_ns, Trigger::Silence, false)
+                } else {
+                    None
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: i64 = 1_000_000_000;
+
+    fn armed() -> EpisodeMachine {
+        let mut m = EpisodeMachine::new(EpisodeConfig::default());
+        let select =
+            ControlCommand::SelectObject { object_id: "box-1".into(), part_class: PartClass::Lid };
+        assert_eq!(m.apply(0, Input::Command(select)), None);
+        assert_eq!(m.state(), RecState::Idle);
+        m.apply(0, Input::Command(ControlCommand::SetView { view_index: 2 }));
+        m.apply(0, Input::Point { point: AxisPoint::Q1, action: PointAction::Placed });
+        assert_eq!(m.apply(S, Input::Pinch), None, "not armed without q2");
+        m.apply(0, Input::Point { point: AxisPoint::Q2, action: PointAction::Placed });
+        assert_eq!(m.state(), RecState::Armed);
+        m.apply(0, Input::HeadsetAlive);
+        m.apply(0, Input::CameraAlive);
+        m
+    }
+
+    #[test]
+    fn command_pinch_and_flag_of_one_gesture_are_one_start_and_one_stop() {
+        let mut m = armed();
+        let start = m.apply(2 * S, Input::Command(ControlCommand::StartRecording));
+        assert!(matches!(start, Some(Action::Start { take: 1, view_index: 2, .. })));
+        assert_eq!(
+            m.apply(2 * S + S / 10, Input::Pinch),
+            None,
+            "the same pinch, seen by the server"
+        );
+        assert_eq!(m.apply(2 * S + S / 5, Input::PoseFlag(true)), None);
+        assert_eq!(m.apply(3 * S, Input::PoseFlag(true)), None);
+        assert_eq!(m.state(), RecState::Recording);
+        // The stop command is lost; the server's pinch detector catches the stop.
+        let stop = m.apply(8 * S, Input::Pinch);
+        assert_eq!(stop, Some(Action::Stop { take: 1, complete: true, trigger: Trigger::Pinch }));
+        assert_eq!(m.apply(8 * S + S / 10, Input::Command(ControlCommand::StopRecording)), None);
+        assert_eq!(m.apply(8 * S + S / 5, Input::PoseFlag(false)), None);
+        assert_eq!(m.state(), RecState::Armed);
+    }
+
+    #[test]
+    fn a_lost_start_is_recovered_from_the_pose_flag() {
+        let mut m = armed();
+        let start = m.apply(2 * S, Input::PoseFlag(true));
+        assert!(matches!(start, Some(Action::Start { trigger: Trigger::PoseFlag, .. })));
+    }
+
+    #[test]
+    fn silence_ends_the_take_incomplete_and_discard_marks_it() {
+        let mut m = armed();
+        m.apply(2 * S, Input::Pinch);
+        m.apply(3 * S, Input::CameraAlive);
+        m.apply(4 * S, Input::HeadsetAlive);
+        assert_eq!(m.apply(4 * S, Input::Tick), None, "camera silent 1 s of 3");
+        m.apply(6 * S, Input::HeadsetAlive);
+        let stop = m.apply(7 * S, Input::Tick);
+        assert_eq!(
+            stop,
+            Some(Action::Stop { take: 1, complete: false, trigger: Trigger::Silence })
+        );
+        let discard = m.apply(8 * S, Input::Command(ControlCommand::DiscardLastTake));
+        assert_eq!(discard, Some(Action::Discard { take: 1 }));
+        assert_eq!(m.apply(9 * S, Input::Command(ControlCommand::DiscardLastTake)), None, "once");
+    }
+}

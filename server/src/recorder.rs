@@ -1,0 +1,394 @@
+//! The recorder: per rig, the episode state machine and the pinch detector (sans-IO, in
+//! `vrgps-record`) fed from the pipeline, a pre-roll buffer, and one writer thread that
+//! owns the catalog and the open MCAP files (`vrgps-storage`), fed by a bounded channel.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use tokio::sync::mpsc;
+use vrgps_protocol::{Handedness, Message};
+use vrgps_record::{Action, EpisodeConfig, EpisodeMachine, Input, PinchConfig, PinchDetector};
+use vrgps_storage::{Catalog, EpisodeFacts, EpisodeWriter, StorageError};
+
+use crate::config::{Config, RecordingConfig};
+use crate::ingest::Ingested;
+
+/// What the writer thread is asked to do.
+#[derive(Debug)]
+enum WriterCommand {
+    Open { facts: EpisodeFacts, interacting_right: bool },
+    Write { rig: String, host_ns: i64, message: Box<Message> },
+    Close { rig: String, state: &'static str, reason: String },
+    Discard { rig: String, take: u32 },
+}
+
+/// One rig's recording state.
+struct RigRecorder {
+    machine: EpisodeMachine,
+    pinch: PinchDetector,
+    interacting: Handedness,
+    pre_roll: VecDeque<(i64, Message)>,
+    recording: bool,
+    camera_serial: String,
+    headset_device: String,
+}
+
+/// The async side: turns pipeline items into writer commands.
+pub(crate) struct Recorder {
+    config: RecordingConfig,
+    rigs: BTreeMap<String, RigRecorder>,
+    tx: mpsc::Sender<WriterCommand>,
+}
+
+fn ms(v: u64) -> i64 {
+    i64::try_from(v).unwrap_or(i64::MAX / 1_000_000).saturating_mul(1_000_000)
+}
+
+impl Recorder {
+    /// Starts the writer thread (after recovering torn episodes) and returns the recorder
+    /// and the thread's handle.
+    pub(crate) fn start(
+        config: &Config,
+    ) -> Result<(Recorder, std::thread::JoinHandle<()>), StorageError> {
+        let data_dir = config.data_dir.clone();
+        let mut catalog = Catalog::open(&vrgps_storage::catalog_path(&data_dir))?;
+        recover_torn(&data_dir, &mut catalog, config.recording.flush_interval_ms);
+        let (tx, rx) = mpsc::channel(config.recording.writer_capacity.max(1));
+        let config_toml = toml_of(config);
+        let flush = Duration::from_millis(config.recording.flush_interval_ms.max(1));
+        let handle = std::thread::Builder::new()
+            .name("episode-writer".into())
+            .spawn(move || writer_thread(rx, catalog, data_dir, config_toml, flush))
+            .map_err(|e| StorageError::Io { path: "episode-writer thread".into(), source: e })?;
+        Ok((Recorder { config: config.recording.clone(), rigs: BTreeMap::new(), tx }, handle))
+    }
+
+    fn rig(&mut self, rig: &str) -> &mut RigRecorder {
+        let c = &self.config;
+        self.rigs.entry(rig.to_owned()).or_insert_with(|| RigRecorder {
+            machine: EpisodeMachine::new(EpisodeConfig {
+                merge_ns: ms(c.merge_ms),
+                silence_ns: ms(c.silence_ms),
+            }),
+            pinch: PinchDetector::new(PinchConfig::default()),
+            interacting: Handedness::Right,
+            pre_roll: VecDeque::new(),
+            recording: false,
+            camera_serial: String::new(),
+            headset_device: String::new(),
+        })
+    }
+
+    /// Takes one accepted message.
+    pub(crate) async fn on_message(&mut self, item: &Ingested) {
+        let now = item.received_host_ns;
+        let rig_id = item.rig.to_string();
+        let pre_roll_ns = ms(self.config.pre_roll_ms);
+        // (input, its time): the headset's clock for evidence, the host's for liveness.
+        let mut inputs = Vec::new();
+        let rig = self.rig(&rig_id);
+        match &item.message {
+            Message::Hello(h) => {
+                rig.interacting = h.interacting_hand;
+                rig.headset_device = h.device_id.clone();
+            }
+            Message::CameraInfo(info) => rig.camera_serial = info.serial.clone(),
+            Message::HeadsetPose(p) => inputs.push((Input::PoseFlag(p.recording), p.headset_ns)),
+            Message::Hands(h) => {
+                // The pinch that starts and stops is made by the other hand.
+                let other = match rig.interacting {
+                    Handedness::Right => &h.left,
+                    Handedness::Left => &h.right,
+                };
+                if rig.pinch.push(h.headset_ns, other).is_some() {
+                    inputs.push((Input::Pinch, h.headset_ns));
+                }
+            }
+            Message::SessionControl(c) => {
+                inputs.push((Input::Command(c.command.clone()), c.headset_ns))
+            }
+            Message::VirtualPoint(p) => {
+                inputs.push((Input::Point { point: p.point, action: p.action }, p.headset_ns));
+            }
+            _ => {}
+        }
+        let alive = match item.source {
+            vrgps_transport::Source::Camera => Input::CameraAlive,
+            _ => Input::HeadsetAlive,
+        };
+        inputs.insert(0, (alive, now));
+        for (input, t) in inputs {
+            let action = self.rig(&rig_id).machine.apply(t, input);
+            if let Some(action) = action {
+                self.act(&rig_id, now, action).await;
+            }
+        }
+        let rig = self.rig(&rig_id);
+        if rig.recording {
+            let _ = self
+                .tx
+                .send(WriterCommand::Write {
+                    rig: rig_id,
+                    host_ns: now,
+                    message: Box::new(item.message.clone()),
+                })
+                .await;
+        } else {
+            rig.pre_roll.push_back((now, item.message.clone()));
+            while rig.pre_roll.front().is_some_and(|(t, _)| now - t > pre_roll_ns) {
+                rig.pre_roll.pop_front();
+            }
+        }
+    }
+
+    /// Time passes: silence checks.
+    pub(crate) async fn tick(&mut self, now: i64) {
+        let ids: Vec<String> = self.rigs.keys().cloned().collect();
+        for id in ids {
+            if let Some(action) = self.rig(&id).machine.apply(now, Input::Tick) {
+                self.act(&id, now, action).await;
+            }
+        }
+    }
+
+    async fn act(&mut self, rig_id: &str, now: i64, action: Action) {
+        let rig = self.rig(rig_id);
+        let command = match action {
+            Action::Start { take, object_id, part_class, view_index, trigger } => {
+                let pre_roll_from_ns = now - ms(self.config.pre_roll_ms);
+                let rig = self.rig(rig_id);
+                rig.recording = true;
+                let facts = EpisodeFacts {
+                    episode_id: format!("{rig_id}-{}-t{take:03}", now / 1_000_000),
+                    rig: rig_id.to_owned(),
+                    take,
+                    object_id,
+                    part_class: part_class.name().to_owned(),
+                    view_index,
+                    annotator: if rig.headset_device.is_empty() {
+                        "unknown".to_owned()
+                    } else {
+                        rig.headset_device.clone()
+                    },
+                    camera_serial: rig.camera_serial.clone(),
+                    headset_device: rig.headset_device.clone(),
+                    started_host_ns: now,
+                    calibration_id: String::new(),
+                };
+                tracing::info!(
+                    rig = rig_id,
+                    take,
+                    episode = facts.episode_id,
+                    ?trigger,
+                    "take started"
+                );
+                let buffered: Vec<(i64, Message)> =
+                    rig.pre_roll.drain(..).filter(|(t, _)| *t >= pre_roll_from_ns).collect();
+                let interacting_right = rig.interacting == Handedness::Right;
+                let _ = self.tx.send(WriterCommand::Open { facts, interacting_right }).await;
+                for (host_ns, message) in buffered {
+                    let _ = self
+                        .tx
+                        .send(WriterCommand::Write {
+                            rig: rig_id.to_owned(),
+                            host_ns,
+                            message: Box::new(message),
+                        })
+                        .await;
+                }
+                return;
+            }
+            Action::Stop { take, complete, trigger } => {
+                rig.recording = false;
+                tracing::info!(rig = rig_id, take, complete, ?trigger, "take stopped");
+                let state = if complete { "complete" } else { "incomplete" };
+                WriterCommand::Close {
+                    rig: rig_id.to_owned(),
+                    state,
+                    reason: format!("{trigger:?}").to_lowercase(),
+                }
+            }
+            Action::Discard { take } => WriterCommand::Discard { rig: rig_id.to_owned(), take },
+        };
+        let _ = self.tx.send(command).await;
+    }
+}
+
+fn toml_of(config: &Config) -> String {
+    // The effective configuration, as JSON (no TOML serialiser is linked); tokens redacted.
+    let mut value = serde_json::to_value(config).unwrap_or_default();
+    if let Some(rigs) = value.get_mut("rigs").and_then(|r| r.as_object_mut()) {
+        for rig in rigs.values_mut() {
+            if let Some(t) = rig.get_mut("token") {
+                *t = serde_json::Value::String("<redacted>".into());
+            }
+        }
+    }
+    serde_json::to_string_pretty(&value).unwrap_or_default()
+}
+
+struct Open {
+    id: String,
+    rel_path: String,
+    writer: EpisodeWriter,
+}
+
+fn writer_thread(
+    mut rx: mpsc::Receiver<WriterCommand>,
+    mut catalog: Catalog,
+    data_dir: PathBuf,
+    config_json: String,
+    flush: Duration,
+) {
+    let mut open: BTreeMap<String, Open> = BTreeMap::new();
+    // A rig whose writer failed stays failed until its next take.
+    let mut failed: BTreeMap<String, String> = BTreeMap::new();
+    while let Some(command) = rx.blocking_recv() {
+        match command {
+            WriterCommand::Open { facts, interacting_right } => {
+                let dir = vrgps_storage::episodes_dir(&data_dir, &facts.rig);
+                let rel_path = format!("episodes/{}/{}.mcap", facts.rig, facts.episode_id);
+                let rig = facts.rig.clone();
+                failed.remove(&rig);
+                let result = catalog.begin(&facts, &rel_path).and_then(|()| {
+                    EpisodeWriter::create(
+                        &dir,
+                        &facts,
+                        &config_json,
+                        None,
+                        flush,
+                        interacting_right,
+                    )
+                });
+                match result {
+                    Ok(writer) => {
+                        open.insert(rig, Open { id: facts.episode_id, rel_path, writer });
+                    }
+                    Err(e) => {
+                        tracing::error!(rig, episode = facts.episode_id, "cannot record: {e}");
+                        let _ = catalog.set_state(&facts.episode_id, "failed", &e.to_string());
+                        failed.insert(rig, e.to_string());
+                    }
+                }
+            }
+            WriterCommand::Write { rig, host_ns, message } => {
+                let Some(o) = open.get_mut(&rig) else { continue };
+                if let Err(e) = o.writer.write(host_ns, &message) {
+                    tracing::error!(rig, episode = o.id, "recording stopped: {e}");
+                    let _ = catalog.set_state(&o.id, "failed", &e.to_string());
+                    open.remove(&rig);
+                    failed.insert(rig, e.to_string());
+                }
+            }
+            WriterCommand::Close { rig, state, reason } => {
+                let Some(o) = open.remove(&rig) else { continue };
+                match o.writer.finish() {
+                    Ok(finished) => {
+                        tracing::info!(
+                            rig,
+                            episode = o.id,
+                            frames = finished.stats.frames,
+                            bytes = finished.size_bytes,
+                            "episode written"
+                        );
+                        if let Err(e) =
+                            catalog.finish(&o.id, state, &reason, &o.rel_path, &finished, None)
+                        {
+                            tracing::error!(rig, episode = o.id, "catalog: {e}");
+                        }
+                    }
+                    Err(e) => {
+                        tracing::error!(rig, episode = o.id, "finishing: {e}");
+                        let _ = catalog.set_state(&o.id, "failed", &e.to_string());
+                    }
+                }
+            }
+            WriterCommand::Discard { rig, take } => match catalog.episode_of_take(&rig, take) {
+                Ok(Some(id)) => {
+                    let _ = catalog.set_state(&id, "discarded", "discard-last-take");
+                    tracing::info!(rig, take, episode = id, "take discarded (file kept)");
+                }
+                Ok(None) => {}
+                Err(e) => tracing::error!(rig, "catalog: {e}"),
+            },
+        }
+    }
+    // Shutdown: finish whatever is open, marked incomplete.
+    for (rig, o) in open {
+        match o.writer.finish() {
+            Ok(finished) => {
+                let _ =
+                    catalog.finish(&o.id, "incomplete", "shutdown", &o.rel_path, &finished, None);
+            }
+            Err(e) => tracing::error!(rig, episode = o.id, "finishing at shutdown: {e}"),
+        }
+    }
+}
+
+/// At start-up: every episode the catalog still has as `recording` was torn by a crash.
+/// Its `.part` file is rebuilt into a valid `.mcap` and verified; the catalog says
+/// `recovered` (with the most that can have been lost) or `failed`.
+fn recover_torn(data_dir: &Path, catalog: &mut Catalog, flush_interval_ms: u64) {
+    let torn = match catalog.recording() {
+        Ok(t) => t,
+        Err(e) => {
+            tracing::error!("catalog: {e}");
+            return;
+        }
+    };
+    for episode in torn {
+        let final_path = data_dir.join(&episode.file_path);
+        let part = PathBuf::from(format!("{}.part", final_path.display()));
+        let tmp = PathBuf::from(format!("{}.recovering", final_path.display()));
+        let result = vrgps_storage::recover(&part, &tmp).and_then(|report| {
+            let verified = vrgps_storage::verify(&tmp)?;
+            std::fs::rename(&tmp, &final_path).map_err(|source| StorageError::Io {
+                path: final_path.display().to_string(),
+                source,
+            })?;
+            let _ = std::fs::remove_file(&part);
+            let (size_bytes, sha256) = vrgps_storage::hash_file(&final_path)?;
+            Ok((report, verified, size_bytes, sha256))
+        });
+        match result {
+            Ok((report, verified, size_bytes, sha256)) => {
+                let finished = vrgps_storage::Finished {
+                    path: final_path.clone(),
+                    size_bytes,
+                    sha256,
+                    stats: report.stats.clone(),
+                };
+                let loss = flush_interval_ms as f64 / 1000.0;
+                let reason = format!(
+                    "recovered after a crash: {} frames kept; problems: {:?}",
+                    report.stats.frames, verified.problems
+                );
+                tracing::warn!(
+                    episode = episode.id,
+                    frames = report.stats.frames,
+                    "torn episode recovered"
+                );
+                if let Err(e) = catalog.finish(
+                    &episode.id,
+                    "recovered",
+                    &reason,
+                    &episode.file_path,
+                    &finished,
+                    Some(loss),
+                ) {
+                    tracing::error!(episode = episode.id, "catalog: {e}");
+                }
+            }
+            Err(e) => {
+                let _ = std::fs::remove_file(&tmp);
+                tracing::error!(episode = episode.id, "torn episode not recoverable: {e}");
+                let _ = catalog.set_state(
+                    &episode.id,
+                    "failed",
+                    &format!("crash, not recoverable: {e}"),
+                );
+            }
+        }
+    }
+}

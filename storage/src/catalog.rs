@@ -1,0 +1,239 @@
+//! The catalog: one SQLite file (WAL), versioned by `PRAGMA user_version` migrations; every
+//! change is one transaction, so a kill at any point leaves it consistent.
+
+use std::path::Path;
+
+use rusqlite::{Connection, OptionalExtension, params};
+use serde::Serialize;
+
+use crate::StorageError;
+use crate::episode::{EpisodeFacts, Finished};
+
+/// Migrations, in order; `user_version` is how many have run.
+const MIGRATIONS: &[&str] = &[r#"
+CREATE TABLE rigs (
+    id TEXT PRIMARY KEY,
+    first_seen_ns INTEGER NOT NULL
+);
+CREATE TABLE annotators (
+    id TEXT PRIMARY KEY,
+    name TEXT NOT NULL
+);
+CREATE TABLE objects (
+    id TEXT PRIMARY KEY,
+    name TEXT NOT NULL,
+    part_class TEXT NOT NULL
+);
+CREATE TABLE calibrations (
+    id TEXT PRIMARY KEY,
+    rig TEXT NOT NULL REFERENCES rigs(id),
+    created_ns INTEGER NOT NULL,
+    camera_from_headset TEXT NOT NULL,
+    error_mm REAL,
+    error_deg REAL
+);
+CREATE TABLE episodes (
+    id TEXT PRIMARY KEY,
+    rig TEXT NOT NULL REFERENCES rigs(id),
+    take INTEGER NOT NULL,
+    object_id TEXT NOT NULL REFERENCES objects(id),
+    part_class TEXT NOT NULL,
+    view_index INTEGER NOT NULL,
+    annotator TEXT NOT NULL REFERENCES annotators(id),
+    calibration_id TEXT REFERENCES calibrations(id),
+    started_ns INTEGER NOT NULL,
+    first_ns INTEGER,
+    last_ns INTEGER,
+    state TEXT NOT NULL CHECK (state IN
+        ('recording', 'complete', 'incomplete', 'recovered', 'discarded', 'failed')),
+    stop_reason TEXT,
+    frames INTEGER NOT NULL DEFAULT 0,
+    messages INTEGER NOT NULL DEFAULT 0,
+    dropped_frames INTEGER NOT NULL DEFAULT 0,
+    file_path TEXT NOT NULL,
+    size_bytes INTEGER,
+    sha256 TEXT,
+    recovered_loss_s REAL,
+    qa_score REAL,
+    qa_flags TEXT,
+    notes TEXT
+);
+CREATE INDEX episodes_by_rig ON episodes (rig, started_ns);
+CREATE INDEX episodes_by_state ON episodes (state);
+"#];
+
+/// One row of `episodes`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeRow {
+    /// Id.
+    pub id: String,
+    /// Rig.
+    pub rig: String,
+    /// Take number.
+    pub take: u32,
+    /// Object.
+    pub object_id: String,
+    /// Part class.
+    pub part_class: String,
+    /// State: recording, complete, incomplete, recovered, discarded or failed.
+    pub state: String,
+    /// Why it stopped (the trigger, or a failure).
+    pub stop_reason: Option<String>,
+    /// RGB-D frames in the file.
+    pub frames: u64,
+    /// Raw protocol messages in the file.
+    pub messages: u64,
+    /// Path relative to the data directory.
+    pub file_path: String,
+    /// Bytes.
+    pub size_bytes: Option<u64>,
+    /// SHA-256 of the file, hex.
+    pub sha256: Option<String>,
+    /// For a recovered episode: seconds lost at its end, at most.
+    pub recovered_loss_s: Option<f64>,
+}
+
+/// The open catalog.
+pub struct Catalog {
+    conn: Connection,
+}
+
+impl Catalog {
+    /// Opens (creating and migrating) `path`.
+    pub fn open(path: &Path) -> Result<Self, StorageError> {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(StorageError::io(dir))?;
+        }
+        let mut conn = Connection::open(path)?;
+        conn.pragma_update(None, "journal_mode", "WAL")?;
+        conn.pragma_update(None, "synchronous", "NORMAL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))?;
+        let version: usize = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+        for (i, sql) in MIGRATIONS.iter().enumerate().skip(version) {
+            let tx = conn.transaction()?;
+            tx.execute_batch(sql)?;
+            tx.pragma_update(None, "user_version", i + 1)?;
+            tx.commit()?;
+        }
+        Ok(Catalog { conn })
+    }
+
+    /// Records a new episode in state `recording` (with its rig, object and annotator).
+    pub fn begin(&mut self, facts: &EpisodeFacts, file_path: &str) -> Result<(), StorageError> {
+        let tx = self.conn.transaction()?;
+        tx.execute(
+            "INSERT OR IGNORE INTO rigs (id, first_seen_ns) VALUES (?1, ?2)",
+            params![facts.rig, facts.started_host_ns],
+        )?;
+        tx.execute(
+            "INSERT OR IGNORE INTO objects (id, name, part_class) VALUES (?1, ?1, ?2)",
+            params![facts.object_id, facts.part_class],
+        )?;
+        tx.execute(
+            "INSERT OR IGNORE INTO annotators (id, name) VALUES (?1, ?1)",
+            params![facts.annotator],
+        )?;
+        tx.execute(
+            "INSERT INTO episodes (id, rig, take, object_id, part_class, view_index, annotator, \
+             started_ns, state, file_path) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, 'recording', ?9)",
+            params![
+                facts.episode_id,
+                facts.rig,
+                facts.take,
+                facts.object_id,
+                facts.part_class,
+                facts.view_index,
+                facts.annotator,
+                facts.started_host_ns,
+                file_path
+            ],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Records a finished file: state, counts, size and hash.
+    pub fn finish(
+        &mut self,
+        id: &str,
+        state: &str,
+        stop_reason: &str,
+        file_path: &str,
+        finished: &Finished,
+        recovered_loss_s: Option<f64>,
+    ) -> Result<(), StorageError> {
+        let s = &finished.stats;
+        self.conn.execute(
+            "UPDATE episodes SET state = ?2, stop_reason = ?3, frames = ?4, messages = ?5, \
+             first_ns = ?6, last_ns = ?7, file_path = ?8, size_bytes = ?9, sha256 = ?10, \
+             recovered_loss_s = ?11 WHERE id = ?1",
+            params![
+                id,
+                state,
+                stop_reason,
+                s.frames,
+                s.messages,
+                s.first_ns,
+                s.last_ns,
+                file_path,
+                finished.size_bytes,
+                finished.sha256,
+                recovered_loss_s
+            ],
+        )?;
+        Ok(())
+    }
+
+    /// Sets an episode's state (discarded, failed) with a reason.
+    pub fn set_state(&mut self, id: &str, state: &str, reason: &str) -> Result<(), StorageError> {
+        self.conn.execute(
+            "UPDATE episodes SET state = ?2, stop_reason = ?3 WHERE id = ?1",
+            params![id, state, reason],
+        )?;
+        Ok(())
+    }
+
+    /// The id of a rig's take, if catalogued.
+    pub fn episode_of_take(&self, rig: &str, take: u32) -> Result<Option<String>, StorageError> {
+        Ok(self
+            .conn
+            .query_row(
+                "SELECT id FROM episodes WHERE rig = ?1 AND take = ?2 ORDER BY started_ns DESC LIMIT 1",
+                params![rig, take],
+                |r| r.get(0),
+            )
+            .optional()?)
+    }
+
+    /// Every episode, oldest first.
+    pub fn episodes(&self) -> Result<Vec<EpisodeRow>, StorageError> {
+        let mut stmt = self.conn.prepare(
+            "SELECT id, rig, take, object_id, part_class, state, stop_reason, frames, messages, \
+             file_path, size_bytes, sha256, recovered_loss_s FROM episodes ORDER BY started_ns, id",
+        )?;
+        let rows = stmt.query_map([], |r| {
+            Ok(EpisodeRow {
+                id: r.get(0)?,
+                rig: r.get(1)?,
+                take: r.get(2)?,
+                object_id: r.get(3)?,
+                part_class: r.get(4)?,
+                state: r.get(5)?,
+                stop_reason: r.get(6)?,
+                frames: r.get(7)?,
+                messages: r.get(8)?,
+                file_path: r.get(9)?,
+                size_bytes: r.get(10)?,
+                sha256: r.get(11)?,
+                recovered_loss_s: r.get(12)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// Episodes still in state `recording`: torn by a crash if no writer has them open.
+    pub fn recording(&self) -> Result<Vec<EpisodeRow>, StorageError> {
+        Ok(self.episodes()?.into_iter().filter(|e| e.state == "recording").collect())
+    }
+}

@@ -1,0 +1,537 @@
+//! One take as an MCAP file: Foxglove channels (protobuf, Foxglove's own schemas) to view
+//! it as it is, and every raw protocol message on its own channel to relabel it later.
+//!
+//! Written as `<id>.mcap.part`, chunked (zstd, CRCs, message indexes), each chunk closed
+//! and the file synced at least every `flush_every`, so a crash loses at most that much;
+//! renamed to `<id>.mcap` when finished.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Read as _};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use foxglove::schemas::{
+    CameraCalibration, Color, CompressedImage, FrameTransform, FrameTransforms, Pose, PosesInFrame,
+    Quaternion, RawImage, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+};
+use serde::Serialize;
+use sha2::{Digest as _, Sha256};
+use vrgps_geometry::unity;
+use vrgps_protocol::{
+    AxisPoint, CameraInfo, ColourEncoding, Hand, Hands, HeadsetPose, INDEX_TIP, Message,
+    MessageType, PointAction, RgbdFrame, THUMB_TIP, VirtualPoint, encode,
+};
+
+use crate::StorageError;
+
+/// Schema name and encoding of the raw protocol channels: each message is one protocol
+/// frame as `docs/protocol.md` specifies.
+pub const RAW_SCHEMA: &str = "vrgps.protocol.Frame";
+/// Message encoding of the raw channels.
+pub const RAW_ENCODING: &str = "vrgps-frame";
+/// Topic prefix of the raw channels: `/vrgps/raw/<message>`.
+pub const RAW_PREFIX: &str = "/vrgps/raw/";
+
+/// Foxglove topics.
+pub mod topics {
+    /// Colour image (`foxglove.CompressedImage` for JPEG, `foxglove.RawImage` for rgb8).
+    pub const COLOUR: &str = "/camera/colour";
+    /// Depth image, `foxglove.RawImage` `16UC1` (millimetres unless the depth scale says).
+    pub const DEPTH: &str = "/camera/depth";
+    /// `foxglove.CameraCalibration` of the colour camera.
+    pub const CALIBRATION: &str = "/camera/calibration";
+    /// `foxglove.FrameTransforms`: world → headset per pose.
+    pub const TF: &str = "/tf";
+    /// `foxglove.PosesInFrame`: the 26 joints of the left hand, world frame.
+    pub const LEFT_HAND: &str = "/hands/left";
+    /// Same, right hand.
+    pub const RIGHT_HAND: &str = "/hands/right";
+    /// `foxglove.SceneUpdate`: q1, q2 (red) and p (green), world frame.
+    pub const GPS_POINTS: &str = "/gps/points";
+}
+
+/// Frame ids.
+pub mod frames {
+    /// The headset's tracking space, right-handed (converted from Unity's).
+    pub const WORLD: &str = "world";
+    /// The headset.
+    pub const HEADSET: &str = "headset";
+    /// The colour camera (librealsense convention: +x right, +y down, +z forward).
+    pub const CAMERA: &str = "camera";
+}
+
+/// What is known about an episode when it opens.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeFacts {
+    /// Episode id, also the file stem.
+    pub episode_id: String,
+    /// Rig id.
+    pub rig: String,
+    /// Take number on the rig.
+    pub take: u32,
+    /// Object id.
+    pub object_id: String,
+    /// Part class name (`lid`, `drawer`, …).
+    pub part_class: String,
+    /// View index.
+    pub view_index: u16,
+    /// Annotator (the headset's device id until users exist).
+    pub annotator: String,
+    /// Camera serial, if known.
+    pub camera_serial: String,
+    /// Headset device id, if known.
+    pub headset_device: String,
+    /// Host clock, nanoseconds, when it opened.
+    pub started_host_ns: i64,
+    /// Calibration id, if any.
+    pub calibration_id: String,
+}
+
+/// What a finished (or recovered) episode file holds.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct EpisodeStats {
+    /// RGB-D frames.
+    pub frames: u64,
+    /// All raw protocol messages.
+    pub messages: u64,
+    /// First and last log time, host nanoseconds.
+    pub first_ns: Option<i64>,
+    /// Last log time.
+    pub last_ns: Option<i64>,
+}
+
+impl EpisodeStats {
+    /// Counts one message on `topic` logged at `log_ns`: raw protocol channels count as
+    /// messages, the raw `rgbd_frame` channel as frames too; Foxglove views do not count.
+    pub fn count(&mut self, topic: &str, log_ns: i64) {
+        let Some(kind) = topic.strip_prefix(RAW_PREFIX) else { return };
+        self.messages += 1;
+        if kind == MessageType::RgbdFrame.name() {
+            self.frames += 1;
+        }
+        self.first_ns = Some(self.first_ns.map_or(log_ns, |t| t.min(log_ns)));
+        self.last_ns = Some(self.last_ns.map_or(log_ns, |t| t.max(log_ns)));
+    }
+}
+
+/// A finished file.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// Where it is now.
+    pub path: PathBuf,
+    /// Bytes.
+    pub size_bytes: u64,
+    /// SHA-256, hex.
+    pub sha256: String,
+    /// Counts.
+    pub stats: EpisodeStats,
+}
+
+struct Channels {
+    raw: BTreeMap<MessageType, u16>,
+    colour_jpeg: u16,
+    colour_raw: u16,
+    depth: u16,
+    calibration: u16,
+    tf: u16,
+    left: u16,
+    right: u16,
+    points: u16,
+}
+
+/// An open episode.
+pub struct EpisodeWriter {
+    writer: mcap::Writer<BufWriter<File>>,
+    part_path: PathBuf,
+    final_path: PathBuf,
+    channels: Channels,
+    sequence: u32,
+    last_flush: Instant,
+    flush_every: Duration,
+    stats: EpisodeStats,
+    q1: Option<[f32; 3]>,
+    q2: Option<[f32; 3]>,
+    interacting_right: bool,
+    buf: Vec<u8>,
+}
+
+fn stamp(host_ns: i64) -> Option<Timestamp> {
+    let ns = host_ns.max(0) as u64;
+    Some(Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32))
+}
+
+fn add_foxglove<T: foxglove::Encode>(
+    w: &mut mcap::Writer<BufWriter<File>>,
+    topic: &str,
+    path: &Path,
+) -> Result<u16, StorageError> {
+    let schema = T::get_schema().ok_or_else(|| StorageError::Mcap {
+        path: path.display().to_string(),
+        reason: format!("no schema for {topic}"),
+    })?;
+    let schema_id = w
+        .add_schema(&schema.name, &schema.encoding, &schema.data)
+        .map_err(StorageError::mcap(path))?;
+    w.add_channel(schema_id, topic, &T::get_message_encoding(), &BTreeMap::new())
+        .map_err(StorageError::mcap(path))
+}
+
+impl EpisodeWriter {
+    /// Creates `<dir>/<episode_id>.mcap.part` with the metadata record and attachments
+    /// (`config.toml`, and `calibration.json` when there is one).
+    pub fn create(
+        dir: &Path,
+        facts: &EpisodeFacts,
+        config_toml: &str,
+        calibration_json: Option<&str>,
+        flush_every: Duration,
+        interacting_right: bool,
+    ) -> Result<Self, StorageError> {
+        std::fs::create_dir_all(dir).map_err(StorageError::io(dir))?;
+        let final_path = dir.join(format!("{}.mcap", facts.episode_id));
+        let part_path = dir.join(format!("{}.mcap.part", facts.episode_id));
+        let file = File::create(&part_path).map_err(StorageError::io(&part_path))?;
+        let p = part_path.as_path();
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(1)
+            .chunk_size(Some(8 << 20))
+            .profile("")
+            .library(format!("vrgps {}", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .map_err(StorageError::mcap(p))?;
+        let raw_schema = writer.add_schema(RAW_SCHEMA, "", b"").map_err(StorageError::mcap(p))?;
+        let mut raw = BTreeMap::new();
+        for kind in MessageType::ALL {
+            let topic = format!("{RAW_PREFIX}{}", kind.name());
+            let id = writer
+                .add_channel(raw_schema, &topic, RAW_ENCODING, &BTreeMap::new())
+                .map_err(StorageError::mcap(p))?;
+            raw.insert(kind, id);
+        }
+        let channels = Channels {
+            raw,
+            colour_jpeg: add_foxglove::<CompressedImage>(&mut writer, topics::COLOUR, p)?,
+            colour_raw: add_foxglove::<RawImage>(&mut writer, "/camera/colour_raw", p)?,
+            depth: add_foxglove::<RawImage>(&mut writer, topics::DEPTH, p)?,
+            calibration: add_foxglove::<CameraCalibration>(&mut writer, topics::CALIBRATION, p)?,
+            tf: add_foxglove::<FrameTransforms>(&mut writer, topics::TF, p)?,
+            left: add_foxglove::<PosesInFrame>(&mut writer, topics::LEFT_HAND, p)?,
+            right: add_foxglove::<PosesInFrame>(&mut writer, topics::RIGHT_HAND, p)?,
+            points: add_foxglove::<SceneUpdate>(&mut writer, topics::GPS_POINTS, p)?,
+        };
+        let mut metadata = BTreeMap::new();
+        let facts_json = serde_json::to_value(facts).unwrap_or_default();
+        if let Some(map) = facts_json.as_object() {
+            for (k, v) in map {
+                let text = v.as_str().map_or_else(|| v.to_string(), str::to_owned);
+                metadata.insert(k.clone(), text);
+            }
+        }
+        metadata.insert("software_version".into(), env!("CARGO_PKG_VERSION").into());
+        metadata.insert("protocol_version".into(), vrgps_protocol::PROTOCOL_VERSION.to_string());
+        metadata.insert(
+            "frame_conventions".into(),
+            "world: the headset's tracking space made right-handed by flipping Unity's y \
+             (geometry::unity); camera: librealsense (+x right, +y down, +z forward), metres; \
+             raw channels keep the protocol's Unity coordinates"
+                .into(),
+        );
+        writer
+            .write_metadata(&mcap::records::Metadata { name: "vrgps.episode".into(), metadata })
+            .map_err(StorageError::mcap(p))?;
+        let now = facts.started_host_ns.max(0) as u64;
+        let attach = |name: &str, media: &str, data: &[u8]| mcap::Attachment {
+            log_time: now,
+            create_time: now,
+            name: name.into(),
+            media_type: media.into(),
+            data: std::borrow::Cow::Owned(data.to_vec()),
+        };
+        writer
+            .attach(&attach("config.toml", "application/toml", config_toml.as_bytes()))
+            .map_err(StorageError::mcap(p))?;
+        if let Some(c) = calibration_json {
+            writer
+                .attach(&attach("calibration.json", "application/json", c.as_bytes()))
+                .map_err(StorageError::mcap(p))?;
+        }
+        Ok(EpisodeWriter {
+            writer,
+            part_path,
+            final_path,
+            channels,
+            sequence: 0,
+            last_flush: Instant::now(),
+            flush_every,
+            stats: EpisodeStats::default(),
+            q1: None,
+            q2: None,
+            interacting_right,
+            buf: Vec::new(),
+        })
+    }
+
+    /// Counts so far.
+    pub fn stats(&self) -> &EpisodeStats {
+        &self.stats
+    }
+
+    fn put(&mut self, channel_id: u16, log_ns: i64, data: &[u8]) -> Result<(), StorageError> {
+        self.sequence += 1;
+        let t = log_ns.max(0) as u64;
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: t,
+            publish_time: t,
+        };
+        self.writer
+            .write_to_known_channel(&header, data)
+            .map_err(StorageError::mcap(&self.part_path))
+    }
+
+    fn put_foxglove(
+        &mut self,
+        channel_id: u16,
+        log_ns: i64,
+        m: &impl foxglove::Encode,
+    ) -> Result<(), StorageError> {
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        let encoded = m.encode(&mut buf);
+        let result = match encoded {
+            Ok(()) => self.put(channel_id, log_ns, &buf),
+            Err(e) => Err(StorageError::Mcap {
+                path: self.part_path.display().to_string(),
+                reason: e.to_string(),
+            }),
+        };
+        self.buf = buf;
+        result
+    }
+
+    /// Writes one message received at `host_ns` (its raw frame, and its Foxglove views).
+    pub fn write(&mut self, host_ns: i64, message: &Message) -> Result<(), StorageError> {
+        let log_ns = match message {
+            Message::RgbdFrame(f) => f.host_ns,
+            _ => host_ns,
+        };
+        let frame = encode(message).map_err(|e| StorageError::Mcap {
+            path: self.part_path.display().to_string(),
+            reason: format!("re-encoding a {}: {e}", message.message_type().name()),
+        })?;
+        let raw = self.channels.raw[&message.message_type()];
+        self.put(raw, log_ns, &frame)?;
+        self.stats.count(&format!("{RAW_PREFIX}{}", message.message_type().name()), log_ns);
+        match message {
+            Message::RgbdFrame(f) => self.write_rgbd(f)?,
+            Message::CameraInfo(info) => self.write_calibration(log_ns, info)?,
+            Message::HeadsetPose(pose) => self.write_pose(log_ns, pose)?,
+            Message::Hands(hands) => self.write_hands(log_ns, hands)?,
+            Message::VirtualPoint(point) => self.place(point),
+            _ => {}
+        }
+        if self.last_flush.elapsed() >= self.flush_every {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Closes the current chunk and syncs the file: everything so far survives a crash.
+    pub fn flush(&mut self) -> Result<(), StorageError> {
+        self.writer.flush().map_err(StorageError::mcap(&self.part_path))?;
+        self.last_flush = Instant::now();
+        Ok(())
+    }
+
+    fn write_rgbd(&mut self, f: &RgbdFrame) -> Result<(), StorageError> {
+        let t = f.host_ns;
+        match f.colour.encoding {
+            ColourEncoding::Jpeg => {
+                let m = CompressedImage {
+                    timestamp: stamp(t),
+                    frame_id: frames::CAMERA.into(),
+                    data: f.colour.data.clone(),
+                    format: "jpeg".into(),
+                };
+                self.put_foxglove(self.channels.colour_jpeg, t, &m)?;
+            }
+            ColourEncoding::Rgb8 => {
+                let m = RawImage {
+                    timestamp: stamp(t),
+                    frame_id: frames::CAMERA.into(),
+                    width: u32::from(f.colour.width),
+                    height: u32::from(f.colour.height),
+                    encoding: "rgb8".into(),
+                    step: u32::from(f.colour.width) * 3,
+                    data: f.colour.data.clone(),
+                };
+                self.put_foxglove(self.channels.colour_raw, t, &m)?;
+            }
+        }
+        let m = RawImage {
+            timestamp: stamp(t),
+            frame_id: frames::CAMERA.into(),
+            width: u32::from(f.depth.width),
+            height: u32::from(f.depth.height),
+            encoding: "16UC1".into(),
+            step: u32::from(f.depth.width) * 2,
+            data: f.depth.data.clone(),
+        };
+        self.put_foxglove(self.channels.depth, t, &m)
+    }
+
+    fn write_calibration(&mut self, t: i64, info: &CameraInfo) -> Result<(), StorageError> {
+        let c = &info.colour;
+        let (fx, fy, cx, cy) = (f64::from(c.fx), f64::from(c.fy), f64::from(c.cx), f64::from(c.cy));
+        let m = CameraCalibration {
+            timestamp: stamp(t),
+            frame_id: frames::CAMERA.into(),
+            width: u32::from(c.width),
+            height: u32::from(c.height),
+            distortion_model: "plumb_bob".into(),
+            d: c.coeffs.iter().map(|v| f64::from(*v)).collect(),
+            k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+            r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        };
+        self.put_foxglove(self.channels.calibration, t, &m)
+    }
+
+    fn write_pose(&mut self, t: i64, pose: &HeadsetPose) -> Result<(), StorageError> {
+        let Some(world_from_headset) = unity::pose_from_unity(pose.position, pose.rotation) else {
+            return Ok(());
+        };
+        let tr = world_from_headset.translation.vector;
+        let q = world_from_headset.rotation;
+        let m = FrameTransforms {
+            transforms: vec![FrameTransform {
+                timestamp: stamp(t),
+                parent_frame_id: frames::WORLD.into(),
+                child_frame_id: frames::HEADSET.into(),
+                translation: Some(Vector3 { x: tr.x, y: tr.y, z: tr.z }),
+                rotation: Some(Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }),
+            }],
+        };
+        self.put_foxglove(self.channels.tf, t, &m)
+    }
+
+    fn write_hands(&mut self, t: i64, hands: &Hands) -> Result<(), StorageError> {
+        let poses = |hand: &Hand| -> Vec<Pose> {
+            if !hand.tracked {
+                return Vec::new();
+            }
+            hand.joints
+                .iter()
+                .filter_map(|j| unity::pose_from_unity(j.position, j.rotation))
+                .map(|p| {
+                    let (v, q) = (p.translation.vector, p.rotation);
+                    Pose {
+                        position: Some(Vector3 { x: v.x, y: v.y, z: v.z }),
+                        orientation: Some(Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }),
+                    }
+                })
+                .collect()
+        };
+        for (channel, hand) in
+            [(self.channels.left, &hands.left), (self.channels.right, &hands.right)]
+        {
+            let m = PosesInFrame {
+                timestamp: stamp(t),
+                frame_id: frames::WORLD.into(),
+                poses: poses(hand),
+            };
+            self.put_foxglove(channel, t, &m)?;
+        }
+        // p: the midpoint of the interacting hand's thumb and index tips.
+        let hand = if self.interacting_right { &hands.right } else { &hands.left };
+        let p = hand.tracked.then(|| {
+            let (a, b) = (hand.joints[THUMB_TIP].position, hand.joints[INDEX_TIP].position);
+            [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0, (a[2] + b[2]) / 2.0]
+        });
+        self.write_points(t, p)
+    }
+
+    fn place(&mut self, point: &VirtualPoint) {
+        let value = (point.action != PointAction::Removed).then_some(point.position);
+        match point.point {
+            AxisPoint::Q1 => self.q1 = value,
+            AxisPoint::Q2 => self.q2 = value,
+        }
+    }
+
+    fn write_points(&mut self, t: i64, p: Option<[f32; 3]>) -> Result<(), StorageError> {
+        let sphere = |at: [f32; 3], (r, g, b): (f64, f64, f64)| {
+            let v = unity::position_from_unity(at);
+            SpherePrimitive {
+                pose: Some(Pose {
+                    position: Some(Vector3 { x: v.x, y: v.y, z: v.z }),
+                    orientation: Some(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
+                }),
+                size: Some(Vector3 { x: 0.02, y: 0.02, z: 0.02 }),
+                color: Some(Color { r, g, b, a: 1.0 }),
+            }
+        };
+        let red = (0.9, 0.1, 0.1);
+        let spheres = [
+            self.q1.map(|q| sphere(q, red)),
+            self.q2.map(|q| sphere(q, red)),
+            p.map(|p| sphere(p, (0.1, 0.8, 0.2))),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        let m = SceneUpdate {
+            deletions: Vec::new(),
+            entities: vec![SceneEntity {
+                timestamp: stamp(t),
+                frame_id: frames::WORLD.into(),
+                id: "gps".into(),
+                frame_locked: false,
+                spheres,
+                ..SceneEntity::default()
+            }],
+        };
+        self.put_foxglove(self.channels.points, t, &m)
+    }
+
+    /// Writes the summary, syncs, renames `.part` to `.mcap`, and hashes the result.
+    pub fn finish(mut self) -> Result<Finished, StorageError> {
+        self.writer.finish().map_err(StorageError::mcap(&self.part_path))?;
+        let file = self.writer.into_inner().into_inner().map_err(|e| StorageError::Io {
+            path: self.part_path.display().to_string(),
+            source: e.into_error(),
+        })?;
+        file.sync_all().map_err(StorageError::io(&self.part_path))?;
+        drop(file);
+        std::fs::rename(&self.part_path, &self.final_path)
+            .map_err(StorageError::io(&self.final_path))?;
+        let (size_bytes, sha256) = hash_file(&self.final_path)?;
+        Ok(Finished { path: self.final_path, size_bytes, sha256, stats: self.stats })
+    }
+
+    /// Where the file is while it is being written.
+    pub fn part_path(&self) -> &Path {
+        &self.part_path
+    }
+}
+
+/// Size and SHA-256 (hex) of a file.
+pub fn hash_file(path: &Path) -> Result<(u64, String), StorageError> {
+    let mut file = File::open(path).map_err(StorageError::io(path))?;
+    let mut hasher = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut size = 0u64;
+    loop {
+        let n = file.read(&mut buf).map_err(StorageError::io(path))?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+        size += n as u64;
+    }
+    let digest = hasher.finalize();
+    Ok((size, digest.iter().map(|b| format!("{b:02x}")).collect()))
+}

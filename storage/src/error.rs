@@ -1,0 +1,54 @@
+//! Storage errors.
+
+/// What went wrong writing, reading or cataloguing an episode.
+#[derive(Debug, thiserror::Error)]
+pub enum StorageError {
+    /// A file could not be created, written, renamed or read (a full or read-only disk).
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The MCAP library refused a record.
+    #[error("mcap {path}: {reason}")]
+    Mcap {
+        /// The file.
+        path: String,
+        /// What it said.
+        reason: String,
+    },
+    /// The catalog database failed.
+    #[error("catalog: {0}")]
+    Catalog(#[from] rusqlite::Error),
+    /// A file has nothing readable.
+    #[error("{path}: nothing readable: {reason}")]
+    Unreadable {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+    /// A finished file fails verification.
+    #[error("{path} fails verification: {problems:?}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// Every problem found.
+        problems: Vec<String>,
+    },
+}
+
+impl StorageError {
+    pub(crate) fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> StorageError + '_ {
+        move |source| StorageError::Io { path: path.display().to_string(), source }
+    }
+
+    pub(crate) fn mcap(
+        path: &std::path::Path,
+    ) -> impl FnOnce(mcap::McapError) -> StorageError + '_ {
+        move |e| StorageError::Mcap { path: path.display().to_string(), reason: e.to_string() }
+    }
+}

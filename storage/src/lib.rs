@@ -1,0 +1,36 @@
+//! Episodes on disk and the catalog.
+//!
+//! Data directory layout (`data_dir`, `./data` by default):
+//!
+//! ```text
+//! data/
+//!   catalog.sqlite            the catalog (WAL: also catalog.sqlite-wal, -shm)
+//!   episodes/<rig>/<id>.mcap        a finished episode
+//!   episodes/<rig>/<id>.mcap.part   an episode being written (or torn by a crash)
+//! ```
+//!
+//! [`EpisodeWriter`] writes one take; [`Catalog`] indexes them; [`verify`] and [`recover`]
+//! check and repair files.
+
+mod catalog;
+mod episode;
+mod error;
+mod recover;
+
+pub use catalog::{Catalog, EpisodeRow};
+pub use episode::{
+    EpisodeFacts, EpisodeStats, EpisodeWriter, Finished, RAW_ENCODING, RAW_PREFIX, RAW_SCHEMA,
+    frames, hash_file, topics,
+};
+pub use error::StorageError;
+pub use recover::{REQUIRED_TOPICS, RecoverReport, VerifyReport, recover, verify};
+
+/// The catalog's file in a data directory.
+pub fn catalog_path(data_dir: &std::path::Path) -> std::path::PathBuf {
+    data_dir.join("catalog.sqlite")
+}
+
+/// Where a rig's episodes go.
+pub fn episodes_dir(data_dir: &std::path::Path, rig: &str) -> std::path::PathBuf {
+    data_dir.join("episodes").join(rig)
+}

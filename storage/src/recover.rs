@@ -1,0 +1,171 @@
+//! `verify` and `recover`: what a reader can trust in an episode file, and a valid file
+//! rebuilt from what can be read of a torn one.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::StorageError;
+use crate::episode::EpisodeStats;
+
+/// Channels every episode has.
+pub const REQUIRED_TOPICS: &[&str] =
+    &["/camera/colour", "/camera/depth", "/tf", "/gps/points", "/vrgps/raw/rgbd_frame"];
+
+/// What `verify` found.
+#[derive(Debug, Clone, Serialize)]
+pub struct VerifyReport {
+    /// Counts.
+    pub stats: EpisodeStats,
+    /// Channels by topic with their message counts.
+    pub channels: BTreeMap<String, u64>,
+    /// Problems; empty for a good file.
+    pub problems: Vec<String>,
+}
+
+/// Checks a finished file: it reads to the end (CRCs, chunk and message structure), has a
+/// summary with indexes, the required channels, and time order within every channel.
+pub fn verify(path: &Path) -> Result<VerifyReport, StorageError> {
+    let bytes = std::fs::read(path).map_err(StorageError::io(path))?;
+    let mut problems = Vec::new();
+    match mcap::Summary::read(&bytes) {
+        Ok(Some(summary)) => {
+            if summary.chunk_indexes.is_empty() {
+                problems.push("no chunk indexes".to_owned());
+            }
+        }
+        Ok(None) => problems.push("no summary section (a torn file?)".to_owned()),
+        Err(e) => problems.push(format!("summary: {e}")),
+    }
+    let mut channels: BTreeMap<String, u64> = BTreeMap::new();
+    let mut last: BTreeMap<u16, u64> = BTreeMap::new();
+    let mut stats = EpisodeStats::default();
+    let stream = match mcap::MessageStream::new(&bytes) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            problems.push(format!("not an MCAP file: {e}"));
+            None
+        }
+    };
+    for message in stream.into_iter().flatten() {
+        let m = match message {
+            Ok(m) => m,
+            Err(e) => {
+                problems.push(format!("unreadable after {} messages: {e}", stats.messages));
+                break;
+            }
+        };
+        *channels.entry(m.channel.topic.clone()).or_default() += 1;
+        if last.insert(m.channel.id, m.log_time).is_some_and(|prev| m.log_time < prev) {
+            problems.push(format!("{} goes back in time at {}", m.channel.topic, m.log_time));
+        }
+        stats.count(&m.channel.topic, m.log_time as i64);
+    }
+    for topic in REQUIRED_TOPICS {
+        if !channels.contains_key(*topic) && *topic != "/camera/colour" {
+            problems.push(format!("no messages on {topic}"));
+        }
+    }
+    if !channels.contains_key("/camera/colour") && !channels.contains_key("/camera/colour_raw") {
+        problems.push("no colour images".to_owned());
+    }
+    problems.dedup();
+    Ok(VerifyReport { stats, channels, problems })
+}
+
+/// What `recover` did.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecoverReport {
+    /// What was rescued.
+    pub stats: EpisodeStats,
+    /// Whether the input ended before its end (something was lost).
+    pub lost_tail: bool,
+    /// Why reading stopped, if it stopped early.
+    pub stopped_because: Option<String>,
+}
+
+/// Rewrites every record that can be read from `input` (schemas, channels, messages,
+/// metadata, attachments; stopping at the first torn or corrupt record) into a new,
+/// complete file at `output`.
+pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, StorageError> {
+    let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
+    let unreadable =
+        |reason: String| StorageError::Unreadable { path: input.display().to_string(), reason };
+    let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
+    let records = mcap::read::ChunkFlattener::new_with_options(&bytes, options)
+        .map_err(|e| unreadable(e.to_string()))?;
+    let file = File::create(output).map_err(StorageError::io(output))?;
+    let mut writer = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_level(1)
+        .chunk_size(Some(8 << 20))
+        .create(BufWriter::new(file))
+        .map_err(StorageError::mcap(output))?;
+    let mut stats = EpisodeStats::default();
+    let mut stopped_because = None;
+    let mut saw_footer = false;
+    let mut channel_topics: BTreeMap<u16, String> = BTreeMap::new();
+    use mcap::records::Record;
+    for record in records {
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => {
+                stopped_because = Some(e.to_string());
+                break;
+            }
+        };
+        let w = &mut writer;
+        let result = match record {
+            Record::Schema { header, data } => {
+                w.add_schema_with_id(header.id, &header.name, &header.encoding, &data).map(|_| ())
+            }
+            Record::Channel(c) => {
+                channel_topics.insert(c.id, c.topic.clone());
+                w.add_channel_with_id(c.id, c.schema_id, &c.topic, &c.message_encoding, &c.metadata)
+                    .map(|_| ())
+            }
+            Record::Message { header, data } => {
+                if let Some(topic) = channel_topics.get(&header.channel_id) {
+                    stats.count(topic, header.log_time as i64);
+                }
+                w.write_to_known_channel(&header, &data)
+            }
+            Record::Metadata(m) => w.write_metadata(&m),
+            Record::Attachment { header, data, .. } => w.attach(&mcap::Attachment {
+                log_time: header.log_time,
+                create_time: header.create_time,
+                name: header.name,
+                media_type: header.media_type,
+                data,
+            }),
+            Record::Footer(_) | Record::DataEnd(_) => {
+                saw_footer = true;
+                Ok(())
+            }
+            _ => Ok(()),
+        };
+        if let Err(e) = result {
+            stopped_because = Some(e.to_string());
+            break;
+        }
+    }
+    if stats.messages == 0 && channel_topics.is_empty() {
+        drop(writer);
+        let _ = std::fs::remove_file(output);
+        return Err(unreadable(stopped_because.unwrap_or_else(|| "no records".into())));
+    }
+    writer.finish().map_err(StorageError::mcap(output))?;
+    let file = writer.into_inner().into_inner().map_err(|e| StorageError::Io {
+        path: output.display().to_string(),
+        source: e.into_error(),
+    })?;
+    file.sync_all().map_err(StorageError::io(output))?;
+    Ok(RecoverReport {
+        stats,
+        lost_tail: !saw_footer || stopped_because.is_some(),
+        stopped_because,
+    })
+}

@@ -1,0 +1,100 @@
+"""Checks a data directory's episodes with the official Python MCAP reader.
+
+Usage: check_episodes.py DATA_DIR
+
+For every episode in the catalog (SQLite, read with the standard library): the file opens
+with `mcap`, has a summary, every Foxglove channel decodes with Foxglove's own protobuf
+classes (`foxglove-schemas-protobuf`, through `mcap-protobuf-support`), raw channels hold
+protocol frames (magic `VRGP`), and the frame and message counts equal the catalog's.
+Prints one JSON line per episode; exits non-zero on the first mismatch.
+"""
+
+import json
+import pathlib
+import sqlite3
+import sys
+
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+import foxglove_schemas_protobuf.CameraCalibration_pb2 as CameraCalibration
+import foxglove_schemas_protobuf.CompressedImage_pb2 as CompressedImage
+import foxglove_schemas_protobuf.FrameTransforms_pb2 as FrameTransforms
+import foxglove_schemas_protobuf.PosesInFrame_pb2 as PosesInFrame
+import foxglove_schemas_protobuf.RawImage_pb2 as RawImage
+import foxglove_schemas_protobuf.SceneUpdate_pb2 as SceneUpdate
+
+FOXGLOVE = {
+    "foxglove.RawImage": RawImage.RawImage,
+    "foxglove.CompressedImage": CompressedImage.CompressedImage,
+    "foxglove.CameraCalibration": CameraCalibration.CameraCalibration,
+    "foxglove.FrameTransforms": FrameTransforms.FrameTransforms,
+    "foxglove.PosesInFrame": PosesInFrame.PosesInFrame,
+    "foxglove.SceneUpdate": SceneUpdate.SceneUpdate,
+}
+
+
+def fail(message):
+    sys.exit("check_episodes: " + message)
+
+
+def check(data_dir, row):
+    episode_id, path, state, frames, messages = row
+    file = data_dir / path
+    counts, foxglove_counts = {}, {}
+    with open(file, "rb") as f:
+        reader = make_reader(f)
+        factory, decoders = DecoderFactory(), {}
+        summary = reader.get_summary()
+        if summary is None or not summary.chunk_indexes:
+            fail("%s has no summary with chunk indexes" % file)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        if meta.get("vrgps.episode", {}).get("episode_id") != episode_id:
+            fail("%s: metadata episode_id %r" % (file, meta.get("vrgps.episode")))
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.topic.startswith("/vrgps/raw/"):
+                if message.data[:4] != b"VRGP":
+                    fail("%s: raw message on %s is not a protocol frame" % (file, channel.topic))
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                continue
+            if schema.name not in FOXGLOVE:
+                fail("%s: unexpected schema %s" % (file, schema.name))
+            # Decoded with the file's own schema (as Foxglove reads it), and again with
+            # Foxglove's generated class: both must agree.
+            if schema.id not in decoders:
+                decoders[schema.id] = factory.decoder_for(channel.message_encoding, schema)
+            decoded = decoders[schema.id](message.data)
+            own = FOXGLOVE[schema.name]()
+            own.ParseFromString(message.data)
+            if own != decoded and own.SerializeToString() != decoded.SerializeToString():
+                fail("%s: %s decodes differently" % (file, channel.topic))
+            if schema.name == "foxglove.RawImage" and channel.topic == "/camera/depth":
+                if own.encoding != "16UC1" or len(own.data) != own.width * own.height * 2:
+                    fail("%s: depth image %s %dx%d with %d bytes" % (
+                        file, own.encoding, own.width, own.height, len(own.data)))
+            foxglove_counts[channel.topic] = foxglove_counts.get(channel.topic, 0) + 1
+    got_frames = counts.get("/vrgps/raw/rgbd_frame", 0)
+    got_messages = sum(counts.values())
+    if (got_frames, got_messages) != (frames, messages):
+        fail("%s: %d frames and %d messages, catalog says %d and %d" % (
+            file, got_frames, got_messages, frames, messages))
+    depth = foxglove_counts.get("/camera/depth", 0)
+    if depth != frames:
+        fail("%s: %d depth images for %d frames" % (file, depth, frames))
+    for topic in ("/tf", "/hands/left", "/hands/right", "/gps/points"):
+        if not foxglove_counts.get(topic):
+            fail("%s: nothing on %s" % (file, topic))
+    return {"episode": episode_id, "state": state, "frames": frames, "messages": messages,
+            "foxglove": foxglove_counts}
+
+
+def main():
+    data_dir = pathlib.Path(sys.argv[1])
+    db = sqlite3.connect("file:%s?mode=ro" % (data_dir / "catalog.sqlite"), uri=True)
+    rows = db.execute("SELECT id, file_path, state, frames, messages FROM episodes "
+                      "WHERE state IN ('complete', 'incomplete', 'recovered') ORDER BY started_ns").fetchall()
+    for row in rows:
+        print(json.dumps(check(data_dir, row)), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+//! Recording end to end: simulated takes become MCAP episodes that the official Python
+//! reader opens with Foxglove's schemas, counted in the catalog; a SIGKILL mid-take loses at
+//! most the last second, and the restarted server recovers the torn episode.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use common::RunningServer;
+
+fn python() -> std::path::PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    assert!(p.exists(), "run scripts/test.sh: it creates .venv");
+    p
+}
+
+/// Runs `check_episodes.py` on a data directory: one JSON object per episode.
+fn check_episodes(data_dir: &Path) -> Vec<serde_json::Value> {
+    let out = Command::new(python())
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_episodes.py"))
+        .arg(data_dir)
+        .output()
+        .expect("run check_episodes.py");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "check_episodes: {stderr}");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect()
+}
+
+#[test]
+fn three_simulated_takes_are_three_episodes_the_python_reader_opens() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("data");
+    let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        // Real time: the pre-roll is a second of host time, as on a real rig.
+        .args(["demo", "--exit", "--takes", "3", "--width", "424", "--height", "240"])
+        .arg("--data-dir")
+        .arg(&data)
+        .env("VRGPS_LOG", "info,zenoh=warn")
+        .output()
+        .expect("run vrgps demo");
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "demo failed:\n{log}");
+    let episodes = check_episodes(&data);
+    assert_eq!(episodes.len(), 3, "{episodes:?}\n{log}");
+    for e in &episodes {
+        assert_eq!(e["state"], "complete", "{e}");
+        // A take is 6 s between the pinches plus 1 s of pre-roll, at 30 fps, less the
+        // simulator's 1 % dropped frames.
+        let frames = e["frames"].as_u64().expect("frames");
+        assert!((170..=240).contains(&frames), "{e}");
+    }
+    let mut files: Vec<_> = std::fs::read_dir(data.join("episodes/rig-1"))
+        .expect("episodes dir")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 3, "{files:?}");
+    assert!(files.iter().all(|f| f.ends_with(".mcap")), "no .part left: {files:?}");
+}
+
+#[test]
+fn a_sigkill_mid_take_loses_at_most_the_last_second() {
+    let server = RunningServer::start();
+    let mut sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .args(["simulate", "--takes", "1", "--width", "424", "--height", "240"])
+        .args(["--server", &server.http.to_string()])
+        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
+        .env("VRGPS_LOG", "warn")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start the simulator");
+    assert!(server.wait_for_log("take started", Duration::from_secs(30)), "{}", server.log());
+    let started = Instant::now();
+    std::thread::sleep(Duration::from_millis(3000));
+    let recorded_s = started.elapsed().as_secs_f64();
+    let (dir, log) = server.kill();
+    let _ = sim.kill();
+    let _ = sim.wait();
+    assert!(!log.contains("episode written"), "killed mid-take:\n{log}");
+    let part = std::fs::read_dir(dir.path().join("data/episodes/rig-1"))
+        .expect("episodes dir")
+        .filter_map(Result::ok)
+        .any(|e| e.file_name().to_string_lossy().ends_with(".mcap.part"));
+    assert!(part, "the torn take is on disk as .part");
+
+    // Restart on the same data: the torn episode is recovered and catalogued as such.
+    let server = RunningServer::start_in(dir);
+    assert!(
+        server.wait_for_log("torn episode recovered", Duration::from_secs(30)),
+        "{}",
+        server.log()
+    );
+    let episodes = check_episodes(&server.data_path());
+    assert_eq!(episodes.len(), 1, "{episodes:?}");
+    let e = &episodes[0];
+    assert_eq!(e["state"], "recovered", "{e}");
+    // At 30 fps: the pre-roll second plus the seconds recorded, less at most one second
+    // (the flush interval) and the simulator's drops and latency.
+    let frames = e["frames"].as_f64().expect("frames");
+    let expected = (1.0 + recorded_s) * 30.0;
+    assert!(frames >= expected - 30.0 - 6.0, "{frames} frames of about {expected}: {e}");
+    assert!(frames <= expected + 6.0, "{frames} frames of about {expected}: {e}");
+}
