@@ -28,6 +28,21 @@ enum Command {
     /// Publish a librealsense .db3 recording (RealSense Viewer, librealsense 2.59) to a
     /// running server, as the camera node would: CameraInfo, then every RgbdFrame.
     ImportRealsense(ImportArgs),
+    /// Check an episode file: structure, CRCs, indexes, required channels, time order.
+    /// Exit 0 if good, 1 if not.
+    Verify {
+        /// The `.mcap` file.
+        file: PathBuf,
+    },
+    /// Rebuild a torn episode (`.mcap.part`) from what can be read, and verify the result.
+    /// Exit 0 if nothing was lost, 3 if something was, 1 if nothing was readable.
+    Recover {
+        /// The torn file.
+        file: PathBuf,
+        /// Where to write (default: the input without `.part`, or with `.recovered.mcap`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 /// The simulated session: which object and how much.
@@ -181,6 +196,8 @@ fn main() -> anyhow::Result<()> {
         Command::Simulate(args) => runtime.block_on(simulate(args)),
         Command::Demo(args) => runtime.block_on(demo(args)),
         Command::ImportRealsense(args) => runtime.block_on(import_realsense(args)),
+        Command::Verify { file } => verify(&file),
+        Command::Recover { file, out } => recover(&file, out),
     }
 }
 
@@ -287,6 +304,55 @@ async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
     use std::io::Write as _;
     let mut stdout = std::io::stdout().lock();
     writeln!(stdout, "{report}")?;
+    Ok(())
+}
+
+fn verify(file: &std::path::Path) -> anyhow::Result<()> {
+    let report = vrgps_storage::verify(file)?;
+    println_json(&report)?;
+    if !report.problems.is_empty() {
+        anyhow::bail!("{} fails verification: {}", file.display(), report.problems.join("; "));
+    }
+    Ok(())
+}
+
+fn recover(file: &std::path::Path, out: Option<PathBuf>) -> anyhow::Result<()> {
+    let out = out.unwrap_or_else(|| {
+        let name = file.to_string_lossy();
+        match name.strip_suffix(".part") {
+            Some(stem) => PathBuf::from(stem),
+            None => PathBuf::from(format!("{name}.recovered.mcap")),
+        }
+    });
+    let report = match vrgps_storage::recover(file, &out) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("vrgps recover: {e}");
+            std::process::exit(1);
+        }
+    };
+    let verified = vrgps_storage::verify(&out)?;
+    println_json(&serde_json::json!({ "out": out, "recovered": report, "verified": verified }))?;
+    if !verified.problems.is_empty() {
+        anyhow::bail!("the recovered file fails verification: {}", verified.problems.join("; "));
+    }
+    if report.lost_tail {
+        eprintln!(
+            "vrgps recover: {} recovered with loss ({} frames kept; stopped: {})",
+            out.display(),
+            report.stats.frames,
+            report.stopped_because.as_deref().unwrap_or("no end record")
+        );
+        std::process::exit(3);
+    }
+    Ok(())
+}
+
+fn println_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut stdout = std::io::stdout().lock();
+    serde_json::to_writer(&mut stdout, value)?;
+    writeln!(stdout)?;
     Ok(())
 }
 

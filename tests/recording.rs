@@ -61,6 +61,27 @@ fn three_simulated_takes_are_three_episodes_the_python_reader_opens() {
     files.sort();
     assert_eq!(files.len(), 3, "{files:?}");
     assert!(files.iter().all(|f| f.ends_with(".mcap")), "no .part left: {files:?}");
+
+    // The command-line tools on these files.
+    let vrgps = |args: &[&std::ffi::OsStr]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_vrgps")).args(args).output().expect("run");
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let first = data.join("episodes/rig-1").join(&files[0]);
+    assert_eq!(vrgps(&["verify".as_ref(), first.as_os_str()]).0, Some(0));
+    let bytes = std::fs::read(&first).expect("read");
+    let torn = dir.path().join("torn.mcap.part");
+    std::fs::write(&torn, &bytes[..bytes.len() / 2]).expect("write");
+    assert_eq!(vrgps(&["verify".as_ref(), torn.as_os_str()]).0, Some(1), "a torn file fails");
+    let (code, stderr) = vrgps(&["recover".as_ref(), torn.as_os_str()]);
+    assert_eq!(code, Some(3), "recovered with loss: {stderr}");
+    let recovered = dir.path().join("torn.mcap");
+    assert_eq!(vrgps(&["verify".as_ref(), recovered.as_os_str()]).0, Some(0));
+    let junk = dir.path().join("junk.mcap.part");
+    std::fs::write(&junk, b"not an episode").expect("write");
+    let (code, stderr) = vrgps(&["recover".as_ref(), junk.as_os_str()]);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(stderr.contains("nothing readable"), "{stderr}");
 }
 
 #[test]
