@@ -31,6 +31,14 @@ fi
 for dep in tokio zenoh axum opencv; do
   forbid vrgps-realsense "$dep" "realsense reads files into protocol messages, nothing more"
 done
+for dep in tokio zenoh axum opencv; do
+  forbid vrgps-record "$dep" "record is the sans-IO pinch detector and episode state machine"
+  forbid vrgps-storage "$dep" "storage writes files and the catalog; it knows no network"
+done
+if grep -rnE 'std::(fs|net|thread|time::Instant)|tokio' record/src; then
+  echo "architecture: record/src does IO or reads clocks"
+  fail=1
+fi
 # In realsense, only the SQLite edge does IO.
 if grep -lE 'std::(fs|net)|use rusqlite|rusqlite::Connection' realsense/src/*.rs | grep -v '^realsense/src/db3.rs$'; then
   echo "architecture: realsense does IO outside realsense/src/db3.rs"

@@ -55,11 +55,11 @@ impl Recorder {
         let mut catalog = Catalog::open(&vrgps_storage::catalog_path(&data_dir))?;
         recover_torn(&data_dir, &mut catalog, config.recording.flush_interval_ms);
         let (tx, rx) = mpsc::channel(config.recording.writer_capacity.max(1));
-        let config_toml = toml_of(config);
+        let config_json = effective_config_json(config);
         let flush = Duration::from_millis(config.recording.flush_interval_ms.max(1));
         let handle = std::thread::Builder::new()
             .name("episode-writer".into())
-            .spawn(move || writer_thread(rx, catalog, data_dir, config_toml, flush))
+            .spawn(move || writer_thread(rx, catalog, data_dir, config_json, flush))
             .map_err(|e| StorageError::Io { path: "episode-writer thread".into(), source: e })?;
         Ok((Recorder { config: config.recording.clone(), rigs: BTreeMap::new(), tx }, handle))
     }
@@ -215,8 +215,8 @@ impl Recorder {
     }
 }
 
-fn toml_of(config: &Config) -> String {
-    // The effective configuration, as JSON (no TOML serialiser is linked); tokens redacted.
+fn effective_config_json(config: &Config) -> String {
+    // As JSON (no TOML serialiser is linked), tokens redacted.
     let mut value = serde_json::to_value(config).unwrap_or_default();
     if let Some(rigs) = value.get_mut("rigs").and_then(|r| r.as_object_mut()) {
         for rig in rigs.values_mut() {

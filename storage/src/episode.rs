@@ -2,8 +2,8 @@
 //! it as it is, and every raw protocol message on its own channel to relabel it later.
 //!
 //! Written as `<id>.mcap.part`, chunked (zstd, CRCs, message indexes), each chunk closed
-//! and the file synced at least every `flush_every`, so a crash loses at most that much;
-//! renamed to `<id>.mcap` when finished.
+//! and handed to the OS at least every `flush_every`, so a crash of the process loses at
+//! most that much; synced and renamed to `<id>.mcap` when finished.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -32,6 +32,39 @@ pub const RAW_SCHEMA: &str = "vrgps.protocol.Frame";
 pub const RAW_ENCODING: &str = "vrgps-frame";
 /// Topic prefix of the raw channels: `/vrgps/raw/<message>`.
 pub const RAW_PREFIX: &str = "/vrgps/raw/";
+
+/// Schema of the raw `rgbd_frame` channel: every field of the protocol's `RgbdFrame` but the
+/// pixel blobs, as JSON. The pixels are the `/camera/colour` (or `/camera/colour_raw`) and
+/// `/camera/depth` messages with the same log time, byte for byte, so the protocol frame
+/// can be rebuilt exactly while the images are stored once.
+pub const FRAME_INDEX_SCHEMA: &str = "vrgps.RgbdFrameIndex";
+
+const FRAME_INDEX_JSON_SCHEMA: &str = r#"{"type":"object","properties":{
+"host_ns":{"type":"integer"},"sensor_timestamp_us":{"type":"number"},
+"colour_frame_number":{"type":"integer"},"depth_frame_number":{"type":"integer"},
+"colour":{"type":"object","properties":{"encoding":{"type":"string"},"width":{"type":"integer"},"height":{"type":"integer"},"bytes":{"type":"integer"}}},
+"depth":{"type":"object","properties":{"encoding":{"type":"string"},"width":{"type":"integer"},"height":{"type":"integer"},"aligned_to_colour":{"type":"boolean"},"bytes":{"type":"integer"}}}}}"#;
+
+fn frame_index(f: &RgbdFrame) -> Vec<u8> {
+    let colour = match f.colour.encoding {
+        ColourEncoding::Rgb8 => "rgb8",
+        ColourEncoding::Jpeg => "jpeg",
+    };
+    serde_json::to_vec(&serde_json::json!({
+        "host_ns": f.host_ns,
+        "sensor_timestamp_us": f.sensor_timestamp_us,
+        "colour_frame_number": f.colour_frame_number,
+        "depth_frame_number": f.depth_frame_number,
+        "colour": {"encoding": colour, "width": f.colour.width, "height": f.colour.height,
+                   "bytes": f.colour.data.len()},
+        "depth": {"encoding": "z16", "width": f.depth.width, "height": f.depth.height,
+                  "aligned_to_colour": f.depth.aligned_to_colour, "bytes": f.depth.data.len()},
+    }))
+    .unwrap_or_default()
+}
+
+/// Chunks are closed at about this size (and at least every `flush_every`).
+const CHUNK_BYTES: usize = 8 << 20;
 
 /// Foxglove topics.
 pub mod topics {
@@ -148,6 +181,8 @@ pub struct EpisodeWriter {
     channels: Channels,
     sequence: u32,
     last_flush: Instant,
+    /// Bytes (about) in the open chunk.
+    chunk_bytes: usize,
     flush_every: Duration,
     stats: EpisodeStats,
     q1: Option<[f32; 3]>,
@@ -179,11 +214,11 @@ fn add_foxglove<T: foxglove::Encode>(
 
 impl EpisodeWriter {
     /// Creates `<dir>/<episode_id>.mcap.part` with the metadata record and attachments
-    /// (`config.toml`, and `calibration.json` when there is one).
+    /// (`config.json`, the effective configuration, and `calibration.json` when there is one).
     pub fn create(
         dir: &Path,
         facts: &EpisodeFacts,
-        config_toml: &str,
+        config_json: &str,
         calibration_json: Option<&str>,
         flush_every: Duration,
         interacting_right: bool,
@@ -196,17 +231,25 @@ impl EpisodeWriter {
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(1)
-            .chunk_size(Some(8 << 20))
+            .chunk_size(Some(4 * CHUNK_BYTES as u64))
             .profile("")
             .library(format!("vrgps {}", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::with_capacity(1 << 20, file))
             .map_err(StorageError::mcap(p))?;
         let raw_schema = writer.add_schema(RAW_SCHEMA, "", b"").map_err(StorageError::mcap(p))?;
+        let frame_index_schema = writer
+            .add_schema(FRAME_INDEX_SCHEMA, "jsonschema", FRAME_INDEX_JSON_SCHEMA.as_bytes())
+            .map_err(StorageError::mcap(p))?;
         let mut raw = BTreeMap::new();
         for kind in MessageType::ALL {
             let topic = format!("{RAW_PREFIX}{}", kind.name());
+            let (schema, encoding) = if kind == MessageType::RgbdFrame {
+                (frame_index_schema, "json")
+            } else {
+                (raw_schema, RAW_ENCODING)
+            };
             let id = writer
-                .add_channel(raw_schema, &topic, RAW_ENCODING, &BTreeMap::new())
+                .add_channel(schema, &topic, encoding, &BTreeMap::new())
                 .map_err(StorageError::mcap(p))?;
             raw.insert(kind, id);
         }
@@ -250,7 +293,7 @@ impl EpisodeWriter {
             data: std::borrow::Cow::Owned(data.to_vec()),
         };
         writer
-            .attach(&attach("config.toml", "application/toml", config_toml.as_bytes()))
+            .attach(&attach("config.json", "application/json", config_json.as_bytes()))
             .map_err(StorageError::mcap(p))?;
         if let Some(c) = calibration_json {
             writer
@@ -264,6 +307,7 @@ impl EpisodeWriter {
             channels,
             sequence: 0,
             last_flush: Instant::now(),
+            chunk_bytes: 0,
             flush_every,
             stats: EpisodeStats::default(),
             q1: None,
@@ -318,13 +362,27 @@ impl EpisodeWriter {
             Message::RgbdFrame(f) => f.host_ns,
             _ => host_ns,
         };
-        let frame = encode(message).map_err(|e| StorageError::Mcap {
-            path: self.part_path.display().to_string(),
-            reason: format!("re-encoding a {}: {e}", message.message_type().name()),
-        })?;
-        let raw = self.channels.raw[&message.message_type()];
-        self.put(raw, log_ns, &frame)?;
-        self.stats.count(&format!("{RAW_PREFIX}{}", message.message_type().name()), log_ns);
+        // An RgbdFrame's pixels go once, into the Foxglove image channels (bit for bit);
+        // its raw channel holds the rest of it (see `FRAME_INDEX_SCHEMA`).
+        let frame = match message {
+            Message::RgbdFrame(f) => frame_index(f),
+            _ => encode(message).map_err(|e| StorageError::Mcap {
+                path: self.part_path.display().to_string(),
+                reason: format!("re-encoding a {}: {e}", message.message_type().name()),
+            })?,
+        };
+        // All records of one message go into one chunk, so a torn file never holds half a
+        // frame: close the chunk first if this message would overflow it (mcap's own limit
+        // is set far above `CHUNK_BYTES`, so it never splits one).
+        let size = match message {
+            Message::RgbdFrame(f) => f.colour.data.len() + f.depth.data.len() + 1024,
+            _ => frame.len() * 3 + 512,
+        };
+        if self.chunk_bytes > 0 && self.chunk_bytes + size > CHUNK_BYTES {
+            self.flush()?;
+        }
+        self.chunk_bytes += size;
+        // The views first, the raw message last: a frame's index never lacks its images.
         match message {
             Message::RgbdFrame(f) => self.write_rgbd(f)?,
             Message::CameraInfo(info) => self.write_calibration(log_ns, info)?,
@@ -333,16 +391,21 @@ impl EpisodeWriter {
             Message::VirtualPoint(point) => self.place(point),
             _ => {}
         }
+        let raw = self.channels.raw[&message.message_type()];
+        self.put(raw, log_ns, &frame)?;
+        self.stats.count(&format!("{RAW_PREFIX}{}", message.message_type().name()), log_ns);
         if self.last_flush.elapsed() >= self.flush_every {
             self.flush()?;
         }
         Ok(())
     }
 
-    /// Closes the current chunk and syncs the file: everything so far survives a crash.
+    /// Closes the current chunk and hands the file's buffered bytes to the OS: everything
+    /// so far survives a crash of this process (not a power loss: there is no fsync here).
     pub fn flush(&mut self) -> Result<(), StorageError> {
         self.writer.flush().map_err(StorageError::mcap(&self.part_path))?;
         self.last_flush = Instant::now();
+        self.chunk_bytes = 0;
         Ok(())
     }
 

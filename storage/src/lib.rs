@@ -19,8 +19,8 @@ mod recover;
 
 pub use catalog::{Catalog, EpisodeRow};
 pub use episode::{
-    EpisodeFacts, EpisodeStats, EpisodeWriter, Finished, RAW_ENCODING, RAW_PREFIX, RAW_SCHEMA,
-    frames, hash_file, topics,
+    EpisodeFacts, EpisodeStats, EpisodeWriter, FRAME_INDEX_SCHEMA, Finished, RAW_ENCODING,
+    RAW_PREFIX, RAW_SCHEMA, frames, hash_file, topics,
 };
 pub use error::StorageError;
 pub use recover::{REQUIRED_TOPICS, RecoverReport, VerifyReport, recover, verify};

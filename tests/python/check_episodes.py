@@ -51,6 +51,13 @@ def check(data_dir, row):
         if meta.get("vrgps.episode", {}).get("episode_id") != episode_id:
             fail("%s: metadata episode_id %r" % (file, meta.get("vrgps.episode")))
         for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if channel.topic == "/vrgps/raw/rgbd_frame":
+                # The frame without its pixels (stored once, in the Foxglove image channels).
+                index = json.loads(message.data)
+                if index["host_ns"] != message.log_time or index["depth"]["encoding"] != "z16":
+                    fail("%s: bad frame index %r" % (file, index))
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                continue
             if channel.topic.startswith("/vrgps/raw/"):
                 if message.data[:4] != b"VRGP":
                     fail("%s: raw message on %s is not a protocol frame" % (file, channel.topic))
