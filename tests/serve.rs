@@ -382,3 +382,55 @@ async fn a_flood_of_malformed_frames_is_counted_and_the_server_goes_on() {
     assert!(warnings < 20, "rejections are logged once per reason per 10 s, not {warnings} times");
     session.close().await.expect("close");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_headset_is_acknowledged_after_the_state_machine_and_told_the_recording_state() {
+    use vrgps_protocol::{AxisPoint, PartClass, PointAction, RecState, VirtualPoint};
+    let server = RunningServer::start();
+    let url = format!("ws://{}/v1/rigs/{RIG}/headset?token={TOKEN}", server.http);
+    let (mut ws, _) = tokio_tungstenite::connect_async(url).await.expect("connects");
+    let mut send = async |m: Message| {
+        ws.send(tungstenite::Message::Binary(frame(&m).into())).await.expect("send");
+    };
+    let control = |request_id, command| {
+        Message::SessionControl(SessionControl {
+            headset_ns: 10 * i64::from(request_id),
+            request_id,
+            command,
+        })
+    };
+    send(control(
+        1,
+        ControlCommand::SelectObject { object_id: "box-7".into(), part_class: PartClass::Lid },
+    ))
+    .await;
+    send(control(2, ControlCommand::SetView { view_index: 0 })).await;
+    for (point, x) in [(AxisPoint::Q1, 0.1), (AxisPoint::Q2, 0.3)] {
+        send(Message::VirtualPoint(VirtualPoint {
+            headset_ns: 30,
+            point,
+            action: PointAction::Placed,
+            position: [x, 0.8, 0.5],
+        }))
+        .await;
+    }
+    send(control(3, ControlCommand::StartRecording)).await;
+    // Acks for 1, 2, 3 in order; Armed once q2 is placed, Recording after the start.
+    let mut acks = Vec::new();
+    let mut states = Vec::new();
+    while states.last() != Some(&RecState::Recording) || acks.len() < 3 {
+        match next_reply(&mut ws).await {
+            Message::Ack(a) => acks.push(a.request_id),
+            Message::RecordingState(s) => {
+                states.push(s.state);
+                if s.state == RecState::Recording {
+                    assert_eq!(s.take_count, 1);
+                    assert!(s.episode_id.starts_with("rig-1-"), "{}", s.episode_id);
+                }
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(acks, [1, 2, 3]);
+    assert_eq!(states, [RecState::Armed, RecState::Recording]);
+}

@@ -10,6 +10,7 @@ pub mod config;
 pub mod http;
 pub mod ingest;
 pub mod metrics;
+mod outbox;
 mod pipeline;
 mod recorder;
 pub mod rigs;
@@ -75,6 +76,8 @@ pub struct AppState {
     pub zenoh: zenoh::Session,
     /// Intake → pipeline.
     pub pipeline: mpsc::Sender<Ingested>,
+    /// Server → headset messages, by rig.
+    pub outbox: Arc<outbox::HeadsetOutbox>,
     /// Cancelled when the server stops.
     pub shutdown: CancellationToken,
 }
@@ -94,7 +97,8 @@ impl Server {
         std::fs::create_dir_all(&config.data_dir)
             .map_err(|source| ServerError::DataDir { path: config.data_dir.clone(), source })?;
         // Torn episodes are recovered before anything new arrives.
-        let (recorder, writer) = recorder::Recorder::start(&config)?;
+        let outbox = Arc::new(outbox::HeadsetOutbox::default());
+        let (recorder, writer) = recorder::Recorder::start(&config, outbox.clone())?;
         let zenoh = vrgps_transport::open(&config.zenoh)
             .await
             .map_err(|e| ServerError::Zenoh(e.to_string()))?;
@@ -109,6 +113,7 @@ impl Server {
             ingest: Arc::new(Ingest::new(metrics, rigs)),
             zenoh,
             pipeline,
+            outbox,
             shutdown: CancellationToken::new(),
         };
         Ok(Server { state, listener, pipeline_rx, recorder, writer })

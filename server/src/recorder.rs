@@ -6,13 +6,16 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use std::sync::Arc;
 use tokio::sync::mpsc;
-use vrgps_protocol::{Handedness, Message};
+
+use vrgps_protocol::{Ack, Handedness, Message, RecState, RecordingState, Reject, RejectCode};
 use vrgps_record::{Action, EpisodeConfig, EpisodeMachine, Input, PinchConfig, PinchDetector};
 use vrgps_storage::{Catalog, EpisodeFacts, EpisodeWriter, StorageError};
 
 use crate::config::{Config, RecordingConfig};
 use crate::ingest::Ingested;
+use crate::outbox::HeadsetOutbox;
 
 /// What the writer thread is asked to do.
 #[derive(Debug)]
@@ -30,6 +33,9 @@ struct RigRecorder {
     interacting: Handedness,
     pre_roll: VecDeque<(i64, Message)>,
     recording: bool,
+    /// The state last told to the headset.
+    told: Option<RecState>,
+    episode_id: String,
     camera_serial: String,
     headset_device: String,
 }
@@ -39,6 +45,7 @@ pub(crate) struct Recorder {
     config: RecordingConfig,
     rigs: BTreeMap<String, RigRecorder>,
     tx: mpsc::Sender<WriterCommand>,
+    outbox: Arc<HeadsetOutbox>,
 }
 
 fn ms(v: u64) -> i64 {
@@ -50,6 +57,7 @@ impl Recorder {
     /// and the thread's handle.
     pub(crate) fn start(
         config: &Config,
+        outbox: Arc<HeadsetOutbox>,
     ) -> Result<(Recorder, std::thread::JoinHandle<()>), StorageError> {
         let data_dir = config.data_dir.clone();
         let mut catalog = Catalog::open(&vrgps_storage::catalog_path(&data_dir))?;
@@ -59,9 +67,15 @@ impl Recorder {
         let flush = Duration::from_millis(config.recording.flush_interval_ms.max(1));
         let handle = std::thread::Builder::new()
             .name("episode-writer".into())
-            .spawn(move || writer_thread(rx, catalog, data_dir, config_json, flush))
+            .spawn({
+                let outbox = outbox.clone();
+                move || writer_thread(rx, catalog, data_dir, config_json, flush, &outbox)
+            })
             .map_err(|e| StorageError::Io { path: "episode-writer thread".into(), source: e })?;
-        Ok((Recorder { config: config.recording.clone(), rigs: BTreeMap::new(), tx }, handle))
+        Ok((
+            Recorder { config: config.recording.clone(), rigs: BTreeMap::new(), tx, outbox },
+            handle,
+        ))
     }
 
     fn rig(&mut self, rig: &str) -> &mut RigRecorder {
@@ -75,6 +89,8 @@ impl Recorder {
             interacting: Handedness::Right,
             pre_roll: VecDeque::new(),
             recording: false,
+            told: Some(RecState::Idle), // where a headset starts too
+            episode_id: String::new(),
             camera_serial: String::new(),
             headset_device: String::new(),
         })
@@ -124,6 +140,11 @@ impl Recorder {
                 self.act(&rig_id, now, action).await;
             }
         }
+        // A command is acknowledged once the state machine has applied it.
+        if let Message::SessionControl(c) = &item.message {
+            self.outbox.send(&rig_id, Message::Ack(Ack { request_id: c.request_id }));
+        }
+        self.tell_state(&rig_id, now);
         let rig = self.rig(&rig_id);
         if rig.recording {
             let _ = self
@@ -142,12 +163,30 @@ impl Recorder {
         }
     }
 
+    /// Sends the rig's recording state to its headset when it changed.
+    fn tell_state(&mut self, rig_id: &str, now: i64) {
+        let rig = self.rig(rig_id);
+        let state = rig.machine.state();
+        if rig.told == Some(state) {
+            return;
+        }
+        rig.told = Some(state);
+        let message = Message::RecordingState(RecordingState {
+            host_ns: now,
+            state,
+            take_count: rig.machine.take_count(),
+            episode_id: rig.episode_id.clone(),
+        });
+        self.outbox.send(rig_id, message);
+    }
+
     /// Time passes: silence checks.
     pub(crate) async fn tick(&mut self, now: i64) {
         let ids: Vec<String> = self.rigs.keys().cloned().collect();
         for id in ids {
             if let Some(action) = self.rig(&id).machine.apply(now, Input::Tick) {
                 self.act(&id, now, action).await;
+                self.tell_state(&id, now);
             }
         }
     }
@@ -186,6 +225,7 @@ impl Recorder {
                 let buffered: Vec<(i64, Message)> =
                     rig.pre_roll.drain(..).filter(|(t, _)| *t >= pre_roll_from_ns).collect();
                 let interacting_right = rig.interacting == Handedness::Right;
+                rig.episode_id = facts.episode_id.clone();
                 let _ = self.tx.send(WriterCommand::Open { facts, interacting_right }).await;
                 for (host_ns, message) in buffered {
                     let _ = self
@@ -240,7 +280,14 @@ fn writer_thread(
     data_dir: PathBuf,
     config_json: String,
     flush: Duration,
+    outbox: &HeadsetOutbox,
 ) {
+    // A storage failure stops the take; the headset is told why, as a Reject of nothing.
+    let tell = |rig: &str, reason: String| {
+        let reject =
+            Reject { request_id: 0, rejected_type: 0, code: RejectCode::Unavailable, reason };
+        outbox.send(rig, Message::Reject(reject));
+    };
     let mut open: BTreeMap<String, Open> = BTreeMap::new();
     // A rig whose writer failed stays failed until its next take.
     let mut failed: BTreeMap<String, String> = BTreeMap::new();
@@ -267,6 +314,7 @@ fn writer_thread(
                     }
                     Err(e) => {
                         tracing::error!(rig, episode = facts.episode_id, "cannot record: {e}");
+                        tell(&rig, format!("cannot record: {e}"));
                         let _ = catalog.set_state(&facts.episode_id, "failed", &e.to_string());
                         failed.insert(rig, e.to_string());
                     }
@@ -276,6 +324,7 @@ fn writer_thread(
                 let Some(o) = open.get_mut(&rig) else { continue };
                 if let Err(e) = o.writer.write(host_ns, &message) {
                     tracing::error!(rig, episode = o.id, "recording stopped: {e}");
+                    tell(&rig, format!("recording stopped: {e}"));
                     let _ = catalog.set_state(&o.id, "failed", &e.to_string());
                     open.remove(&rig);
                     failed.insert(rig, e.to_string());

@@ -1,6 +1,6 @@
 //! The headset WebSocket (`/v1/rigs/<rig>/headset`): the Quest cannot run zenoh, so it sends
 //! the same binary frames here. Each goes through intake, is answered where the protocol
-//! says so (clock pings, control acks, rejections), fed to the pipeline and republished on
+//! says so (clock pings and rejections here; acks and recording state from the recorder), fed to the pipeline and republished on
 //! the rig's zenoh keys for other subscribers.
 
 use std::collections::HashMap;
@@ -12,7 +12,7 @@ use axum::http::HeaderMap;
 use axum::response::Response;
 use bytes::Bytes;
 use serde::Deserialize;
-use vrgps_protocol::{Ack, Message, MessageType, RejectCode, encode};
+use vrgps_protocol::{Message, MessageType, RejectCode, encode};
 use vrgps_transport::{Source, stream_key, validate_rig_id};
 use zenoh::sample::Locality;
 
@@ -83,10 +83,25 @@ async fn serve_socket(state: AppState, rig: Arc<str>, mut socket: WebSocket) {
         key_kind: None,
     };
     let mut publishers: HashMap<MessageType, zenoh::pubsub::Publisher<'static>> = HashMap::new();
+    let mut outbox = state.outbox.subscribe(&rig);
     let close_reason = loop {
         let incoming = tokio::select! {
             () = state.shutdown.cancelled() => break "server shutting down",
             m = socket.recv() => m,
+            out = outbox.recv() => {
+                match out {
+                    Ok(message) => {
+                        if send(&mut socket, &message).await.is_err() {
+                            break "send failed";
+                        }
+                    }
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                        tracing::warn!(rig = %rig, "headset fell {n} server messages behind");
+                    }
+                    Err(tokio::sync::broadcast::error::RecvError::Closed) => {}
+                }
+                continue;
+            }
         };
         let frame: Bytes = match incoming {
             Some(Ok(WsMessage::Binary(b))) => b,
@@ -116,9 +131,6 @@ async fn serve_socket(state: AppState, rig: Arc<str>, mut socket: WebSocket) {
                 let reply = match &ingested.message {
                     Message::ClockPing(ping) => {
                         Some(Message::ClockPong(answer_ping(ping, now, host_now_ns())))
-                    }
-                    Message::SessionControl(c) => {
-                        Some(Message::Ack(Ack { request_id: c.request_id }))
                     }
                     _ => None,
                 };
