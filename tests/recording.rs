@@ -128,3 +128,58 @@ fn a_sigkill_mid_take_loses_at_most_the_last_second() {
     assert!(frames >= expected - 30.0 - 6.0, "{frames} frames of about {expected}: {e}");
     assert!(frames <= expected + 6.0, "{frames} frames of about {expected}: {e}");
 }
+
+/// Mounts a small tmpfs (needs root, as CI runs); `None` with the reason where that is not
+/// allowed.
+fn small_disk(dir: &Path, megabytes: u32) -> Option<()> {
+    std::fs::create_dir_all(dir).expect("mkdir");
+    let out = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", &format!("size={megabytes}m"), "tmpfs"])
+        .arg(dir)
+        .output()
+        .ok()?;
+    if out.status.success() {
+        Some(())
+    } else {
+        eprintln!("cannot mount a small disk here: {}", String::from_utf8_lossy(&out.stderr));
+        None
+    }
+}
+
+#[test]
+fn a_full_disk_stops_the_take_with_a_clear_error_and_the_server_goes_on() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("data");
+    if small_disk(&data, 12).is_none() {
+        eprintln!("SKIPPED: mounting a tmpfs needs root");
+        return;
+    }
+    struct Unmount<'a>(&'a Path);
+    impl Drop for Unmount<'_> {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg("-l").arg(self.0).status();
+        }
+    }
+    let _unmount = Unmount(&data);
+    let server = RunningServer::start_on(&data);
+    let mut sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .args(["simulate", "--takes", "1", "--width", "424", "--height", "240"])
+        .args(["--server", &server.http.to_string()])
+        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
+        .env("VRGPS_LOG", "warn")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start the simulator");
+    assert!(
+        server.wait_for_log("recording stopped", Duration::from_secs(40)),
+        "the full disk is reported:\n{}",
+        server.log()
+    );
+    let log = server.log();
+    assert!(log.contains("No space left on device"), "{log}");
+    let sim_out = sim.wait_with_output().expect("simulator");
+    let sim_log = String::from_utf8_lossy(&sim_out.stderr);
+    assert!(sim_log.contains("recording stopped"), "the headset is told: {sim_log}");
+    assert_eq!(server.get("/healthz").0, 200, "the server goes on");
+}

@@ -49,6 +49,19 @@ impl StorageError {
     pub(crate) fn mcap(
         path: &std::path::Path,
     ) -> impl FnOnce(mcap::McapError) -> StorageError + '_ {
-        move |e| StorageError::Mcap { path: path.display().to_string(), reason: e.to_string() }
+        move |e| StorageError::Mcap { path: path.display().to_string(), reason: with_causes(&e) }
     }
+}
+
+/// An error's message with its causes (mcap's I/O error hides "No space left on device" in
+/// its source).
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        out.push_str(": ");
+        out.push_str(&c.to_string());
+        cause = c.source();
+    }
+    out
 }

@@ -5,7 +5,7 @@
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -33,11 +33,21 @@ impl RunningServer {
 
     /// Starts the binary on an existing data directory (`<dir>/data`), as after a restart.
     pub fn start_in(data_dir: tempfile::TempDir) -> RunningServer {
+        let data = data_dir.path().join("data");
+        Self::start_with(data_dir, &data)
+    }
+
+    /// Starts the binary with `data` as its data directory (a mount point, say).
+    pub fn start_on(data: &Path) -> RunningServer {
+        Self::start_with(tempfile::tempdir().expect("tempdir"), data)
+    }
+
+    fn start_with(data_dir: tempfile::TempDir, data: &Path) -> RunningServer {
         let zenoh_port = free_port();
         let mut child = Command::new(env!("CARGO_BIN_EXE_vrgps"))
             .args(["serve", "--http", "127.0.0.1:0"])
             .arg("--data-dir")
-            .arg(data_dir.path().join("data"))
+            .arg(data)
             .arg("--zenoh-listen")
             .arg(format!("tcp/127.0.0.1:{zenoh_port}"))
             .env("VRGPS_LOG", "info,zenoh=warn")
