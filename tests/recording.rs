@@ -162,7 +162,7 @@ fn a_full_disk_stops_the_take_with_a_clear_error_and_the_server_goes_on() {
     }
     let _unmount = Unmount(&data);
     let server = RunningServer::start_on(&data);
-    let mut sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+    let sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
         .args(["simulate", "--takes", "1", "--width", "424", "--height", "240"])
         .args(["--server", &server.http.to_string()])
         .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
