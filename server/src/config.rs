@@ -47,6 +47,8 @@ pub struct RecordingConfig {
     pub merge_ms: u64,
     /// Capacity of the channel to the episode writer thread, messages.
     pub writer_capacity: usize,
+    /// Compress episode chunks with zstd.
+    pub zstd: bool,
 }
 
 /// `[http]`.

@@ -11,7 +11,7 @@ use tokio::sync::mpsc;
 
 use vrgps_protocol::{Ack, Handedness, Message, RecState, RecordingState, Reject, RejectCode};
 use vrgps_record::{Action, EpisodeConfig, EpisodeMachine, Input, PinchConfig, PinchDetector};
-use vrgps_storage::{Catalog, EpisodeFacts, EpisodeWriter, StorageError};
+use vrgps_storage::{Catalog, EpisodeFacts, EpisodeWriter, StorageError, WriterOptions};
 
 use crate::config::{Config, RecordingConfig};
 use crate::ingest::Ingested;
@@ -69,7 +69,8 @@ impl Recorder {
             .name("episode-writer".into())
             .spawn({
                 let outbox = outbox.clone();
-                move || writer_thread(rx, catalog, data_dir, config_json, flush, &outbox)
+                let zstd = config.recording.zstd;
+                move || writer_thread(rx, catalog, data_dir, config_json, (flush, zstd), &outbox)
             })
             .map_err(|e| StorageError::Io { path: "episode-writer thread".into(), source: e })?;
         Ok((
@@ -279,7 +280,7 @@ fn writer_thread(
     mut catalog: Catalog,
     data_dir: PathBuf,
     config_json: String,
-    flush: Duration,
+    (flush, zstd): (Duration, bool),
     outbox: &HeadsetOutbox,
 ) {
     // A storage failure stops the take; the headset is told why, as a Reject of nothing.
@@ -298,15 +299,9 @@ fn writer_thread(
                 let rel_path = format!("episodes/{}/{}.mcap", facts.rig, facts.episode_id);
                 let rig = facts.rig.clone();
                 failed.remove(&rig);
+                let options = WriterOptions { flush_every: flush, interacting_right, zstd };
                 let result = catalog.begin(&facts, &rel_path).and_then(|()| {
-                    EpisodeWriter::create(
-                        &dir,
-                        &facts,
-                        &config_json,
-                        None,
-                        flush,
-                        interacting_right,
-                    )
+                    EpisodeWriter::create(&dir, &facts, &config_json, None, &options)
                 });
                 match result {
                     Ok(writer) => {

@@ -130,13 +130,21 @@ fn record(c: &mut Criterion) {
     group.sample_size(10).measurement_time(Duration::from_secs(20));
     group.throughput(Throughput::Elements(SECONDS as u64));
     let mut written = 0u64;
-    for (name, jpeg) in [("jpeg_colour", true), ("rgb8_colour", false)] {
+    for (name, jpeg, zstd) in [
+        ("jpeg_colour", true, true),
+        ("rgb8_colour", false, true),
+        ("jpeg_colour_no_zstd", true, false),
+    ] {
         let messages = take(&frames(jpeg));
+        let options = vrgps_storage::WriterOptions {
+            flush_every: Duration::from_secs(1),
+            interacting_right: true,
+            zstd,
+        };
         let mut size = 0;
         group.bench_function(format!("episode/848x480/{name}/4s_of_one_rig"), |b| {
             b.iter(|| {
-                let flush = Duration::from_secs(1);
-                let mut w = EpisodeWriter::create(dir.path(), &facts(), "", None, flush, true)
+                let mut w = EpisodeWriter::create(dir.path(), &facts(), "", None, &options)
                     .expect("create");
                 for (t, m) in &messages {
                     w.write(*t, m).expect("write");
@@ -147,7 +155,7 @@ fn record(c: &mut Criterion) {
             })
         });
         eprintln!("episode file, {name}: {size} bytes for {SECONDS} s");
-        if jpeg {
+        if jpeg && zstd {
             written = size;
         }
     }

@@ -173,6 +173,17 @@ struct Channels {
     points: u16,
 }
 
+/// How an episode is written.
+#[derive(Debug, Clone, Copy)]
+pub struct WriterOptions {
+    /// Close a chunk at least this often.
+    pub flush_every: Duration,
+    /// The interacting hand is the right one (p is its thumb–index midpoint).
+    pub interacting_right: bool,
+    /// Compress chunks with zstd (level 1); off trades disk for CPU.
+    pub zstd: bool,
+}
+
 /// An open episode.
 pub struct EpisodeWriter {
     writer: mcap::Writer<BufWriter<File>>,
@@ -220,16 +231,16 @@ impl EpisodeWriter {
         facts: &EpisodeFacts,
         config_json: &str,
         calibration_json: Option<&str>,
-        flush_every: Duration,
-        interacting_right: bool,
+        options: &WriterOptions,
     ) -> Result<Self, StorageError> {
+        let WriterOptions { flush_every, interacting_right, zstd } = *options;
         std::fs::create_dir_all(dir).map_err(StorageError::io(dir))?;
         let final_path = dir.join(format!("{}.mcap", facts.episode_id));
         let part_path = dir.join(format!("{}.mcap.part", facts.episode_id));
         let file = File::create(&part_path).map_err(StorageError::io(&part_path))?;
         let p = part_path.as_path();
         let mut writer = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
+            .compression(zstd.then_some(mcap::Compression::Zstd))
             .compression_level(1)
             .chunk_size(Some(4 * CHUNK_BYTES as u64))
             .profile("")

@@ -20,7 +20,7 @@ mod recover;
 pub use catalog::{Catalog, EpisodeRow};
 pub use episode::{
     EpisodeFacts, EpisodeStats, EpisodeWriter, FRAME_INDEX_SCHEMA, Finished, RAW_ENCODING,
-    RAW_PREFIX, RAW_SCHEMA, frames, hash_file, topics,
+    RAW_PREFIX, RAW_SCHEMA, WriterOptions, frames, hash_file, topics,
 };
 pub use error::StorageError;
 pub use recover::{REQUIRED_TOPICS, RecoverReport, VerifyReport, recover, verify};
