@@ -315,6 +315,15 @@ mod tests {
     }
 
     #[test]
+    fn discarding_the_take_in_progress_ends_it() {
+        let mut m = armed();
+        m.apply(2 * S, Input::Pinch);
+        let discard = m.apply(3 * S, Input::Command(ControlCommand::DiscardLastTake));
+        assert_eq!(discard, Some(Action::Discard { take: 1 }));
+        assert_eq!(m.state(), RecState::Armed);
+    }
+
+    #[test]
     fn silence_ends_the_take_incomplete_and_discard_marks_it() {
         let mut m = armed();
         m.apply(2 * S, Input::Pinch);

@@ -250,7 +250,19 @@ impl Recorder {
                     reason: format!("{trigger:?}").to_lowercase(),
                 }
             }
-            Action::Discard { take } => WriterCommand::Discard { rig: rig_id.to_owned(), take },
+            Action::Discard { take } => {
+                if rig.recording {
+                    // Discarding the take in progress: finish its file first, then mark it.
+                    rig.recording = false;
+                    let close = WriterCommand::Close {
+                        rig: rig_id.to_owned(),
+                        state: "complete",
+                        reason: "discarded while recording".into(),
+                    };
+                    let _ = self.tx.send(close).await;
+                }
+                WriterCommand::Discard { rig: rig_id.to_owned(), take }
+            }
         };
         let _ = self.tx.send(command).await;
     }
