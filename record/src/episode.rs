@@ -210,8 +210,10 @@ impl EpisodeMachine {
                 ControlCommand::StopRecording => self.stop(now_ns, Trigger::Command, true),
                 ControlCommand::DiscardLastTake => {
                     if self.recording {
-                        // Discarding the take in progress: stop it, then discard it.
-                        self.stop(now_ns, Trigger::Command, true);
+                        // Discarding the take in progress ends it, however young it is.
+                        self.recording = false;
+                        self.last_transition_ns = Some(now_ns);
+                        self.last_finished = Some(self.take);
                     }
                     self.last_finished.take().map(|take| Action::Discard { take })
                 }
