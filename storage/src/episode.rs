@@ -2,8 +2,8 @@
 //! it as it is, and every raw protocol message on its own channel to relabel it later.
 //!
 //! Written as `<id>.mcap.part`, chunked (zstd, CRCs, message indexes), each chunk closed
-//! and handed to the OS at least every `flush_every`, so a crash of the process loses at
-//! most that much; synced and renamed to `<id>.mcap` when finished.
+//! and synced to the disk at least every `flush_every`, so a crash (of the process or the
+//! machine) loses at most that much; renamed to `<id>.mcap` when finished.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -173,6 +173,27 @@ struct Channels {
     points: u16,
 }
 
+/// The episode file: `flush` (which the MCAP writer's `flush` reaches through the
+/// `BufWriter` after closing a chunk) syncs the data to the disk, so a closed chunk survives
+/// a power loss too, not only a crash of the process.
+pub(crate) struct SyncedFile(File);
+
+impl std::io::Write for SyncedFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.write(buf)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.sync_data()
+    }
+}
+
+impl std::io::Seek for SyncedFile {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        self.0.seek(pos)
+    }
+}
+
 /// How an episode is written.
 #[derive(Debug, Clone, Copy)]
 pub struct WriterOptions {
@@ -186,7 +207,7 @@ pub struct WriterOptions {
 
 /// An open episode.
 pub struct EpisodeWriter {
-    writer: mcap::Writer<BufWriter<File>>,
+    writer: mcap::Writer<BufWriter<SyncedFile>>,
     part_path: PathBuf,
     final_path: PathBuf,
     channels: Channels,
@@ -208,7 +229,7 @@ fn stamp(host_ns: i64) -> Option<Timestamp> {
 }
 
 fn add_foxglove<T: foxglove::Encode>(
-    w: &mut mcap::Writer<BufWriter<File>>,
+    w: &mut mcap::Writer<BufWriter<SyncedFile>>,
     topic: &str,
     path: &Path,
 ) -> Result<u16, StorageError> {
@@ -245,7 +266,7 @@ impl EpisodeWriter {
             .chunk_size(Some(4 * CHUNK_BYTES as u64))
             .profile("")
             .library(format!("vrgps {}", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::with_capacity(1 << 20, file))
+            .create(BufWriter::with_capacity(1 << 20, SyncedFile(file)))
             .map_err(StorageError::mcap(p))?;
         let raw_schema = writer.add_schema(RAW_SCHEMA, "", b"").map_err(StorageError::mcap(p))?;
         let frame_index_schema = writer
@@ -411,8 +432,8 @@ impl EpisodeWriter {
         Ok(())
     }
 
-    /// Closes the current chunk and hands the file's buffered bytes to the OS: everything
-    /// so far survives a crash of this process (not a power loss: there is no fsync here).
+    /// Closes the current chunk and syncs the file to the disk: everything so far survives a
+    /// crash of this process or of the machine.
     pub fn flush(&mut self) -> Result<(), StorageError> {
         self.writer.flush().map_err(StorageError::mcap(&self.part_path))?;
         self.last_flush = Instant::now();
@@ -574,9 +595,8 @@ impl EpisodeWriter {
     /// Writes the summary, syncs, renames `.part` to `.mcap`, and hashes the result.
     pub fn finish(mut self) -> Result<Finished, StorageError> {
         self.writer.finish().map_err(StorageError::mcap(&self.part_path))?;
-        let file = self.writer.into_inner().into_inner().map_err(|e| StorageError::Io {
-            path: self.part_path.display().to_string(),
-            source: e.into_error(),
+        let SyncedFile(file) = self.writer.into_inner().into_inner().map_err(|e| {
+            StorageError::Io { path: self.part_path.display().to_string(), source: e.into_error() }
         })?;
         file.sync_all().map_err(StorageError::io(&self.part_path))?;
         drop(file);
