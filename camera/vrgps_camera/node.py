@@ -129,6 +129,7 @@ class Source:
         self.lost = 0  # pairs dropped because the queue was full
         self.playback = None  # set for a recording played as fast as possible
         self.paused = False
+        self.start = lambda: None  # set by the opener: lets frames flow
         self.lock = threading.Lock()
         self.first_frame = threading.Event()
         self.in_flight = 0  # callbacks running now
@@ -252,8 +253,6 @@ def open_playback(rs, path, fast):
             sensor.open(profile)
             sensor.start(lambda f, stream=stream: source.on_frame(rs, f, stream))
 
-    playback.resume()
-
     def finish():
         # The status callback does not fire at the end of a file in 2.59, and the status
         # reads "stopped" before the first frame too: wait for a frame, then poll.
@@ -278,7 +277,11 @@ def open_playback(rs, path, fast):
             source.pairer.drain()
         source.queue.put(Source.END)
 
-    threading.Thread(target=finish, daemon=True).start()
+    def start():
+        playback.resume()
+        threading.Thread(target=finish, daemon=True).start()
+
+    source.start = start
     return source
 
 
@@ -330,7 +333,7 @@ def open_camera(rs, args):
             except RuntimeError:
                 pass
 
-    threading.Thread(target=pump, daemon=True).start()
+    source.start = lambda: threading.Thread(target=pump, daemon=True).start()
     return source
 
 
@@ -408,8 +411,11 @@ def run(args):
     if args.colour == "jpeg":
         import simplejpeg
         jpeg = simplejpeg.encode_jpeg
-    publisher = Publisher(args)  # before the source, so that no frame waits for zenoh
+    # The source first (a bad file or no camera fails at once), the publisher next, and only
+    # then the frames, so that none waits for zenoh.
     source = open_playback(rs, args.playback, args.fast) if args.playback else open_camera(rs, args)
+    publisher = Publisher(args)
+    source.start()
     what = args.playback or "camera %s" % source.describe["serial"]
     log("publishing %s as rig %s to %s (%s colour)" % (what, args.rig, ", ".join(args.connect), args.colour))
     stop = threading.Event()
