@@ -234,14 +234,6 @@ fn rig_options(
     }
 }
 
-fn print_report(report: &vrgps_sim::rig::RigReport) -> anyhow::Result<()> {
-    use std::io::Write as _;
-    let mut stdout = std::io::stdout().lock();
-    serde_json::to_writer(&mut stdout, report)?;
-    writeln!(stdout)?;
-    Ok(())
-}
-
 async fn simulate(args: SimulateArgs) -> anyhow::Result<()> {
     let options =
         rig_options(&args.session, args.rig, args.token, args.server, vec![args.zenoh_connect]);
@@ -253,7 +245,7 @@ async fn simulate(args: SimulateArgs) -> anyhow::Result<()> {
     let report = vrgps_sim::rig::run(args.session.config()?, args.session.kind(), options)
         .await
         .context("simulated rig")?;
-    print_report(&report)
+    println_json(&report)
 }
 
 async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
@@ -281,10 +273,10 @@ async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     while let Some(frame) = recording.next_frame(host_now_ns())? {
         // CameraInfo first, and again whenever the frames' time source changes.
-        let info = recording.camera_info(host_now_ns())?;
-        if info_sent_for != Some(info.time_source) {
-            info_sent_for = Some(info.time_source);
-            put(&info_pub, &Message::CameraInfo(info)).await?;
+        let source = recording.time_source();
+        if info_sent_for != Some(source) {
+            info_sent_for = Some(source);
+            put(&info_pub, &Message::CameraInfo(recording.camera_info(host_now_ns())?)).await?;
         }
         if args.realtime {
             let t0 = *first.get_or_insert(frame.host_ns);
@@ -301,9 +293,7 @@ async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
         "time_source": info_sent_for,
     });
     tracing::info!(%report, "recording imported");
-    use std::io::Write as _;
-    let mut stdout = std::io::stdout().lock();
-    writeln!(stdout, "{report}")?;
+    println_json(&report)?;
     Ok(())
 }
 
@@ -389,7 +379,7 @@ async fn demo(args: DemoArgs) -> anyhow::Result<()> {
     let report = vrgps_sim::rig::run(args.session.config()?, args.session.kind(), options)
         .await
         .context("simulated rig")?;
-    print_report(&report)?;
+    println_json(&report)?;
     if args.exit {
         stop.notify_one();
     } else {

@@ -64,11 +64,15 @@ impl Recording {
         Ok(Recording { conn, path: name, description, frames, next_id: 0, done: false })
     }
 
-    /// The camera description, stamped `host_ns`, with the time source of the frames so far
-    /// (mid-exposure until a frame says otherwise).
+    /// Where the frames' host times come from, as of the last frame (mid-exposure until a
+    /// frame says otherwise).
+    pub fn time_source(&self) -> TimeSource {
+        self.frames.time_source.unwrap_or(TimeSource::SensorMidExposure)
+    }
+
+    /// The camera description, stamped `host_ns`, with [`Recording::time_source`].
     pub fn camera_info(&self, host_ns: i64) -> Result<CameraInfo, RealsenseError> {
-        let source = self.frames.time_source.unwrap_or(TimeSource::SensorMidExposure);
-        self.description.camera_info(host_ns, source)
+        self.description.camera_info(host_ns, self.time_source())
     }
 
     /// Frames that never found a partner.

@@ -16,6 +16,7 @@ use vrgps_storage::{Catalog, EpisodeFacts, EpisodeWriter, StorageError, WriterOp
 use crate::config::{Config, RecordingConfig};
 use crate::ingest::Ingested;
 use crate::outbox::HeadsetOutbox;
+use crate::rigs::ms_to_ns;
 
 /// What the writer thread is asked to do.
 #[derive(Debug)]
@@ -46,10 +47,6 @@ pub(crate) struct Recorder {
     rigs: BTreeMap<String, RigRecorder>,
     tx: mpsc::Sender<WriterCommand>,
     outbox: Arc<HeadsetOutbox>,
-}
-
-fn ms(v: u64) -> i64 {
-    i64::try_from(v).unwrap_or(i64::MAX / 1_000_000).saturating_mul(1_000_000)
 }
 
 impl Recorder {
@@ -83,8 +80,8 @@ impl Recorder {
         let c = &self.config;
         self.rigs.entry(rig.to_owned()).or_insert_with(|| RigRecorder {
             machine: EpisodeMachine::new(EpisodeConfig {
-                merge_ns: ms(c.merge_ms),
-                silence_ns: ms(c.silence_ms),
+                merge_ns: ms_to_ns(c.merge_ms),
+                silence_ns: ms_to_ns(c.silence_ms),
             }),
             pinch: PinchDetector::new(PinchConfig::default()),
             interacting: Handedness::Right,
@@ -101,7 +98,7 @@ impl Recorder {
     pub(crate) async fn on_message(&mut self, item: &Ingested) {
         let now = item.received_host_ns;
         let rig_id = item.rig.to_string();
-        let pre_roll_ns = ms(self.config.pre_roll_ms);
+        let pre_roll_ns = ms_to_ns(self.config.pre_roll_ms);
         // (input, its time): the headset's clock for evidence, the host's for liveness.
         let mut inputs = Vec::new();
         let rig = self.rig(&rig_id);
@@ -196,7 +193,7 @@ impl Recorder {
         let rig = self.rig(rig_id);
         let command = match action {
             Action::Start { take, object_id, part_class, view_index, trigger } => {
-                let pre_roll_from_ns = now - ms(self.config.pre_roll_ms);
+                let pre_roll_from_ns = now - ms_to_ns(self.config.pre_roll_ms);
                 let rig = self.rig(rig_id);
                 rig.recording = true;
                 let facts = EpisodeFacts {

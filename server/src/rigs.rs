@@ -216,7 +216,8 @@ impl RigRegistry {
     }
 }
 
-fn ms_to_ns(ms: u64) -> i64 {
+/// Milliseconds of the config as nanoseconds, saturating.
+pub(crate) fn ms_to_ns(ms: u64) -> i64 {
     i64::try_from(ms).unwrap_or(i64::MAX / 1_000_000).saturating_mul(1_000_000)
 }
 

@@ -139,10 +139,13 @@ impl EpisodeStats {
     /// messages, the raw `rgbd_frame` channel as frames too; Foxglove views do not count.
     pub fn count(&mut self, topic: &str, log_ns: i64) {
         let Some(kind) = topic.strip_prefix(RAW_PREFIX) else { return };
+        self.add(kind == MessageType::RgbdFrame.name(), log_ns);
+    }
+
+    /// Counts one raw protocol message logged at `log_ns` (a frame if `is_frame`).
+    fn add(&mut self, is_frame: bool, log_ns: i64) {
         self.messages += 1;
-        if kind == MessageType::RgbdFrame.name() {
-            self.frames += 1;
-        }
+        self.frames += u64::from(is_frame);
         self.first_ns = Some(self.first_ns.map_or(log_ns, |t| t.min(log_ns)));
         self.last_ns = Some(self.last_ns.map_or(log_ns, |t| t.max(log_ns)));
     }
@@ -192,6 +195,17 @@ impl std::io::Seek for SyncedFile {
     fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
         self.0.seek(pos)
     }
+}
+
+/// The MCAP writer settings of every episode file, written or recovered: zstd level 1 (or
+/// none), and a chunk limit far above [`CHUNK_BYTES`] so that the writer closes chunks itself.
+pub(crate) fn mcap_options(zstd: bool) -> mcap::WriteOptions {
+    mcap::WriteOptions::new()
+        .compression(zstd.then_some(mcap::Compression::Zstd))
+        .compression_level(1)
+        .chunk_size(Some(4 * CHUNK_BYTES as u64))
+        .profile("")
+        .library(format!("vrgps {}", env!("CARGO_PKG_VERSION")))
 }
 
 /// How an episode is written.
@@ -260,12 +274,7 @@ impl EpisodeWriter {
         let part_path = dir.join(format!("{}.mcap.part", facts.episode_id));
         let file = File::create(&part_path).map_err(StorageError::io(&part_path))?;
         let p = part_path.as_path();
-        let mut writer = mcap::WriteOptions::new()
-            .compression(zstd.then_some(mcap::Compression::Zstd))
-            .compression_level(1)
-            .chunk_size(Some(4 * CHUNK_BYTES as u64))
-            .profile("")
-            .library(format!("vrgps {}", env!("CARGO_PKG_VERSION")))
+        let mut writer = mcap_options(zstd)
             .create(BufWriter::with_capacity(1 << 20, SyncedFile(file)))
             .map_err(StorageError::mcap(p))?;
         let raw_schema = writer.add_schema(RAW_SCHEMA, "", b"").map_err(StorageError::mcap(p))?;
@@ -425,7 +434,7 @@ impl EpisodeWriter {
         }
         let raw = self.channels.raw[&message.message_type()];
         self.put(raw, log_ns, &frame)?;
-        self.stats.count(&format!("{RAW_PREFIX}{}", message.message_type().name()), log_ns);
+        self.stats.add(matches!(message, Message::RgbdFrame(_)), log_ns);
         if self.last_flush.elapsed() >= self.flush_every {
             self.flush()?;
         }

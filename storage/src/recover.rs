@@ -98,10 +98,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, StorageErro
     let records = mcap::read::ChunkFlattener::new_with_options(&bytes, options)
         .map_err(|e| unreadable(e.to_string()))?;
     let file = File::create(output).map_err(StorageError::io(output))?;
-    let mut writer = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .compression_level(1)
-        .chunk_size(Some(8 << 20))
+    let mut writer = crate::episode::mcap_options(true)
         .create(BufWriter::new(file))
         .map_err(StorageError::mcap(output))?;
     let mut stats = EpisodeStats::default();
