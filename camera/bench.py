@@ -17,38 +17,16 @@ import tempfile
 import time
 
 import numpy as np
-import pyrealsense2 as rs
 import zenoh
+
+from vrgps_camera.synthetic import SyntheticRecording
 
 W, H, FPS = 848, 480, 30
 
 
 def record(path, seconds):
-    dev = rs.software_device()
-    depth_sensor, colour_sensor = dev.add_sensor("Stereo Module"), dev.add_sensor("RGB Camera")
-    intr = rs.intrinsics()
-    intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy = W, H, 608.0, 607.5, 423.1, 241.2
-    intr.model, intr.coeffs = rs.distortion.brown_conrady, [0.0] * 5
-
-    def stream(kind, uid, bpp, fmt):
-        s = rs.video_stream()
-        s.type, s.index, s.uid, s.width, s.height, s.fps, s.bpp, s.fmt = kind, 0, uid, W, H, FPS, bpp, fmt
-        s.intrinsics = intr
-        return s
-
-    dp = depth_sensor.add_video_stream(stream(rs.stream.depth, 0, 2, rs.format.z16))
-    cp = colour_sensor.add_video_stream(stream(rs.stream.color, 1, 3, rs.format.rgb8))
-    depth_sensor.add_read_only_option(rs.option.depth_units, 0.001)
-    dev.register_info(rs.camera_info.serial_number, "000000000000")
-    identity = rs.extrinsics()
-    identity.rotation, identity.translation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], [0.0, 0.0, 0.0]
-    dp.register_extrinsics_to(cp, identity)
-    recorder = rs.recorder(path, dev, False)
-    sink = rs.frame_queue(16)
-    depth_sensor.open(dp)
-    colour_sensor.open(cp)
-    depth_sensor.start(sink)
-    colour_sensor.start(sink)
+    intrinsics = {"fx": 608.0, "fy": 607.5, "ppx": 423.1, "ppy": 241.2, "coeffs": [0.0] * 5}
+    recording = SyntheticRecording(path, W, H, FPS, intrinsics, "000000000000", compressed=False)
     rng = np.random.default_rng(1)
     u = np.linspace(0, 1, W)[None, :]
     v = np.linspace(0, 1, H)[:, None]
@@ -62,19 +40,9 @@ def record(path, seconds):
     start = time.time()
     for i in range(seconds * FPS):
         depth, colour = frames[i % FPS]
-        for sensor, profile, bpp, pixels in ((depth_sensor, dp, 2, depth),
-                                             (colour_sensor, cp, 3, colour)):
-            f = rs.software_video_frame()
-            f.pixels, f.bpp, f.stride = pixels, bpp, W * bpp
-            f.timestamp = time.time() * 1000.0
-            f.domain, f.frame_number = rs.timestamp_domain.global_time, i
-            f.profile = profile.as_video_stream_profile()
-            sensor.on_video_frame(f)
+        recording.write(depth, colour, time.time() * 1000.0, i, i)
         time.sleep(max(0.0, start + (i + 1) / FPS - time.time()))
-    for s in (depth_sensor, colour_sensor):
-        s.stop()
-        s.close()
-    del recorder
+    recording.close()
 
 
 def main():

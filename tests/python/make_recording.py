@@ -16,7 +16,8 @@ import json
 import sys
 
 import numpy as np
-import pyrealsense2 as rs
+
+from vrgps_camera.synthetic import SyntheticRecording
 
 T0_MS = 1_800_000_000_000.0
 SERIAL = "832112070255"
@@ -42,57 +43,13 @@ def colour_image(width, height, i):
 def main():
     path, width, height, frames = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
     compressed = "--uncompressed" not in sys.argv[5:]
-    device = rs.software_device()
-    depth_sensor = device.add_sensor("Stereo Module")
-    colour_sensor = device.add_sensor("RGB Camera")
-    intr = rs.intrinsics()
-    intr.width, intr.height = width, height
-    intr.fx, intr.fy, intr.ppx, intr.ppy = (INTRINSICS[k] for k in ("fx", "fy", "ppx", "ppy"))
-    intr.model = rs.distortion.brown_conrady
-    intr.coeffs = INTRINSICS["coeffs"]
-
-    def stream(kind, uid, bpp, fmt):
-        s = rs.video_stream()
-        s.type, s.index, s.uid = kind, 0, uid
-        s.width, s.height, s.fps, s.bpp, s.fmt = width, height, 30, bpp, fmt
-        s.intrinsics = intr
-        return s
-
-    depth_profile = depth_sensor.add_video_stream(stream(rs.stream.depth, 0, 2, rs.format.z16))
-    colour_profile = colour_sensor.add_video_stream(stream(rs.stream.color, 1, 3, rs.format.rgb8))
-    depth_sensor.add_read_only_option(rs.option.depth_units, 0.001)
-    device.register_info(rs.camera_info.name, "Intel RealSense D435")
-    device.register_info(rs.camera_info.serial_number, SERIAL)
-    device.register_info(rs.camera_info.firmware_version, FIRMWARE)
-    identity = rs.extrinsics()
-    identity.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    identity.translation = [0.0, 0.0, 0.0]
-    depth_profile.register_extrinsics_to(colour_profile, identity)
-
-    recorder = rs.recorder(path, device, compressed)
-    sink = rs.frame_queue(frames * 2 + 4)
-    depth_sensor.open(depth_profile)
-    colour_sensor.open(colour_profile)
-    depth_sensor.start(sink)
-    colour_sensor.start(sink)
+    recording = SyntheticRecording(path, width, height, 30, INTRINSICS, SERIAL, FIRMWARE,
+                                   compressed=compressed, queue_frames=frames * 2 + 4)
     for i in range(frames):
-        sensor_us = 10_000_000 + 33_333 * i
-        for sensor, profile, bpp, pixels, number in (
-                (depth_sensor, depth_profile, 2, depth_image(width, height, i), 5000 + i),
-                (colour_sensor, colour_profile, 3, colour_image(width, height, i), 1000 + i)):
-            sensor.set_metadata(rs.frame_metadata_value.sensor_timestamp, sensor_us)
-            sensor.set_metadata(rs.frame_metadata_value.frame_timestamp, sensor_us + 7000)
-            f = rs.software_video_frame()
-            f.pixels, f.bpp, f.stride = pixels, bpp, width * bpp
-            f.timestamp = T0_MS + i * 1000.0 / 30.0
-            f.domain = rs.timestamp_domain.global_time
-            f.frame_number = number
-            f.profile = profile.as_video_stream_profile()
-            sensor.on_video_frame(f)
-    for s in (depth_sensor, colour_sensor):
-        s.stop()
-        s.close()
-    del recorder  # flushes and closes the file
+        recording.write(depth_image(width, height, i), colour_image(width, height, i),
+                        T0_MS + i * 1000.0 / 30.0, 5000 + i, 1000 + i,
+                        sensor_us=10_000_000 + 33_333 * i)
+    recording.close()
     print(json.dumps({"path": path, "width": width, "height": height, "frames": frames,
                       "serial": SERIAL, "firmware": FIRMWARE, "intrinsics": INTRINSICS,
                       "t0_ms": T0_MS, "compressed": compressed}))
