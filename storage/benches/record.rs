@@ -128,8 +128,6 @@ fn record(c: &mut Criterion) {
     let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).expect("tempdir");
     let mut group = c.benchmark_group("record");
     group.sample_size(10).measurement_time(Duration::from_secs(20));
-    group.throughput(Throughput::Elements(SECONDS as u64));
-    let mut written = 0u64;
     for (name, jpeg, zstd) in [
         ("jpeg_colour", true, true),
         ("rgb8_colour", false, true),
@@ -142,6 +140,7 @@ fn record(c: &mut Criterion) {
             zstd,
         };
         let mut size = 0;
+        group.throughput(Throughput::Elements(SECONDS as u64));
         group.bench_function(format!("episode/848x480/{name}/4s_of_one_rig"), |b| {
             b.iter(|| {
                 let mut w = EpisodeWriter::create(dir.path(), &facts(), "", None, &options)
@@ -155,27 +154,25 @@ fn record(c: &mut Criterion) {
             })
         });
         eprintln!("episode file, {name}: {size} bytes for {SECONDS} s");
-        if jpeg && zstd {
-            written = size;
-        }
+        // As many bytes, written plainly in 1 MiB blocks and synced, to the same disk.
+        group.throughput(Throughput::Bytes(size));
+        group.bench_function(format!("plain_write/same_bytes_as/{name}"), |b| {
+            b.iter(|| plain_write(&dir.path().join("plain.bin"), size))
+        });
     }
-    // The same number of bytes, written plainly in 1 MiB blocks and synced, to the same disk.
-    let block = vec![0x5au8; 1 << 20];
-    group.throughput(Throughput::Bytes(written));
-    group.bench_function("plain_write/same_bytes", |b| {
-        b.iter(|| {
-            let path = dir.path().join("plain.bin");
-            let mut f = std::fs::File::create(&path).expect("create");
-            let mut left = written as usize;
-            while left > 0 {
-                let n = left.min(block.len());
-                f.write_all(&block[..n]).expect("write");
-                left -= n;
-            }
-            f.sync_all().expect("sync");
-        })
-    });
     group.finish();
+}
+
+fn plain_write(path: &std::path::Path, bytes: u64) {
+    let block = vec![0x5au8; 1 << 20];
+    let mut f = std::fs::File::create(path).expect("create");
+    let mut left = bytes as usize;
+    while left > 0 {
+        let n = left.min(block.len());
+        f.write_all(&block[..n]).expect("write");
+        left -= n;
+    }
+    f.sync_all().expect("sync");
 }
 
 /// RVL (Wilson 2017): zero runs and zig-zag deltas as 4-bit variable-length nibbles.

@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Read as _};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -16,7 +16,6 @@ use foxglove::schemas::{
     Quaternion, RawImage, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
 use serde::Serialize;
-use sha2::{Digest as _, Sha256};
 use vrgps_geometry::unity;
 use vrgps_protocol::{
     AxisPoint, CameraInfo, ColourEncoding, Hand, Hands, HeadsetPose, INDEX_TIP, Message,
@@ -24,6 +23,7 @@ use vrgps_protocol::{
 };
 
 use crate::StorageError;
+use crate::hash::BackgroundHash;
 
 /// Schema name and encoding of the raw protocol channels: each message is one protocol
 /// frame as `docs/protocol.md` specifies.
@@ -235,6 +235,8 @@ pub struct EpisodeWriter {
     q2: Option<[f32; 3]>,
     interacting_right: bool,
     buf: Vec<u8>,
+    /// SHA-256 of the file, computed on another thread as chunks are closed.
+    hash: BackgroundHash,
 }
 
 fn stamp(host_ns: i64) -> Option<Timestamp> {
@@ -274,6 +276,7 @@ impl EpisodeWriter {
         let part_path = dir.join(format!("{}.mcap.part", facts.episode_id));
         let file = File::create(&part_path).map_err(StorageError::io(&part_path))?;
         let p = part_path.as_path();
+        let hash = BackgroundHash::start(p)?;
         let mut writer = mcap_options(zstd)
             .create(BufWriter::with_capacity(1 << 20, SyncedFile(file)))
             .map_err(StorageError::mcap(p))?;
@@ -355,6 +358,7 @@ impl EpisodeWriter {
             q2: None,
             interacting_right,
             buf: Vec::new(),
+            hash,
         })
     }
 
@@ -445,6 +449,9 @@ impl EpisodeWriter {
     /// crash of this process or of the machine.
     pub fn flush(&mut self) -> Result<(), StorageError> {
         self.writer.flush().map_err(StorageError::mcap(&self.part_path))?;
+        // The closed chunk, its indexes and everything before are final now.
+        let len = std::fs::metadata(&self.part_path).map_err(StorageError::io(&self.part_path))?;
+        self.hash.final_up_to(len.len());
         self.last_flush = Instant::now();
         self.chunk_bytes = 0;
         Ok(())
@@ -608,10 +615,11 @@ impl EpisodeWriter {
             StorageError::Io { path: self.part_path.display().to_string(), source: e.into_error() }
         })?;
         file.sync_all().map_err(StorageError::io(&self.part_path))?;
+        let len = file.metadata().map_err(StorageError::io(&self.part_path))?.len();
         drop(file);
         std::fs::rename(&self.part_path, &self.final_path)
             .map_err(StorageError::io(&self.final_path))?;
-        let (size_bytes, sha256) = hash_file(&self.final_path)?;
+        let (size_bytes, sha256) = self.hash.finish(len, &self.final_path)?;
         Ok(Finished { path: self.final_path, size_bytes, sha256, stats: self.stats })
     }
 
@@ -619,22 +627,4 @@ impl EpisodeWriter {
     pub fn part_path(&self) -> &Path {
         &self.part_path
     }
-}
-
-/// Size and SHA-256 (hex) of a file.
-pub fn hash_file(path: &Path) -> Result<(u64, String), StorageError> {
-    let mut file = File::open(path).map_err(StorageError::io(path))?;
-    let mut hasher = Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    let mut size = 0u64;
-    loop {
-        let n = file.read(&mut buf).map_err(StorageError::io(path))?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buf[..n]);
-        size += n as u64;
-    }
-    let digest = hasher.finalize();
-    Ok((size, digest.iter().map(|b| format!("{b:02x}")).collect()))
 }

@@ -15,14 +15,16 @@
 mod catalog;
 mod episode;
 mod error;
+mod hash;
 mod recover;
 
 pub use catalog::{Catalog, EpisodeRow};
 pub use episode::{
     EpisodeFacts, EpisodeStats, EpisodeWriter, FRAME_INDEX_SCHEMA, Finished, RAW_ENCODING,
-    RAW_PREFIX, RAW_SCHEMA, WriterOptions, frames, hash_file, topics,
+    RAW_PREFIX, RAW_SCHEMA, WriterOptions, frames, topics,
 };
 pub use error::StorageError;
+pub use hash::hash_file;
 pub use recover::{REQUIRED_TOPICS, RecoverReport, VerifyReport, recover, verify};
 
 /// The catalog's file in a data directory.

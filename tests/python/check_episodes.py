@@ -5,10 +5,14 @@ Usage: check_episodes.py DATA_DIR
 For every episode in the catalog (SQLite, read with the standard library): the file opens
 with `mcap`, has a summary, every Foxglove channel decodes with Foxglove's own protobuf
 classes (`foxglove-schemas-protobuf`, through `mcap-protobuf-support`), raw channels hold
-protocol frames (magic `VRGP`), and the frame and message counts equal the catalog's.
+protocol frames (magic `VRGP`), the frame and message counts, the size and the SHA-256
+equal the catalog's, and Rerun's own MCAP reader (`rerun-sdk`, the importer behind
+`rerun FILE.mcap`) turns the Foxglove channels into Rerun images, a pinhole, transforms
+and poses, one row per message.
 Prints one JSON line per episode; exits non-zero on the first mismatch.
 """
 
+import hashlib
 import json
 import pathlib
 import sqlite3
@@ -37,9 +41,62 @@ def fail(message):
     sys.exit("check_episodes: " + message)
 
 
+def sha256(file):
+    h = hashlib.sha256()
+    with open(file, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+# What Rerun makes of each Foxglove channel: (entity, archetype) -> Foxglove topic whose
+# message count it must equal.
+RERUN_VIEWS = {
+    ("/camera/depth", "Image"): "/camera/depth",
+    ("/camera/calibration", "Pinhole"): "/camera/calibration",
+    ("/tf", "Transform3D"): "/tf",
+    ("/hands/left", "InstancePoses3D"): "/hands/left",
+    ("/hands/right", "InstancePoses3D"): "/hands/right",
+}
+RERUN_U16 = 8  # rerun.datatypes.ChannelDatatype.U16
+
+
+def check_rerun(file, foxglove_counts):
+    """Reads the file with Rerun's MCAP importer; returns rows per (entity, archetype)."""
+    from rerun.experimental import McapReader
+
+    rows = {}
+    for chunk in McapReader(str(file)).stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        archetypes = {f.name.split(":")[0] for f in batch.schema if ":" in f.name}
+        for archetype in archetypes:
+            key = (chunk.entity_path, archetype)
+            rows[key] = rows.get(key, 0) + chunk.num_rows
+        if chunk.entity_path == "/camera/depth" and "Image:format" in batch.schema.names:
+            for fmt in batch.column("Image:format").to_pylist():
+                fmt = fmt[0] if isinstance(fmt, list) else fmt
+                if fmt["channel_datatype"] != RERUN_U16 or fmt["color_model"] is not None:
+                    fail("%s: Rerun reads depth as %r, not one u16 channel" % (file, fmt))
+    views = dict(RERUN_VIEWS)
+    if "/camera/colour" in foxglove_counts:
+        views[("/camera/colour", "EncodedImage")] = "/camera/colour"
+    if "/camera/colour_raw" in foxglove_counts:
+        views[("/camera/colour_raw", "Image")] = "/camera/colour_raw"
+    for key, topic in views.items():
+        if rows.get(key, 0) != foxglove_counts.get(topic, 0):
+            fail("%s: Rerun has %d %s rows on %s for %d messages on %s" % (
+                file, rows.get(key, 0), key[1], key[0], foxglove_counts.get(topic, 0), topic))
+    return {"%s %s" % key: n for key, n in sorted(rows.items()) if key in views}
+
+
 def check(data_dir, row):
-    episode_id, path, state, frames, messages = row
+    episode_id, path, state, frames, messages, size_bytes, catalog_sha256 = row
     file = data_dir / path
+    if file.stat().st_size != size_bytes or sha256(file) != catalog_sha256:
+        fail("%s: size or SHA-256 differ from the catalog's (%s bytes, %s)" % (
+            file, size_bytes, catalog_sha256))
     counts, foxglove_counts = {}, {}
     with open(file, "rb") as f:
         reader = make_reader(f)
@@ -90,14 +147,15 @@ def check(data_dir, row):
     for topic in ("/tf", "/hands/left", "/hands/right", "/gps/points"):
         if not foxglove_counts.get(topic):
             fail("%s: nothing on %s" % (file, topic))
+    rerun = check_rerun(file, foxglove_counts)
     return {"episode": episode_id, "state": state, "frames": frames, "messages": messages,
-            "foxglove": foxglove_counts}
+            "foxglove": foxglove_counts, "rerun": rerun}
 
 
 def main():
     data_dir = pathlib.Path(sys.argv[1])
     db = sqlite3.connect("file:%s?mode=ro" % (data_dir / "catalog.sqlite"), uri=True)
-    rows = db.execute("SELECT id, file_path, state, frames, messages FROM episodes "
+    rows = db.execute("SELECT id, file_path, state, frames, messages, size_bytes, sha256 FROM episodes "
                       "WHERE state IN ('complete', 'incomplete', 'recovered') ORDER BY started_ns").fetchall()
     for row in rows:
         print(json.dumps(check(data_dir, row)), flush=True)
