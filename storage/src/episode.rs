@@ -63,8 +63,9 @@ fn frame_index(f: &RgbdFrame) -> Vec<u8> {
     .unwrap_or_default()
 }
 
-/// Chunks are closed at about this size (and at least every `flush_every`).
-const CHUNK_BYTES: usize = 8 << 20;
+/// Chunks are closed at about this size (and at least every `flush_every`): Foxglove reads
+/// chunks of up to 4 MB well. A frame bigger than this gets a chunk of its own.
+const CHUNK_BYTES: usize = 4 << 20;
 
 /// Foxglove topics.
 pub mod topics {
@@ -176,26 +177,8 @@ struct Channels {
     points: u16,
 }
 
-/// The episode file: `flush` (which the MCAP writer's `flush` reaches through the
-/// `BufWriter` after closing a chunk) syncs the data to the disk, so a closed chunk survives
-/// a power loss too, not only a crash of the process.
-pub(crate) struct SyncedFile(File);
-
-impl std::io::Write for SyncedFile {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.0.write(buf)
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.0.sync_data()
-    }
-}
-
-impl std::io::Seek for SyncedFile {
-    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
-        self.0.seek(pos)
-    }
-}
+/// Bytes gathered before a write to the file.
+const WRITE_BUFFER: usize = 64 << 10;
 
 /// The MCAP writer settings of every episode file, written or recovered: zstd level 1 (or
 /// none), and a chunk limit far above [`CHUNK_BYTES`] so that the writer closes chunks itself.
@@ -221,7 +204,7 @@ pub struct WriterOptions {
 
 /// An open episode.
 pub struct EpisodeWriter {
-    writer: mcap::Writer<BufWriter<SyncedFile>>,
+    writer: mcap::Writer<BufWriter<File>>,
     part_path: PathBuf,
     final_path: PathBuf,
     channels: Channels,
@@ -237,6 +220,8 @@ pub struct EpisodeWriter {
     buf: Vec<u8>,
     /// SHA-256 of the file, computed on another thread as chunks are closed.
     hash: BackgroundHash,
+    /// The file again, to sync it and read its length.
+    sync: File,
 }
 
 fn stamp(host_ns: i64) -> Option<Timestamp> {
@@ -245,7 +230,7 @@ fn stamp(host_ns: i64) -> Option<Timestamp> {
 }
 
 fn add_foxglove<T: foxglove::Encode>(
-    w: &mut mcap::Writer<BufWriter<SyncedFile>>,
+    w: &mut mcap::Writer<BufWriter<File>>,
     topic: &str,
     path: &Path,
 ) -> Result<u16, StorageError> {
@@ -275,10 +260,13 @@ impl EpisodeWriter {
         let final_path = dir.join(format!("{}.mcap", facts.episode_id));
         let part_path = dir.join(format!("{}.mcap.part", facts.episode_id));
         let file = File::create(&part_path).map_err(StorageError::io(&part_path))?;
+        let sync = file.try_clone().map_err(StorageError::io(&part_path))?;
         let p = part_path.as_path();
         let hash = BackgroundHash::start(p)?;
         let mut writer = mcap_options(zstd)
-            .create(BufWriter::with_capacity(1 << 20, SyncedFile(file)))
+            // Small records are gathered; images (larger than this) go straight to the file,
+            // without a copy through the buffer.
+            .create(BufWriter::with_capacity(WRITE_BUFFER, file))
             .map_err(StorageError::mcap(p))?;
         let raw_schema = writer.add_schema(RAW_SCHEMA, "", b"").map_err(StorageError::mcap(p))?;
         let frame_index_schema = writer
@@ -359,6 +347,7 @@ impl EpisodeWriter {
             interacting_right,
             buf: Vec::new(),
             hash,
+            sync,
         })
     }
 
@@ -424,7 +413,7 @@ impl EpisodeWriter {
             _ => frame.len() * 3 + 512,
         };
         if self.chunk_bytes > 0 && self.chunk_bytes + size > CHUNK_BYTES {
-            self.flush()?;
+            self.close_chunk()?;
         }
         self.chunk_bytes += size;
         // The views first, the raw message last: a frame's index never lacks its images.
@@ -448,11 +437,19 @@ impl EpisodeWriter {
     /// Closes the current chunk and syncs the file to the disk: everything so far survives a
     /// crash of this process or of the machine.
     pub fn flush(&mut self) -> Result<(), StorageError> {
+        self.close_chunk()?;
+        self.sync.sync_data().map_err(StorageError::io(&self.part_path))?;
+        self.last_flush = Instant::now();
+        Ok(())
+    }
+
+    /// Closes the current chunk (it then survives a crash of this process; the periodic
+    /// [`flush`](Self::flush) also syncs it to the disk).
+    fn close_chunk(&mut self) -> Result<(), StorageError> {
         self.writer.flush().map_err(StorageError::mcap(&self.part_path))?;
         // The closed chunk, its indexes and everything before are final now.
-        let len = std::fs::metadata(&self.part_path).map_err(StorageError::io(&self.part_path))?;
-        self.hash.final_up_to(len.len());
-        self.last_flush = Instant::now();
+        let len = self.sync.metadata().map_err(StorageError::io(&self.part_path))?.len();
+        self.hash.final_up_to(len);
         self.chunk_bytes = 0;
         Ok(())
     }
@@ -611,8 +608,9 @@ impl EpisodeWriter {
     /// Writes the summary, syncs, renames `.part` to `.mcap`, and hashes the result.
     pub fn finish(mut self) -> Result<Finished, StorageError> {
         self.writer.finish().map_err(StorageError::mcap(&self.part_path))?;
-        let SyncedFile(file) = self.writer.into_inner().into_inner().map_err(|e| {
-            StorageError::Io { path: self.part_path.display().to_string(), source: e.into_error() }
+        let file = self.writer.into_inner().into_inner().map_err(|e| StorageError::Io {
+            path: self.part_path.display().to_string(),
+            source: e.into_error(),
         })?;
         file.sync_all().map_err(StorageError::io(&self.part_path))?;
         let len = file.metadata().map_err(StorageError::io(&self.part_path))?.len();

@@ -1,0 +1,285 @@
+//! The headset clock mapped to the host clock: `host_ns = headset_ns + offset + rate · (headset_ns − ref)`.
+//!
+//! Each completed `ClockPong` is one NTP exchange: T1 (headset, ping sent), T2 and T3 (host,
+//! ping received and pong sent), T4 (headset, pong received). Its offset is
+//! θ = ((T2 − T1) + (T3 − T4)) / 2 and its round-trip delay δ = (T4 − T1) − (T3 − T2); an
+//! unknown asymmetry of the two paths makes θ wrong by up to ±δ/2, so low-delay exchanges are
+//! the trustworthy ones. The fit keeps, in every `bin_ns` of headset time, the exchange with
+//! the smallest delay (NTP's clock filter), then fits offset and rate through them by least
+//! squares; with too few or too close exchanges the rate is left at zero. Refit whenever new
+//! exchanges arrive.
+
+use vrgps_protocol::ClockPong;
+
+/// One exchange, reduced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClockSample {
+    /// Midpoint of T1 and T4, headset clock.
+    pub headset_ns: i64,
+    /// θ: host minus headset, nanoseconds.
+    pub offset_ns: f64,
+    /// δ: round-trip network delay, nanoseconds.
+    pub delay_ns: f64,
+}
+
+impl ClockSample {
+    /// The exchange's sample, or `None` when it is not completed or its times are
+    /// impossible (negative delay, T4 before T1).
+    pub fn from_pong(p: &ClockPong) -> Option<ClockSample> {
+        if p.t4_headset_ns == 0 || p.t4_headset_ns < p.t1_headset_ns || p.t3_host_ns < p.t2_host_ns
+        {
+            return None;
+        }
+        let (t1, t2, t3, t4) = (
+            p.t1_headset_ns as f64,
+            p.t2_host_ns as f64,
+            p.t3_host_ns as f64,
+            p.t4_headset_ns as f64,
+        );
+        let delay_ns = (t4 - t1) - (t3 - t2);
+        if delay_ns < 0.0 {
+            return None;
+        }
+        Some(ClockSample {
+            headset_ns: p.t1_headset_ns + (p.t4_headset_ns - p.t1_headset_ns) / 2,
+            offset_ns: ((t2 - t1) + (t3 - t4)) / 2.0,
+            delay_ns,
+        })
+    }
+}
+
+/// Settings of the fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClockConfig {
+    /// Keep the lowest-delay exchange in each bin of this much headset time.
+    pub bin_ns: i64,
+    /// Fit a rate only over at least this span of kept exchanges.
+    pub min_rate_span_ns: i64,
+}
+
+impl Default for ClockConfig {
+    fn default() -> Self {
+        ClockConfig { bin_ns: 4_000_000_000, min_rate_span_ns: 10_000_000_000 }
+    }
+}
+
+/// A fitted clock model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClockFit {
+    /// Headset time the fit is centred on.
+    pub reference_headset_ns: i64,
+    /// Host minus headset at the reference, nanoseconds.
+    pub offset_ns: f64,
+    /// Rate error: d(host − headset)/d(headset), dimensionless (80 ppm = 8e-5).
+    pub rate: f64,
+    /// Exchanges used (one per bin) and received.
+    pub used: usize,
+    /// See `used`.
+    pub received: usize,
+    /// RMS residual of the used exchanges about the fit, nanoseconds.
+    pub residual_rms_ns: f64,
+    /// Median half-delay of the used exchanges: the bound on the error an unknown path
+    /// asymmetry can cause, nanoseconds.
+    pub half_delay_ns: f64,
+    /// Headset-time span of the used exchanges.
+    pub first_headset_ns: i64,
+    /// See `first_headset_ns`.
+    pub last_headset_ns: i64,
+}
+
+impl ClockFit {
+    /// The host time of a headset time.
+    pub fn to_host_ns(&self, headset_ns: i64) -> i64 {
+        let dt = (headset_ns - self.reference_headset_ns) as f64;
+        headset_ns + (self.offset_ns + self.rate * dt).round() as i64
+    }
+
+    /// One figure for the fit's uncertainty: the residual and the asymmetry bound, added
+    /// in quadrature, nanoseconds.
+    pub fn uncertainty_ns(&self) -> f64 {
+        self.residual_rms_ns.hypot(self.half_delay_ns)
+    }
+}
+
+/// Collects exchanges and fits them.
+#[derive(Debug, Clone, Default)]
+pub struct ClockModel {
+    config: ClockConfig,
+    samples: Vec<ClockSample>,
+}
+
+impl ClockModel {
+    /// An empty model.
+    pub fn new(config: ClockConfig) -> ClockModel {
+        ClockModel { config, samples: Vec::new() }
+    }
+
+    /// Adds a completed exchange; returns whether it was usable.
+    pub fn push(&mut self, pong: &ClockPong) -> bool {
+        match ClockSample::from_pong(pong) {
+            Some(s) => {
+                self.samples.push(s);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Exchanges so far.
+    pub fn samples(&self) -> &[ClockSample] {
+        &self.samples
+    }
+
+    /// The fit through the exchanges so far, `None` before the first.
+    pub fn fit(&self) -> Option<ClockFit> {
+        if self.samples.is_empty() {
+            return None;
+        }
+        let mut sorted = self.samples.clone();
+        sorted.sort_by_key(|s| s.headset_ns);
+        // The lowest-delay exchange of each bin.
+        let bin = self.config.bin_ns.max(1);
+        let mut kept: Vec<ClockSample> = Vec::new();
+        for s in sorted {
+            match kept.last_mut() {
+                Some(last) if last.headset_ns.div_euclid(bin) == s.headset_ns.div_euclid(bin) => {
+                    if s.delay_ns < last.delay_ns {
+                        *last = s;
+                    }
+                }
+                _ => kept.push(s),
+            }
+        }
+        let n = kept.len();
+        let first = kept[0].headset_ns;
+        let last = kept[n - 1].headset_ns;
+        let reference = first + (last - first) / 2;
+        let xs: Vec<f64> = kept.iter().map(|s| (s.headset_ns - reference) as f64).collect();
+        let ys: Vec<f64> = kept.iter().map(|s| s.offset_ns).collect();
+        let mean_x = xs.iter().sum::<f64>() / n as f64;
+        let mean_y = ys.iter().sum::<f64>() / n as f64;
+        let sxx: f64 = xs.iter().map(|x| (x - mean_x).powi(2)).sum();
+        let rate = if n >= 3 && last - first >= self.config.min_rate_span_ns && sxx > 0.0 {
+            xs.iter().zip(&ys).map(|(x, y)| (x - mean_x) * (y - mean_y)).sum::<f64>() / sxx
+        } else {
+            0.0
+        };
+        let offset_ns = mean_y - rate * mean_x;
+        let residual_rms_ns = if n > 1 {
+            let ss: f64 = xs.iter().zip(&ys).map(|(x, y)| (y - offset_ns - rate * x).powi(2)).sum();
+            let dof = if rate == 0.0 { n - 1 } else { n.saturating_sub(2).max(1) };
+            (ss / dof as f64).sqrt()
+        } else {
+            0.0
+        };
+        let mut halves: Vec<f64> = kept.iter().map(|s| s.delay_ns / 2.0).collect();
+        halves.sort_by(f64::total_cmp);
+        Some(ClockFit {
+            reference_headset_ns: reference,
+            offset_ns,
+            rate,
+            used: n,
+            received: self.samples.len(),
+            residual_rms_ns,
+            half_delay_ns: halves[n / 2],
+            first_headset_ns: first,
+            last_headset_ns: last,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Host = headset·(1 − drift) − offset... built the other way round: a true headset clock
+    /// `headset = offset + host·(1 + drift)`, exchanges with given one-way delays.
+    fn exchange(
+        seq: u32,
+        host_ns: i64,
+        up_ns: i64,
+        down_ns: i64,
+        offset_ns: i64,
+        ppm: f64,
+    ) -> ClockPong {
+        let headset = |host: i64| offset_ns + host + (host as f64 * ppm * 1e-6) as i64;
+        let t2 = host_ns + up_ns;
+        let t3 = t2 + 100_000;
+        ClockPong {
+            seq,
+            t1_headset_ns: headset(host_ns),
+            t2_host_ns: t2,
+            t3_host_ns: t3,
+            t4_headset_ns: headset(t3 + down_ns),
+        }
+    }
+
+    #[test]
+    fn symmetric_delays_give_the_exact_offset_and_rate() {
+        let mut model = ClockModel::new(ClockConfig::default());
+        for k in 0..30 {
+            assert!(model.push(&exchange(
+                k,
+                i64::from(k) * 2_000_000_000,
+                3_000_000,
+                3_000_000,
+                12_500_000_000,
+                80.0
+            )));
+        }
+        let fit = model.fit().expect("fit");
+        // headset = off + host(1+d) → host = (headset − off)/(1+d).
+        for host in [0i64, 17_000_000_000, 58_000_000_000] {
+            let headset = 12_500_000_000 + host + (host as f64 * 80e-6) as i64;
+            let err = fit.to_host_ns(headset) - host;
+            assert!(err.abs() < 20_000, "{err} ns at {host}");
+        }
+        assert!((fit.rate + 80e-6).abs() < 1e-6, "{}", fit.rate);
+        assert!((fit.half_delay_ns - 3_000_000.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn the_lowest_delay_exchange_of_a_bin_wins() {
+        let mut model =
+            ClockModel::new(ClockConfig { bin_ns: 10_000_000_000, ..Default::default() });
+        // Same bin: one quiet exchange, three with a slow uplink (biased by +δ/2).
+        model.push(&exchange(1, 1_000_000_000, 1_000_000, 1_000_000, 5_000_000_000, 0.0));
+        for k in 2..5 {
+            model.push(&exchange(
+                k,
+                i64::from(k) * 1_000_000_000,
+                40_000_000,
+                1_000_000,
+                5_000_000_000,
+                0.0,
+            ));
+        }
+        let fit = model.fit().expect("fit");
+        assert_eq!((fit.used, fit.received), (1, 4));
+        assert!((fit.offset_ns + 5_000_000_000.0).abs() < 1.0, "{}", fit.offset_ns);
+        assert_eq!(fit.rate, 0.0);
+    }
+
+    #[test]
+    fn incomplete_and_impossible_exchanges_are_refused() {
+        let mut model = ClockModel::new(ClockConfig::default());
+        let mut p = exchange(1, 0, 1, 1, 0, 0.0);
+        p.t4_headset_ns = 0;
+        assert!(!model.push(&p));
+        let mut p = exchange(1, 0, 1, 1, 0, 0.0);
+        p.t4_headset_ns = p.t1_headset_ns - 1;
+        assert!(!model.push(&p));
+        assert!(model.fit().is_none());
+    }
+
+    #[test]
+    fn a_short_span_fits_the_offset_only() {
+        let mut model = ClockModel::new(ClockConfig::default());
+        for k in 0..3 {
+            model.push(&exchange(k, i64::from(k) * 4_000_000_000, 2_000_000, 2_000_000, 0, 500.0));
+        }
+        let fit = model.fit().expect("fit");
+        assert_eq!(fit.rate, 0.0, "8 s is too short for a rate");
+        assert!(fit.residual_rms_ns > 0.0);
+    }
+}
