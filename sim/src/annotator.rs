@@ -41,6 +41,8 @@ pub struct TrueState {
     pub hands: [HandPose; 2],
     /// A take is being recorded.
     pub recording: bool,
+    /// The interacting hand holds the part (its pinch point is on the contact point).
+    pub contact: bool,
 }
 
 /// A scripted annotator for one object.
@@ -57,6 +59,9 @@ pub struct Annotator {
     pub takes: u32,
     /// Where the annotator put q1 and q2 (true axis plus placement error), world frame.
     pub placed: [Point3; 2],
+    /// Amplitude of the head's natural turning (yaw; pitch is 0.6 of it), radians: people
+    /// glance between the object and their hand. 0 holds the head still.
+    pub head_sway_rad: f64,
     views: Vec<Iso3>,
 }
 
@@ -107,7 +112,15 @@ impl Annotator {
                 world_from_camera * head_from_camera.inverse()
             })
             .collect();
-        Annotator { object, interacting, head_from_camera, takes, placed, views }
+        Annotator {
+            object,
+            interacting,
+            head_from_camera,
+            takes,
+            placed,
+            views,
+            head_sway_rad: 0.0,
+        }
     }
 
     /// Length of the session, seconds.
@@ -177,10 +190,17 @@ impl Annotator {
             0.006 * (1.1 * t_s).cos(),
         );
         world_from_head.translation.vector += sway;
+        // And natural turning: yaw at 0.4 Hz, pitch at 0.55 Hz (head frame: y down, x right).
+        let yaw = self.head_sway_rad * (std::f64::consts::TAU * 0.4 * t_s).sin();
+        let pitch = 0.6 * self.head_sway_rad * (std::f64::consts::TAU * 0.55 * t_s + 1.0).sin();
+        world_from_head.rotation = world_from_head.rotation
+            * UnitQuat::from_axis_angle(&Vec3::y_axis(), yaw)
+            * UnitQuat::from_axis_angle(&Vec3::x_axis(), pitch);
         let (lo, hi) = self.object.range;
         let joint_q = lo + (hi - lo) * smoothstep((tau - 3.6) / 4.0);
         let contact = self.object.gps(joint_q).m;
 
+        let mut holds = false;
         let hands = [Handedness::Left, Handedness::Right].map(|side| {
             let rest = self.rest_pose(side, &world_from_head);
             let mut hand = HandPose { side, world_from_wrist: rest, curl: 0.3, pinch: 0.0 };
@@ -189,6 +209,7 @@ impl Annotator {
                 let (reach, hold) =
                     (smoothstep((tau - 3.0) / 0.6), 1.0 - smoothstep((tau - 7.6) / 0.6));
                 let s = reach.min(hold);
+                holds = s >= 1.0;
                 hand.world_from_wrist = interpolate(&rest, &grasp, s);
                 hand.pinch = s;
             } else {
@@ -204,6 +225,7 @@ impl Annotator {
             joint_q,
             hands,
             recording: (START_S..STOP_S).contains(&tau),
+            contact: holds,
         }
     }
 }

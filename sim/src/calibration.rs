@@ -176,6 +176,7 @@ impl CalibrationScript {
             joint_q: 0.0,
             hands,
             recording: false,
+            contact: false,
         }
     }
 }

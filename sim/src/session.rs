@@ -54,8 +54,13 @@ pub struct SimConfig {
     pub hand_delay_s: f64,
     /// SLAM jitter of the head pose, metres RMS.
     pub slam_jitter_m: f64,
+    /// SLAM jitter of the head pose's rotation, radians RMS per axis.
+    pub slam_jitter_rad: f64,
     /// Placement error of q1 and q2, metres RMS.
     pub placement_error_m: f64,
+    /// Amplitude of the annotator's natural head turning (yaw; pitch 0.6 of it), degrees:
+    /// at the default the head turns at up to about 25°/s, an ordinary glance.
+    pub head_sway_deg: f64,
     /// Headset clock minus host clock at the session start, seconds.
     pub clock_offset_s: f64,
     /// Headset clock rate error, parts per million.
@@ -90,7 +95,9 @@ impl Default for SimConfig {
             hand_noise_m: 0.01,
             hand_delay_s: 0.04,
             slam_jitter_m: 0.002,
+            slam_jitter_rad: 0.0009,
             placement_error_m: 0.005,
+            head_sway_deg: 6.0,
             clock_offset_s: 12.5,
             clock_drift_ppm: 80.0,
             wifi_latency_s: (0.001, 0.04),
@@ -135,6 +142,8 @@ pub struct FrameTruth {
     pub dropped: bool,
     /// Whether a take was being recorded.
     pub recording: bool,
+    /// Whether the interacting hand holds the part (p is on the contact point).
+    pub contact: bool,
     /// Joint state (radians or metres).
     pub joint_q: f64,
     /// True q1, q2, p and contact point m (none in a calibration session).
@@ -254,7 +263,7 @@ impl Session {
     pub fn new(config: SimConfig, host_start_ns: i64) -> Session {
         let object = Articulated::generate(config.part_class, config.seed);
         let head_from_camera = config.camera_from_headset().inverse();
-        let annotator = Annotator::new(
+        let mut annotator = Annotator::new(
             object,
             config.interacting_hand,
             head_from_camera,
@@ -262,6 +271,7 @@ impl Session {
             config.placement_error_m,
             config.seed,
         );
+        annotator.head_sway_rad = config.head_sway_deg.to_radians();
         Self::with_script(config, Script::Annotate(Box::new(annotator)), host_start_ns)
     }
 
@@ -409,8 +419,9 @@ impl Session {
             let state = self.script.state(t);
             let jitter = Vec3::new(rng.normal(), rng.normal(), rng.normal())
                 * (c.slam_jitter_m / 3f64.sqrt());
-            let rot_jitter =
-                UnitQuat::new(Vec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.0009);
+            let rot_jitter = UnitQuat::new(
+                Vec3::new(rng.normal(), rng.normal(), rng.normal()) * c.slam_jitter_rad,
+            );
             let mut reported = self.reported_from_world(t) * state.world_from_head;
             reported.translation.vector += jitter;
             reported.rotation = rot_jitter * reported.rotation;
@@ -527,6 +538,7 @@ impl Session {
             host_ns: self.host_start_ns + ns(t_s),
             dropped,
             recording: state.recording,
+            contact: state.contact,
             joint_q: state.joint_q,
             q1: gps.and_then(|g| in_camera(g.q1)),
             q2: gps.and_then(|g| in_camera(g.q2)),

@@ -1,0 +1,103 @@
+//! Labels of simulated takes against the simulator's ground truth.
+
+mod harness;
+
+use harness::{noise_free, quantile, run};
+use vrgps_label::Timing;
+use vrgps_protocol::PartClass;
+
+/// Without noise, what the system adds is below 0.1 mm and 0.01°: the clock model, the
+/// Unity conversion, the calibration chain and the interpolation are exact.
+#[test]
+fn noise_free_labels_are_exact() {
+    for class in PartClass::ALL {
+        let e = run(&noise_free(class, 3), Timing::ClockModel);
+        let max_mm = |v: &[f64]| quantile(v, 1.0) * 1e3;
+        eprintln!(
+            "{class:?}: {} frames, q1 {:.4} mm, q2 {:.4} mm, p {:.4} mm ({} steady contact frames; \
+             {:.4} mm over all {}), direction {:.6}°, clock {:.4} ms (maxima)",
+            e.frames,
+            max_mm(&e.q1_m),
+            max_mm(&e.q2_m),
+            max_mm(&e.p_steady_m),
+            e.p_steady_m.len(),
+            max_mm(&e.p_m),
+            e.p_m.len(),
+            quantile(&e.direction_deg, 1.0),
+            quantile(&e.clock_s, 1.0) * 1e3,
+        );
+        assert_eq!(e.unlabelled, 0, "{class:?}: every recorded frame gets a label");
+        assert!(e.frames > 150 && e.p_steady_m.len() > 90, "{class:?}: {} frames", e.frames);
+        if !class.is_prismatic() {
+            // A prismatic axis is moved through the part's centre as seen in depth; its
+            // position is checked by the realistic test's table, its direction here.
+            assert!(max_mm(&e.q1_m) < 0.1 && max_mm(&e.q2_m) < 0.1, "{class:?}");
+        }
+        assert!(max_mm(&e.p_steady_m) < 0.1, "{class:?}");
+        assert!(quantile(&e.direction_deg, 1.0) < 0.01, "{class:?}");
+        assert!(quantile(&e.clock_s, 1.0) < 1e-5, "{class:?}: clock within 10 µs");
+    }
+}
+
+/// With the simulator's realistic noise, per class: our labels against ARCap's way of
+/// labelling the same sessions (arrival stamps, latest sample, no clock model). Prints the
+/// README's table. Asserts that ours are never worse, and that the clock model keeps time
+/// to a few milliseconds where arrival stamping is off by the camera's 15–50 ms lag.
+///
+/// The issue's bound (our q and p errors at most a third of the baseline's) does not hold
+/// in the simulator and is not asserted: placement error, SLAM jitter and hand-tracking
+/// noise, which both pipelines share, dominate; see the README.
+#[test]
+fn realistic_labels_against_arrival_stamping() {
+    let mm = |v: &[f64], q: f64| quantile(v, q) * 1e3;
+    eprintln!(
+        "| class | timing | q1 mm (median / p95) | q2 mm | q as placed mm | p mm | axis ° | time error ms |"
+    );
+    eprintln!("|---|---|---|---|---|---|---|---|");
+    for class in PartClass::ALL {
+        let seeds = 1..=3;
+        let mut results = Vec::new();
+        for timing in [Timing::ClockModel, Timing::Arrival] {
+            let e =
+                harness::merge(seeds.clone().map(|s| run(&harness::realistic(class, s), timing)));
+            let name = match timing {
+                Timing::ClockModel => "vrgps",
+                Timing::Arrival => "arrival (ARCap)",
+            };
+            eprintln!(
+                "| {} | {name} | {:.1} / {:.1} | {:.1} / {:.1} | {} | {:.1} / {:.1} | {:.2} / {:.2} | {:.1} / {:.1} |",
+                class.name(),
+                mm(&e.q1_m, 0.5),
+                mm(&e.q1_m, 0.95),
+                mm(&e.q2_m, 0.5),
+                mm(&e.q2_m, 0.95),
+                if e.q_as_placed_m.is_empty() {
+                    "–".to_owned()
+                } else {
+                    format!("{:.1} / {:.1}", mm(&e.q_as_placed_m, 0.5), mm(&e.q_as_placed_m, 0.95))
+                },
+                mm(&e.p_m, 0.5),
+                mm(&e.p_m, 0.95),
+                quantile(&e.direction_deg, 0.5),
+                quantile(&e.direction_deg, 0.95),
+                mm(&e.clock_s, 0.5),
+                mm(&e.clock_s, 0.95),
+            );
+            results.push(e);
+        }
+        let (ours, arrival) = (&results[0], &results[1]);
+        assert!(mm(&ours.p_m, 0.5) <= mm(&arrival.p_m, 0.5), "{class:?}: p");
+        if !class.is_prismatic() {
+            assert!(mm(&ours.q_as_placed_m, 0.5) < mm(&arrival.q_as_placed_m, 0.5), "{class:?}: q");
+        }
+        // One exchange every 2 s over Wi-Fi with 1–40 ms one-way delays: the fit's error
+        // stays a few ms, a third of arrival stamping's typical error or less.
+        assert!(
+            mm(&ours.clock_s, 0.95) < mm(&arrival.clock_s, 0.5) / 3.0,
+            "{class:?}: clock p95 {}",
+            mm(&ours.clock_s, 0.95)
+        );
+        assert!(mm(&arrival.clock_s, 0.5) > 15.0, "{class:?}: arrival stamps lag");
+        assert_eq!(ours.unlabelled, 0, "{class:?}");
+    }
+}

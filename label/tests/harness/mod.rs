@@ -1,0 +1,200 @@
+//! Simulated sessions labelled and compared with the simulator's ground truth: shared by
+//! the accuracy tests and the accuracy report (`cargo bench -p vrgps-label --bench accuracy`).
+
+#![allow(dead_code)]
+
+use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
+use vrgps_label::{LabelConfig, Labeller, TakeFacts, Timing};
+use vrgps_protocol::{ClockPong, Message, PartClass};
+use vrgps_sim::rng::Rng;
+use vrgps_sim::session::{FrameTruth, Session, SimConfig};
+
+/// Host clock at session time 0.
+pub(crate) const HOST_START_NS: i64 = 1_800_000_000_000_000_000;
+
+/// The simulator with every source of error off: exact hands, exact placement, no SLAM
+/// jitter, a symmetric network (so a clock exchange has no asymmetry), nothing lost. The
+/// clock offset and drift and the hand tracker's 40 ms delay stay on: they are not noise,
+/// the clock model and the labeller's hand latency remove them.
+pub(crate) fn noise_free(part_class: PartClass, seed: u64) -> SimConfig {
+    SimConfig {
+        seed,
+        part_class,
+        takes: 1,
+        width: 212,
+        height: 120,
+        hand_noise_m: 0.0,
+        slam_jitter_m: 0.0,
+        slam_jitter_rad: 0.0,
+        placement_error_m: 0.0,
+        wifi_latency_s: (0.005, 0.005),
+        wifi_loss: 0.0,
+        camera_drop: 0.0,
+        ..SimConfig::default()
+    }
+}
+
+/// The simulator's defaults (realistic noise), one take, a small image.
+pub(crate) fn realistic(part_class: PartClass, seed: u64) -> SimConfig {
+    SimConfig { seed, part_class, takes: 1, width: 212, height: 120, ..SimConfig::default() }
+}
+
+/// Per-frame errors against the truth.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Errors {
+    /// |q1 − true q1|, |q2 − true q2|, metres (revolute: the true axis points; prismatic:
+    /// the true axis through the part's centre).
+    pub(crate) q1_m: Vec<f64>,
+    /// See `q1_m`.
+    pub(crate) q2_m: Vec<f64>,
+    /// q1 and q2 against where the annotator placed them, carried by the true camera pose:
+    /// what the system adds, without the annotator's placement error.
+    pub(crate) q_as_placed_m: Vec<f64>,
+    /// Axis direction error, degrees.
+    pub(crate) direction_deg: Vec<f64>,
+    /// |p − true p| while the hand holds the part, metres.
+    pub(crate) p_m: Vec<f64>,
+    /// The same, only where the hand has held the part for 0.1 s either side.
+    pub(crate) p_steady_m: Vec<f64>,
+    /// |host time the model gives a headset time − the true one|, seconds (for arrival
+    /// stamping: |stamp − mid-exposure| of the frames).
+    pub(crate) clock_s: Vec<f64>,
+    /// Frames in takes without a label (pose or hand missing).
+    pub(crate) unlabelled: usize,
+    /// Frames in takes.
+    pub(crate) frames: usize,
+}
+
+fn point(a: [f64; 3]) -> Point3 {
+    Point3::new(a[0], a[1], a[2])
+}
+
+fn iso(t: &([f64; 3], [f64; 4])) -> Iso3 {
+    let (p, q) = t;
+    Iso3::from_parts(
+        Vec3::new(p[0], p[1], p[2]).into(),
+        UnitQuat::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2])),
+    )
+}
+
+/// Plays `config` through the labeller with `timing` and compares every recorded frame
+/// with the truth. Clock exchanges run every 2 s, with one-way delays drawn from the
+/// session's Wi-Fi latency range.
+pub(crate) fn run(config: &SimConfig, timing: Timing) -> Errors {
+    let mut session = Session::new(config.clone(), HOST_START_NS);
+    let placed = session.script.placed().expect("an annotation session");
+    let duration = session.script.duration_s();
+    let mut labeller = Labeller::new(LabelConfig::default());
+    let mut rng = Rng::new(config.seed, 77);
+    let mut k = 0u32;
+    let mut t = 0.5;
+    while t < duration {
+        let (lo, hi) = config.wifi_latency_s;
+        let (up, down) = (rng.range(lo, hi), rng.range(lo, hi));
+        let ns = |s: f64| (s * 1e9).round() as i64;
+        let t2 = HOST_START_NS + ns(t + up);
+        let pong = ClockPong {
+            seq: k,
+            t1_headset_ns: session.headset_ns(t),
+            t2_host_ns: t2,
+            t3_host_ns: t2 + 100_000,
+            t4_headset_ns: session.headset_ns(t + up + 0.0001 + down),
+        };
+        labeller.push(t2, &Message::ClockPong(pong));
+        k += 1;
+        t += 2.0;
+    }
+    let mut truths: Vec<FrameTruth> = Vec::new();
+    for event in session.by_ref() {
+        // Delivery times are session times; the host clock is offset from them.
+        labeller.push(HOST_START_NS + event.deliver_ns, &event.message);
+        if let Some(truth) = event.truth {
+            truths.push(truth);
+        }
+    }
+    let facts = TakeFacts {
+        part_class: config.part_class,
+        interacting: config.interacting_hand,
+        camera_from_headset: config.camera_from_headset(),
+    };
+    let labels = labeller.label(&facts, timing);
+    let clock = labels.clock;
+    // In contact for 0.1 s either side: the interpolation's neighbours are all on the part.
+    // (The simulated hand starts and stops with a step in acceleration, which no sampled
+    // track follows exactly; a real hand does not.)
+    let contact_at: Vec<(f64, bool)> = truths.iter().map(|t| (t.t_s, t.contact)).collect();
+    let steady =
+        |t_s: f64| contact_at.iter().filter(|(t, _)| (t - t_s).abs() <= 0.1).all(|(_, c)| *c);
+    let mut e = Errors::default();
+    let by_frame: std::collections::BTreeMap<u64, &vrgps_label::FrameLabel> =
+        labels.frames.iter().map(|f| (f.frame_number, f)).collect();
+    for truth in truths.iter().filter(|t| t.recording && !t.dropped) {
+        e.frames += 1;
+        let Some(label) = by_frame.get(&truth.frame_number) else {
+            e.unlabelled += 1;
+            continue;
+        };
+        let (Some(q1), Some(q2), Some(tq1), Some(tq2)) = (label.q1, label.q2, truth.q1, truth.q2)
+        else {
+            e.unlabelled += 1;
+            continue;
+        };
+        let (q1, q2, tq1, tq2) = (point(q1), point(q2), point(tq1), point(tq2));
+        e.q1_m.push((q1 - tq1).norm());
+        e.q2_m.push((q2 - tq2).norm());
+        let camera_from_world = iso(&truth.world_from_camera).inverse();
+        if !config.part_class.is_prismatic() {
+            for (q, w) in [(q1, placed[0]), (q2, placed[1])] {
+                e.q_as_placed_m.push((q - camera_from_world * w).norm());
+            }
+        } else {
+            // Direction only: the axis's position is moved through the part's centre.
+        }
+        let cos = (q2 - q1).normalize().dot(&(tq2 - tq1).normalize()).clamp(-1.0, 1.0);
+        e.direction_deg.push(cos.acos().to_degrees());
+        if truth.contact
+            && let (Some(p), Some(tp)) = (label.p, truth.p)
+        {
+            e.p_m.push((point(p) - point(tp)).norm());
+            if steady(truth.t_s) {
+                e.p_steady_m.push((point(p) - point(tp)).norm());
+            }
+        }
+        match (timing, clock) {
+            (Timing::ClockModel, Some(fit)) => {
+                let headset = session.headset_ns(truth.t_s);
+                e.clock_s.push((fit.to_host_ns(headset) - truth.host_ns).abs() as f64 * 1e-9);
+            }
+            _ => e.clock_s.push((label.host_ns - truth.host_ns).abs() as f64 * 1e-9),
+        }
+    }
+    e
+}
+
+/// The `q`-quantile (0..=1) of `values` (nearest rank); NaN when empty.
+pub(crate) fn quantile(values: &[f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    v[i]
+}
+
+/// All errors of several runs together.
+pub(crate) fn merge(runs: impl IntoIterator<Item = Errors>) -> Errors {
+    let mut all = Errors::default();
+    for e in runs {
+        all.q1_m.extend(e.q1_m);
+        all.q2_m.extend(e.q2_m);
+        all.q_as_placed_m.extend(e.q_as_placed_m);
+        all.direction_deg.extend(e.direction_deg);
+        all.p_m.extend(e.p_m);
+        all.p_steady_m.extend(e.p_steady_m);
+        all.clock_s.extend(e.clock_s);
+        all.unlabelled += e.unlabelled;
+        all.frames += e.frames;
+    }
+    all
+}
