@@ -35,6 +35,13 @@ for dep in tokio zenoh axum opencv; do
   forbid vrgps-record "$dep" "record is the sans-IO pinch detector and episode state machine"
   forbid vrgps-storage "$dep" "storage writes files and the catalog; it knows no network"
 done
+for dep in tokio zenoh axum opencv rusqlite mcap vrgps-sim vrgps-storage; do
+  forbid vrgps-label "$dep" "label is the sans-IO clock model, alignment and labeller"
+done
+if grep -rnE 'std::(fs|net|thread|time::(Instant|SystemTime))|tokio' label/src; then
+  echo "architecture: label/src does IO or reads clocks"
+  fail=1
+fi
 if grep -rnE 'std::(fs|net|thread|time::Instant)|tokio' record/src; then
   echo "architecture: record/src does IO or reads clocks"
   fail=1
