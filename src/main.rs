@@ -43,6 +43,19 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Label an episode again from its raw messages (with the configured calibration and
+    /// `[labels]` settings) and rewrite its label channels. Given an episode id, the file is
+    /// found through the catalog, which is updated; given a file, only the file changes.
+    Relabel {
+        /// An episode id (with `--data-dir`) or an `.mcap` file.
+        episode: String,
+        /// A TOML file layered over the embedded defaults.
+        #[arg(long, env = "VRGPS_CONFIG")]
+        config: Option<PathBuf>,
+        /// The data directory holding the catalog.
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+    },
 }
 
 /// The simulated session: which object and how much.
@@ -198,6 +211,7 @@ fn main() -> anyhow::Result<()> {
         Command::ImportRealsense(args) => runtime.block_on(import_realsense(args)),
         Command::Verify { file } => verify(&file),
         Command::Recover { file, out } => recover(&file, out),
+        Command::Relabel { episode, config, data_dir } => relabel(&episode, config, data_dir),
     }
 }
 
@@ -295,6 +309,34 @@ async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
     tracing::info!(%report, "recording imported");
     println_json(&report)?;
     Ok(())
+}
+
+fn relabel(
+    episode: &str,
+    config: Option<PathBuf>,
+    data_dir: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let overrides = vrgps_server::Overrides { data_dir, ..Default::default() };
+    let config = Config::load(config.as_deref(), &overrides)?;
+    let settings = vrgps_server::labelling::LabelSettings::from_config(&config.labels);
+    let as_file = PathBuf::from(episode);
+    let (path, catalog_row) = if as_file.is_file() {
+        (as_file, None)
+    } else {
+        let catalog = vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?;
+        let row = catalog
+            .episode(episode)?
+            .with_context(|| format!("no file {episode} and no such episode in the catalog"))?;
+        (config.data_dir.join(&row.file_path), Some((catalog, row.id)))
+    };
+    let (size, sha256, summary) = vrgps_server::labelling::label_episode(&path, &settings)?;
+    if let Some((mut catalog, id)) = catalog_row {
+        let json = serde_json::to_string(&summary)?;
+        catalog.set_labels(&id, size, &sha256, &json, vrgps_transport::host_now_ns())?;
+    }
+    println_json(&serde_json::json!({
+        "file": path, "size_bytes": size, "sha256": sha256, "labels": summary,
+    }))
 }
 
 fn verify(file: &std::path::Path) -> anyhow::Result<()> {

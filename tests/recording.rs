@@ -16,11 +16,13 @@ fn python() -> std::path::PathBuf {
     p
 }
 
-/// Runs `check_episodes.py` on a data directory: one JSON object per episode.
-fn check_episodes(data_dir: &Path) -> Vec<serde_json::Value> {
+/// Runs `check_episodes.py` on a data directory (and the simulator's truth): one JSON
+/// object per episode.
+fn check_episodes(data_dir: &Path, truth: Option<&Path>) -> Vec<serde_json::Value> {
     let out = Command::new(python())
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_episodes.py"))
         .arg(data_dir)
+        .args(truth)
         .output()
         .expect("run check_episodes.py");
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -40,15 +42,26 @@ fn three_simulated_takes_are_three_episodes_the_python_reader_opens() {
         .args(["demo", "--exit", "--takes", "3", "--width", "424", "--height", "240"])
         .arg("--data-dir")
         .arg(&data)
+        .arg("--truth")
+        .arg(dir.path().join("truth"))
         .env("VRGPS_LOG", "info,zenoh=warn")
         .output()
         .expect("run vrgps demo");
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "demo failed:\n{log}");
-    let episodes = check_episodes(&data);
+    let episodes = check_episodes(&data, Some(&dir.path().join("truth")));
     assert_eq!(episodes.len(), 3, "{episodes:?}\n{log}");
     for e in &episodes {
         assert_eq!(e["state"], "complete", "{e}");
+        // Labelled by the server after each take, through the real WebSocket and zenoh, and
+        // as accurate as the labeller is on its own (label/tests/accuracy.rs: q 3.4 mm and
+        // p 10 mm medians with the simulator's noise; here a little margin for timing).
+        assert_eq!(e["labelled"], true, "{e}");
+        let errors = &e["label_errors"];
+        let q = errors["q_median_mm"].as_f64().expect("q error");
+        let p = errors["p_median_mm"].as_f64().expect("p error");
+        assert!(q < 6.0 && p < 15.0, "label errors against the truth: {errors}");
+        assert!(errors["q_frames"].as_u64() > Some(150), "{errors}");
         // A take is 6 s between the pinches plus 1 s of pre-roll, at 30 fps, less the
         // simulator's 1 % dropped frames.
         let frames = e["frames"].as_u64().expect("frames");
@@ -117,7 +130,12 @@ fn a_sigkill_mid_take_loses_at_most_the_last_second() {
         "{}",
         server.log()
     );
-    let episodes = check_episodes(&server.data_path());
+    assert!(
+        server.wait_for_log("episode labelled", Duration::from_secs(30)),
+        "the recovered take is labelled too: {}",
+        server.log()
+    );
+    let episodes = check_episodes(&server.data_path(), None);
     assert_eq!(episodes.len(), 1, "{episodes:?}");
     let e = &episodes[0];
     assert_eq!(e["state"], "recovered", "{e}");

@@ -6,8 +6,8 @@
 //! unknown asymmetry of the two paths makes θ wrong by up to ±δ/2, so low-delay exchanges are
 //! the trustworthy ones. The fit keeps, in every `bin_ns` of headset time, the exchange with
 //! the smallest delay (NTP's clock filter), then fits offset and rate through them by least
-//! squares; with too few or too close exchanges the rate is left at zero. Refit whenever new
-//! exchanges arrive.
+//! squares; with too few, too close or too noisy exchanges (the rate's standard error above
+//! `max_rate_error`) the rate is left at zero. Refit whenever new exchanges arrive.
 
 use vrgps_protocol::ClockPong;
 
@@ -55,11 +55,13 @@ pub struct ClockConfig {
     pub bin_ns: i64,
     /// Fit a rate only over at least this span of kept exchanges.
     pub min_rate_span_ns: i64,
+    /// ... and only when its standard error is at most this (dimensionless; 2e-5 = 20 ppm).
+    pub max_rate_error: f64,
 }
 
 impl Default for ClockConfig {
     fn default() -> Self {
-        ClockConfig { bin_ns: 4_000_000_000, min_rate_span_ns: 4_000_000_000 }
+        ClockConfig { bin_ns: 4_000_000_000, min_rate_span_ns: 4_000_000_000, max_rate_error: 2e-5 }
     }
 }
 
@@ -159,8 +161,25 @@ impl ClockModel {
         let mean_x = xs.iter().sum::<f64>() / n as f64;
         let mean_y = ys.iter().sum::<f64>() / n as f64;
         let sxx: f64 = xs.iter().map(|x| (x - mean_x).powi(2)).sum();
-        let rate = if n >= 3 && last - first >= self.config.min_rate_span_ns && sxx > 0.0 {
+        let slope = if sxx > 0.0 {
             xs.iter().zip(&ys).map(|(x, y)| (x - mean_x) * (y - mean_y)).sum::<f64>() / sxx
+        } else {
+            0.0
+        };
+        // The rate is fitted only when the exchanges pin it down: enough of them, over
+        // enough time, with a standard error below `max_rate_error`. Otherwise a noisy
+        // slope would do more harm at the ends than the drift it corrects.
+        let slope_error = if n >= 3 && sxx > 0.0 {
+            let ss: f64 =
+                xs.iter().zip(&ys).map(|(x, y)| (y - mean_y - slope * (x - mean_x)).powi(2)).sum();
+            (ss / (n - 2) as f64 / sxx).sqrt()
+        } else {
+            f64::INFINITY
+        };
+        let rate = if last - first >= self.config.min_rate_span_ns
+            && slope_error <= self.config.max_rate_error
+        {
+            slope
         } else {
             0.0
         };
@@ -258,6 +277,17 @@ mod tests {
         assert_eq!((fit.used, fit.received), (1, 4));
         assert!((fit.offset_ns + 5_000_000_000.0).abs() < 1.0, "{}", fit.offset_ns);
         assert_eq!(fit.rate, 0.0);
+    }
+
+    #[test]
+    fn a_noisy_rate_is_not_fitted() {
+        let mut model = ClockModel::new(ClockConfig::default());
+        // Three exchanges 4 s apart with 1 ms and 9 ms uplinks: offsets off by up to 4 ms.
+        for (k, up) in [(0, 1_000_000), (1, 9_000_000), (2, 1_000_000)] {
+            model.push(&exchange(k, i64::from(k) * 4_000_000_000, up, 1_000_000, 0, 0.0));
+        }
+        let fit = model.fit().expect("fit");
+        assert_eq!(fit.rate, 0.0, "a slope from 3 noisy points is worse than none");
     }
 
     #[test]

@@ -29,6 +29,8 @@ pub struct Config {
     pub ingest: IngestConfig,
     /// Episode recording.
     pub recording: RecordingConfig,
+    /// `[labels]`.
+    pub labels: LabelsConfig,
     /// Rigs allowed to send, by id.
     pub rigs: BTreeMap<String, RigConfig>,
 }
@@ -77,6 +79,50 @@ pub struct IngestConfig {
     pub camera_timeout_ms: u64,
 }
 
+/// `[labels]`: labelling each take after it is written (`vrgps-label`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LabelsConfig {
+    /// Label each take when it is written.
+    pub enabled: bool,
+    /// The hand tracker's delay, milliseconds.
+    pub hand_latency_ms: f64,
+    /// Largest interval between two head poses to interpolate across, milliseconds.
+    pub max_pose_gap_ms: f64,
+    /// Largest interval between two hand samples to interpolate across, milliseconds.
+    pub max_hand_gap_ms: f64,
+    /// Furthest a frame may lie outside a track and use its end sample, milliseconds.
+    pub max_extrapolation_ms: f64,
+    /// The calibration until `vrgps calibrate` stores one: `camera_from_headset` (headset
+    /// points into the camera frame) as translation (metres) and rotation vector
+    /// (radians); headset frame = Unity's head frame with y flipped.
+    pub camera_from_headset_translation_m: [f64; 3],
+    /// See `camera_from_headset_translation_m`.
+    pub camera_from_headset_rotation_rad: [f64; 3],
+}
+
+impl LabelsConfig {
+    /// The labeller's settings.
+    pub fn label_config(&self) -> vrgps_label::LabelConfig {
+        let ns = |ms: f64| (ms * 1e6).round() as i64;
+        vrgps_label::LabelConfig {
+            max_pose_gap_ns: ns(self.max_pose_gap_ms),
+            max_hand_gap_ns: ns(self.max_hand_gap_ms),
+            max_extrapolation_ns: ns(self.max_extrapolation_ms),
+            hand_latency_ns: ns(self.hand_latency_ms),
+            ..vrgps_label::LabelConfig::default()
+        }
+    }
+
+    /// The configured `camera_from_headset`.
+    pub fn camera_from_headset(&self) -> vrgps_geometry::Iso3 {
+        vrgps_geometry::Iso3::new(
+            self.camera_from_headset_translation_m.into(),
+            self.camera_from_headset_rotation_rad.into(),
+        )
+    }
+}
+
 /// `[rigs.<id>]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -118,7 +164,8 @@ impl Overrides {
 
 /// The configuration's top-level keys; only `VRGPS_<KEY>...` variables are read, so other
 /// `VRGPS_` variables (`VRGPS_LOG`, `VRGPS_CONFIG`) do not trip the unknown-key check.
-const TOP_LEVEL_KEYS: [&str; 6] = ["data_dir", "http", "zenoh", "ingest", "recording", "rigs"];
+const TOP_LEVEL_KEYS: [&str; 7] =
+    ["data_dir", "http", "zenoh", "ingest", "recording", "labels", "rigs"];
 
 impl Config {
     /// Loads the layers and checks the result.

@@ -9,6 +9,7 @@
 pub mod config;
 pub mod http;
 pub mod ingest;
+pub mod labelling;
 pub mod metrics;
 mod outbox;
 mod pipeline;

@@ -15,8 +15,12 @@ use vrgps_storage::{Catalog, EpisodeFacts, EpisodeWriter, StorageError, WriterOp
 
 use crate::config::{Config, RecordingConfig};
 use crate::ingest::Ingested;
+use crate::labelling::{LabelJob, LabelSettings};
 use crate::outbox::HeadsetOutbox;
 use crate::rigs::ms_to_ns;
+
+/// Finished takes waiting to be labelled.
+const LABEL_QUEUE: usize = 64;
 
 /// What the writer thread is asked to do.
 #[derive(Debug)]
@@ -39,6 +43,57 @@ struct RigRecorder {
     episode_id: String,
     camera_serial: String,
     headset_device: String,
+    /// What a take needs from before its pre-roll.
+    context: TakeContext,
+}
+
+/// Messages from before a take that its file needs to be labelled from the file alone: the
+/// last placement of each axis point, the last `Hello` and `CameraInfo`, and the recent
+/// clock exchanges (which the clock fit uses).
+#[derive(Default)]
+struct TakeContext {
+    hello: Option<(i64, Message)>,
+    camera_info: Option<(i64, Message)>,
+    points: [Option<(i64, Message)>; 2],
+    clock: VecDeque<(i64, Message)>,
+}
+
+/// Clock exchanges kept for the next take.
+const CLOCK_CONTEXT: usize = 64;
+
+impl TakeContext {
+    fn note(&mut self, at: i64, message: &Message) {
+        let slot = match message {
+            Message::Hello(_) => &mut self.hello,
+            Message::CameraInfo(_) => &mut self.camera_info,
+            Message::VirtualPoint(p) => {
+                &mut self.points[usize::from(p.point == vrgps_protocol::AxisPoint::Q2)]
+            }
+            Message::ClockPong(p) if p.t4_headset_ns != 0 => {
+                self.clock.push_back((at, message.clone()));
+                if self.clock.len() > CLOCK_CONTEXT {
+                    self.clock.pop_front();
+                }
+                return;
+            }
+            _ => return,
+        };
+        *slot = Some((at, message.clone()));
+    }
+
+    /// The context from before `t`, in time order.
+    fn before(&self, t: i64) -> Vec<(i64, Message)> {
+        let mut out: Vec<(i64, Message)> =
+            [&self.hello, &self.camera_info, &self.points[0], &self.points[1]]
+                .into_iter()
+                .flatten()
+                .chain(self.clock.iter())
+                .filter(|(at, _)| *at < t)
+                .cloned()
+                .collect();
+        out.sort_by_key(|(at, _)| *at);
+        out
+    }
 }
 
 /// The async side: turns pipeline items into writer commands.
@@ -62,12 +117,31 @@ impl Recorder {
         let (tx, rx) = mpsc::channel(config.recording.writer_capacity.max(1));
         let config_json = effective_config_json(config);
         let flush = Duration::from_millis(config.recording.flush_interval_ms.max(1));
+        let labeller = if config.labels.enabled {
+            Some(crate::labelling::spawn(
+                &data_dir,
+                LabelSettings::from_config(&config.labels),
+                LABEL_QUEUE,
+            )?)
+        } else {
+            None
+        };
         let handle = std::thread::Builder::new()
             .name("episode-writer".into())
             .spawn({
                 let outbox = outbox.clone();
                 let zstd = config.recording.zstd;
-                move || writer_thread(rx, catalog, data_dir, config_json, (flush, zstd), &outbox)
+                move || {
+                    writer_thread(
+                        rx,
+                        catalog,
+                        data_dir,
+                        config_json,
+                        (flush, zstd),
+                        &outbox,
+                        labeller,
+                    )
+                }
             })
             .map_err(|e| StorageError::Io { path: "episode-writer thread".into(), source: e })?;
         Ok((
@@ -91,6 +165,7 @@ impl Recorder {
             episode_id: String::new(),
             camera_serial: String::new(),
             headset_device: String::new(),
+            context: TakeContext::default(),
         })
     }
 
@@ -102,6 +177,7 @@ impl Recorder {
         // (input, its time): the headset's clock for evidence, the host's for liveness.
         let mut inputs = Vec::new();
         let rig = self.rig(&rig_id);
+        rig.context.note(now, &item.message);
         match &item.message {
             Message::Hello(h) => {
                 rig.interacting = h.interacting_hand;
@@ -220,8 +296,8 @@ impl Recorder {
                     ?trigger,
                     "take started"
                 );
-                let buffered: Vec<(i64, Message)> =
-                    rig.pre_roll.drain(..).filter(|(t, _)| *t >= pre_roll_from_ns).collect();
+                let mut buffered: Vec<(i64, Message)> = rig.context.before(pre_roll_from_ns);
+                buffered.extend(rig.pre_roll.drain(..).filter(|(t, _)| *t >= pre_roll_from_ns));
                 let interacting_right = rig.interacting == Handedness::Right;
                 rig.episode_id = facts.episode_id.clone();
                 let _ = self.tx.send(WriterCommand::Open { facts, interacting_right }).await;
@@ -291,7 +367,19 @@ fn writer_thread(
     config_json: String,
     (flush, zstd): (Duration, bool),
     outbox: &HeadsetOutbox,
+    labeller: Option<(std::sync::mpsc::SyncSender<LabelJob>, std::thread::JoinHandle<()>)>,
 ) {
+    let (label_tx, label_thread) = labeller.unzip();
+    // A finished take goes to the labeller; if its queue is full, the take is labelled at
+    // the next start instead (the catalog knows it is unlabelled).
+    let label = |id: &str, rel_path: &str| {
+        if let Some(tx) = &label_tx {
+            let job = LabelJob { id: id.to_owned(), path: data_dir.join(rel_path) };
+            if tx.try_send(job).is_err() {
+                tracing::warn!(episode = id, "labelling queue full: labelled at the next start");
+            }
+        }
+    };
     // A storage failure stops the take; the headset is told why, as a Reject of nothing.
     let tell = |rig: &str, reason: String| {
         let reject =
@@ -345,10 +433,9 @@ fn writer_thread(
                             bytes = finished.size_bytes,
                             "episode written"
                         );
-                        if let Err(e) =
-                            catalog.finish(&o.id, state, &reason, &o.rel_path, &finished, None)
-                        {
-                            tracing::error!(rig, episode = o.id, "catalog: {e}");
+                        match catalog.finish(&o.id, state, &reason, &o.rel_path, &finished, None) {
+                            Ok(()) => label(&o.id, &o.rel_path),
+                            Err(e) => tracing::error!(rig, episode = o.id, "catalog: {e}"),
                         }
                     }
                     Err(e) => {
@@ -376,6 +463,13 @@ fn writer_thread(
             }
             Err(e) => tracing::error!(rig, episode = o.id, "finishing at shutdown: {e}"),
         }
+    }
+    // The labeller finishes its queue, then ends.
+    drop(label_tx);
+    if let Some(handle) = label_thread
+        && handle.join().is_err()
+    {
+        tracing::error!("labeller panicked");
     }
 }
 

@@ -171,7 +171,10 @@ pub async fn run(
         None => None,
     };
 
-    let t0 = tokio::time::Instant::now();
+    // Session time 0 is `host_start_ns` on the host clock, for the frames' stamps and for the
+    // clock exchanges alike; connecting took some of it already.
+    let since_start = Duration::from_nanos((host_now_ns() - host_start_ns).max(0) as u64);
+    let t0 = tokio::time::Instant::now() - since_start;
     let mut next_info_ns = 0i64;
     let mut next_ping_ns = 0i64;
     let mut ping_seq = 0u32;

@@ -10,7 +10,8 @@ use crate::StorageError;
 use crate::episode::{EpisodeFacts, Finished};
 
 /// Migrations, in order; `user_version` is how many have run.
-const MIGRATIONS: &[&str] = &[r#"
+const MIGRATIONS: &[&str] = &[
+    r#"
 CREATE TABLE rigs (
     id TEXT PRIMARY KEY,
     first_seen_ns INTEGER NOT NULL
@@ -60,7 +61,12 @@ CREATE TABLE episodes (
 );
 CREATE INDEX episodes_by_rig ON episodes (rig, started_ns);
 CREATE INDEX episodes_by_state ON episodes (state);
-"#];
+"#,
+    r#"
+ALTER TABLE episodes ADD COLUMN labelled_ns INTEGER;
+ALTER TABLE episodes ADD COLUMN label_summary TEXT;
+"#,
+];
 
 /// One row of `episodes`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -185,6 +191,32 @@ impl Catalog {
         Ok(())
     }
 
+    /// Records that an episode was labelled: its rewritten file's size and hash, the label
+    /// summary (JSON) and when.
+    pub fn set_labels(
+        &mut self,
+        id: &str,
+        size_bytes: u64,
+        sha256: &str,
+        summary_json: &str,
+        labelled_ns: i64,
+    ) -> Result<(), StorageError> {
+        self.conn.execute(
+            "UPDATE episodes SET size_bytes = ?2, sha256 = ?3, label_summary = ?4, \
+             labelled_ns = ?5 WHERE id = ?1",
+            params![id, size_bytes, sha256, summary_json, labelled_ns],
+        )?;
+        Ok(())
+    }
+
+    /// Finished episodes not labelled yet (a crash or a full queue), oldest first.
+    pub fn unlabelled(&self) -> Result<Vec<EpisodeRow>, StorageError> {
+        self.rows(
+            "WHERE labelled_ns IS NULL AND state IN ('complete', 'incomplete', 'recovered') \
+             ORDER BY started_ns",
+        )
+    }
+
     /// Sets an episode's state (discarded, failed) with a reason.
     pub fn set_state(&mut self, id: &str, state: &str, reason: &str) -> Result<(), StorageError> {
         self.conn.execute(
@@ -208,10 +240,20 @@ impl Catalog {
 
     /// Every episode, oldest first.
     pub fn episodes(&self) -> Result<Vec<EpisodeRow>, StorageError> {
-        let mut stmt = self.conn.prepare(
+        self.rows("ORDER BY started_ns, id")
+    }
+
+    /// One episode.
+    pub fn episode(&self, id: &str) -> Result<Option<EpisodeRow>, StorageError> {
+        Ok(self.episodes()?.into_iter().find(|e| e.id == id))
+    }
+
+    /// Rows of `episodes` selected and ordered by `tail` (constant SQL, no input).
+    fn rows(&self, tail: &str) -> Result<Vec<EpisodeRow>, StorageError> {
+        let mut stmt = self.conn.prepare(&format!(
             "SELECT id, rig, take, object_id, part_class, state, stop_reason, frames, messages, \
-             file_path, size_bytes, sha256, recovered_loss_s FROM episodes ORDER BY started_ns, id",
-        )?;
+             file_path, size_bytes, sha256, recovered_loss_s FROM episodes {tail}"
+        ))?;
         let rows = stmt.query_map([], |r| {
             Ok(EpisodeRow {
                 id: r.get(0)?,

@@ -12,8 +12,9 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use foxglove::schemas::{
-    CameraCalibration, Color, CompressedImage, FrameTransform, FrameTransforms, Pose, PosesInFrame,
-    Quaternion, RawImage, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+    CameraCalibration, Color, CompressedImage, FrameTransform, FrameTransforms, LinePrimitive,
+    Point3, Pose, PosesInFrame, Quaternion, RawImage, SceneEntity, SceneUpdate, SpherePrimitive,
+    Timestamp, Vector3,
 };
 use serde::Serialize;
 use vrgps_geometry::unity;
@@ -65,7 +66,7 @@ fn frame_index(f: &RgbdFrame) -> Vec<u8> {
 
 /// Chunks are closed at about this size (and at least every `flush_every`): Foxglove reads
 /// chunks of up to 4 MB well. A frame bigger than this gets a chunk of its own.
-const CHUNK_BYTES: usize = 4 << 20;
+pub(crate) const CHUNK_BYTES: usize = 4 << 20;
 
 /// Foxglove topics.
 pub mod topics {
@@ -83,6 +84,12 @@ pub mod topics {
     pub const RIGHT_HAND: &str = "/hands/right";
     /// `foxglove.SceneUpdate`: q1, q2 (red) and p (green), world frame.
     pub const GPS_POINTS: &str = "/gps/points";
+    /// Colour as `foxglove.RawImage` `rgb8` (one channel has one schema).
+    pub const COLOUR_RAW: &str = "/camera/colour_raw";
+    /// The GPS labels of each frame (JSON, schema `vrgps.GpsLabel`), written after the take.
+    pub const GPS_LABELS: &str = "/gps/labels";
+    /// `foxglove.SceneUpdate` of each frame's labels, camera frame: q1, q2, the axis and p.
+    pub const GPS_LABEL_SCENE: &str = "/gps/labels/scene";
 }
 
 /// Frame ids.
@@ -224,6 +231,65 @@ pub struct EpisodeWriter {
     sync: File,
 }
 
+/// q1 and q2 (red, joined by the axis line) and p (green) in `frame_id`, metres.
+pub(crate) fn gps_scene(
+    t: i64,
+    frame_id: &str,
+    q1: Option<[f64; 3]>,
+    q2: Option<[f64; 3]>,
+    p: Option<[f64; 3]>,
+) -> SceneUpdate {
+    let vector = |v: [f64; 3]| Vector3 { x: v[0], y: v[1], z: v[2] };
+    let sphere = |at: [f64; 3], (r, g, b): (f64, f64, f64)| SpherePrimitive {
+        pose: Some(Pose {
+            position: Some(vector(at)),
+            orientation: Some(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
+        }),
+        size: Some(Vector3 { x: 0.02, y: 0.02, z: 0.02 }),
+        color: Some(Color { r, g, b, a: 1.0 }),
+    };
+    let red = (0.9, 0.1, 0.1);
+    let spheres = [
+        q1.map(|q| sphere(q, red)),
+        q2.map(|q| sphere(q, red)),
+        p.map(|p| sphere(p, (0.1, 0.8, 0.2))),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    let lines = match (q1, q2) {
+        (Some(a), Some(b)) => vec![LinePrimitive {
+            r#type: 0, // line strip
+            pose: Some(Pose {
+                position: Some(Vector3 { x: 0.0, y: 0.0, z: 0.0 }),
+                orientation: Some(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
+            }),
+            thickness: 0.005,
+            scale_invariant: false,
+            points: vec![
+                Point3 { x: a[0], y: a[1], z: a[2] },
+                Point3 { x: b[0], y: b[1], z: b[2] },
+            ],
+            color: Some(Color { r: red.0, g: red.1, b: red.2, a: 1.0 }),
+            colors: Vec::new(),
+            indices: Vec::new(),
+        }],
+        _ => Vec::new(),
+    };
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![SceneEntity {
+            timestamp: stamp(t),
+            frame_id: frame_id.into(),
+            id: "gps".into(),
+            frame_locked: false,
+            spheres,
+            lines,
+            ..SceneEntity::default()
+        }],
+    }
+}
+
 fn stamp(host_ns: i64) -> Option<Timestamp> {
     let ns = host_ns.max(0) as u64;
     Some(Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32))
@@ -288,7 +354,7 @@ impl EpisodeWriter {
         let channels = Channels {
             raw,
             colour_jpeg: add_foxglove::<CompressedImage>(&mut writer, topics::COLOUR, p)?,
-            colour_raw: add_foxglove::<RawImage>(&mut writer, "/camera/colour_raw", p)?,
+            colour_raw: add_foxglove::<RawImage>(&mut writer, topics::COLOUR_RAW, p)?,
             depth: add_foxglove::<RawImage>(&mut writer, topics::DEPTH, p)?,
             calibration: add_foxglove::<CameraCalibration>(&mut writer, topics::CALIBRATION, p)?,
             tf: add_foxglove::<FrameTransforms>(&mut writer, topics::TF, p)?,
@@ -304,6 +370,10 @@ impl EpisodeWriter {
                 metadata.insert(k.clone(), text);
             }
         }
+        metadata.insert(
+            "interacting_hand".into(),
+            if interacting_right { "right" } else { "left" }.into(),
+        );
         metadata.insert("software_version".into(), env!("CARGO_PKG_VERSION").into());
         metadata.insert("protocol_version".into(), vrgps_protocol::PROTOCOL_VERSION.to_string());
         metadata.insert(
@@ -571,37 +641,11 @@ impl EpisodeWriter {
     }
 
     fn write_points(&mut self, t: i64, p: Option<[f32; 3]>) -> Result<(), StorageError> {
-        let sphere = |at: [f32; 3], (r, g, b): (f64, f64, f64)| {
-            let v = unity::position_from_unity(at);
-            SpherePrimitive {
-                pose: Some(Pose {
-                    position: Some(Vector3 { x: v.x, y: v.y, z: v.z }),
-                    orientation: Some(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
-                }),
-                size: Some(Vector3 { x: 0.02, y: 0.02, z: 0.02 }),
-                color: Some(Color { r, g, b, a: 1.0 }),
-            }
+        let world = |q: [f32; 3]| {
+            let v = unity::position_from_unity(q);
+            [v.x, v.y, v.z]
         };
-        let red = (0.9, 0.1, 0.1);
-        let spheres = [
-            self.q1.map(|q| sphere(q, red)),
-            self.q2.map(|q| sphere(q, red)),
-            p.map(|p| sphere(p, (0.1, 0.8, 0.2))),
-        ]
-        .into_iter()
-        .flatten()
-        .collect();
-        let m = SceneUpdate {
-            deletions: Vec::new(),
-            entities: vec![SceneEntity {
-                timestamp: stamp(t),
-                frame_id: frames::WORLD.into(),
-                id: "gps".into(),
-                frame_locked: false,
-                spheres,
-                ..SceneEntity::default()
-            }],
-        };
+        let m = gps_scene(t, frames::WORLD, self.q1.map(world), self.q2.map(world), p.map(world));
         self.put_foxglove(self.channels.points, t, &m)
     }
 

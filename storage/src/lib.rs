@@ -16,6 +16,8 @@ mod catalog;
 mod episode;
 mod error;
 mod hash;
+mod labels;
+mod read;
 mod recover;
 
 pub use catalog::{Catalog, EpisodeRow};
@@ -25,7 +27,11 @@ pub use episode::{
 };
 pub use error::StorageError;
 pub use hash::hash_file;
-pub use recover::{REQUIRED_TOPICS, RecoverReport, VerifyReport, recover, verify};
+pub use labels::{GPS_LABEL_SCHEMA, label_channels};
+pub use read::{TakeFile, read_take};
+pub use recover::{
+    ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend, recover, verify,
+};
 
 /// The catalog's file in a data directory.
 pub fn catalog_path(data_dir: &std::path::Path) -> std::path::PathBuf {

@@ -87,14 +87,65 @@ pub struct RecoverReport {
     pub stopped_because: Option<String>,
 }
 
+/// A channel to add to an episode, with its messages `(log_time_ns, payload)` in time order.
+#[derive(Debug, Clone, Default)]
+pub struct ExtraChannel {
+    /// Topic.
+    pub topic: String,
+    /// Schema name, encoding and data.
+    pub schema_name: String,
+    /// See `schema_name`.
+    pub schema_encoding: String,
+    /// See `schema_name`.
+    pub schema_data: Vec<u8>,
+    /// Message encoding (`json`, `protobuf`).
+    pub message_encoding: String,
+    /// The messages.
+    pub messages: Vec<(u64, Vec<u8>)>,
+}
+
 /// Rewrites every record that can be read from `input` (schemas, channels, messages,
 /// metadata, attachments; stopping at the first torn or corrupt record) into a new,
 /// complete file at `output`.
 pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, StorageError> {
+    rewrite(input, output, &[], true)
+}
+
+/// Writes `input` with `extra` channels merged in by log time (and any earlier channel of
+/// the same topic left out, so labelling twice replaces the labels) to `output`, then
+/// renames it over `input`: a crash leaves either the old file or the new one. `input` must
+/// be a complete file. Returns the new size and SHA-256.
+pub fn amend(input: &Path, extra: &[ExtraChannel]) -> Result<(u64, String), StorageError> {
+    let output = input.with_extension("mcap.amend");
+    let report = rewrite(input, &output, extra, false)?;
+    if report.lost_tail {
+        let _ = std::fs::remove_file(&output);
+        return Err(StorageError::Unreadable {
+            path: input.display().to_string(),
+            reason: report.stopped_because.unwrap_or_else(|| "no footer".into()),
+        });
+    }
+    std::fs::rename(&output, input).map_err(StorageError::io(input))?;
+    crate::hash_file(input)
+}
+
+/// Channel and schema ids of added channels start here (episode writers use far fewer).
+const EXTRA_IDS: u16 = 1000;
+
+fn rewrite(
+    input: &Path,
+    output: &Path,
+    extra: &[ExtraChannel],
+    tolerate_torn: bool,
+) -> Result<RecoverReport, StorageError> {
     let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
     let unreadable =
         |reason: String| StorageError::Unreadable { path: input.display().to_string(), reason };
-    let options = enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic);
+    let options = if tolerate_torn {
+        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic)
+    } else {
+        enumset::EnumSet::empty()
+    };
     let records = mcap::read::ChunkFlattener::new_with_options(&bytes, options)
         .map_err(|e| unreadable(e.to_string()))?;
     let file = File::create(output).map_err(StorageError::io(output))?;
@@ -105,6 +156,37 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, StorageErro
     let mut stopped_because = None;
     let mut saw_footer = false;
     let mut channel_topics: BTreeMap<u16, String> = BTreeMap::new();
+    let replaced: Vec<&str> = extra.iter().map(|c| c.topic.as_str()).collect();
+    // The added channels' messages, merged in as the file's messages pass their times.
+    let mut pending: Vec<(u64, u16, &[u8])> = Vec::new();
+    for (k, c) in extra.iter().enumerate() {
+        let id = EXTRA_IDS + k as u16;
+        writer
+            .add_schema_with_id(id, &c.schema_name, &c.schema_encoding, &c.schema_data)
+            .and_then(|_| {
+                writer.add_channel_with_id(id, id, &c.topic, &c.message_encoding, &BTreeMap::new())
+            })
+            .map_err(StorageError::mcap(output))?;
+        pending.extend(c.messages.iter().map(|(t, m)| (*t, id, m.as_slice())));
+    }
+    pending.sort_by_key(|(t, id, _)| (*t, *id));
+    let mut pending = pending.into_iter().peekable();
+    let mut sequence = 0u32;
+    let mut chunk_bytes = 0usize;
+    let mut put_extra =
+        |w: &mut mcap::Writer<BufWriter<File>>, upto: u64| -> mcap::McapResult<()> {
+            while let Some((t, id, data)) = pending.next_if(|(t, ..)| *t <= upto) {
+                sequence += 1;
+                let header = mcap::records::MessageHeader {
+                    channel_id: id,
+                    sequence,
+                    log_time: t,
+                    publish_time: t,
+                };
+                w.write_to_known_channel(&header, data)?;
+            }
+            Ok(())
+        };
     use mcap::records::Record;
     for record in records {
         let record = match record {
@@ -120,16 +202,37 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, StorageErro
                 w.add_schema_with_id(header.id, &header.name, &header.encoding, &data).map(|_| ())
             }
             Record::Channel(c) => {
-                channel_topics.insert(c.id, c.topic.clone());
-                w.add_channel_with_id(c.id, c.schema_id, &c.topic, &c.message_encoding, &c.metadata)
+                if replaced.contains(&c.topic.as_str()) {
+                    Ok(())
+                } else {
+                    channel_topics.insert(c.id, c.topic.clone());
+                    w.add_channel_with_id(
+                        c.id,
+                        c.schema_id,
+                        &c.topic,
+                        &c.message_encoding,
+                        &c.metadata,
+                    )
                     .map(|_| ())
-            }
-            Record::Message { header, data } => {
-                if let Some(topic) = channel_topics.get(&header.channel_id) {
-                    stats.count(topic, header.log_time as i64);
                 }
-                w.write_to_known_channel(&header, &data)
             }
+            Record::Message { header, data } => match channel_topics.get(&header.channel_id) {
+                Some(topic) => {
+                    stats.count(topic, header.log_time as i64);
+                    chunk_bytes += data.len();
+                    put_extra(w, header.log_time).and_then(|()| {
+                        w.write_to_known_channel(&header, &data)?;
+                        // Chunks of about the writer's size, which Foxglove reads well.
+                        if chunk_bytes > crate::episode::CHUNK_BYTES {
+                            chunk_bytes = 0;
+                            w.flush()?;
+                        }
+                        Ok(())
+                    })
+                }
+                // A replaced channel, or a message before its channel.
+                None => Ok(()),
+            },
             Record::Metadata(m) => w.write_metadata(&m),
             Record::Attachment { header, data, .. } => w.attach(&mcap::Attachment {
                 log_time: header.log_time,
@@ -154,6 +257,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, StorageErro
         let _ = std::fs::remove_file(output);
         return Err(unreadable(stopped_because.unwrap_or_else(|| "no records".into())));
     }
+    put_extra(&mut writer, u64::MAX).map_err(StorageError::mcap(output))?;
     writer.finish().map_err(StorageError::mcap(output))?;
     let file = writer.into_inner().into_inner().map_err(|e| StorageError::Io {
         path: output.display().to_string(),

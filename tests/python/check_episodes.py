@@ -1,6 +1,6 @@
 """Checks a data directory's episodes with the official Python MCAP reader.
 
-Usage: check_episodes.py DATA_DIR
+Usage: check_episodes.py DATA_DIR [TRUTH_DIR]
 
 For every episode in the catalog (SQLite, read with the standard library): the file opens
 with `mcap`, has a summary, every Foxglove channel decodes with Foxglove's own protobuf
@@ -8,7 +8,9 @@ classes (`foxglove-schemas-protobuf`, through `mcap-protobuf-support`), raw chan
 protocol frames (magic `VRGP`), the frame and message counts, the size and the SHA-256
 equal the catalog's, and Rerun's own MCAP reader (`rerun-sdk`, the importer behind
 `rerun FILE.mcap`) turns the Foxglove channels into Rerun images, a pinhole, transforms
-and poses, one row per message.
+and poses, one row per message. A labelled episode has one `/gps/labels` JSON and one
+`/gps/labels/scene` SceneUpdate per frame; with the simulator's TRUTH_DIR, the labels'
+errors against the truth are reported (medians, millimetres).
 Prints one JSON line per episode; exits non-zero on the first mismatch.
 """
 
@@ -91,13 +93,50 @@ def check_rerun(file, foxglove_counts):
     return {"%s %s" % key: n for key, n in sorted(rows.items()) if key in views}
 
 
-def check(data_dir, row):
-    episode_id, path, state, frames, messages, size_bytes, catalog_sha256 = row
+def load_truth(truth_dir):
+    """frame_number -> truth record, from the simulator's frames.jsonl."""
+    if truth_dir is None:
+        return None
+    truth = {}
+    with open(pathlib.Path(truth_dir) / "frames.jsonl") as f:
+        for line in f:
+            t = json.loads(line)
+            truth[t["frame_number"]] = t
+    return truth
+
+
+def distance(a, b):
+    return sum((x - y) ** 2 for x, y in zip(a, b)) ** 0.5
+
+
+def median(values):
+    v = sorted(values)
+    return v[len(v) // 2] if v else None
+
+
+def label_errors(labels, truth):
+    """Median q1, q2 and p (while the hand holds the part) errors in mm against the truth."""
+    q, p = [], []
+    for label in labels:
+        t = truth.get(label["frame_number"])
+        if t is None or not t["recording"] or t["q1"] is None:
+            continue
+        if label["q1"] is not None and label["q2"] is not None:
+            q.append(distance(label["q1"], t["q1"]) * 1e3)
+            q.append(distance(label["q2"], t["q2"]) * 1e3)
+        if t.get("contact") and label["p"] is not None:
+            p.append(distance(label["p"], t["p"]) * 1e3)
+    return {"q_median_mm": median(q), "p_median_mm": median(p), "q_frames": len(q) // 2,
+            "p_frames": len(p)}
+
+
+def check(data_dir, row, truth):
+    episode_id, path, state, frames, messages, size_bytes, catalog_sha256, labelled_ns = row
     file = data_dir / path
     if file.stat().st_size != size_bytes or sha256(file) != catalog_sha256:
         fail("%s: size or SHA-256 differ from the catalog's (%s bytes, %s)" % (
             file, size_bytes, catalog_sha256))
-    counts, foxglove_counts = {}, {}
+    counts, foxglove_counts, labels = {}, {}, []
     with open(file, "rb") as f:
         reader = make_reader(f)
         factory, decoders = DecoderFactory(), {}
@@ -114,6 +153,13 @@ def check(data_dir, row):
                 if index["host_ns"] != message.log_time or index["depth"]["encoding"] != "z16":
                     fail("%s: bad frame index %r" % (file, index))
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                continue
+            if channel.topic == "/gps/labels":
+                label = json.loads(message.data)
+                if label["host_ns"] != message.log_time:
+                    fail("%s: label of frame %s at log time %d" % (
+                        file, label["frame_number"], message.log_time))
+                labels.append(label)
                 continue
             if channel.topic.startswith("/vrgps/raw/"):
                 if message.data[:4] != b"VRGP":
@@ -147,18 +193,28 @@ def check(data_dir, row):
     for topic in ("/tf", "/hands/left", "/hands/right", "/gps/points"):
         if not foxglove_counts.get(topic):
             fail("%s: nothing on %s" % (file, topic))
-    rerun = check_rerun(file, foxglove_counts)
-    return {"episode": episode_id, "state": state, "frames": frames, "messages": messages,
-            "foxglove": foxglove_counts, "rerun": rerun}
+    result = {"episode": episode_id, "state": state, "frames": frames, "messages": messages,
+              "foxglove": foxglove_counts, "labelled": labelled_ns is not None}
+    if labelled_ns is not None:
+        scenes = foxglove_counts.get("/gps/labels/scene", 0)
+        if len(labels) != frames or scenes != frames:
+            fail("%s: %d labels and %d label scenes for %d frames" % (
+                file, len(labels), scenes, frames))
+        if truth is not None:
+            result["label_errors"] = label_errors(labels, truth)
+    result["rerun"] = check_rerun(file, foxglove_counts)
+    return result
 
 
 def main():
     data_dir = pathlib.Path(sys.argv[1])
     db = sqlite3.connect("file:%s?mode=ro" % (data_dir / "catalog.sqlite"), uri=True)
-    rows = db.execute("SELECT id, file_path, state, frames, messages, size_bytes, sha256 FROM episodes "
+    truth = load_truth(sys.argv[2] if len(sys.argv) > 2 else None)
+    rows = db.execute("SELECT id, file_path, state, frames, messages, size_bytes, sha256, "
+                      "labelled_ns FROM episodes "
                       "WHERE state IN ('complete', 'incomplete', 'recovered') ORDER BY started_ns").fetchall()
     for row in rows:
-        print(json.dumps(check(data_dir, row)), flush=True)
+        print(json.dumps(check(data_dir, row, truth)), flush=True)
 
 
 if __name__ == "__main__":

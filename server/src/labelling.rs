@@ -1,0 +1,185 @@
+//! The labelling stage: after a take is written, its file is read back, labelled
+//! (`vrgps-label`), and rewritten with the label channels; the catalog gets the new size,
+//! hash and a label summary. It runs on its own thread, fed by a bounded channel, with its
+//! own catalog connection. `vrgps relabel` runs the same [`label_episode`].
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+
+use serde::Serialize;
+use vrgps_geometry::Iso3;
+use vrgps_label::{ClockFit, Fill, LabelConfig, Labeller, TakeFacts, TakeLabels, Timing};
+use vrgps_protocol::{Handedness, PartClass};
+use vrgps_storage::{Catalog, StorageError};
+
+use crate::config::LabelsConfig;
+
+/// How episodes are labelled.
+#[derive(Debug, Clone)]
+pub struct LabelSettings {
+    /// The labeller's settings.
+    pub config: LabelConfig,
+    /// The calibration.
+    pub camera_from_headset: Iso3,
+    /// Where the calibration came from (`config` until calibrations are stored).
+    pub calibration_source: String,
+}
+
+impl LabelSettings {
+    /// From the `[labels]` table.
+    pub fn from_config(c: &LabelsConfig) -> LabelSettings {
+        LabelSettings {
+            config: c.label_config(),
+            camera_from_headset: c.camera_from_headset(),
+            calibration_source: "config [labels] camera_from_headset".into(),
+        }
+    }
+}
+
+/// What labelling an episode gave, as stored in the catalog's `label_summary`.
+#[derive(Debug, Clone, Serialize)]
+pub struct LabelSummary {
+    /// Frames in the file.
+    pub frames: usize,
+    /// Frames with q1, q2 and p.
+    pub labelled: usize,
+    /// Frames whose head pose was in a gap, extrapolated or missing.
+    pub pose_not_interpolated: usize,
+    /// Frames whose hand was in a gap, extrapolated or missing.
+    pub hand_not_interpolated: usize,
+    /// Frames with p outside the image or behind the camera.
+    pub p_outside_image: usize,
+    /// The clock fit: host minus headset (ms), rate (ppm), uncertainty (ms), exchanges.
+    pub clock: Option<ClockSummary>,
+    /// The calibration used.
+    pub calibration: String,
+    /// The axis is prismatic.
+    pub prismatic: bool,
+}
+
+/// A clock fit in units people read.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClockSummary {
+    /// Host minus headset at the fit's centre, milliseconds.
+    pub offset_ms: f64,
+    /// Rate error, parts per million.
+    pub rate_ppm: f64,
+    /// Uncertainty, milliseconds.
+    pub uncertainty_ms: f64,
+    /// Exchanges used and received.
+    pub used: usize,
+    /// See `used`.
+    pub received: usize,
+}
+
+impl From<ClockFit> for ClockSummary {
+    fn from(f: ClockFit) -> Self {
+        ClockSummary {
+            offset_ms: f.offset_ns * 1e-6,
+            rate_ppm: f.rate * 1e6,
+            uncertainty_ms: f.uncertainty_ns() * 1e-6,
+            used: f.used,
+            received: f.received,
+        }
+    }
+}
+
+fn summarise(labels: &TakeLabels, settings: &LabelSettings) -> LabelSummary {
+    let f = &labels.frames;
+    LabelSummary {
+        frames: f.len(),
+        labelled: f.iter().filter(|l| l.q1.is_some() && l.q2.is_some() && l.p.is_some()).count(),
+        pose_not_interpolated: f.iter().filter(|l| l.pose != Fill::Interpolated).count(),
+        hand_not_interpolated: f.iter().filter(|l| l.hand != Fill::Interpolated).count(),
+        p_outside_image: f.iter().filter(|l| l.p_in_image == Some(false)).count(),
+        clock: labels.clock.map(ClockSummary::from),
+        calibration: settings.calibration_source.clone(),
+        prismatic: labels.prismatic,
+    }
+}
+
+/// Labels the episode at `path` and rewrites it with the label channels. Returns the new
+/// size, SHA-256 and the summary.
+pub fn label_episode(
+    path: &Path,
+    settings: &LabelSettings,
+) -> Result<(u64, String, LabelSummary), StorageError> {
+    let take = vrgps_storage::read_take(path)?;
+    let unreadable =
+        |reason: String| StorageError::Unreadable { path: path.display().to_string(), reason };
+    let class_name = take.facts.get("part_class").map(String::as_str).unwrap_or_default();
+    let part_class = PartClass::ALL
+        .into_iter()
+        .find(|c| c.name() == class_name)
+        .ok_or_else(|| unreadable(format!("unknown part class {class_name:?} in its metadata")))?;
+    let interacting = match take.facts.get("interacting_hand").map(String::as_str) {
+        Some("left") => Handedness::Left,
+        _ => Handedness::Right,
+    };
+    let mut labeller = Labeller::new(settings.config);
+    for (t, m) in &take.messages {
+        labeller.push(*t, m);
+    }
+    let facts =
+        TakeFacts { part_class, interacting, camera_from_headset: settings.camera_from_headset };
+    let labels = labeller.label(&facts, Timing::ClockModel);
+    let summary = summarise(&labels, settings);
+    let (size, sha256) = vrgps_storage::amend(path, &vrgps_storage::label_channels(&labels))?;
+    Ok((size, sha256, summary))
+}
+
+/// An episode to label.
+#[derive(Debug, Clone)]
+pub(crate) struct LabelJob {
+    pub(crate) id: String,
+    pub(crate) path: PathBuf,
+}
+
+/// Labels `job` and records it in `catalog`; failures are logged (the episode stays
+/// unlabelled and is retried at the next start).
+pub(crate) fn run_job(job: &LabelJob, settings: &LabelSettings, catalog: &mut Catalog) {
+    match label_episode(&job.path, settings) {
+        Ok((size, sha256, summary)) => {
+            let json = serde_json::to_string(&summary).unwrap_or_default();
+            let now = vrgps_transport::host_now_ns();
+            if let Err(e) = catalog.set_labels(&job.id, size, &sha256, &json, now) {
+                tracing::error!(episode = job.id, "catalog: {e}");
+            }
+            tracing::info!(
+                episode = job.id,
+                frames = summary.frames,
+                labelled = summary.labelled,
+                "episode labelled"
+            );
+        }
+        Err(e) => tracing::error!(episode = job.id, "labelling failed: {e}"),
+    }
+}
+
+/// Starts the labelling thread: it first labels what an earlier run left unlabelled, then
+/// each job sent. Ends when every sender is dropped.
+pub(crate) fn spawn(
+    data_dir: &Path,
+    settings: LabelSettings,
+    capacity: usize,
+) -> Result<(mpsc::SyncSender<LabelJob>, std::thread::JoinHandle<()>), StorageError> {
+    let mut catalog = Catalog::open(&vrgps_storage::catalog_path(data_dir))?;
+    let (tx, rx) = mpsc::sync_channel::<LabelJob>(capacity.max(1));
+    let data_dir = data_dir.to_owned();
+    let handle = std::thread::Builder::new()
+        .name("labeller".into())
+        .spawn(move || {
+            let left = catalog.unlabelled().unwrap_or_default();
+            for row in left {
+                let job = LabelJob { id: row.id, path: data_dir.join(&row.file_path) };
+                if job.path.is_file() {
+                    run_job(&job, &settings, &mut catalog);
+                }
+            }
+            for job in rx {
+                run_job(&job, &settings, &mut catalog);
+            }
+        })
+        .map_err(|e| StorageError::Io { path: "labeller thread".into(), source: e })?;
+    Ok((tx, handle))
+}
