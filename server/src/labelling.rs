@@ -164,6 +164,7 @@ pub(crate) fn spawn(
     capacity: usize,
 ) -> Result<(mpsc::SyncSender<LabelJob>, std::thread::JoinHandle<()>), StorageError> {
     let mut catalog = Catalog::open(&vrgps_storage::catalog_path(data_dir))?;
+    remove_torn_rewrites(data_dir);
     let (tx, rx) = mpsc::sync_channel::<LabelJob>(capacity.max(1));
     let data_dir = data_dir.to_owned();
     let handle = std::thread::Builder::new()
@@ -182,4 +183,24 @@ pub(crate) fn spawn(
         })
         .map_err(|e| StorageError::Io { path: "labeller thread".into(), source: e })?;
     Ok((tx, handle))
+}
+
+/// A crash while an episode was being rewritten leaves `<id>.mcap.amend` beside the intact
+/// `<id>.mcap`: it is removed (the episode is labelled again, being unlabelled).
+fn remove_torn_rewrites(data_dir: &Path) {
+    let Ok(rigs) = std::fs::read_dir(data_dir.join("episodes")) else { return };
+    for rig in rigs.flatten() {
+        let Ok(files) = std::fs::read_dir(rig.path()) else { continue };
+        for file in files.flatten() {
+            let path = file.path();
+            if path.to_string_lossy().ends_with(".mcap.amend") {
+                match std::fs::remove_file(&path) {
+                    Ok(()) => tracing::warn!(file = %path.display(), "removed a torn rewrite"),
+                    Err(e) => {
+                        tracing::error!(file = %path.display(), "removing a torn rewrite: {e}")
+                    }
+                }
+            }
+        }
+    }
 }
