@@ -130,18 +130,16 @@ impl Recorder {
             .name("episode-writer".into())
             .spawn({
                 let outbox = outbox.clone();
-                let zstd = config.recording.zstd;
-                move || {
-                    writer_thread(
-                        rx,
-                        catalog,
-                        data_dir,
-                        config_json,
-                        (flush, zstd),
-                        &outbox,
-                        labeller,
-                    )
-                }
+                let setup = WriterSetup {
+                    catalog,
+                    data_dir,
+                    config_json,
+                    flush,
+                    zstd: config.recording.zstd,
+                    labeller,
+                    calibration: calibration_of(&config.labels),
+                };
+                move || writer_thread(rx, setup, &outbox)
             })
             .map_err(|e| StorageError::Io { path: "episode-writer thread".into(), source: e })?;
         Ok((
@@ -341,6 +339,20 @@ impl Recorder {
     }
 }
 
+/// The configured calibration and its JSON (attached to each episode as
+/// `calibration.json`).
+fn calibration_of(labels: &crate::config::LabelsConfig) -> (vrgps_geometry::Iso3, String) {
+    let json = serde_json::json!({
+        "source": "config [labels] camera_from_headset",
+        "camera_from_headset": {
+            "translation_m": labels.camera_from_headset_translation_m,
+            "rotation_vector_rad": labels.camera_from_headset_rotation_rad,
+        },
+        "frames": "headset: Unity's head frame with y flipped; camera: librealsense colour",
+    });
+    (labels.camera_from_headset(), serde_json::to_string_pretty(&json).unwrap_or_default())
+}
+
 fn effective_config_json(config: &Config) -> String {
     // As JSON (no TOML serialiser is linked), tokens redacted.
     let mut value = serde_json::to_value(config).unwrap_or_default();
@@ -360,15 +372,25 @@ struct Open {
     writer: EpisodeWriter,
 }
 
-fn writer_thread(
-    mut rx: mpsc::Receiver<WriterCommand>,
-    mut catalog: Catalog,
+/// What the writer thread owns.
+struct WriterSetup {
+    catalog: Catalog,
     data_dir: PathBuf,
     config_json: String,
-    (flush, zstd): (Duration, bool),
-    outbox: &HeadsetOutbox,
+    flush: Duration,
+    zstd: bool,
     labeller: Option<(std::sync::mpsc::SyncSender<LabelJob>, std::thread::JoinHandle<()>)>,
+    /// `camera_from_headset` and its `calibration.json`.
+    calibration: (vrgps_geometry::Iso3, String),
+}
+
+fn writer_thread(
+    mut rx: mpsc::Receiver<WriterCommand>,
+    setup: WriterSetup,
+    outbox: &HeadsetOutbox,
 ) {
+    let WriterSetup { mut catalog, data_dir, config_json, flush, zstd, labeller, calibration } =
+        setup;
     let (label_tx, label_thread) = labeller.unzip();
     // A finished take goes to the labeller; if its queue is full, the take is labelled at
     // the next start instead (the catalog knows it is unlabelled).
@@ -396,9 +418,20 @@ fn writer_thread(
                 let rel_path = format!("episodes/{}/{}.mcap", facts.rig, facts.episode_id);
                 let rig = facts.rig.clone();
                 failed.remove(&rig);
-                let options = WriterOptions { flush_every: flush, interacting_right, zstd };
+                let options = WriterOptions {
+                    flush_every: flush,
+                    interacting_right,
+                    zstd,
+                    camera_from_headset: Some(calibration.0),
+                };
                 let result = catalog.begin(&facts, &rel_path).and_then(|()| {
-                    EpisodeWriter::create(&dir, &facts, &config_json, None, &options)
+                    EpisodeWriter::create(
+                        &dir,
+                        &facts,
+                        &config_json,
+                        Some(&calibration.1),
+                        &options,
+                    )
                 });
                 match result {
                     Ok(writer) => {

@@ -138,6 +138,7 @@ fn record(c: &mut Criterion) {
             flush_every: Duration::from_secs(1),
             interacting_right: true,
             zstd,
+            camera_from_headset: None,
         };
         let mut size = 0;
         group.throughput(Throughput::Elements(SECONDS as u64));

@@ -76,7 +76,7 @@ pub mod topics {
     pub const DEPTH: &str = "/camera/depth";
     /// `foxglove.CameraCalibration` of the colour camera.
     pub const CALIBRATION: &str = "/camera/calibration";
-    /// `foxglove.FrameTransforms`: world → headset per pose.
+    /// `foxglove.FrameTransforms`: world → headset per pose, and headset → camera.
     pub const TF: &str = "/tf";
     /// `foxglove.PosesInFrame`: the 26 joints of the left hand, world frame.
     pub const LEFT_HAND: &str = "/hands/left";
@@ -207,6 +207,9 @@ pub struct WriterOptions {
     pub interacting_right: bool,
     /// Compress chunks with zstd (level 1); off trades disk for CPU.
     pub zstd: bool,
+    /// The calibration, when known: each `/tf` message then also holds headset → camera,
+    /// so the frame tree reaches the images.
+    pub camera_from_headset: Option<vrgps_geometry::Iso3>,
 }
 
 /// An open episode.
@@ -229,6 +232,8 @@ pub struct EpisodeWriter {
     hash: BackgroundHash,
     /// The file again, to sync it and read its length.
     sync: File,
+    /// The camera's pose in the headset frame, for `/tf`.
+    headset_from_camera: Option<vrgps_geometry::Iso3>,
 }
 
 /// q1 and q2 (red, joined by the axis line) and p (green) in `frame_id`, metres.
@@ -321,7 +326,7 @@ impl EpisodeWriter {
         calibration_json: Option<&str>,
         options: &WriterOptions,
     ) -> Result<Self, StorageError> {
-        let WriterOptions { flush_every, interacting_right, zstd } = *options;
+        let WriterOptions { flush_every, interacting_right, zstd, camera_from_headset } = *options;
         std::fs::create_dir_all(dir).map_err(StorageError::io(dir))?;
         let final_path = dir.join(format!("{}.mcap", facts.episode_id));
         let part_path = dir.join(format!("{}.mcap.part", facts.episode_id));
@@ -418,6 +423,7 @@ impl EpisodeWriter {
             buf: Vec::new(),
             hash,
             sync,
+            headset_from_camera: camera_from_headset.map(|c| c.inverse()),
         })
     }
 
@@ -584,15 +590,25 @@ impl EpisodeWriter {
         };
         let tr = world_from_headset.translation.vector;
         let q = world_from_headset.rotation;
-        let m = FrameTransforms {
-            transforms: vec![FrameTransform {
+        let mut transforms = vec![FrameTransform {
+            timestamp: stamp(t),
+            parent_frame_id: frames::WORLD.into(),
+            child_frame_id: frames::HEADSET.into(),
+            translation: Some(Vector3 { x: tr.x, y: tr.y, z: tr.z }),
+            rotation: Some(Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }),
+        }];
+        if let Some(headset_from_camera) = self.headset_from_camera {
+            let tr = headset_from_camera.translation.vector;
+            let q = headset_from_camera.rotation;
+            transforms.push(FrameTransform {
                 timestamp: stamp(t),
-                parent_frame_id: frames::WORLD.into(),
-                child_frame_id: frames::HEADSET.into(),
+                parent_frame_id: frames::HEADSET.into(),
+                child_frame_id: frames::CAMERA.into(),
                 translation: Some(Vector3 { x: tr.x, y: tr.y, z: tr.z }),
                 rotation: Some(Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }),
-            }],
-        };
+            });
+        }
+        let m = FrameTransforms { transforms };
         self.put_foxglove(self.channels.tf, t, &m)
     }
 

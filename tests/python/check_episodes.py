@@ -52,7 +52,7 @@ def sha256(file):
 
 
 # What Rerun makes of each Foxglove channel: (entity, archetype) -> Foxglove topic whose
-# message count it must equal.
+# message count it must equal (for /tf, the number of transforms).
 RERUN_VIEWS = {
     ("/camera/depth", "Image"): "/camera/depth",
     ("/camera/calibration", "Pinhole"): "/camera/calibration",
@@ -137,6 +137,7 @@ def check(data_dir, row, truth):
         fail("%s: size or SHA-256 differ from the catalog's (%s bytes, %s)" % (
             file, size_bytes, catalog_sha256))
     counts, foxglove_counts, labels = {}, {}, []
+    transforms, edges = 0, set()
     with open(file, "rb") as f:
         reader = make_reader(f)
         factory, decoders = DecoderFactory(), {}
@@ -182,6 +183,10 @@ def check(data_dir, row, truth):
                     fail("%s: depth image %s %dx%d with %d bytes" % (
                         file, own.encoding, own.width, own.height, len(own.data)))
             foxglove_counts[channel.topic] = foxglove_counts.get(channel.topic, 0) + 1
+            if schema.name == "foxglove.FrameTransforms":
+                # Rerun has one row per transform; the frame tree must reach the camera.
+                transforms += len(own.transforms)
+                edges.update((t.parent_frame_id, t.child_frame_id) for t in own.transforms)
     got_frames = counts.get("/vrgps/raw/rgbd_frame", 0)
     got_messages = sum(counts.values())
     if (got_frames, got_messages) != (frames, messages):
@@ -202,7 +207,9 @@ def check(data_dir, row, truth):
                 file, len(labels), scenes, frames))
         if truth is not None:
             result["label_errors"] = label_errors(labels, truth)
-    result["rerun"] = check_rerun(file, foxglove_counts)
+    if edges != {("world", "headset"), ("headset", "camera")}:
+        fail("%s: frame tree %r, not world -> headset -> camera" % (file, sorted(edges)))
+    result["rerun"] = check_rerun(file, dict(foxglove_counts, **{"/tf": transforms}))
     return result
 
 
