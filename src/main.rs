@@ -332,7 +332,8 @@ fn relabel(
     let (size, sha256, summary) = vrgps_server::labelling::label_episode(&path, &settings)?;
     if let Some((mut catalog, id)) = catalog_row {
         let json = serde_json::to_string(&summary)?;
-        catalog.set_labels(&id, size, &sha256, &json, vrgps_transport::host_now_ns())?;
+        let flags = summary.qa.flags().join(",");
+        catalog.set_labels(&id, &summary.record(size, &sha256, &json, &flags))?;
     }
     println_json(&serde_json::json!({
         "file": path, "size_bytes": size, "sha256": sha256, "labels": summary,

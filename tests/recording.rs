@@ -62,6 +62,9 @@ fn three_simulated_takes_are_three_episodes_the_python_reader_opens() {
         let p = errors["p_median_mm"].as_f64().expect("p error");
         assert!(q < 6.0 && p < 15.0, "label errors against the truth: {errors}");
         assert!(errors["q_frames"].as_u64() > Some(150), "{errors}");
+        // A clean simulated take: at most one quality flag (each costs at least 0.25).
+        let score = e["qa_score"].as_f64().expect("a quality score");
+        assert!(score > 0.5, "quality {score}, flags {}", e["qa_flags"]);
         // A take is 6 s between the pinches plus 1 s of pre-roll, at 30 fps, less the
         // simulator's 1 % dropped frames.
         let frames = e["frames"].as_u64().expect("frames");

@@ -4,8 +4,9 @@
 //! ping received and pong sent), T4 (headset, pong received). Its offset is
 //! θ = ((T2 − T1) + (T3 − T4)) / 2 and its round-trip delay δ = (T4 − T1) − (T3 − T2); an
 //! unknown asymmetry of the two paths makes θ wrong by up to ±δ/2, so low-delay exchanges are
-//! the trustworthy ones. The fit keeps, in every `bin_ns` of headset time, the exchange with
-//! the smallest delay (NTP's clock filter), then fits offset and rate through them by least
+//! the trustworthy ones. The fit keeps, in every `bin_ns` of headset time, the half of the
+//! exchanges with the smallest delays (NTP's clock filter keeps only the least; averaging
+//! several cancels more of the asymmetry), then fits offset and rate through them by least
 //! squares; with too few, too close or too noisy exchanges (the rate's standard error above
 //! `max_rate_error`) the rate is left at zero. Refit whenever new exchanges arrive.
 
@@ -51,7 +52,7 @@ impl ClockSample {
 /// Settings of the fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClockConfig {
-    /// Keep the lowest-delay exchange in each bin of this much headset time.
+    /// Keep the lower-delay half of the exchanges in each bin of this much headset time.
     pub bin_ns: i64,
     /// Fit a rate only over at least this span of kept exchanges.
     pub min_rate_span_ns: i64,
@@ -74,7 +75,7 @@ pub struct ClockFit {
     pub offset_ns: f64,
     /// Rate error: d(host − headset)/d(headset), dimensionless (80 ppm = 8e-5).
     pub rate: f64,
-    /// Exchanges used (one per bin) and received.
+    /// Exchanges used (the lower-delay half of each bin) and received.
     pub used: usize,
     /// See `used`.
     pub received: usize,
@@ -96,10 +97,12 @@ impl ClockFit {
         headset_ns + (self.offset_ns + self.rate * dt).round() as i64
     }
 
-    /// One figure for the fit's uncertainty: the residual and the asymmetry bound, added
-    /// in quadrature, nanoseconds.
+    /// The standard error (1σ) of the fitted offset, nanoseconds: the exchanges' scatter
+    /// about the fit over √(used). With too few exchanges to show a scatter, each is taken
+    /// to be off by an unknown path asymmetry spread evenly over ±δ/2 (σ = δ/2/√3).
     pub fn uncertainty_ns(&self) -> f64 {
-        self.residual_rms_ns.hypot(self.half_delay_ns)
+        let per_exchange = self.residual_rms_ns.max(self.half_delay_ns / 3f64.sqrt());
+        per_exchange / (self.used.max(1) as f64).sqrt()
     }
 }
 
@@ -139,18 +142,19 @@ impl ClockModel {
         }
         let mut sorted = self.samples.clone();
         sorted.sort_by_key(|s| s.headset_ns);
-        // The lowest-delay exchange of each bin.
+        // The lower-delay half of each bin's exchanges (at least one): a delayed exchange
+        // (queueing, a retransmission) is the likeliest to be asymmetric, while averaging
+        // the quick ones cancels the rest of the asymmetry.
         let bin = self.config.bin_ns.max(1);
         let mut kept: Vec<ClockSample> = Vec::new();
-        for s in sorted {
-            match kept.last_mut() {
-                Some(last) if last.headset_ns.div_euclid(bin) == s.headset_ns.div_euclid(bin) => {
-                    if s.delay_ns < last.delay_ns {
-                        *last = s;
-                    }
-                }
-                _ => kept.push(s),
-            }
+        for group in
+            sorted.chunk_by(|a, b| a.headset_ns.div_euclid(bin) == b.headset_ns.div_euclid(bin))
+        {
+            let mut group = group.to_vec();
+            group.sort_by(|a, b| a.delay_ns.total_cmp(&b.delay_ns));
+            group.truncate(group.len().div_ceil(2));
+            group.sort_by_key(|s| s.headset_ns);
+            kept.extend(group);
         }
         let n = kept.len();
         let first = kept[0].headset_ns;
@@ -258,23 +262,22 @@ mod tests {
     }
 
     #[test]
-    fn the_lowest_delay_exchange_of_a_bin_wins() {
+    fn the_delayed_exchanges_of_a_bin_are_left_out() {
         let mut model =
             ClockModel::new(ClockConfig { bin_ns: 10_000_000_000, ..Default::default() });
-        // Same bin: one quiet exchange, three with a slow uplink (biased by +δ/2).
-        model.push(&exchange(1, 1_000_000_000, 1_000_000, 1_000_000, 5_000_000_000, 0.0));
-        for k in 2..5 {
+        // Same bin: two quiet exchanges, two with a slow uplink (biased by +δ/2).
+        for (k, up) in [(1, 1_000_000), (2, 40_000_000), (3, 1_000_000), (4, 30_000_000)] {
             model.push(&exchange(
                 k,
                 i64::from(k) * 1_000_000_000,
-                40_000_000,
+                up,
                 1_000_000,
                 5_000_000_000,
                 0.0,
             ));
         }
         let fit = model.fit().expect("fit");
-        assert_eq!((fit.used, fit.received), (1, 4));
+        assert_eq!((fit.used, fit.received), (2, 4));
         assert!((fit.offset_ns + 5_000_000_000.0).abs() < 1.0, "{}", fit.offset_ns);
         assert_eq!(fit.rate, 0.0);
     }

@@ -105,6 +105,8 @@ pub struct FrameLabel {
     pub pose_degraded: bool,
     /// The interacting hand's confidence (0 when not tracked).
     pub hand_confidence: f32,
+    /// The interacting hand's pinch strength (0–1): near 1 while it holds the part.
+    pub hand_pinch: f32,
     /// p projects inside the image (and lies in front of the camera).
     pub p_in_image: Option<bool>,
     /// `world_from_camera` of the frame (translation, quaternion x y z w), the headset's
@@ -124,7 +126,14 @@ pub struct TakeLabels {
     pub frames: Vec<FrameLabel>,
     /// The axis is prismatic (moved through the part's centre).
     pub prismatic: bool,
+    /// Consecutive head poses further apart than a tracking jump (0.3 m or 30°).
+    pub pose_jumps: usize,
 }
+
+/// A tracking jump between consecutive head poses: this far, metres...
+pub const JUMP_M: f64 = 0.3;
+/// ... or this much rotation, radians (30°).
+pub const JUMP_RAD: f64 = std::f64::consts::PI / 6.0;
 
 /// A pose sample: world_from_headset and its tracking state (1 full, 0 degraded).
 type PoseSample = (Iso3, f64);
@@ -216,7 +225,8 @@ impl Labeller {
                     let tip = |j: usize| Point3::from(position_from_unity(hand.joints[j].position));
                     let mid = Point3::from((tip(THUMB_TIP).coords + tip(INDEX_TIP).coords) / 2.0);
                     let confidence = if hand.tracked { f64::from(hand.confidence) } else { 0.0 };
-                    Some((host(*h, *r)? - hand_shift, (mid, confidence)))
+                    let pinch = f64::from(hand.pinch_strength);
+                    Some((host(*h, *r)? - hand_shift, (mid, (confidence, pinch))))
                 })
                 .collect(),
         );
@@ -277,14 +287,13 @@ impl Labeller {
                     q1 = Some(centre - half);
                     q2 = Some(centre + half);
                 }
-                let p_in_image = p.map(|p| {
-                    colour.as_ref().is_some_and(|m| {
-                        m.project(&p).is_some_and(|[u, v]| {
-                            u >= -0.5
-                                && v >= -0.5
-                                && u < f64::from(m.width) - 0.5
-                                && v < f64::from(m.height) - 0.5
-                        })
+                // Unknown (None) without p or without a camera model.
+                let p_in_image = p.zip(colour.as_ref()).map(|(p, m)| {
+                    m.project(&p).is_some_and(|[u, v]| {
+                        u >= -0.5
+                            && v >= -0.5
+                            && u < f64::from(m.width) - 0.5
+                            && v < f64::from(m.height) - 0.5
                     })
                 });
                 let arr = |p: Point3| [p.x, p.y, p.z];
@@ -298,7 +307,8 @@ impl Labeller {
                     pose: pose_fill,
                     hand: hand_fill,
                     pose_degraded: pose.is_some_and(|(_, full)| full < 1.0),
-                    hand_confidence: hand.map_or(0.0, |(_, c)| c as f32),
+                    hand_confidence: hand.map_or(0.0, |(_, (c, _))| c as f32),
+                    hand_pinch: hand.map_or(0.0, |(_, (_, pinch))| pinch as f32),
                     p_in_image,
                     world_from_camera: camera_from_world.map(|c| {
                         let w = c.inverse();
@@ -309,7 +319,16 @@ impl Labeller {
             })
             .collect();
         frames.sort_by_key(|f| f.host_ns);
-        TakeLabels { timing, clock, frames, prismatic }
+        let pose_jumps = poses
+            .samples()
+            .windows(2)
+            .filter(|w| {
+                let (a, b) = (&w[0].1.0, &w[1].1.0);
+                (b.translation.vector - a.translation.vector).norm() > JUMP_M
+                    || a.rotation.angle_to(&b.rotation) > JUMP_RAD
+            })
+            .count();
+        TakeLabels { timing, clock, frames, prismatic, pose_jumps }
     }
 }
 

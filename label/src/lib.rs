@@ -1,12 +1,14 @@
 //! Labelling a take: the headset clock mapped to the host's ([`clock`]), head and hand
-//! tracks looked up at each camera frame ([`align`]), and the per-frame GPS labels
-//! ([`gps`]). Everything here is a pure function of the take's protocol messages, the
+//! tracks looked up at each camera frame ([`align`]), the per-frame GPS labels ([`gps`])
+//! and the take's quality checks ([`qa`]). Everything here is a pure function of the take's protocol messages, the
 //! calibration and the settings: no IO, no clocks read, no threads.
 
 pub mod align;
 pub mod clock;
 pub mod gps;
+pub mod qa;
 
 pub use align::{Fill, Limits, Track};
 pub use clock::{ClockConfig, ClockFit, ClockModel, ClockSample};
 pub use gps::{FrameLabel, LabelConfig, Labeller, TakeFacts, TakeLabels, Timing};
+pub use qa::{QaCheck, QaLimits, QaReport, assess};

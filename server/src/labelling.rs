@@ -8,9 +8,12 @@ use std::sync::mpsc;
 
 use serde::Serialize;
 use vrgps_geometry::Iso3;
-use vrgps_label::{ClockFit, Fill, LabelConfig, Labeller, TakeFacts, TakeLabels, Timing};
+use vrgps_label::{
+    ClockFit, Fill, LabelConfig, Labeller, QaLimits, QaReport, TakeFacts, TakeLabels, Timing,
+    assess,
+};
 use vrgps_protocol::{Handedness, PartClass};
-use vrgps_storage::{Catalog, StorageError};
+use vrgps_storage::{Catalog, LabelRecord, StorageError};
 
 use crate::config::LabelsConfig;
 
@@ -23,6 +26,8 @@ pub struct LabelSettings {
     pub camera_from_headset: Iso3,
     /// Where the calibration came from (`config` until calibrations are stored).
     pub calibration_source: String,
+    /// Limits of the quality checks.
+    pub qa: QaLimits,
 }
 
 impl LabelSettings {
@@ -32,6 +37,7 @@ impl LabelSettings {
             config: c.label_config(),
             camera_from_headset: c.camera_from_headset(),
             calibration_source: "config [labels] camera_from_headset".into(),
+            qa: QaLimits::default(),
         }
     }
 }
@@ -55,6 +61,28 @@ pub struct LabelSummary {
     pub calibration: String,
     /// The axis is prismatic.
     pub prismatic: bool,
+    /// The quality checks and score.
+    pub qa: QaReport,
+}
+
+impl LabelSummary {
+    /// The catalog's fields for this summary of a file of `size_bytes` hashing to `sha256`.
+    pub fn record<'a>(
+        &self,
+        size_bytes: u64,
+        sha256: &'a str,
+        json: &'a str,
+        flags: &'a str,
+    ) -> LabelRecord<'a> {
+        LabelRecord {
+            size_bytes,
+            sha256,
+            summary_json: json,
+            labelled_ns: vrgps_transport::host_now_ns(),
+            qa_score: self.qa.score,
+            qa_flags: flags,
+        }
+    }
 }
 
 /// A clock fit in units people read.
@@ -95,6 +123,7 @@ fn summarise(labels: &TakeLabels, settings: &LabelSettings) -> LabelSummary {
         clock: labels.clock.map(ClockSummary::from),
         calibration: settings.calibration_source.clone(),
         prismatic: labels.prismatic,
+        qa: assess(labels, &settings.qa),
     }
 }
 
@@ -141,14 +170,18 @@ pub(crate) fn run_job(job: &LabelJob, settings: &LabelSettings, catalog: &mut Ca
     match label_episode(&job.path, settings) {
         Ok((size, sha256, summary)) => {
             let json = serde_json::to_string(&summary).unwrap_or_default();
-            let now = vrgps_transport::host_now_ns();
-            if let Err(e) = catalog.set_labels(&job.id, size, &sha256, &json, now) {
+            let flags = summary.qa.flags().join(",");
+            if let Err(e) =
+                catalog.set_labels(&job.id, &summary.record(size, &sha256, &json, &flags))
+            {
                 tracing::error!(episode = job.id, "catalog: {e}");
             }
             tracing::info!(
                 episode = job.id,
                 frames = summary.frames,
                 labelled = summary.labelled,
+                qa_score = summary.qa.score,
+                qa_flags = summary.qa.flags().join(","),
                 "episode labelled"
             );
         }

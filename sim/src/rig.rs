@@ -184,9 +184,9 @@ pub async fn run(
         if options.real_time {
             tokio::time::sleep_until(t0 + Duration::from_nanos(event.deliver_ns.max(0) as u64))
                 .await;
-            // Clock sync every 2 s, as the headset app does, on the real host clock.
+            // Clock sync every 0.5 s, as the headset app does, on the real host clock.
             if event.deliver_ns >= next_ping_ns {
-                next_ping_ns += 2_000_000_000;
+                next_ping_ns += 500_000_000;
                 ping_seq += 1;
                 let ping = Message::ClockPing(ClockPing {
                     seq: ping_seq,

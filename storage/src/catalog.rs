@@ -99,6 +99,23 @@ pub struct EpisodeRow {
     pub recovered_loss_s: Option<f64>,
 }
 
+/// What labelling an episode changes in its row.
+#[derive(Debug, Clone, Copy)]
+pub struct LabelRecord<'a> {
+    /// The rewritten file's size.
+    pub size_bytes: u64,
+    /// Its SHA-256.
+    pub sha256: &'a str,
+    /// The label summary, JSON.
+    pub summary_json: &'a str,
+    /// When, host clock.
+    pub labelled_ns: i64,
+    /// Quality score, 0 (worst) to 1.
+    pub qa_score: f64,
+    /// Flagged checks, comma-separated.
+    pub qa_flags: &'a str,
+}
+
 /// The open catalog.
 pub struct Catalog {
     conn: Connection,
@@ -192,19 +209,20 @@ impl Catalog {
     }
 
     /// Records that an episode was labelled: its rewritten file's size and hash, the label
-    /// summary (JSON) and when.
-    pub fn set_labels(
-        &mut self,
-        id: &str,
-        size_bytes: u64,
-        sha256: &str,
-        summary_json: &str,
-        labelled_ns: i64,
-    ) -> Result<(), StorageError> {
+    /// summary (JSON), the quality score and flags (comma-separated), and when.
+    pub fn set_labels(&mut self, id: &str, labels: &LabelRecord<'_>) -> Result<(), StorageError> {
         self.conn.execute(
             "UPDATE episodes SET size_bytes = ?2, sha256 = ?3, label_summary = ?4, \
-             labelled_ns = ?5 WHERE id = ?1",
-            params![id, size_bytes, sha256, summary_json, labelled_ns],
+             labelled_ns = ?5, qa_score = ?6, qa_flags = ?7 WHERE id = ?1",
+            params![
+                id,
+                labels.size_bytes,
+                labels.sha256,
+                labels.summary_json,
+                labels.labelled_ns,
+                labels.qa_score,
+                labels.qa_flags
+            ],
         )?;
         Ok(())
     }

@@ -131,7 +131,8 @@ def label_errors(labels, truth):
 
 
 def check(data_dir, row, truth):
-    episode_id, path, state, frames, messages, size_bytes, catalog_sha256, labelled_ns = row
+    (episode_id, path, state, frames, messages, size_bytes, catalog_sha256, labelled_ns,
+     qa_score, qa_flags) = row
     file = data_dir / path
     if file.stat().st_size != size_bytes or sha256(file) != catalog_sha256:
         fail("%s: size or SHA-256 differ from the catalog's (%s bytes, %s)" % (
@@ -199,7 +200,8 @@ def check(data_dir, row, truth):
         if not foxglove_counts.get(topic):
             fail("%s: nothing on %s" % (file, topic))
     result = {"episode": episode_id, "state": state, "frames": frames, "messages": messages,
-              "foxglove": foxglove_counts, "labelled": labelled_ns is not None}
+              "foxglove": foxglove_counts, "labelled": labelled_ns is not None,
+              "qa_score": qa_score, "qa_flags": qa_flags}
     if labelled_ns is not None:
         scenes = foxglove_counts.get("/gps/labels/scene", 0)
         if len(labels) != frames or scenes != frames:
@@ -218,7 +220,7 @@ def main():
     db = sqlite3.connect("file:%s?mode=ro" % (data_dir / "catalog.sqlite"), uri=True)
     truth = load_truth(sys.argv[2] if len(sys.argv) > 2 else None)
     rows = db.execute("SELECT id, file_path, state, frames, messages, size_bytes, sha256, "
-                      "labelled_ns FROM episodes "
+                      "labelled_ns, qa_score, qa_flags FROM episodes "
                       "WHERE state IN ('complete', 'incomplete', 'recovered') ORDER BY started_ns").fetchall()
     for row in rows:
         print(json.dumps(check(data_dir, row, truth)), flush=True)

@@ -7,7 +7,7 @@ use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
 use vrgps_label::{LabelConfig, Labeller, TakeFacts, Timing};
 use vrgps_protocol::{ClockPong, Message, PartClass};
 use vrgps_sim::rng::Rng;
-use vrgps_sim::session::{FrameTruth, Session, SimConfig};
+pub(crate) use vrgps_sim::session::{FrameTruth, Session, SimConfig};
 
 /// Host clock at session time 0.
 pub(crate) const HOST_START_NS: i64 = 1_800_000_000_000_000_000;
@@ -78,13 +78,23 @@ fn iso(t: &([f64; 3], [f64; 4])) -> Iso3 {
 }
 
 /// Plays `config` through the labeller with `timing` and compares every recorded frame
-/// with the truth. Clock exchanges run every 2 s, with one-way delays drawn from the
+/// with the truth. Clock exchanges run every 0.5 s, with one-way delays drawn from the
 /// session's Wi-Fi latency range.
 pub(crate) fn run(config: &SimConfig, timing: Timing) -> Errors {
+    let (labels, truths, session) = label_session(config, timing);
+    compare(config, timing, &labels, &truths, &session)
+}
+
+/// Plays `config` through the labeller: the labels, the frames' truth and the session.
+pub(crate) fn label_session(
+    config: &SimConfig,
+    timing: Timing,
+) -> (vrgps_label::TakeLabels, Vec<FrameTruth>, Session) {
     let mut session = Session::new(config.clone(), HOST_START_NS);
-    let placed = session.script.placed().expect("an annotation session");
     let duration = session.script.duration_s();
     let mut labeller = Labeller::new(LabelConfig::default());
+    // As the camera node does, before its frames.
+    labeller.push(HOST_START_NS, &Message::CameraInfo(session.camera_info()));
     let mut rng = Rng::new(config.seed, 77);
     let mut k = 0u32;
     let mut t = 0.5;
@@ -102,7 +112,7 @@ pub(crate) fn run(config: &SimConfig, timing: Timing) -> Errors {
         };
         labeller.push(t2, &Message::ClockPong(pong));
         k += 1;
-        t += 2.0;
+        t += 0.5;
     }
     let mut truths: Vec<FrameTruth> = Vec::new();
     for event in session.by_ref() {
@@ -118,6 +128,17 @@ pub(crate) fn run(config: &SimConfig, timing: Timing) -> Errors {
         camera_from_headset: config.camera_from_headset(),
     };
     let labels = labeller.label(&facts, timing);
+    (labels, truths, session)
+}
+
+fn compare(
+    config: &SimConfig,
+    timing: Timing,
+    labels: &vrgps_label::TakeLabels,
+    truths: &[FrameTruth],
+    session: &Session,
+) -> Errors {
+    let placed = session.script.placed().expect("an annotation session");
     let clock = labels.clock;
     // In contact for 0.1 s either side: the interpolation's neighbours are all on the part.
     // (The simulated hand starts and stops with a step in acceleration, which no sampled
