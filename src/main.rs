@@ -43,6 +43,16 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Score GPS predictions with the paper's metrics (AADE, AAOE, APDE, APOE; see
+    /// docs/metrics.md), per category. Both files are JSON Lines: ground truth
+    /// `{"id", "category", "joint", "q1", "q2", "p", "bbox": {"min", "max"}}`, predictions
+    /// `{"id", "q1", "q2", "p"}`; camera frame, metres.
+    Eval {
+        /// Predictions, one JSON object per line.
+        predictions: PathBuf,
+        /// Ground truth, one JSON object per line.
+        ground_truth: PathBuf,
+    },
     /// Label an episode again from its raw messages (with the configured calibration and
     /// `[labels]` settings) and rewrite its label channels. Given an episode id, the file is
     /// found through the catalog, which is updated; given a file, only the file changes.
@@ -212,6 +222,7 @@ fn main() -> anyhow::Result<()> {
         Command::Verify { file } => verify(&file),
         Command::Recover { file, out } => recover(&file, out),
         Command::Relabel { episode, config, data_dir } => relabel(&episode, config, data_dir),
+        Command::Eval { predictions, ground_truth } => eval(&predictions, &ground_truth),
     }
 }
 
@@ -309,6 +320,27 @@ async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
     tracing::info!(%report, "recording imported");
     println_json(&report)?;
     Ok(())
+}
+
+/// Reads a JSON Lines file of `T`, naming the line of any error.
+fn read_jsonl<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> anyhow::Result<Vec<T>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, line)| !line.trim().is_empty())
+        .map(|(i, line)| {
+            serde_json::from_str(line)
+                .with_context(|| format!("{}, line {}: not a valid record", path.display(), i + 1))
+        })
+        .collect()
+}
+
+fn eval(predictions: &std::path::Path, ground_truth: &std::path::Path) -> anyhow::Result<()> {
+    use vrgps_label::metrics::{Prediction, TruthSample, evaluate};
+    let truth: Vec<TruthSample> = read_jsonl(ground_truth)?;
+    let predicted: Vec<Prediction> = read_jsonl(predictions)?;
+    println_json(&evaluate(&truth, &predicted))
 }
 
 fn relabel(

@@ -5,7 +5,9 @@
 
 pub mod align;
 pub mod clock;
+pub mod convert;
 pub mod gps;
+pub mod metrics;
 pub mod qa;
 
 pub use align::{Fill, Limits, Track};
