@@ -135,6 +135,41 @@ impl CameraModel {
     }
 }
 
+/// The unit-depth ray of every pixel of a camera, computed once: deprojecting a whole
+/// depth image then costs two multiplications per pixel instead of a distortion inversion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RayTable {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// `(x, y)` of the ray `(x, y, 1)` through each pixel, row-major.
+    pub rays: Vec<[f32; 2]>,
+}
+
+impl RayTable {
+    /// The table of `camera`.
+    pub fn new(camera: &CameraModel) -> RayTable {
+        let mut rays = Vec::with_capacity((camera.width * camera.height) as usize);
+        for v in 0..camera.height {
+            for u in 0..camera.width {
+                let [x, y] = camera.ray([f64::from(u), f64::from(v)]);
+                rays.push([x as f32, y as f32]);
+            }
+        }
+        RayTable { width: camera.width, height: camera.height, rays }
+    }
+
+    /// The point at depth `depth_m` seen at pixel `(u, v)`, or `None` outside the image.
+    pub fn deproject(&self, u: u32, v: u32, depth_m: Real) -> Option<Point3> {
+        if u >= self.width || v >= self.height {
+            return None;
+        }
+        let [x, y] = self.rays[(v * self.width + u) as usize];
+        Some(Point3::new(f64::from(x) * depth_m, f64::from(y) * depth_m, depth_m))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -159,6 +194,19 @@ mod tests {
         let px = cam.project(&Point3::new(0.0, 0.0, 2.0)).expect("in front");
         assert!((px[0] - 423.5).abs() < 1e-12 && (px[1] - 239.5).abs() < 1e-12);
         assert!(cam.project(&Point3::new(0.0, 0.0, -1.0)).is_none());
+    }
+
+    #[test]
+    fn the_ray_table_deprojects_as_the_model_does() {
+        let cam = d435(DistortionModel::BrownConrady);
+        let table = RayTable::new(&cam);
+        for (u, v) in [(0u32, 0u32), (423, 239), (847, 479), (100, 400)] {
+            let a = table.deproject(u, v, 1.5).expect("inside");
+            let b = cam.deproject([f64::from(u), f64::from(v)], 1.5);
+            // f32 rays: well under a micrometre at 1.5 m.
+            assert!((a - b).norm() < 1e-6, "{a} vs {b}");
+        }
+        assert!(table.deproject(848, 0, 1.0).is_none());
     }
 
     proptest! {

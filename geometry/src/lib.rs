@@ -15,5 +15,5 @@ pub mod camera;
 pub mod math;
 pub mod unity;
 
-pub use camera::{CameraModel, GeometryError};
+pub use camera::{CameraModel, GeometryError, RayTable};
 pub use math::{Iso3, Point3, Real, UnitQuat, Vec3};

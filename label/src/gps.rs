@@ -16,7 +16,7 @@
 //! accuracy report compares against.
 
 use serde::Serialize;
-use vrgps_geometry::camera::CameraModel;
+use vrgps_geometry::camera::{CameraModel, RayTable};
 use vrgps_geometry::unity::{pose_from_unity, position_from_unity};
 use vrgps_geometry::{Iso3, Point3, Vec3};
 use vrgps_protocol::{
@@ -248,6 +248,8 @@ impl Labeller {
             max_extrapolation_ns: self.config.max_extrapolation_ns,
         };
         let prismatic = facts.part_class.is_prismatic();
+        // Only a prismatic axis reads depth (its part's centre).
+        let rays = colour.as_ref().filter(|_| prismatic).map(RayTable::new);
         let mut frames: Vec<FrameLabel> = self
             .frames
             .iter()
@@ -279,9 +281,10 @@ impl Labeller {
                 let mut q2 = axis_world[1].as_ref().and_then(in_camera);
                 let p = hand.and_then(|(mid, _)| in_camera(&mid));
                 if prismatic
-                    && let (Some(a), Some(b), Some(p), Some(model)) = (q1, q2, p, colour.as_ref())
+                    && let (Some(a), Some(b), Some(p), Some(model), Some(rays)) =
+                        (q1, q2, p, colour.as_ref(), rays.as_ref())
                     && let Some(centre) =
-                        part_centre(f, model, depth_scale_m, &p, self.config.centre_radius_m)
+                        part_centre(f, model, rays, depth_scale_m, &p, self.config.centre_radius_m)
                 {
                     let half = (b - a) / 2.0;
                     q1 = Some(centre - half);
@@ -349,6 +352,7 @@ fn axis_at(events: &[(i64, AxisPoint, Option<Point3>)], t: i64) -> [Option<Point
 fn part_centre(
     frame: &RgbdFrame,
     colour: &CameraModel,
+    rays: &RayTable,
     depth_scale_m: f64,
     p: &Point3,
     radius_m: f64,
@@ -373,7 +377,9 @@ fn part_centre(
             if raw == 0 {
                 continue;
             }
-            let q = colour.deproject([x as f64, y as f64], f64::from(raw) * depth_scale_m);
+            let Some(q) = rays.deproject(x as u32, y as u32, f64::from(raw) * depth_scale_m) else {
+                continue;
+            };
             if (q - p).norm() <= radius_m {
                 sum += q.coords;
                 n += 1;

@@ -90,11 +90,24 @@ pub(crate) fn label_session(
     config: &SimConfig,
     timing: Timing,
 ) -> (vrgps_label::TakeLabels, Vec<FrameTruth>, Session) {
+    let (messages, facts, truths, session) = session_messages(config);
+    let mut labeller = Labeller::new(LabelConfig::default());
+    for (received, message) in &messages {
+        labeller.push(*received, message);
+    }
+    (labeller.label(&facts, timing), truths, session)
+}
+
+/// The messages of a simulated session as the server receives them `(received_host_ns,
+/// message)`: the camera's `CameraInfo` first, then clock exchanges every 0.5 s with
+/// one-way delays drawn from the session's Wi-Fi latency range, then everything the
+/// session sends. Also the take's facts, the frames' truth and the session.
+pub(crate) fn session_messages(
+    config: &SimConfig,
+) -> (Vec<(i64, Message)>, TakeFacts, Vec<FrameTruth>, Session) {
     let mut session = Session::new(config.clone(), HOST_START_NS);
     let duration = session.script.duration_s();
-    let mut labeller = Labeller::new(LabelConfig::default());
-    // As the camera node does, before its frames.
-    labeller.push(HOST_START_NS, &Message::CameraInfo(session.camera_info()));
+    let mut messages = vec![(HOST_START_NS, Message::CameraInfo(session.camera_info()))];
     let mut rng = Rng::new(config.seed, 77);
     let mut k = 0u32;
     let mut t = 0.5;
@@ -110,14 +123,14 @@ pub(crate) fn label_session(
             t3_host_ns: t2 + 100_000,
             t4_headset_ns: session.headset_ns(t + up + 0.0001 + down),
         };
-        labeller.push(t2, &Message::ClockPong(pong));
+        messages.push((t2, Message::ClockPong(pong)));
         k += 1;
         t += 0.5;
     }
     let mut truths: Vec<FrameTruth> = Vec::new();
     for event in session.by_ref() {
         // Delivery times are session times; the host clock is offset from them.
-        labeller.push(HOST_START_NS + event.deliver_ns, &event.message);
+        messages.push((HOST_START_NS + event.deliver_ns, event.message));
         if let Some(truth) = event.truth {
             truths.push(truth);
         }
@@ -127,8 +140,7 @@ pub(crate) fn label_session(
         interacting: config.interacting_hand,
         camera_from_headset: config.camera_from_headset(),
     };
-    let labels = labeller.label(&facts, timing);
-    (labels, truths, session)
+    (messages, facts, truths, session)
 }
 
 fn compare(
