@@ -66,8 +66,27 @@ impl Board {
             .collect()
     }
 
-    /// The board as a primitive.
-    pub fn primitive(&self) -> Primitive {
+    /// The board as primitives: the printed pattern, and the white plate it is glued to,
+    /// one square wider on every side (the quiet zone a chessboard detector needs) and
+    /// 1 mm behind the print.
+    pub fn primitives(&self) -> [Primitive; 2] {
+        let (nx, ny) = self.squares;
+        let plate = Primitive {
+            world_from_shape: self.world_from_board * Iso3::translation(0.0, 0.0, 0.001),
+            shape: Shape::Box {
+                half: Vec3::new(
+                    (f64::from(nx) / 2.0 + 1.0) * self.square_m,
+                    (f64::from(ny) / 2.0 + 1.0) * self.square_m,
+                    THICKNESS_M / 2.0,
+                ),
+            },
+            material: Material::plain([0.92, 0.92, 0.9]),
+            label: Label::Board,
+        };
+        [self.pattern(), plate]
+    }
+
+    fn pattern(&self) -> Primitive {
         let (nx, ny) = self.squares;
         Primitive {
             world_from_shape: self.world_from_board,

@@ -508,7 +508,7 @@ impl Session {
         let mut scene = self.surroundings.clone();
         match &self.script {
             Script::Annotate(a) => scene.primitives.extend(a.object.primitives(state.joint_q)),
-            Script::Calibrate(c) => scene.primitives.push(c.board.primitive()),
+            Script::Calibrate(c) => scene.primitives.extend(c.board.primitives()),
         }
         for hand in &state.hands {
             scene.primitives.extend(hand.primitives(self.skin));

@@ -1,0 +1,47 @@
+//! The one crate that links OpenCV. [`calibrate`]: the headset–camera calibration from a
+//! session of still poses with a chessboard in view (board detection and OpenCV's hand-eye
+//! solvers here, the refinement by reprojection error in pure Rust).
+
+pub mod calibrate;
+pub mod still;
+
+pub use calibrate::{
+    BoardSpec, Calibration, CalibrationLimits, Method, Observation, StillView, calibrate,
+    detect_board, gray_of, observe,
+};
+pub use still::{Still, StillLimits, session_views, still_stretches};
+
+/// Errors of this crate.
+#[derive(Debug, thiserror::Error)]
+pub enum VisionError {
+    /// OpenCV reported an error.
+    #[error("OpenCV: {0}")]
+    OpenCv(String),
+    /// Too few usable views.
+    #[error("{found} views with the board found; at least {needed} are needed")]
+    TooFewViews {
+        /// Views with the board found.
+        found: usize,
+        /// Views needed.
+        needed: usize,
+    },
+    /// The image is not what its size says.
+    #[error("image of {len} bytes is not {width}×{height} rgb8")]
+    BadImage {
+        /// Bytes given.
+        len: usize,
+        /// Width.
+        width: u32,
+        /// Height.
+        height: u32,
+    },
+    /// The calibration's residuals exceed the limits.
+    #[error("calibration rejected: {0}")]
+    Rejected(String),
+}
+
+impl From<opencv::Error> for VisionError {
+    fn from(e: opencv::Error) -> Self {
+        VisionError::OpenCv(e.to_string())
+    }
+}
