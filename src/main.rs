@@ -43,6 +43,55 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Record every headset and camera message of a rig, as zenoh carries them (the server
+    /// republishes its headsets' streams), into an episode-format file: a calibration
+    /// session for `vrgps calibrate`. Stops after --seconds, or once the rig has been
+    /// silent for --idle-s.
+    RecordSession {
+        /// The file to write (`.mcap`).
+        out: PathBuf,
+        /// The rig.
+        #[arg(long, default_value = "rig-1")]
+        rig: String,
+        /// Longest recording, seconds.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Stop after this long without a message (once one came), seconds.
+        #[arg(long, default_value_t = 3.0)]
+        idle_s: f64,
+        /// Zenoh endpoint of the server, `tcp/127.0.0.1:PORT`; repeat for several.
+        #[arg(long = "zenoh-connect", default_value = "tcp/127.0.0.1:7447")]
+        zenoh_connect: Vec<String>,
+        /// Zenoh endpoint to listen on, for the camera node to connect to as well (zenoh
+        /// peers do not forward for one another): `tcp/127.0.0.1:PORT`.
+        #[arg(long = "zenoh-listen")]
+        zenoh_listen: Vec<String>,
+    },
+    /// Calibrate a rig's headset and camera from a recorded session of still poses with a
+    /// chessboard in view (see README): print the report, and store the calibration in the
+    /// catalog when it meets the limits (exit 0), or give the reason (exit 1).
+    Calibrate {
+        /// The session (`vrgps record-session`).
+        session: PathBuf,
+        /// The rig it calibrates.
+        #[arg(long, default_value = "rig-1")]
+        rig: String,
+        /// Inner corners of the board, per row and rows: `9x7`.
+        #[arg(long, default_value = "9x7")]
+        board: String,
+        /// The board's square size, millimetres.
+        #[arg(long, default_value_t = 30.0)]
+        square_mm: f64,
+        /// The data directory holding the catalog (default: the config's).
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// A TOML file layered over the embedded defaults.
+        #[arg(long, env = "VRGPS_CONFIG")]
+        config: Option<PathBuf>,
+        /// Report only; store nothing.
+        #[arg(long)]
+        dry_run: bool,
+    },
     /// Score GPS predictions with the paper's metrics (AADE, AAOE, APDE, APOE; see
     /// docs/metrics.md), per category. Both files are JSON Lines: ground truth
     /// `{"id", "category", "joint", "q1", "q2", "p", "bbox": {"min", "max"}}`, predictions
@@ -137,9 +186,10 @@ struct SimulateArgs {
     /// The server's HTTP address (the headset WebSocket).
     #[arg(long, default_value = "127.0.0.1:8080")]
     server: SocketAddr,
-    /// The server's zenoh endpoint to connect the camera node to, `tcp/127.0.0.1:PORT`.
+    /// The server's zenoh endpoint to connect the camera node to, `tcp/127.0.0.1:PORT`;
+    /// repeat to also reach other subscribers (zenoh peers do not forward for one another).
     #[arg(long = "zenoh-connect", default_value = "tcp/127.0.0.1:7447")]
-    zenoh_connect: String,
+    zenoh_connect: Vec<String>,
     /// Rig id.
     #[arg(long, default_value = "rig-1")]
     rig: String,
@@ -223,6 +273,13 @@ fn main() -> anyhow::Result<()> {
         Command::Recover { file, out } => recover(&file, out),
         Command::Relabel { episode, config, data_dir } => relabel(&episode, config, data_dir),
         Command::Eval { predictions, ground_truth } => eval(&predictions, &ground_truth),
+        Command::RecordSession { out, rig, seconds, idle_s, zenoh_connect, zenoh_listen } => {
+            let zenoh = (zenoh_listen, zenoh_connect);
+            runtime.block_on(record_session(&out, &rig, seconds, idle_s, zenoh))
+        }
+        Command::Calibrate { session, rig, board, square_mm, data_dir, config, dry_run } => {
+            calibrate(&session, &rig, &board, square_mm, data_dir, config, dry_run)
+        }
     }
 }
 
@@ -260,8 +317,7 @@ fn rig_options(
 }
 
 async fn simulate(args: SimulateArgs) -> anyhow::Result<()> {
-    let options =
-        rig_options(&args.session, args.rig, args.token, args.server, vec![args.zenoh_connect]);
+    let options = rig_options(&args.session, args.rig, args.token, args.server, args.zenoh_connect);
     tracing::info!(
         class = args.session.class.name(),
         seed = args.session.seed,
@@ -320,6 +376,151 @@ async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
     tracing::info!(%report, "recording imported");
     println_json(&report)?;
     Ok(())
+}
+
+async fn record_session(
+    out: &std::path::Path,
+    rig: &str,
+    seconds: f64,
+    idle_s: f64,
+    (listen, connect): (Vec<String>, Vec<String>),
+) -> anyhow::Result<()> {
+    vrgps_transport::validate_rig_id(rig)?;
+    let stem = out
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.strip_suffix(".mcap"))
+        .context("the output must be a .mcap file")?;
+    let dir =
+        out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    let settings = vrgps_transport::ZenohSettings { listen, connect, ..Default::default() };
+    let session = vrgps_transport::open(&settings).await?;
+    let key = format!("vrgps/rig/{rig}/**");
+    let subscriber = session
+        .declare_subscriber(key.as_str())
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+    let now = vrgps_transport::host_now_ns();
+    let facts = vrgps_storage::EpisodeFacts {
+        episode_id: stem.to_owned(),
+        rig: rig.to_owned(),
+        take: 0,
+        object_id: "calibration-board".into(),
+        part_class: "calibration".into(),
+        view_index: 0,
+        annotator: String::new(),
+        camera_serial: String::new(),
+        headset_device: String::new(),
+        started_host_ns: now,
+        calibration_id: String::new(),
+    };
+    let options = vrgps_storage::WriterOptions {
+        flush_every: std::time::Duration::from_secs(1),
+        interacting_right: true,
+        zstd: true,
+        camera_from_headset: None,
+    };
+    let mut writer = vrgps_storage::EpisodeWriter::create(dir, &facts, "", None, &options)?;
+    tracing::info!(key, file = %out.display(), "recording session");
+    let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs_f64(seconds);
+    let (mut got, mut rejected) = (0u64, 0u64);
+    loop {
+        let wait = if got == 0 {
+            deadline - tokio::time::Instant::now()
+        } else {
+            std::time::Duration::from_secs_f64(idle_s)
+                .min(deadline.saturating_duration_since(tokio::time::Instant::now()))
+        };
+        let sample = match tokio::time::timeout(wait, subscriber.recv_async()).await {
+            Ok(Ok(sample)) => sample,
+            Ok(Err(e)) => anyhow::bail!("zenoh: {e}"),
+            Err(_) => break,
+        };
+        let bytes = bytes::Bytes::from(sample.payload().to_bytes().into_owned());
+        match vrgps_protocol::decode(bytes) {
+            Ok(message) => {
+                writer.write(vrgps_transport::host_now_ns(), &message)?;
+                got += 1;
+            }
+            Err(e) => {
+                rejected += 1;
+                tracing::warn!(key = %sample.key_expr(), "not a protocol frame: {e}");
+            }
+        }
+    }
+    let finished = writer.finish()?;
+    println_json(&serde_json::json!({
+        "file": finished.path, "messages": got, "rejected": rejected,
+        "frames": finished.stats.frames, "size_bytes": finished.size_bytes,
+    }))
+}
+
+fn calibrate(
+    session: &std::path::Path,
+    rig: &str,
+    board: &str,
+    square_mm: f64,
+    data_dir: Option<PathBuf>,
+    config: Option<PathBuf>,
+    dry_run: bool,
+) -> anyhow::Result<()> {
+    vrgps_transport::validate_rig_id(rig)?;
+    let inner = board
+        .split_once('x')
+        .and_then(|(a, b)| Some((a.trim().parse::<u32>().ok()?, b.trim().parse::<u32>().ok()?)))
+        .filter(|(a, b)| *a >= 2 && *b >= 2)
+        .with_context(|| format!("--board {board}: give inner corners as COLSxROWS, e.g. 9x7"))?;
+    let spec = vrgps_vision::BoardSpec { inner, square_m: square_mm / 1000.0 };
+    let take = vrgps_storage::read_take(session)?;
+    let (views, camera) =
+        vrgps_vision::session_views(&take.messages, &vrgps_vision::StillLimits::default());
+    let camera = camera.context("the session has no CameraInfo")?;
+    let mut observations = Vec::new();
+    for view in &views {
+        if let Some(o) = vrgps_vision::observe(view, &spec, &camera)? {
+            observations.push(o);
+        }
+    }
+    tracing::info!(still = views.len(), board_found = observations.len(), "calibration views");
+    let limits = vrgps_vision::CalibrationLimits::default();
+    let result = vrgps_vision::calibrate(observations, &spec, &camera, &limits);
+    let c = match result {
+        Ok(c) => c,
+        Err(e) => {
+            println_json(&serde_json::json!({
+                "accepted": false, "reason": e.to_string(), "still_views": views.len(),
+            }))?;
+            std::process::exit(1);
+        }
+    };
+    let now = vrgps_transport::host_now_ns();
+    let id = format!("{rig}-cal-{}", now / 1_000_000);
+    let report = serde_json::json!({
+        "accepted": true, "id": id, "rig": rig, "still_views": views.len(), "limits": limits,
+        "calibration": c,
+        "opencv_methods": c.methods.iter().map(|(m, x, px)| serde_json::json!({
+            "method": m, "reprojection_px": px,
+            "translation_m": x.translation.vector.as_slice(),
+            "rotation_vector_rad": x.rotation.scaled_axis().as_slice(),
+        })).collect::<Vec<_>>(),
+    });
+    if !dry_run {
+        let overrides = vrgps_server::Overrides { data_dir, ..Default::default() };
+        let config = Config::load(config.as_deref(), &overrides)?;
+        let mut catalog =
+            vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?;
+        catalog.add_calibration(&vrgps_storage::StoredCalibration {
+            id: id.clone(),
+            rig: rig.to_owned(),
+            created_ns: now,
+            translation_m: c.camera_from_headset_translation_m,
+            rotation_vector_rad: c.camera_from_headset_rotation_rad,
+            rotation_residual_deg: c.rotation_residual_deg,
+            translation_residual_mm: c.translation_residual_mm,
+            report_json: report.to_string(),
+        })?;
+    }
+    println_json(&report)
 }
 
 /// Reads a JSON Lines file of `T`, naming the line of any error.

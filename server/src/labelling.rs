@@ -145,16 +145,38 @@ pub fn label_episode(
         Some("left") => Handedness::Left,
         _ => Handedness::Right,
     };
+    // The calibration the take was recorded with (its `calibration.json`), else the
+    // settings'.
+    let (camera_from_headset, calibration) =
+        match take.attachments.get("calibration.json").and_then(|j| calibration_in(j)) {
+            Some(found) => found,
+            None => (settings.camera_from_headset, settings.calibration_source.clone()),
+        };
     let mut labeller = Labeller::new(settings.config);
     for (t, m) in &take.messages {
         labeller.push(*t, m);
     }
-    let facts =
-        TakeFacts { part_class, interacting, camera_from_headset: settings.camera_from_headset };
+    let facts = TakeFacts { part_class, interacting, camera_from_headset };
     let labels = labeller.label(&facts, Timing::ClockModel);
-    let summary = summarise(&labels, settings);
+    let mut summary = summarise(&labels, settings);
+    summary.calibration = calibration;
     let (size, sha256) = vrgps_storage::amend(path, &vrgps_storage::label_channels(&labels))?;
     Ok((size, sha256, summary))
+}
+
+/// `camera_from_headset` and a description of it from a `calibration.json`.
+fn calibration_in(json: &[u8]) -> Option<(Iso3, String)> {
+    let v: serde_json::Value = serde_json::from_slice(json).ok()?;
+    let c = v.get("camera_from_headset")?;
+    let three = |k: &str| -> Option<[f64; 3]> {
+        let a = c.get(k)?.as_array()?;
+        Some([a.first()?.as_f64()?, a.get(1)?.as_f64()?, a.get(2)?.as_f64()?])
+    };
+    let (t, r) = (three("translation_m")?, three("rotation_vector_rad")?);
+    let source = v.get("source").and_then(|s| s.as_str()).unwrap_or("calibration.json");
+    let id = v.get("id").and_then(|s| s.as_str()).unwrap_or_default();
+    let what = if id.is_empty() { source.to_owned() } else { format!("{source} {id}") };
+    Some((Iso3::new(t.into(), r.into()), what))
 }
 
 /// An episode to label.

@@ -342,15 +342,34 @@ impl Recorder {
 /// The configured calibration and its JSON (attached to each episode as
 /// `calibration.json`).
 fn calibration_of(labels: &crate::config::LabelsConfig) -> (vrgps_geometry::Iso3, String) {
+    calibration_json(
+        "config [labels] camera_from_headset",
+        "",
+        labels.camera_from_headset_translation_m,
+        labels.camera_from_headset_rotation_rad,
+    )
+}
+
+/// A calibration and its `calibration.json`, which `labelling` reads back.
+pub(crate) fn calibration_json(
+    source: &str,
+    id: &str,
+    translation_m: [f64; 3],
+    rotation_vector_rad: [f64; 3],
+) -> (vrgps_geometry::Iso3, String) {
     let json = serde_json::json!({
-        "source": "config [labels] camera_from_headset",
+        "id": id,
+        "source": source,
         "camera_from_headset": {
-            "translation_m": labels.camera_from_headset_translation_m,
-            "rotation_vector_rad": labels.camera_from_headset_rotation_rad,
+            "translation_m": translation_m,
+            "rotation_vector_rad": rotation_vector_rad,
         },
         "frames": "headset: Unity's head frame with y flipped; camera: librealsense colour",
     });
-    (labels.camera_from_headset(), serde_json::to_string_pretty(&json).unwrap_or_default())
+    (
+        vrgps_geometry::Iso3::new(translation_m.into(), rotation_vector_rad.into()),
+        serde_json::to_string_pretty(&json).unwrap_or_default(),
+    )
 }
 
 fn effective_config_json(config: &Config) -> String {
@@ -413,7 +432,24 @@ fn writer_thread(
     let mut failed: BTreeMap<String, String> = BTreeMap::new();
     while let Some(command) = rx.blocking_recv() {
         match command {
-            WriterCommand::Open { facts, interacting_right } => {
+            WriterCommand::Open { mut facts, interacting_right } => {
+                // The rig's newest stored calibration, else the configured one.
+                let calibration = match catalog.latest_calibration(&facts.rig) {
+                    Ok(Some(c)) => {
+                        facts.calibration_id = c.id.clone();
+                        calibration_json(
+                            "vrgps calibrate",
+                            &c.id,
+                            c.translation_m,
+                            c.rotation_vector_rad,
+                        )
+                    }
+                    Ok(None) => calibration.clone(),
+                    Err(e) => {
+                        tracing::error!(rig = facts.rig, "catalog: {e}");
+                        calibration.clone()
+                    }
+                };
                 let dir = vrgps_storage::episodes_dir(&data_dir, &facts.rig);
                 let rel_path = format!("episodes/{}/{}.mcap", facts.rig, facts.episode_id);
                 let rig = facts.rig.clone();

@@ -66,6 +66,9 @@ CREATE INDEX episodes_by_state ON episodes (state);
 ALTER TABLE episodes ADD COLUMN labelled_ns INTEGER;
 ALTER TABLE episodes ADD COLUMN label_summary TEXT;
 "#,
+    r#"
+ALTER TABLE calibrations ADD COLUMN report TEXT;
+"#,
 ];
 
 /// One row of `episodes`.
@@ -116,6 +119,27 @@ pub struct LabelRecord<'a> {
     pub qa_flags: &'a str,
 }
 
+/// A stored calibration (`vrgps calibrate`): versioned per rig by its id and time.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StoredCalibration {
+    /// Id, `<rig>-cal-<created ms>`.
+    pub id: String,
+    /// Rig.
+    pub rig: String,
+    /// When it was stored, host clock.
+    pub created_ns: i64,
+    /// `camera_from_headset`: translation, metres.
+    pub translation_m: [f64; 3],
+    /// `camera_from_headset`: rotation vector, radians.
+    pub rotation_vector_rad: [f64; 3],
+    /// Rotation residual, degrees.
+    pub rotation_residual_deg: f64,
+    /// Translation residual, millimetres.
+    pub translation_residual_mm: f64,
+    /// The full report, JSON.
+    pub report_json: String,
+}
+
 /// The open catalog.
 pub struct Catalog {
     conn: Connection,
@@ -159,7 +183,8 @@ impl Catalog {
         )?;
         tx.execute(
             "INSERT INTO episodes (id, rig, take, object_id, part_class, view_index, annotator, \
-             started_ns, state, file_path) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, 'recording', ?9)",
+             started_ns, state, file_path, calibration_id) \
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, 'recording', ?9, NULLIF(?10, ''))",
             params![
                 facts.episode_id,
                 facts.rig,
@@ -169,7 +194,8 @@ impl Catalog {
                 facts.view_index,
                 facts.annotator,
                 facts.started_host_ns,
-                file_path
+                file_path,
+                facts.calibration_id
             ],
         )?;
         tx.commit()?;
@@ -233,6 +259,76 @@ impl Catalog {
             "WHERE labelled_ns IS NULL AND state IN ('complete', 'incomplete', 'recovered') \
              ORDER BY started_ns",
         )
+    }
+
+    /// Stores a calibration (and its rig, if new).
+    pub fn add_calibration(&mut self, c: &StoredCalibration) -> Result<(), StorageError> {
+        let transform = serde_json::json!({
+            "translation_m": c.translation_m, "rotation_vector_rad": c.rotation_vector_rad,
+        })
+        .to_string();
+        let tx = self.conn.transaction()?;
+        tx.execute(
+            "INSERT OR IGNORE INTO rigs (id, first_seen_ns) VALUES (?1, ?2)",
+            params![c.rig, c.created_ns],
+        )?;
+        tx.execute(
+            "INSERT INTO calibrations (id, rig, created_ns, camera_from_headset, error_mm, \
+             error_deg, report) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+            params![
+                c.id,
+                c.rig,
+                c.created_ns,
+                transform,
+                c.translation_residual_mm,
+                c.rotation_residual_deg,
+                c.report_json
+            ],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// A rig's newest calibration.
+    pub fn latest_calibration(&self, rig: &str) -> Result<Option<StoredCalibration>, StorageError> {
+        let row = self
+            .conn
+            .query_row(
+                "SELECT id, rig, created_ns, camera_from_headset, error_mm, error_deg, \
+                 COALESCE(report, '') FROM calibrations WHERE rig = ?1 \
+                 ORDER BY created_ns DESC, id DESC LIMIT 1",
+                params![rig],
+                |r| {
+                    Ok((
+                        r.get::<_, String>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, i64>(2)?,
+                        r.get::<_, String>(3)?,
+                        r.get::<_, Option<f64>>(4)?,
+                        r.get::<_, Option<f64>>(5)?,
+                        r.get::<_, String>(6)?,
+                    ))
+                },
+            )
+            .optional()?;
+        let Some((id, rig, created_ns, transform, mm, deg, report_json)) = row else {
+            return Ok(None);
+        };
+        let t: serde_json::Value = serde_json::from_str(&transform).unwrap_or_default();
+        let three = |k: &str| -> [f64; 3] {
+            let v = t.get(k).and_then(|v| v.as_array());
+            [0, 1, 2].map(|i| v.and_then(|v| v.get(i)).and_then(|x| x.as_f64()).unwrap_or(0.0))
+        };
+        Ok(Some(StoredCalibration {
+            id,
+            rig,
+            created_ns,
+            translation_m: three("translation_m"),
+            rotation_vector_rad: three("rotation_vector_rad"),
+            rotation_residual_deg: deg.unwrap_or(f64::NAN),
+            translation_residual_mm: mm.unwrap_or(f64::NAN),
+            report_json,
+        }))
     }
 
     /// Sets an episode's state (discarded, failed) with a reason.

@@ -20,7 +20,7 @@ mod labels;
 mod read;
 mod recover;
 
-pub use catalog::{Catalog, EpisodeRow, LabelRecord};
+pub use catalog::{Catalog, EpisodeRow, LabelRecord, StoredCalibration};
 pub use episode::{
     EpisodeFacts, EpisodeStats, EpisodeWriter, FRAME_INDEX_SCHEMA, Finished, RAW_ENCODING,
     RAW_PREFIX, RAW_SCHEMA, WriterOptions, frames, topics,
