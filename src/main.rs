@@ -114,6 +114,10 @@ enum Command {
         /// The data directory holding the catalog.
         #[arg(long)]
         data_dir: Option<PathBuf>,
+        /// Label with the rig's newest calibration in the catalog (after `vrgps
+        /// calibrate`), not the one the take was recorded with.
+        #[arg(long)]
+        latest_calibration: bool,
     },
 }
 
@@ -271,7 +275,9 @@ fn main() -> anyhow::Result<()> {
         Command::ImportRealsense(args) => runtime.block_on(import_realsense(args)),
         Command::Verify { file } => verify(&file),
         Command::Recover { file, out } => recover(&file, out),
-        Command::Relabel { episode, config, data_dir } => relabel(&episode, config, data_dir),
+        Command::Relabel { episode, config, data_dir, latest_calibration } => {
+            relabel(&episode, config, data_dir, latest_calibration)
+        }
         Command::Eval { predictions, ground_truth } => eval(&predictions, &ground_truth),
         Command::RecordSession { out, rig, seconds, idle_s, zenoh_connect, zenoh_listen } => {
             let zenoh = (zenoh_listen, zenoh_connect);
@@ -548,18 +554,29 @@ fn relabel(
     episode: &str,
     config: Option<PathBuf>,
     data_dir: Option<PathBuf>,
+    latest_calibration: bool,
 ) -> anyhow::Result<()> {
     let overrides = vrgps_server::Overrides { data_dir, ..Default::default() };
     let config = Config::load(config.as_deref(), &overrides)?;
-    let settings = vrgps_server::labelling::LabelSettings::from_config(&config.labels);
+    let mut settings = vrgps_server::labelling::LabelSettings::from_config(&config.labels);
     let as_file = PathBuf::from(episode);
     let (path, catalog_row) = if as_file.is_file() {
+        anyhow::ensure!(!latest_calibration, "--latest-calibration needs an episode id");
         (as_file, None)
     } else {
         let catalog = vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?;
         let row = catalog
             .episode(episode)?
             .with_context(|| format!("no file {episode} and no such episode in the catalog"))?;
+        if latest_calibration {
+            let c = catalog
+                .latest_calibration(&row.rig)?
+                .with_context(|| format!("rig {} has no stored calibration", row.rig))?;
+            settings.camera_from_headset =
+                vrgps_geometry::Iso3::new(c.translation_m.into(), c.rotation_vector_rad.into());
+            settings.calibration_source = format!("vrgps calibrate {}", c.id);
+            settings.override_file_calibration = true;
+        }
         (config.data_dir.join(&row.file_path), Some((catalog, row.id)))
     };
     let (size, sha256, summary) = vrgps_server::labelling::label_episode(&path, &settings)?;

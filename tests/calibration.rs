@@ -95,6 +95,19 @@ fn a_recorded_calibration_session_is_solved_stored_and_used() {
         .expect("the take's row");
     assert_eq!(used, id);
     assert!(summary.contains(&id), "{summary}");
+
+    // Relabelling with the newest calibration names it too.
+    let take: String = db
+        .query_row("SELECT id FROM episodes WHERE part_class != 'calibration'", [], |r| r.get(0))
+        .expect("the take");
+    let out = vrgps()
+        .args(["relabel", &take, "--latest-calibration", "--data-dir"])
+        .arg(server.data_path())
+        .output()
+        .expect("run vrgps relabel");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let relabelled: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(relabelled["labels"]["calibration"], format!("vrgps calibrate {id}"));
 }
 
 #[test]

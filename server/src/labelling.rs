@@ -28,6 +28,9 @@ pub struct LabelSettings {
     pub calibration_source: String,
     /// Limits of the quality checks.
     pub qa: QaLimits,
+    /// Label with `camera_from_headset` even when the take's file names its own
+    /// calibration (relabelling after a new calibration).
+    pub override_file_calibration: bool,
 }
 
 impl LabelSettings {
@@ -38,6 +41,7 @@ impl LabelSettings {
             camera_from_headset: c.camera_from_headset(),
             calibration_source: "config [labels] camera_from_headset".into(),
             qa: QaLimits::default(),
+            override_file_calibration: false,
         }
     }
 }
@@ -149,8 +153,8 @@ pub fn label_episode(
     // settings'.
     let (camera_from_headset, calibration) =
         match take.attachments.get("calibration.json").and_then(|j| calibration_in(j)) {
-            Some(found) => found,
-            None => (settings.camera_from_headset, settings.calibration_source.clone()),
+            Some(found) if !settings.override_file_calibration => found,
+            _ => (settings.camera_from_headset, settings.calibration_source.clone()),
         };
     let mut labeller = Labeller::new(settings.config);
     for (t, m) in &take.messages {
