@@ -488,7 +488,15 @@ fn calibrate(
         }
     }
     tracing::info!(still = views.len(), board_found = observations.len(), "calibration views");
-    let limits = vrgps_vision::CalibrationLimits::default();
+    let overrides = vrgps_server::Overrides { data_dir, ..Default::default() };
+    let config = Config::load(config.as_deref(), &overrides)?;
+    let c = &config.calibration;
+    let limits = vrgps_vision::CalibrationLimits {
+        min_views: c.min_views,
+        max_validation_px: c.max_validation_px,
+        max_rotation_deg: c.max_rotation_deg,
+        max_translation_mm: c.max_translation_mm,
+    };
     let result = vrgps_vision::calibrate(observations, &spec, &camera, &limits);
     let c = match result {
         Ok(c) => c,
@@ -511,8 +519,6 @@ fn calibrate(
         })).collect::<Vec<_>>(),
     });
     if !dry_run {
-        let overrides = vrgps_server::Overrides { data_dir, ..Default::default() };
-        let config = Config::load(config.as_deref(), &overrides)?;
         let mut catalog =
             vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?;
         catalog.add_calibration(&vrgps_storage::StoredCalibration {

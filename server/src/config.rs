@@ -31,6 +31,8 @@ pub struct Config {
     pub recording: RecordingConfig,
     /// `[labels]`.
     pub labels: LabelsConfig,
+    /// `[calibration]`.
+    pub calibration: CalibrationConfig,
     /// Rigs allowed to send, by id.
     pub rigs: BTreeMap<String, RigConfig>,
 }
@@ -123,6 +125,20 @@ impl LabelsConfig {
     }
 }
 
+/// `[calibration]`: what `vrgps calibrate` accepts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// Fewest still views with the board found.
+    pub min_views: usize,
+    /// Largest RMS reprojection error on the held-out views, pixels.
+    pub max_validation_px: f64,
+    /// Largest rotation residual, degrees.
+    pub max_rotation_deg: f64,
+    /// Largest translation residual, millimetres.
+    pub max_translation_mm: f64,
+}
+
 /// `[rigs.<id>]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -164,8 +180,8 @@ impl Overrides {
 
 /// The configuration's top-level keys; only `VRGPS_<KEY>...` variables are read, so other
 /// `VRGPS_` variables (`VRGPS_LOG`, `VRGPS_CONFIG`) do not trip the unknown-key check.
-const TOP_LEVEL_KEYS: [&str; 7] =
-    ["data_dir", "http", "zenoh", "ingest", "recording", "labels", "rigs"];
+const TOP_LEVEL_KEYS: [&str; 8] =
+    ["data_dir", "http", "zenoh", "ingest", "recording", "labels", "calibration", "rigs"];
 
 impl Config {
     /// Loads the layers and checks the result.
