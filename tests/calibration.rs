@@ -108,6 +108,14 @@ fn a_recorded_calibration_session_is_solved_stored_and_used() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let relabelled: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
     assert_eq!(relabelled["labels"]["calibration"], format!("vrgps calibrate {id}"));
+    // Labelled twice, the file is still whole, with one set of labels.
+    let file = relabelled["file"].as_str().expect("file");
+    let out = vrgps().args(["verify", file]).output().expect("run vrgps verify");
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stdout));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("verify json");
+    let frames = relabelled["labels"]["frames"].as_u64().expect("frames");
+    assert_eq!(report["channels"]["/gps/labels"].as_u64(), Some(frames), "{report}");
+    assert_eq!(report["channels"]["/gps/labels/scene"].as_u64(), Some(frames), "{report}");
 }
 
 #[test]

@@ -198,6 +198,8 @@ fn rewrite(
         };
         let w = &mut writer;
         let result = match record {
+            // Schemas of channels added by an earlier `amend` are replaced with the new ones.
+            Record::Schema { header, .. } if !extra.is_empty() && header.id >= EXTRA_IDS => Ok(()),
             Record::Schema { header, data } => {
                 w.add_schema_with_id(header.id, &header.name, &header.encoding, &data).map(|_| ())
             }
