@@ -16,4 +16,4 @@ pub mod math;
 pub mod unity;
 
 pub use camera::{CameraModel, GeometryError, RayTable};
-pub use math::{Iso3, Point3, Real, UnitQuat, Vec3};
+pub use math::{Iso3, IsoParts, Point3, Real, UnitQuat, Vec3, iso_from_parts, iso_to_parts};

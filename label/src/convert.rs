@@ -3,7 +3,7 @@
 
 use nalgebra::{Matrix2, Matrix3, SymmetricEigen, Vector2};
 use serde::{Deserialize, Serialize};
-use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
+use vrgps_geometry::{Point3, Vec3, iso_from_parts};
 
 use crate::metrics::{Gps, Joint};
 
@@ -131,11 +131,7 @@ pub struct BoxJoint {
 /// edge and p the middle of the opposite edge. Prismatic: the axis runs through the box's
 /// centre along its joint axis, and p is the centre of the leading face.
 pub fn gps_from_part_box(b: &PartBox, joint: Joint, at: &BoxJoint) -> Gps {
-    let [x, y, z, w] = b.rotation;
-    let camera_from_box = Iso3::from_parts(
-        Vec3::from(b.centre).into(),
-        UnitQuat::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
-    );
+    let camera_from_box = iso_from_parts(&(b.centre, b.rotation));
     // Box coordinates (−1..1 per side) to the camera frame.
     let point = |c: [f64; 3]| {
         arr(camera_from_box
@@ -167,6 +163,8 @@ pub fn gps_from_part_box(b: &PartBox, joint: Joint, at: &BoxJoint) -> Gps {
 
 #[cfg(test)]
 mod tests {
+    use vrgps_geometry::UnitQuat;
+
     use super::*;
     use crate::metrics::{BoundingBox, TruthSample, sample_errors};
 

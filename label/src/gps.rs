@@ -18,7 +18,7 @@
 use serde::Serialize;
 use vrgps_geometry::camera::{CameraModel, RayTable};
 use vrgps_geometry::unity::{pose_from_unity, position_from_unity};
-use vrgps_geometry::{Iso3, Point3, Vec3};
+use vrgps_geometry::{Iso3, IsoParts, Point3, Vec3, iso_to_parts};
 use vrgps_protocol::{
     AxisPoint, CameraInfo, DepthEncoding, Hand, Handedness, INDEX_TIP, Message, PartClass,
     PointAction, RgbdFrame, THUMB_TIP, TrackingState,
@@ -111,7 +111,7 @@ pub struct FrameLabel {
     pub p_in_image: Option<bool>,
     /// `world_from_camera` of the frame (translation, quaternion x y z w), the headset's
     /// world frame made right-handed.
-    pub world_from_camera: Option<([f64; 3], [f64; 4])>,
+    pub world_from_camera: Option<IsoParts>,
 }
 
 /// A take's labels.
@@ -313,11 +313,7 @@ impl Labeller {
                     hand_confidence: hand.map_or(0.0, |(_, (c, _))| c as f32),
                     hand_pinch: hand.map_or(0.0, |(_, (_, pinch))| pinch as f32),
                     p_in_image,
-                    world_from_camera: camera_from_world.map(|c| {
-                        let w = c.inverse();
-                        let r = w.rotation;
-                        (w.translation.vector.into(), [r.i, r.j, r.k, r.w])
-                    }),
+                    world_from_camera: camera_from_world.map(|c| iso_to_parts(&c.inverse())),
                 }
             })
             .collect();

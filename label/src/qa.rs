@@ -7,7 +7,7 @@
 //! (revolute) or slide parallel to it (prismatic).
 
 use serde::Serialize;
-use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
+use vrgps_geometry::{Iso3, Point3, Vec3, iso_from_parts};
 
 use crate::align::Fill;
 use crate::clock::ClockFit;
@@ -113,11 +113,7 @@ fn check(
 }
 
 fn world(label: &FrameLabel) -> Option<Iso3> {
-    let (t, q) = label.world_from_camera?;
-    Some(Iso3::from_parts(
-        Vec3::from(t).into(),
-        UnitQuat::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2])),
-    ))
+    label.world_from_camera.as_ref().map(iso_from_parts)
 }
 
 fn point(a: [f64; 3]) -> Point3 {

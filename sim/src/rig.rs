@@ -87,7 +87,7 @@ struct SessionTruth<'a> {
 struct BoardTruth {
     squares: (u32, u32),
     square_m: f64,
-    world_from_board: ([f64; 3], [f64; 4]),
+    world_from_board: vrgps_geometry::IsoParts,
 }
 
 /// Which session to play.
@@ -137,17 +137,11 @@ pub async fn run(
             let c = &session.config;
             let placed = session.script.placed();
             let calibration_board = match &session.script {
-                crate::session::Script::Calibrate(c) => {
-                    let r = c.board.world_from_board.rotation;
-                    Some(BoardTruth {
-                        squares: c.board.squares,
-                        square_m: c.board.square_m,
-                        world_from_board: (
-                            c.board.world_from_board.translation.vector.into(),
-                            [r.i, r.j, r.k, r.w],
-                        ),
-                    })
-                }
+                crate::session::Script::Calibrate(c) => Some(BoardTruth {
+                    squares: c.board.squares,
+                    square_m: c.board.square_m,
+                    world_from_board: vrgps_geometry::iso_to_parts(&c.board.world_from_board),
+                }),
                 crate::session::Script::Annotate(_) => None,
             };
             let header = SessionTruth {

@@ -160,7 +160,7 @@ pub struct FrameTruth {
     /// See `board_corners`.
     pub still: Option<bool>,
     /// `world_from_camera` translation and rotation (x, y, z, w).
-    pub world_from_camera: ([f64; 3], [f64; 4]),
+    pub world_from_camera: vrgps_geometry::IsoParts,
     /// Pixel labels as runs `[label, count, label, count, …]`, row-major (labels in
     /// `scene::Label`).
     pub label_runs: Vec<u32>,
@@ -531,7 +531,6 @@ impl Session {
         for chunk in labels.chunk_by(|a, b| a == b) {
             label_runs.extend([u32::from(chunk[0]), chunk.len() as u32]);
         }
-        let r = state.world_from_camera.rotation;
         FrameTruth {
             frame_number,
             t_s,
@@ -558,10 +557,7 @@ impl Session {
                 Script::Calibrate(c) => Some(c.still_pose(t_s).is_some()),
                 Script::Annotate(_) => None,
             },
-            world_from_camera: (
-                state.world_from_camera.translation.vector.into(),
-                [r.i, r.j, r.k, r.w],
-            ),
+            world_from_camera: vrgps_geometry::iso_to_parts(&state.world_from_camera),
             label_runs,
         }
     }

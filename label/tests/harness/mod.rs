@@ -3,7 +3,7 @@
 
 #![allow(dead_code)]
 
-use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
+use vrgps_geometry::{Point3, iso_from_parts};
 use vrgps_label::{LabelConfig, Labeller, TakeFacts, Timing};
 use vrgps_protocol::{ClockPong, Message, PartClass};
 use vrgps_sim::rng::Rng;
@@ -67,14 +67,6 @@ pub(crate) struct Errors {
 
 fn point(a: [f64; 3]) -> Point3 {
     Point3::new(a[0], a[1], a[2])
-}
-
-fn iso(t: &([f64; 3], [f64; 4])) -> Iso3 {
-    let (p, q) = t;
-    Iso3::from_parts(
-        Vec3::new(p[0], p[1], p[2]).into(),
-        UnitQuat::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2])),
-    )
 }
 
 /// Plays `config` through the labeller with `timing` and compares every recorded frame
@@ -175,7 +167,7 @@ fn compare(
         let (q1, q2, tq1, tq2) = (point(q1), point(q2), point(tq1), point(tq2));
         e.q1_m.push((q1 - tq1).norm());
         e.q2_m.push((q2 - tq2).norm());
-        let camera_from_world = iso(&truth.world_from_camera).inverse();
+        let camera_from_world = iso_from_parts(&truth.world_from_camera).inverse();
         if !config.part_class.is_prismatic() {
             for (q, w) in [(q1, placed[0]), (q2, placed[1])] {
                 e.q_as_placed_m.push((q - camera_from_world * w).norm());
