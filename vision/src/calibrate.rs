@@ -407,13 +407,7 @@ fn implied_boards(observations: &[Observation], camera_from_headset: &Iso3) -> V
 }
 
 fn mean_world_from_board(observations: &[Observation], camera_from_headset: &Iso3) -> Iso3 {
-    let boards = implied_boards(observations, camera_from_headset);
-    let t = boards.iter().map(|b| b.translation.vector).sum::<Vec3>() / boards.len() as f64;
-    // Rotations averaged in the tangent space of the first (they are close).
-    let r0 = boards[0].rotation;
-    let w = boards.iter().map(|b| (r0.inverse() * b.rotation).scaled_axis()).sum::<Vec3>()
-        / boards.len() as f64;
-    Iso3::from_parts(t.into(), r0 * UnitQuat::from_scaled_axis(w))
+    crate::still::mean_pose(implied_boards(observations, camera_from_headset).iter())
 }
 
 /// RMS reprojection error (pixels) of `observations` under X and Z.

@@ -41,12 +41,18 @@ impl Default for StillLimits {
     }
 }
 
-fn mean(poses: &[(i64, Iso3)]) -> Iso3 {
-    let t = poses.iter().map(|(_, p)| p.translation.vector).sum::<Vec3>() / poses.len() as f64;
-    let r0 = poses[0].1.rotation;
-    let w = poses.iter().map(|(_, p)| (r0.inverse() * p.rotation).scaled_axis()).sum::<Vec3>()
-        / poses.len() as f64;
+/// The mean of close poses: translations averaged, rotations averaged in the tangent space
+/// of the first. At least one pose.
+pub(crate) fn mean_pose<'a>(poses: impl Iterator<Item = &'a Iso3> + Clone) -> Iso3 {
+    let n = poses.clone().count().max(1) as f64;
+    let r0 = poses.clone().next().map_or(UnitQuat::identity(), |p| p.rotation);
+    let t = poses.clone().map(|p| p.translation.vector).sum::<Vec3>() / n;
+    let w = poses.map(|p| (r0.inverse() * p.rotation).scaled_axis()).sum::<Vec3>() / n;
     Iso3::from_parts(t.into(), r0 * UnitQuat::from_scaled_axis(w))
+}
+
+fn mean(poses: &[(i64, Iso3)]) -> Iso3 {
+    mean_pose(poses.iter().map(|(_, p)| p))
 }
 
 /// The still stretches of a pose track `(host_ns, world_from_headset)` sorted by time;
