@@ -14,8 +14,8 @@ use serde::{Deserialize, Serialize};
 use vrgps_geometry::unity::{position_to_unity, rotation_to_unity};
 use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
 use vrgps_protocol::{
-    CameraInfo, ColourEncoding, ColourImage, DepthEncoding, DepthImage, Extrinsics, Hand,
-    Handedness, Hands, HeadsetPose, Hello, Joint, Message, PartClass, PointAction, RgbdFrame,
+    CameraInfo, ClockPong, ColourEncoding, ColourImage, DepthEncoding, DepthImage, Extrinsics,
+    Hand, Handedness, Hands, HeadsetPose, Hello, Joint, Message, PartClass, PointAction, RgbdFrame,
     SessionControl, Status, TimeSource, TrackingOrigin, TrackingState, VirtualPoint, joint_flags,
 };
 
@@ -331,6 +331,32 @@ impl Session {
     /// Headset clock at session time `t_s`, nanoseconds.
     pub fn headset_ns(&self, t_s: f64) -> i64 {
         ns(self.config.clock_offset_s + t_s * (1.0 + self.config.clock_drift_ppm * 1e-6))
+    }
+
+    /// Completed clock exchanges every `period_s` over the session, as the headset sends
+    /// them back, each with the host time the server receives it: one-way delays drawn from
+    /// the Wi-Fi latency range, 0.1 ms between ping and pong. The pure counterpart of the
+    /// exchange the rig runs in real time, for tests that feed a labeller directly.
+    pub fn clock_exchanges(&self, period_s: f64) -> Vec<(i64, Message)> {
+        let mut rng = Rng::new(self.config.seed, 77);
+        let (lo, hi) = self.config.wifi_latency_s;
+        let duration = self.script.duration_s();
+        let mut out = Vec::new();
+        let mut t = period_s;
+        while t < duration {
+            let (up, down) = (rng.range(lo, hi), rng.range(lo, hi));
+            let t2 = self.host_start_ns + ns(t + up);
+            let pong = ClockPong {
+                seq: out.len() as u32,
+                t1_headset_ns: self.headset_ns(t),
+                t2_host_ns: t2,
+                t3_host_ns: t2 + 100_000,
+                t4_headset_ns: self.headset_ns(t + up + 0.0001 + down),
+            };
+            out.push((t2, Message::ClockPong(pong)));
+            t += period_s;
+        }
+        out
     }
 
     /// The transform from the true world to the world the headset reports at `t_s` (the

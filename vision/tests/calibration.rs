@@ -2,8 +2,7 @@
 //! bracket, beside every OpenCV hand-eye method on the same views.
 
 use vrgps_geometry::Iso3;
-use vrgps_protocol::{ClockPong, Message};
-use vrgps_sim::rng::Rng;
+use vrgps_protocol::Message;
 use vrgps_sim::session::{Session, SimConfig};
 use vrgps_vision::{BoardSpec, CalibrationLimits, StillLimits, calibrate, observe, session_views};
 
@@ -12,26 +11,8 @@ const HOST_START_NS: i64 = 1_800_000_000_000_000_000;
 /// The messages of a simulated calibration session as the server receives them.
 fn session_messages(config: &SimConfig) -> Vec<(i64, Message)> {
     let mut session = Session::calibration(config.clone(), HOST_START_NS);
-    let duration = session.script.duration_s();
     let mut messages = vec![(HOST_START_NS, Message::CameraInfo(session.camera_info()))];
-    let mut rng = Rng::new(config.seed, 77);
-    let mut t = 0.5;
-    let mut seq = 0;
-    while t < duration {
-        let (lo, hi) = config.wifi_latency_s;
-        let (up, down) = (rng.range(lo, hi), rng.range(lo, hi));
-        let t2 = HOST_START_NS + ((t + up) * 1e9).round() as i64;
-        let pong = ClockPong {
-            seq,
-            t1_headset_ns: session.headset_ns(t),
-            t2_host_ns: t2,
-            t3_host_ns: t2 + 100_000,
-            t4_headset_ns: session.headset_ns(t + up + 0.0001 + down),
-        };
-        messages.push((t2, Message::ClockPong(pong)));
-        seq += 1;
-        t += 0.5;
-    }
+    messages.extend(session.clock_exchanges(0.5));
     for event in session.by_ref() {
         messages.push((HOST_START_NS + event.deliver_ns, event.message));
     }

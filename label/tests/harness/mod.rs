@@ -5,8 +5,7 @@
 
 use vrgps_geometry::{Point3, iso_from_parts};
 use vrgps_label::{LabelConfig, Labeller, TakeFacts, Timing};
-use vrgps_protocol::{ClockPong, Message, PartClass};
-use vrgps_sim::rng::Rng;
+use vrgps_protocol::{Message, PartClass};
 pub(crate) use vrgps_sim::session::{FrameTruth, Session, SimConfig};
 
 /// Host clock at session time 0.
@@ -91,34 +90,14 @@ pub(crate) fn label_session(
 }
 
 /// The messages of a simulated session as the server receives them `(received_host_ns,
-/// message)`: the camera's `CameraInfo` first, then clock exchanges every 0.5 s with
-/// one-way delays drawn from the session's Wi-Fi latency range, then everything the
-/// session sends. Also the take's facts, the frames' truth and the session.
+/// message)`: the camera's `CameraInfo` first, then clock exchanges every 0.5 s
+/// (`Session::clock_exchanges`), then everything the session sends. Also the take's facts, the frames' truth and the session.
 pub(crate) fn session_messages(
     config: &SimConfig,
 ) -> (Vec<(i64, Message)>, TakeFacts, Vec<FrameTruth>, Session) {
     let mut session = Session::new(config.clone(), HOST_START_NS);
-    let duration = session.script.duration_s();
     let mut messages = vec![(HOST_START_NS, Message::CameraInfo(session.camera_info()))];
-    let mut rng = Rng::new(config.seed, 77);
-    let mut k = 0u32;
-    let mut t = 0.5;
-    while t < duration {
-        let (lo, hi) = config.wifi_latency_s;
-        let (up, down) = (rng.range(lo, hi), rng.range(lo, hi));
-        let ns = |s: f64| (s * 1e9).round() as i64;
-        let t2 = HOST_START_NS + ns(t + up);
-        let pong = ClockPong {
-            seq: k,
-            t1_headset_ns: session.headset_ns(t),
-            t2_host_ns: t2,
-            t3_host_ns: t2 + 100_000,
-            t4_headset_ns: session.headset_ns(t + up + 0.0001 + down),
-        };
-        messages.push((t2, Message::ClockPong(pong)));
-        k += 1;
-        t += 0.5;
-    }
+    messages.extend(session.clock_exchanges(0.5));
     let mut truths: Vec<FrameTruth> = Vec::new();
     for event in session.by_ref() {
         // Delivery times are session times; the host clock is offset from them.
