@@ -13,7 +13,7 @@ use vrgps_label::{
     assess,
 };
 use vrgps_protocol::{Handedness, PartClass};
-use vrgps_storage::{Catalog, LabelRecord, StorageError};
+use vrgps_storage::{Catalog, LabelRecord, StorageError, TakeFile};
 
 use crate::config::LabelsConfig;
 
@@ -131,13 +131,24 @@ fn summarise(labels: &TakeLabels, settings: &LabelSettings) -> LabelSummary {
     }
 }
 
-/// Labels the episode at `path` and rewrites it with the label channels. Returns the new
-/// size, SHA-256 and the summary.
+/// Labels the episode at `path` and rewrites it with the label channels (reading it
+/// once). Returns the new size, SHA-256 and the summary.
 pub fn label_episode(
     path: &Path,
     settings: &LabelSettings,
 ) -> Result<(u64, String, LabelSummary), StorageError> {
-    let take = vrgps_storage::read_take(path)?;
+    vrgps_storage::amend_take(path, |take| {
+        let (labels, summary) = label_take(path, take, settings)?;
+        Ok((vrgps_storage::label_channels(&labels), summary))
+    })
+}
+
+/// The labels and summary of a take read from `path`.
+fn label_take(
+    path: &Path,
+    take: &TakeFile,
+    settings: &LabelSettings,
+) -> Result<(TakeLabels, LabelSummary), StorageError> {
     let unreadable =
         |reason: String| StorageError::Unreadable { path: path.display().to_string(), reason };
     let class_name = take.facts.get("part_class").map(String::as_str).unwrap_or_default();
@@ -164,8 +175,7 @@ pub fn label_episode(
     let labels = labeller.label(&facts, Timing::ClockModel);
     let mut summary = summarise(&labels, settings);
     summary.calibration = calibration;
-    let (size, sha256) = vrgps_storage::amend(path, &vrgps_storage::label_channels(&labels))?;
-    Ok((size, sha256, summary))
+    Ok((labels, summary))
 }
 
 /// `camera_from_headset` and a description of it from a `calibration.json`.

@@ -30,7 +30,7 @@ pub use hash::hash_file;
 pub use labels::{GPS_LABEL_SCHEMA, label_channels};
 pub use read::{TakeFile, read_take};
 pub use recover::{
-    ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend, recover, verify,
+    ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, verify,
 };
 
 /// The catalog's file in a data directory.

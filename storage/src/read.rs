@@ -37,19 +37,24 @@ struct FrameParts {
 /// Reads an episode file (finished or recovered).
 pub fn read_take(path: &Path) -> Result<TakeFile, StorageError> {
     let bytes = std::fs::read(path).map_err(StorageError::io(path))?;
+    parse_take(path, &bytes)
+}
+
+/// [`read_take`] of a file already in memory (`path` names it in errors).
+pub(crate) fn parse_take(path: &Path, bytes: &[u8]) -> Result<TakeFile, StorageError> {
     let unreadable =
         |reason: String| StorageError::Unreadable { path: path.display().to_string(), reason };
     let mut take = TakeFile::default();
-    if let Ok(Some(summary)) = mcap::Summary::read(&bytes) {
+    if let Ok(Some(summary)) = mcap::Summary::read(bytes) {
         for index in &summary.metadata_indexes {
             if index.name == "vrgps.episode"
-                && let Ok(m) = mcap::read::metadata(&bytes, index)
+                && let Ok(m) = mcap::read::metadata(bytes, index)
             {
                 take.facts = m.metadata;
             }
         }
         for index in &summary.attachment_indexes {
-            if let Ok(a) = mcap::read::attachment(&bytes, index) {
+            if let Ok(a) = mcap::read::attachment(bytes, index) {
                 take.attachments.insert(a.name, a.data.into_owned());
             }
         }
@@ -57,7 +62,7 @@ pub fn read_take(path: &Path) -> Result<TakeFile, StorageError> {
     let raw_kind: BTreeMap<String, MessageType> =
         MessageType::ALL.iter().map(|k| (format!("{RAW_PREFIX}{}", k.name()), *k)).collect();
     let mut frames: BTreeMap<u64, FrameParts> = BTreeMap::new();
-    let stream = mcap::MessageStream::new(&bytes).map_err(|e| unreadable(e.to_string()))?;
+    let stream = mcap::MessageStream::new(bytes).map_err(|e| unreadable(e.to_string()))?;
     for message in stream {
         let m = message.map_err(|e| unreadable(e.to_string()))?;
         let topic = m.channel.topic.as_str();

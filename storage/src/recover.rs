@@ -10,6 +10,7 @@ use serde::Serialize;
 
 use crate::StorageError;
 use crate::episode::EpisodeStats;
+use crate::read::TakeFile;
 
 /// Channels every episode has.
 pub const REQUIRED_TOPICS: &[&str] =
@@ -108,16 +109,24 @@ pub struct ExtraChannel {
 /// metadata, attachments; stopping at the first torn or corrupt record) into a new,
 /// complete file at `output`.
 pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, StorageError> {
-    rewrite(input, output, &[], true)
+    let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
+    rewrite(input, &bytes, output, &[], true)
 }
 
-/// Writes `input` with `extra` channels merged in by log time (and any earlier channel of
-/// the same topic left out, so labelling twice replaces the labels) to `output`, then
-/// renames it over `input`: a crash leaves either the old file or the new one. `input` must
-/// be a complete file. Returns the new size and SHA-256.
-pub fn amend(input: &Path, extra: &[ExtraChannel]) -> Result<(u64, String), StorageError> {
+/// Reads the episode at `input` once, asks `channels` which channels to add from what it
+/// holds, and writes it with them merged in by log time (and any earlier channel of the
+/// same topic left out, so labelling twice replaces the labels) to `<input>.amend`, then
+/// renames that over `input`: a crash leaves either the old file or the new one. `input`
+/// must be a complete file. Returns the new size, its SHA-256 and what `channels` returned
+/// beside the channels.
+pub fn amend_take<T>(
+    input: &Path,
+    channels: impl FnOnce(&TakeFile) -> Result<(Vec<ExtraChannel>, T), StorageError>,
+) -> Result<(u64, String, T), StorageError> {
+    let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
+    let (extra, out) = channels(&crate::read::parse_take(input, &bytes)?)?;
     let output = input.with_extension("mcap.amend");
-    let report = rewrite(input, &output, extra, false)?;
+    let report = rewrite(input, &bytes, &output, &extra, false)?;
     if report.lost_tail {
         let _ = std::fs::remove_file(&output);
         return Err(StorageError::Unreadable {
@@ -126,7 +135,8 @@ pub fn amend(input: &Path, extra: &[ExtraChannel]) -> Result<(u64, String), Stor
         });
     }
     std::fs::rename(&output, input).map_err(StorageError::io(input))?;
-    crate::hash_file(input)
+    let (size, sha256) = crate::hash_file(input)?;
+    Ok((size, sha256, out))
 }
 
 /// Channel and schema ids of added channels start here (episode writers use far fewer).
@@ -134,11 +144,11 @@ const EXTRA_IDS: u16 = 1000;
 
 fn rewrite(
     input: &Path,
+    bytes: &[u8],
     output: &Path,
     extra: &[ExtraChannel],
     tolerate_torn: bool,
 ) -> Result<RecoverReport, StorageError> {
-    let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
     let unreadable =
         |reason: String| StorageError::Unreadable { path: input.display().to_string(), reason };
     let options = if tolerate_torn {
@@ -146,7 +156,7 @@ fn rewrite(
     } else {
         enumset::EnumSet::empty()
     };
-    let records = mcap::read::ChunkFlattener::new_with_options(&bytes, options)
+    let records = mcap::read::ChunkFlattener::new_with_options(bytes, options)
         .map_err(|e| unreadable(e.to_string()))?;
     let file = File::create(output).map_err(StorageError::io(output))?;
     let mut writer = crate::episode::mcap_options(true)
@@ -198,7 +208,7 @@ fn rewrite(
         };
         let w = &mut writer;
         let result = match record {
-            // Schemas of channels added by an earlier `amend` are replaced with the new ones.
+            // Schemas of channels added by an earlier `amend_take` are replaced with the new ones.
             Record::Schema { header, .. } if !extra.is_empty() && header.id >= EXTRA_IDS => Ok(()),
             Record::Schema { header, data } => {
                 w.add_schema_with_id(header.id, &header.name, &header.encoding, &data).map(|_| ())
