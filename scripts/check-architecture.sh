@@ -35,12 +35,12 @@ for dep in tokio zenoh axum opencv; do
   forbid vrgps-record "$dep" "record is the sans-IO pinch detector and episode state machine"
   forbid vrgps-storage "$dep" "storage writes files and the catalog; it knows no network"
 done
-# OpenCV is linked by vrgps-vision alone (and the binary that uses it).
+# OpenCV is linked by vrgps-segment alone (and the binary that uses it).
 for crate in vrgps-label vrgps-server vrgps-storage vrgps-sim vrgps-transport; do
-  forbid "$crate" opencv "only vrgps-vision links OpenCV"
+  forbid "$crate" opencv "only vrgps-segment links OpenCV"
 done
 for dep in tokio zenoh axum rusqlite mcap vrgps-sim vrgps-storage; do
-  forbid vrgps-vision "$dep" "vision is pure computation on images and poses"
+  forbid vrgps-segment "$dep" "vision is pure computation on images and poses"
 done
 for dep in tokio zenoh axum opencv rusqlite mcap vrgps-sim vrgps-storage; do
   forbid vrgps-label "$dep" "label is the sans-IO clock model, alignment and labeller"

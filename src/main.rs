@@ -476,14 +476,14 @@ fn calibrate(
         .and_then(|(a, b)| Some((a.trim().parse::<u32>().ok()?, b.trim().parse::<u32>().ok()?)))
         .filter(|(a, b)| *a >= 2 && *b >= 2)
         .with_context(|| format!("--board {board}: give inner corners as COLSxROWS, e.g. 9x7"))?;
-    let spec = vrgps_vision::BoardSpec { inner, square_m: square_mm / 1000.0 };
+    let spec = vrgps_segment::BoardSpec { inner, square_m: square_mm / 1000.0 };
     let take = vrgps_storage::read_take(session)?;
     let (views, camera) =
-        vrgps_vision::session_views(&take.messages, &vrgps_vision::StillLimits::default());
+        vrgps_segment::session_views(&take.messages, &vrgps_segment::StillLimits::default());
     let camera = camera.context("the session has no CameraInfo")?;
     let mut observations = Vec::new();
     for view in &views {
-        if let Some(o) = vrgps_vision::observe(view, &spec, &camera)? {
+        if let Some(o) = vrgps_segment::observe(view, &spec, &camera)? {
             observations.push(o);
         }
     }
@@ -491,13 +491,13 @@ fn calibrate(
     let overrides = vrgps_server::Overrides { data_dir, ..Default::default() };
     let config = Config::load(config.as_deref(), &overrides)?;
     let c = &config.calibration;
-    let limits = vrgps_vision::CalibrationLimits {
+    let limits = vrgps_segment::CalibrationLimits {
         min_views: c.min_views,
         max_validation_px: c.max_validation_px,
         max_rotation_deg: c.max_rotation_deg,
         max_translation_mm: c.max_translation_mm,
     };
-    let result = vrgps_vision::calibrate(observations, &spec, &camera, &limits);
+    let result = vrgps_segment::calibrate(observations, &spec, &camera, &limits);
     let c = match result {
         Ok(c) => c,
         Err(e) => {
@@ -564,7 +564,7 @@ fn relabel(
 ) -> anyhow::Result<()> {
     let overrides = vrgps_server::Overrides { data_dir, ..Default::default() };
     let config = Config::load(config.as_deref(), &overrides)?;
-    let mut settings = vrgps_server::labelling::LabelSettings::from_config(&config.labels);
+    let mut settings = vrgps_server::labelling::LabelSettings::from_config(&config);
     let as_file = PathBuf::from(episode);
     let (path, catalog_row) = if as_file.is_file() {
         anyhow::ensure!(!latest_calibration, "--latest-calibration needs an episode id");

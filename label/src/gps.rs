@@ -26,6 +26,8 @@ use vrgps_protocol::{
 
 use crate::align::{Fill, Limits, Track};
 use crate::clock::{ClockConfig, ClockFit, ClockModel};
+use crate::metrics::{BoundingBox, Gps};
+use crate::prior::AxisCentre;
 
 /// How message times are turned into host times.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -112,6 +114,19 @@ pub struct FrameLabel {
     /// `world_from_camera` of the frame (translation, quaternion x y z w), the headset's
     /// world frame made right-handed.
     pub world_from_camera: Option<IsoParts>,
+    /// Prismatic parts: where the axis passes.
+    pub axis_centre: Option<AxisCentre>,
+    /// The object mask's confidence (0–1), once segmented.
+    pub segment_confidence: Option<f32>,
+    /// The object's bounding box, camera frame, once segmented.
+    pub object_box: Option<BoundingBox>,
+    /// q1, q2 and p normalised into the object box's cube [−1, 1]³ (the form the paper's
+    /// metrics use), once segmented.
+    pub normalised: Option<Gps>,
+    /// q1 and q2 as placed, carried into the camera frame (before a prismatic axis is
+    /// moved through the part's centre).
+    #[serde(skip)]
+    pub q_placed: [Option<[f64; 3]>; 2],
 }
 
 /// A take's labels.
@@ -141,12 +156,12 @@ type PoseSample = (Iso3, f64);
 /// The messages of one take, kept for labelling.
 #[derive(Debug, Clone, Default)]
 pub struct Labeller {
-    config: LabelConfig,
+    pub(crate) config: LabelConfig,
     clock: ClockModel,
     /// (headset_ns, received_host_ns, sample)
     poses: Vec<(i64, i64, PoseSample)>,
     /// (headset_ns, received_host_ns, left, right)
-    hands: Vec<(i64, i64, Hand, Hand)>,
+    pub(crate) hands: Vec<(i64, i64, Hand, Hand)>,
     /// (headset_ns, received_host_ns, point, position or removed)
     points: Vec<(i64, i64, AxisPoint, Option<Point3>)>,
     /// (received_host_ns, frame)
@@ -195,24 +210,40 @@ impl Labeller {
         self.clock.fit()
     }
 
+    /// Host time of a headset message: through the clock model, or its arrival. Without
+    /// any exchange the clock model cannot place headset times, so nothing is aligned.
+    pub(crate) fn host_ns(
+        &self,
+        timing: Timing,
+        clock: Option<&ClockFit>,
+        headset_ns: i64,
+        received_host_ns: i64,
+    ) -> Option<i64> {
+        match timing {
+            Timing::Arrival => Some(received_host_ns),
+            Timing::ClockModel => clock.map(|c| c.to_host_ns(headset_ns)),
+        }
+    }
+
+    /// How far back a hand sample's stamp is moved: the tracker's latency, which only the
+    /// clock-model timing takes out.
+    pub(crate) fn hand_shift(&self, timing: Timing) -> i64 {
+        match timing {
+            Timing::ClockModel => self.config.hand_latency_ns,
+            Timing::Arrival => 0,
+        }
+    }
+
     /// Labels every frame.
     pub fn label(&self, facts: &TakeFacts, timing: Timing) -> TakeLabels {
         let clock = match timing {
             Timing::ClockModel => self.clock.fit(),
             Timing::Arrival => None,
         };
-        // Host time of a headset message: through the clock model, or its arrival. Without
-        // any exchange the clock model cannot place headset times, so nothing is aligned.
-        let host = |headset_ns: i64, received: i64| -> Option<i64> {
-            match timing {
-                Timing::Arrival => Some(received),
-                Timing::ClockModel => clock.map(|c| c.to_host_ns(headset_ns)),
-            }
+        let host = |headset_ns: i64, received: i64| {
+            self.host_ns(timing, clock.as_ref(), headset_ns, received)
         };
-        let hand_shift = match timing {
-            Timing::ClockModel => self.config.hand_latency_ns,
-            Timing::Arrival => 0,
-        };
+        let hand_shift = self.hand_shift(timing);
         let poses = Track::new(
             self.poses.iter().filter_map(|(h, r, s)| Some((host(*h, *r)?, *s))).collect(),
         );
@@ -277,9 +308,10 @@ impl Labeller {
                 });
                 let axis_world = axis_at(&point_events, t);
                 let in_camera = |p: &Point3| camera_from_world.map(|c| c * p);
-                let mut q1 = axis_world[0].as_ref().and_then(in_camera);
-                let mut q2 = axis_world[1].as_ref().and_then(in_camera);
+                let placed = [0, 1].map(|i| axis_world[i].as_ref().and_then(in_camera));
+                let [mut q1, mut q2] = placed;
                 let p = hand.and_then(|(mid, _)| in_camera(&mid));
+                let mut axis_centre = prismatic.then_some(AxisCentre::Placed);
                 if prismatic
                     && let (Some(a), Some(b), Some(p), Some(model), Some(rays)) =
                         (q1, q2, p, colour.as_ref(), rays.as_ref())
@@ -289,6 +321,7 @@ impl Labeller {
                     let half = (b - a) / 2.0;
                     q1 = Some(centre - half);
                     q2 = Some(centre + half);
+                    axis_centre = Some(AxisCentre::DepthNearPart);
                 }
                 // Unknown (None) without p or without a camera model.
                 let p_in_image = p.zip(colour.as_ref()).map(|(p, m)| {
@@ -314,6 +347,11 @@ impl Labeller {
                     hand_pinch: hand.map_or(0.0, |(_, (_, pinch))| pinch as f32),
                     p_in_image,
                     world_from_camera: camera_from_world.map(|c| iso_to_parts(&c.inverse())),
+                    axis_centre,
+                    segment_confidence: None,
+                    object_box: None,
+                    normalised: None,
+                    q_placed: placed.map(|q| q.map(arr)),
                 }
             })
             .collect();

@@ -8,9 +8,11 @@ pub mod clock;
 pub mod convert;
 pub mod gps;
 pub mod metrics;
+pub mod prior;
 pub mod qa;
 
 pub use align::{Fill, Limits, Track};
 pub use clock::{ClockConfig, ClockFit, ClockModel, ClockSample};
 pub use gps::{FrameLabel, LabelConfig, Labeller, TakeFacts, TakeLabels, Timing};
+pub use prior::{AxisCentre, FramePrior, FrameSegment, HAND_BONES, apply_segments};
 pub use qa::{QaCheck, QaLimits, QaReport, assess};

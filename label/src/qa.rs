@@ -45,6 +45,10 @@ pub struct QaLimits {
     pub max_dropped_share: f64,
     /// Shortest q1–q2 separation for a reliable axis direction, millimetres.
     pub min_axis_mm: f64,
+    /// Largest share of segmented frames whose mask is empty or of low confidence.
+    pub max_bad_segment_share: f64,
+    /// Mask confidence below this is low.
+    pub low_segment_confidence: f32,
 }
 
 impl Default for QaLimits {
@@ -63,6 +67,8 @@ impl Default for QaLimits {
             static_speed_mm_s: 5.0,
             max_dropped_share: 0.05,
             min_axis_mm: 50.0,
+            max_bad_segment_share: 0.2,
+            low_segment_confidence: 0.5,
         }
     }
 }
@@ -168,6 +174,21 @@ pub fn assess(labels: &TakeLabels, limits: &QaLimits) -> QaReport {
          gap of the hand stream: p is unreliable there"
             .into(),
     ));
+    let segmented: Vec<f32> = frames.iter().filter_map(|f| f.segment_confidence).collect();
+    if !segmented.is_empty() {
+        let bad = segmented.iter().filter(|c| **c < limits.low_segment_confidence).count();
+        checks.push(check(
+            "segmentation",
+            bad as f64 / segmented.len() as f64,
+            "share of frames",
+            limits.max_bad_segment_share,
+            true,
+            "frames whose object mask is empty or doubtful (no depth, the object out of view, \
+             the hand covering it): the object's points, box and a drawer's axis are \
+             unreliable there"
+                .into(),
+        ));
+    }
     let held: Vec<&FrameLabel> =
         frames.iter().filter(|f| f.hand_pinch >= HOLDING_PINCH && f.p.is_some()).collect();
     let outside = held.iter().filter(|f| f.p_in_image != Some(true)).count() as f64;

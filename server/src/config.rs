@@ -33,6 +33,8 @@ pub struct Config {
     pub labels: LabelsConfig,
     /// `[calibration]`.
     pub calibration: CalibrationConfig,
+    /// `[segment]`.
+    pub segment: SegmentSettings,
     /// Rigs allowed to send, by id.
     pub rigs: BTreeMap<String, RigConfig>,
 }
@@ -123,6 +125,18 @@ impl LabelsConfig {
             self.camera_from_headset_rotation_rad.into(),
         )
     }
+}
+
+/// `[segment]`: segmenting each take's frames while it is labelled (`vrgps-segment`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SegmentSettings {
+    /// Segment each take (mask, points and part centre per frame, written into its file).
+    pub enabled: bool,
+    /// Threads a take's frames are split over.
+    pub threads: usize,
+    /// `[segment.geometric]`: the geometric segmenter's settings.
+    pub geometric: vrgps_segment::SegmentConfig,
 }
 
 /// `[calibration]`: what `vrgps calibrate` accepts.
@@ -247,6 +261,8 @@ mod tests {
         assert!(!config.zenoh.multicast_scouting);
         assert!(!config.zenoh.allow_remote);
         assert!(config.rigs.contains_key("rig-1"));
+        // The file documents the segmenter's real defaults.
+        assert_eq!(config.segment.geometric, vrgps_segment::SegmentConfig::default());
         assert_eq!(config, Config::load(None, &Overrides::default()).expect("loads"));
     }
 

@@ -6,16 +6,35 @@
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 
+use std::collections::HashMap;
+
 use serde::Serialize;
-use vrgps_geometry::Iso3;
+use vrgps_geometry::{CameraModel, Iso3};
 use vrgps_label::{
     ClockFit, Fill, LabelConfig, Labeller, QaLimits, QaReport, TakeFacts, TakeLabels, Timing,
-    assess,
+    apply_segments, assess,
 };
-use vrgps_protocol::{Handedness, PartClass};
-use vrgps_storage::{Catalog, LabelRecord, StorageError, TakeFile};
+use vrgps_protocol::{Handedness, Message, PartClass, RgbdFrame};
+use vrgps_segment::{GeometricSegmenter, SegmentConfig, Segmenter, TakeCamera, mask_runs};
+use vrgps_storage::{Catalog, LabelRecord, SegmentFrame, StorageError, TakeFile};
 
-use crate::config::LabelsConfig;
+use crate::config::{LabelsConfig, SegmentSettings};
+
+/// How takes are segmented.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SegmentPlan {
+    /// The geometric segmenter's settings.
+    pub config: SegmentConfig,
+    /// Threads a take's frames are split over.
+    pub threads: usize,
+}
+
+impl SegmentPlan {
+    /// From the `[segment]` table: `None` when segmentation is off.
+    pub fn from_config(c: &SegmentSettings) -> Option<SegmentPlan> {
+        c.enabled.then_some(SegmentPlan { config: c.geometric, threads: c.threads.max(1) })
+    }
+}
 
 /// How episodes are labelled.
 #[derive(Debug, Clone)]
@@ -31,17 +50,21 @@ pub struct LabelSettings {
     /// Label with `camera_from_headset` even when the take's file names its own
     /// calibration (relabelling after a new calibration).
     pub override_file_calibration: bool,
+    /// Segmentation, when on.
+    pub segment: Option<SegmentPlan>,
 }
 
 impl LabelSettings {
-    /// From the `[labels]` table.
-    pub fn from_config(c: &LabelsConfig) -> LabelSettings {
+    /// From the `[labels]` and `[segment]` tables.
+    pub fn from_config(config: &crate::config::Config) -> LabelSettings {
+        let c: &LabelsConfig = &config.labels;
         LabelSettings {
             config: c.label_config(),
             camera_from_headset: c.camera_from_headset(),
             calibration_source: "config [labels] camera_from_headset".into(),
             qa: QaLimits::default(),
             override_file_calibration: false,
+            segment: SegmentPlan::from_config(&config.segment),
         }
     }
 }
@@ -65,8 +88,43 @@ pub struct LabelSummary {
     pub calibration: String,
     /// The axis is prismatic.
     pub prismatic: bool,
+    /// What segmentation found (none when it is off).
+    pub segmentation: Option<SegmentationSummary>,
     /// The quality checks and score.
     pub qa: QaReport,
+}
+
+/// A take's segmentation in numbers.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SegmentationSummary {
+    /// Frames segmented.
+    pub frames: usize,
+    /// Frames whose mask came out empty.
+    pub empty: usize,
+    /// Median confidence.
+    pub median_confidence: f32,
+    /// Prismatic parts: frames whose axis passes through the mask's part centre.
+    pub part_centres: usize,
+    /// How often each flag was raised.
+    pub flags: std::collections::BTreeMap<String, usize>,
+}
+
+impl SegmentationSummary {
+    fn of(frames: &[SegmentFrame]) -> SegmentationSummary {
+        let mut confidences: Vec<f32> = frames.iter().map(|f| f.confidence).collect();
+        confidences.sort_by(f32::total_cmp);
+        let mut flags = std::collections::BTreeMap::new();
+        for f in frames.iter().flat_map(|f| &f.flags) {
+            *flags.entry(f.clone()).or_insert(0) += 1;
+        }
+        SegmentationSummary {
+            frames: frames.len(),
+            empty: frames.iter().filter(|f| f.pixels == 0).count(),
+            median_confidence: confidences.get(confidences.len() / 2).copied().unwrap_or(0.0),
+            part_centres: frames.iter().filter(|f| f.part_centre.is_some()).count(),
+            flags,
+        }
+    }
 }
 
 impl LabelSummary {
@@ -127,6 +185,7 @@ fn summarise(labels: &TakeLabels, settings: &LabelSettings) -> LabelSummary {
         clock: labels.clock.map(ClockSummary::from),
         calibration: settings.calibration_source.clone(),
         prismatic: labels.prismatic,
+        segmentation: None,
         qa: assess(labels, &settings.qa),
     }
 }
@@ -138,8 +197,12 @@ pub fn label_episode(
     settings: &LabelSettings,
 ) -> Result<(u64, String, LabelSummary), StorageError> {
     vrgps_storage::amend_take(path, |take| {
-        let (labels, summary) = label_take(path, take, settings)?;
-        Ok((vrgps_storage::label_channels(&labels), summary))
+        let (labels, segments, summary) = label_take(path, take, settings)?;
+        let mut channels = vrgps_storage::label_channels(&labels);
+        if !segments.is_empty() {
+            channels.extend(vrgps_storage::segment_channels(&segments));
+        }
+        Ok((channels, summary))
     })
 }
 
@@ -148,7 +211,7 @@ fn label_take(
     path: &Path,
     take: &TakeFile,
     settings: &LabelSettings,
-) -> Result<(TakeLabels, LabelSummary), StorageError> {
+) -> Result<(TakeLabels, Vec<SegmentFrame>, LabelSummary), StorageError> {
     let unreadable =
         |reason: String| StorageError::Unreadable { path: path.display().to_string(), reason };
     let class_name = take.facts.get("part_class").map(String::as_str).unwrap_or_default();
@@ -172,10 +235,84 @@ fn label_take(
         labeller.push(*t, m);
     }
     let facts = TakeFacts { part_class, interacting, camera_from_headset };
-    let labels = labeller.label(&facts, Timing::ClockModel);
+    let mut labels = labeller.label(&facts, Timing::ClockModel);
+    let segments = match settings.segment {
+        Some(plan) => segment_take(take, &labeller, &mut labels, plan),
+        None => Vec::new(),
+    };
     let mut summary = summarise(&labels, settings);
     summary.calibration = calibration;
-    Ok((labels, summary))
+    if settings.segment.is_some() {
+        summary.segmentation = Some(SegmentationSummary::of(&segments));
+    }
+    Ok((labels, segments, summary))
+}
+
+/// Segments every labelled frame of `take` (on `plan.threads` threads) and puts what the
+/// labels need into them. No camera info, no frames: nothing.
+fn segment_take(
+    take: &TakeFile,
+    labeller: &Labeller,
+    labels: &mut TakeLabels,
+    plan: SegmentPlan,
+) -> Vec<SegmentFrame> {
+    let Some(info) = take.messages.iter().rev().find_map(|(_, m)| match m {
+        Message::CameraInfo(c) => Some(c),
+        _ => None,
+    }) else {
+        return Vec::new();
+    };
+    let Ok(model) = CameraModel::from_intrinsics(&info.colour) else { return Vec::new() };
+    let camera = TakeCamera::new(model, info.depth_scale_m);
+    let by_number: HashMap<u64, &RgbdFrame> = take
+        .messages
+        .iter()
+        .filter_map(|(_, m)| match m {
+            Message::RgbdFrame(f) => Some((f.colour_frame_number, f)),
+            _ => None,
+        })
+        .collect();
+    let priors = labeller.frame_priors(labels);
+    let pairs: Vec<(&RgbdFrame, &vrgps_label::FramePrior)> =
+        priors.iter().filter_map(|p| Some((*by_number.get(&p.frame_number)?, p))).collect();
+    let config = plan.config;
+    let make = move || Box::new(GeometricSegmenter::new(config)) as Box<dyn Segmenter>;
+    let frames = vrgps_segment::segment_take(
+        &pairs,
+        &camera,
+        plan.threads,
+        config.colour_refine,
+        &make,
+        &|f, seg| SegmentFrame {
+            frame_number: f.colour_frame_number,
+            host_ns: f.host_ns,
+            width: seg.width,
+            height: seg.height,
+            pixels: seg.pixels,
+            confidence: seg.confidence,
+            part_centre: seg.part_centre,
+            object_box: seg.object_box,
+            flags: seg
+                .flags
+                .iter()
+                .map(|f| serde_json::to_value(f).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default())
+                .collect(),
+            mask_runs: if seg.mask.is_empty() { Vec::new() } else { mask_runs(&seg.mask) },
+            outlines: seg.contours,
+            points: seg.points,
+        },
+    );
+    let summaries: Vec<vrgps_label::FrameSegment> = frames
+        .iter()
+        .map(|f| vrgps_label::FrameSegment {
+            frame_number: f.frame_number,
+            part_centre: f.part_centre,
+            object_box: f.object_box,
+            confidence: f.confidence,
+        })
+        .collect();
+    apply_segments(labels, &summaries);
+    frames
 }
 
 /// `camera_from_headset` and a description of it from a `calibration.json`.

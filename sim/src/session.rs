@@ -333,6 +333,24 @@ impl Session {
         ns(self.config.clock_offset_s + t_s * (1.0 + self.config.clock_drift_ppm * 1e-6))
     }
 
+    /// Every message of the session as a server receives it, `(received_host_ns, message)`:
+    /// the camera's `CameraInfo` first, then the clock exchanges every 0.5 s
+    /// ([`Session::clock_exchanges`]), then everything the session sends, with the frames'
+    /// truth. Consumes the session's events (the session itself stays usable for its
+    /// script and counts).
+    pub fn received_messages(&mut self) -> (Vec<(i64, Message)>, Vec<FrameTruth>) {
+        let mut messages = vec![(self.host_start_ns, Message::CameraInfo(self.camera_info()))];
+        messages.extend(self.clock_exchanges(0.5));
+        let mut truths = Vec::new();
+        let start = self.host_start_ns;
+        for event in self.by_ref() {
+            // Delivery times are session times; the host clock is offset from them.
+            messages.push((start + event.deliver_ns, event.message));
+            truths.extend(event.truth);
+        }
+        (messages, truths)
+    }
+
     /// Completed clock exchanges every `period_s` over the session, as the headset sends
     /// them back, each with the host time the server receives it: one-way delays drawn from
     /// the Wi-Fi latency range, 0.1 ms between ping and pong. The pure counterpart of the

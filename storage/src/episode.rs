@@ -90,6 +90,14 @@ pub mod topics {
     pub const GPS_LABELS: &str = "/gps/labels";
     /// `foxglove.SceneUpdate` of each frame's labels, camera frame: q1, q2, the axis and p.
     pub const GPS_LABEL_SCENE: &str = "/gps/labels/scene";
+    /// `foxglove.CompressedImage` (1-bit PNG): the object mask of each frame, 255 inside.
+    pub const SEGMENT_MASK: &str = "/segment/mask";
+    /// `foxglove.ImageAnnotations`: the mask's outlines, drawn over the colour image.
+    pub const SEGMENT_OUTLINE: &str = "/segment/outline";
+    /// `foxglove.PointCloud`: the object's points, camera frame.
+    pub const SEGMENT_POINTS: &str = "/segment/points";
+    /// Per-frame segmentation facts (JSON, schema `vrgps.Segmentation`).
+    pub const SEGMENT_INFO: &str = "/segment/info";
 }
 
 /// Frame ids.
@@ -295,7 +303,7 @@ pub(crate) fn gps_scene(
     }
 }
 
-fn stamp(host_ns: i64) -> Option<Timestamp> {
+pub(crate) fn stamp(host_ns: i64) -> Option<Timestamp> {
     let ns = host_ns.max(0) as u64;
     Some(Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32))
 }

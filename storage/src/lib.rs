@@ -19,6 +19,7 @@ mod hash;
 mod labels;
 mod read;
 mod recover;
+mod segments;
 
 pub use catalog::{Catalog, EpisodeRow, LabelRecord, StoredCalibration};
 pub use episode::{
@@ -29,6 +30,7 @@ pub use error::StorageError;
 pub use hash::hash_file;
 pub use labels::{GPS_LABEL_SCHEMA, label_channels};
 pub use read::{TakeFile, read_take};
+pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
 pub use recover::{
     ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, verify,
 };

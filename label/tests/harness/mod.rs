@@ -96,16 +96,7 @@ pub(crate) fn session_messages(
     config: &SimConfig,
 ) -> (Vec<(i64, Message)>, TakeFacts, Vec<FrameTruth>, Session) {
     let mut session = Session::new(config.clone(), HOST_START_NS);
-    let mut messages = vec![(HOST_START_NS, Message::CameraInfo(session.camera_info()))];
-    messages.extend(session.clock_exchanges(0.5));
-    let mut truths: Vec<FrameTruth> = Vec::new();
-    for event in session.by_ref() {
-        // Delivery times are session times; the host clock is offset from them.
-        messages.push((HOST_START_NS + event.deliver_ns, event.message));
-        if let Some(truth) = event.truth {
-            truths.push(truth);
-        }
-    }
+    let (messages, truths) = session.received_messages();
     let facts = TakeFacts {
         part_class: config.part_class,
         interacting: config.interacting_hand,

@@ -26,7 +26,7 @@ use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
 
 use vrgps_protocol::{ColourEncoding, ColourImage, RgbdFrame};
 
-use crate::VisionError;
+use crate::SegmentError;
 
 /// A chessboard: inner corners per row and rows, and the square size.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -168,7 +168,7 @@ pub struct Calibration {
     pub methods: Vec<(Method, Iso3, f64)>,
 }
 
-fn iso_from_rt(r: &Mat, t: &Mat) -> Result<Iso3, VisionError> {
+fn iso_from_rt(r: &Mat, t: &Mat) -> Result<Iso3, SegmentError> {
     let mut m = [[0.0f64; 3]; 3];
     for (i, row) in m.iter_mut().enumerate() {
         for (j, v) in row.iter_mut().enumerate() {
@@ -180,14 +180,14 @@ fn iso_from_rt(r: &Mat, t: &Mat) -> Result<Iso3, VisionError> {
     Ok(Iso3::from_parts(tv.into(), UnitQuat::from_rotation_matrix(&rot)))
 }
 
-fn rt_from_iso(iso: &Iso3) -> Result<(Mat, Mat), VisionError> {
+fn rt_from_iso(iso: &Iso3) -> Result<(Mat, Mat), SegmentError> {
     let r = iso.rotation.to_rotation_matrix();
     let rows: Vec<[f64; 3]> = (0..3).map(|i| [r[(i, 0)], r[(i, 1)], r[(i, 2)]]).collect();
     let t = iso.translation.vector;
     Ok((Mat::from_slice_2d(&rows)?, Mat::from_slice_2d(&[[t.x], [t.y], [t.z]])?))
 }
 
-fn camera_matrix(camera: &CameraModel) -> Result<(Mat, Mat), VisionError> {
+fn camera_matrix(camera: &CameraModel) -> Result<(Mat, Mat), SegmentError> {
     let k = Mat::from_slice_2d(&[
         [camera.fx, 0.0, camera.cx],
         [0.0, camera.fy, camera.cy],
@@ -199,9 +199,9 @@ fn camera_matrix(camera: &CameraModel) -> Result<(Mat, Mat), VisionError> {
 }
 
 /// A colour image as 8-bit gray (rgb8 by luma; JPEG decoded by OpenCV).
-pub fn gray_of(colour: &ColourImage) -> Result<Vec<u8>, VisionError> {
+pub fn gray_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
     let (width, height) = (u32::from(colour.width), u32::from(colour.height));
-    let bad = || VisionError::BadImage { len: colour.data.len(), width, height };
+    let bad = || SegmentError::BadImage { len: colour.data.len(), width, height };
     match colour.encoding {
         ColourEncoding::Rgb8 => {
             if colour.data.len() != (width * height * 3) as usize {
@@ -233,9 +233,9 @@ pub fn detect_board(
     width: u32,
     height: u32,
     spec: &BoardSpec,
-) -> Result<Option<Vec<[f64; 2]>>, VisionError> {
+) -> Result<Option<Vec<[f64; 2]>>, SegmentError> {
     if gray.len() != (width * height) as usize {
-        return Err(VisionError::BadImage { len: gray.len(), width, height });
+        return Err(SegmentError::BadImage { len: gray.len(), width, height });
     }
     let image = Mat::new_rows_cols_with_data(height as i32, width as i32, gray)?;
     let pattern = Size::new(spec.inner.0 as i32, spec.inner.1 as i32);
@@ -273,7 +273,7 @@ fn board_pose(
     corners: &[[f64; 2]],
     spec: &BoardSpec,
     camera: &CameraModel,
-) -> Result<Iso3, VisionError> {
+) -> Result<Iso3, SegmentError> {
     let object: Vector<Point3f> = spec
         .object_points()
         .iter()
@@ -303,7 +303,7 @@ pub fn observe(
     view: &StillView,
     spec: &BoardSpec,
     camera: &CameraModel,
-) -> Result<Option<Observation>, VisionError> {
+) -> Result<Option<Observation>, SegmentError> {
     let c = &view.frame.colour;
     let gray = gray_of(c)?;
     let Some(corners_px) = detect_board(&gray, u32::from(c.width), u32::from(c.height), spec)?
@@ -349,9 +349,9 @@ fn consistent_order(observations: &mut [Observation], spec: &BoardSpec) {
 }
 
 /// One OpenCV method's `(camera_from_headset, world_from_board)`.
-fn opencv_solve(observations: &[Observation], method: Method) -> Result<(Iso3, Iso3), VisionError> {
+fn opencv_solve(observations: &[Observation], method: Method) -> Result<(Iso3, Iso3), SegmentError> {
     use opencv::calib3d as c;
-    let mats = |isos: Vec<Iso3>| -> Result<(Vector<Mat>, Vector<Mat>), VisionError> {
+    let mats = |isos: Vec<Iso3>| -> Result<(Vector<Mat>, Vector<Mat>), SegmentError> {
         let mut rs = Vector::new();
         let mut ts = Vector::new();
         for iso in isos {
@@ -585,9 +585,9 @@ pub fn calibrate(
     spec: &BoardSpec,
     camera: &CameraModel,
     limits: &CalibrationLimits,
-) -> Result<Calibration, VisionError> {
+) -> Result<Calibration, SegmentError> {
     if observations.len() < limits.min_views.max(4) {
-        return Err(VisionError::TooFewViews {
+        return Err(SegmentError::TooFewViews {
             found: observations.len(),
             needed: limits.min_views.max(4),
         });
@@ -610,7 +610,7 @@ pub fn calibrate(
     let &(initial_method, x0, _) = methods
         .iter()
         .min_by(|a, b| a.2.total_cmp(&b.2))
-        .ok_or_else(|| VisionError::OpenCv("no hand-eye method gave a solution".into()))?;
+        .ok_or_else(|| SegmentError::OpenCv("no hand-eye method gave a solution".into()))?;
     let z0 = mean_world_from_board(&training, &x0);
     let (x, z) = refine(&training, (x0, z0), spec, camera, CORNER_SD_PX);
     let training_px = reprojection_rms(&training, &x, &z, spec, camera);
@@ -652,6 +652,6 @@ pub fn calibrate(
     if reasons.is_empty() {
         Ok(calibration)
     } else {
-        Err(VisionError::Rejected(reasons.join("; ")))
+        Err(SegmentError::Rejected(reasons.join("; ")))
     }
 }

@@ -1,19 +1,31 @@
-//! The one crate that links OpenCV. [`calibrate`]: the headset–camera calibration from a
-//! session of still poses with a chessboard in view (board detection and OpenCV's hand-eye
-//! solvers here, the refinement by reprojection error in pure Rust).
+//! The one crate that links OpenCV: everything that looks at pixels.
+//! - Object segmentation ([`segmenter`], [`geometric`]): a mask and points of the object in
+//!   every frame, with the hands cut out, from depth and the labels' seeds; colour
+//!   refinement by OpenCV's GrabCut ([`refine`]) and outlines by its border following
+//!   ([`contour`]).
+//! - [`calibrate`]: the headset–camera calibration from a session of still poses with a
+//!   chessboard in view (board detection and OpenCV's hand-eye solvers here, the
+//!   refinement by reprojection error in pure Rust).
 
 pub mod calibrate;
+pub mod contour;
+pub mod geometric;
+mod refine;
+pub mod segmenter;
 pub mod still;
-
+pub mod take;
 pub use calibrate::{
     BoardSpec, Calibration, CalibrationLimits, Method, Observation, StillView, calibrate,
     detect_board, gray_of, observe,
 };
+pub use geometric::{GeometricSegmenter, SegmentConfig, iou};
+pub use segmenter::{FrameInput, SegmentFlag, Segmentation, Segmenter};
+pub use take::{TakeCamera, colour_of, depth_of, mask_from_runs, mask_runs, segment_frame, segment_take};
 pub use still::{Still, StillLimits, session_views, still_stretches};
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]
-pub enum VisionError {
+pub enum SegmentError {
     /// OpenCV reported an error.
     #[error("OpenCV: {0}")]
     OpenCv(String),
@@ -40,8 +52,8 @@ pub enum VisionError {
     Rejected(String),
 }
 
-impl From<opencv::Error> for VisionError {
+impl From<opencv::Error> for SegmentError {
     fn from(e: opencv::Error) -> Self {
-        VisionError::OpenCv(e.to_string())
+        SegmentError::OpenCv(e.to_string())
     }
 }

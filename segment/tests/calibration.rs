@@ -4,19 +4,13 @@
 use vrgps_geometry::Iso3;
 use vrgps_protocol::Message;
 use vrgps_sim::session::{Session, SimConfig};
-use vrgps_vision::{BoardSpec, CalibrationLimits, StillLimits, calibrate, observe, session_views};
+use vrgps_segment::{BoardSpec, CalibrationLimits, StillLimits, calibrate, observe, session_views};
 
 const HOST_START_NS: i64 = 1_800_000_000_000_000_000;
 
 /// The messages of a simulated calibration session as the server receives them.
 fn session_messages(config: &SimConfig) -> Vec<(i64, Message)> {
-    let mut session = Session::calibration(config.clone(), HOST_START_NS);
-    let mut messages = vec![(HOST_START_NS, Message::CameraInfo(session.camera_info()))];
-    messages.extend(session.clock_exchanges(0.5));
-    for event in session.by_ref() {
-        messages.push((HOST_START_NS + event.deliver_ns, event.message));
-    }
-    messages
+    Session::calibration(config.clone(), HOST_START_NS).received_messages().0
 }
 
 fn errors(estimate: &Iso3, truth: &Iso3) -> (f64, f64) {

@@ -1,0 +1,896 @@
+//! The default segmenter: geometry first, no learned model.
+//!
+//! Per frame, inside a region of interest around the seeds (q1, q2 and p):
+//! 1. depth to points through the camera's ray table;
+//! 2. the supporting surface found by RANSAC (a plane whose normal is within a tilt of the
+//!    headset world's up and which lies below the seeds) and removed with everything below
+//!    it; plane points whose own surface normal is not the plane's stay (the object's
+//!    faces where it meets the table);
+//! 3. both hands removed: every point within its bone's radius plus a margin, and every
+//!    pixel without depth whose ray passes that close;
+//! 4. region growing from the seeds and from the previous frame's mask (eroded), across
+//!    neighbours whose depths differ by less than a step that grows with depth;
+//! 5. clean-up: holes without depth enclosed by the mask, and gaps a closing bridges, are
+//!    filled (never with hand pixels or pixels whose depth says "not the object");
+//! 6. optional colour refinement ([`crate::refine`], GrabCut) of pixels without depth;
+//! 7. outputs: mask, points, box, contours, the moving part's centre for prismatic parts
+//!    (the centroid of its face across the motion), a confidence.
+
+use serde::{Deserialize, Serialize};
+use vrgps_geometry::{Point3, Vec3};
+use vrgps_label::metrics::BoundingBox;
+
+use crate::segmenter::{FrameInput, SegmentFlag, Segmentation, Segmenter};
+
+/// Settings of [`GeometricSegmenter`] (the `[segment]` table of the server's config).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SegmentConfig {
+    /// Nearest depth used, metres.
+    pub min_depth_m: f32,
+    /// Furthest depth used, metres.
+    pub max_depth_m: f32,
+    /// How far the object may extend beyond the seeds' spread, metres.
+    pub object_margin_m: f32,
+    /// Height above the supporting plane counted as on it, metres, at least...
+    pub plane_threshold_m: f32,
+    /// ... and at least this times the depth squared (three times the D435's noise, which
+    /// grows with z², after the smoothing below), metres per square metre.
+    pub plane_threshold_per_m2: f32,
+    /// Radius of the window that smooths depth for the plane test and for surface
+    /// normals, pixels at 848 wide.
+    pub smooth_px: u32,
+    /// RANSAC hypotheses per frame.
+    pub plane_iterations: u32,
+    /// Largest angle between the plane's normal and up, degrees.
+    pub plane_max_tilt_deg: f32,
+    /// Margin added to every hand bone's radius, metres (covers hand-tracking error).
+    pub hand_margin_m: f32,
+    /// Points within this distance of a seed start the region, metres.
+    pub seed_radius_m: f32,
+    /// Largest depth step between neighbouring pixels of one surface: this much...
+    pub step_m: f32,
+    /// ... plus this share of the depth.
+    pub step_per_m: f32,
+    /// Radius of the closing that fills gaps without depth, pixels at 848 wide (scaled
+    /// with the image width).
+    pub close_px: u32,
+    /// Erosion of the previous mask before it seeds the next frame, pixels at 848 wide.
+    pub prior_erode_px: u32,
+    /// Smallest mask, as a share of the image, below which the frame counts as failed.
+    pub min_mask_share: f32,
+    /// Smallest share of pixels with depth in the region of interest.
+    pub min_valid_share: f32,
+    /// Most object points kept per frame (evenly thinned beyond it; the box and the part's
+    /// centre use them all).
+    pub max_points: usize,
+    /// Refine pixels without depth by colour (GrabCut); off by default (it costs about
+    /// 50 ms a frame).
+    pub colour_refine: bool,
+    /// Refine only when pixels without depth next to the mask are at least this share of
+    /// the mask.
+    pub refine_min_share: f32,
+}
+
+impl Default for SegmentConfig {
+    fn default() -> Self {
+        SegmentConfig {
+            min_depth_m: 0.15,
+            max_depth_m: 4.0,
+            object_margin_m: 0.3,
+            plane_threshold_m: 0.003,
+            plane_threshold_per_m2: 0.006,
+            smooth_px: 2,
+            plane_iterations: 120,
+            plane_max_tilt_deg: 20.0,
+            hand_margin_m: 0.012,
+            seed_radius_m: 0.04,
+            step_m: 0.01,
+            step_per_m: 0.02,
+            close_px: 3,
+            prior_erode_px: 4,
+            min_mask_share: 0.002,
+            min_valid_share: 0.1,
+            max_points: 8000,
+            colour_refine: false,
+            refine_min_share: 0.01,
+        }
+    }
+}
+
+/// What a pixel of the region of interest is.
+pub(crate) const INVALID: u8 = 0;
+const FREE: u8 = 1;
+const REMOVED: u8 = 2;
+const HAND: u8 = 3;
+pub(crate) const OBJECT: u8 = 4;
+/// On the supporting plane (a closing of the mask may take it back: noise on a thin
+/// object's top reaches down to the plane).
+const PLANE: u8 = 5;
+
+/// A plane `normal · x = offset`, the normal pointing up (towards the seeds).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Plane {
+    normal: Vec3,
+    offset: f64,
+}
+
+impl Plane {
+    fn height(&self, p: &Point3) -> f64 {
+        self.normal.dot(&p.coords) - self.offset
+    }
+}
+
+/// A pixel rectangle `[x0, x1) × [y0, y1)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Rect {
+    pub(crate) x0: usize,
+    pub(crate) y0: usize,
+    pub(crate) x1: usize,
+    pub(crate) y1: usize,
+}
+
+impl Rect {
+    fn width(&self) -> usize {
+        self.x1 - self.x0
+    }
+
+    fn height(&self) -> usize {
+        self.y1 - self.y0
+    }
+}
+
+/// The geometric segmenter; keeps the previous frame's mask and plane.
+#[derive(Debug, Clone, Default)]
+pub struct GeometricSegmenter {
+    config: SegmentConfig,
+    previous: Option<(u32, u32, Vec<u8>)>,
+    plane: Option<Plane>,
+    rng: u64,
+    // Scratch, reused from frame to frame.
+    z: Vec<f32>,
+    /// Depth smoothed over valid neighbours (0 without depth).
+    smooth: Vec<f32>,
+    state: Vec<u8>,
+    stack: Vec<u32>,
+}
+
+impl GeometricSegmenter {
+    /// A segmenter with these settings.
+    pub fn new(config: SegmentConfig) -> GeometricSegmenter {
+        GeometricSegmenter { config, ..Default::default() }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &SegmentConfig {
+        &self.config
+    }
+
+    /// Each pixel's class in the last frame (0 no depth, 1 free, 2 removed, 3 hand,
+    /// 4 object, 5 plane), for tuning.
+    #[doc(hidden)]
+    pub fn last_classes(&self) -> &[u8] {
+        &self.state
+    }
+}
+
+impl Segmenter for GeometricSegmenter {
+    fn reset(&mut self) {
+        self.previous = None;
+        self.plane = None;
+    }
+
+    fn segment(&mut self, frame: &FrameInput<'_>) -> Segmentation {
+        let seg = self.segment_frame(frame);
+        self.previous = (!seg.mask.is_empty()).then(|| (seg.width, seg.height, seg.mask.clone()));
+        seg
+    }
+}
+
+/// A point from a pixel's ray and depth.
+#[inline]
+fn point(ray: [f32; 2], z: f32) -> Point3 {
+    Point3::new(f64::from(ray[0] * z), f64::from(ray[1] * z), f64::from(z))
+}
+
+impl GeometricSegmenter {
+    fn segment_frame(&mut self, frame: &FrameInput<'_>) -> Segmentation {
+        let cfg = self.config;
+        let camera = frame.camera;
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let (width, height) = (camera.width, camera.height);
+        let n = w * h;
+        if frame.depth.len() != n
+            || frame.rays.width != camera.width
+            || frame.rays.height != camera.height
+            || frame.colour.is_some_and(|c| c.len() != 3 * n)
+            || !(frame.depth_scale_m > 0.0)
+        {
+            return Segmentation::failed(width, height, SegmentFlag::BadInput);
+        }
+        let prior = frame.prior;
+        // Seeds in front of the camera and inside the image.
+        let in_view: Vec<(Point3, [usize; 2])> = prior
+            .seeds
+            .iter()
+            .filter(|s| s.z > f64::from(cfg.min_depth_m) && s.iter().all(|v| v.is_finite()))
+            .filter_map(|s| {
+                let [u, v] = camera.project(s)?;
+                let inside = u >= 0.0 && v >= 0.0 && u < w as f64 && v < h as f64;
+                inside.then_some((*s, [u as usize, v as usize]))
+            })
+            .collect();
+        if in_view.is_empty() {
+            return Segmentation::failed(width, height, SegmentFlag::OutOfView);
+        }
+        let centre =
+            Point3::from(in_view.iter().map(|(s, _)| s.coords).sum::<Vec3>() / in_view.len() as f64);
+        let spread = in_view.iter().map(|(s, _)| (s - centre).norm()).fold(0.0, f64::max);
+        let radius = spread + f64::from(cfg.object_margin_m);
+        let roi = roi_of(frame, &centre, radius);
+        let scale_px = w as f64 / 848.0;
+
+        // 1. Depth to points (z only; x and y come from the rays when needed).
+        self.z.clear();
+        self.z.resize(n, 0.0);
+        self.state.clear();
+        self.state.resize(n, INVALID);
+        let (zmin, zmax) = (cfg.min_depth_m, cfg.max_depth_m);
+        let mut valid = 0usize;
+        let r2 = radius * radius;
+        for y in roi.y0..roi.y1 {
+            for x in roi.x0..roi.x1 {
+                let i = y * w + x;
+                let z = f32::from(frame.depth[i]) * frame.depth_scale_m;
+                if z < zmin || z > zmax {
+                    continue;
+                }
+                self.z[i] = z;
+                valid += 1;
+                let p = point(frame.rays.rays[i], z);
+                self.state[i] = if (p - centre).norm_squared() <= r2 { FREE } else { REMOVED };
+            }
+        }
+        let roi_area = roi.width() * roi.height();
+        if (valid as f32) < cfg.min_valid_share * roi_area as f32 {
+            return Segmentation::failed(width, height, SegmentFlag::NoDepth);
+        }
+
+        let smooth_r = ((f64::from(cfg.smooth_px) * scale_px).round() as usize).max(1);
+        self.smooth_depth(roi, w, smooth_r);
+
+        // 2. The supporting plane.
+        let mut flags = Vec::new();
+        let plane = self.support_plane(frame, roi, &in_view);
+        self.plane = plane;
+        match plane {
+            Some(plane) => self.remove_plane(frame, roi, &plane),
+            None => flags.push(SegmentFlag::NoSupport),
+        }
+
+        // 3. The hands.
+        let hand_px = self.remove_hands(frame, roi);
+
+        // 4. Region growing from the seeds and the previous mask.
+        let mut sources = 0usize;
+        let mut seeded = 0usize;
+        self.stack.clear();
+        for (s, [u, v]) in &in_view {
+            sources += 1;
+            let r = f64::from(cfg.seed_radius_m);
+            let r_px = (camera.fx * r / s.z).ceil() as usize + 1;
+            let before = self.stack.len();
+            for y in v.saturating_sub(r_px)..(v + r_px + 1).min(h) {
+                for x in u.saturating_sub(r_px)..(u + r_px + 1).min(w) {
+                    let i = y * w + x;
+                    if self.state[i] == FREE
+                        && (point(frame.rays.rays[i], self.z[i]) - s).norm() <= r
+                    {
+                        self.stack.push(i as u32);
+                    }
+                }
+            }
+            seeded += usize::from(self.stack.len() > before);
+        }
+        let mut iou_prev = None;
+        if let Some((pw, ph, prev)) = &self.previous
+            && (*pw, *ph) == (width, height)
+        {
+            sources += 1;
+            let before = self.stack.len();
+            let e = ((cfg.prior_erode_px as f64 * scale_px).round() as usize).max(1);
+            for y in roi.y0.max(e)..roi.y1.min(h - e) {
+                for x in roi.x0.max(e)..roi.x1.min(w - e) {
+                    let i = y * w + x;
+                    if self.state[i] == FREE
+                        && prev[i] == 1
+                        && prev[i - e] == 1
+                        && prev[i + e] == 1
+                        && prev[i - e * w] == 1
+                        && prev[i + e * w] == 1
+                    {
+                        self.stack.push(i as u32);
+                    }
+                }
+            }
+            seeded += usize::from(self.stack.len() > before);
+            iou_prev = Some(());
+        }
+        self.grow(roi, w);
+
+        // 5. Clean-up.
+        let close = ((f64::from(cfg.close_px) * scale_px).round() as usize).max(1);
+        self.fill_enclosed(roi, w);
+        self.close_gaps(roi, w, close);
+
+        // 6. Colour refinement where depth is missing.
+        if cfg.colour_refine
+            && let Some(colour) = frame.colour
+        {
+            crate::refine::refine_by_colour(
+                colour,
+                &self.z,
+                w,
+                roi,
+                &mut self.state,
+                cfg.refine_min_share,
+            );
+        }
+
+        // 7. Outputs.
+        let mut mask = vec![0u8; n];
+        let mut pixels = 0usize;
+        let mut points = Vec::new();
+        for y in roi.y0..roi.y1 {
+            for x in roi.x0..roi.x1 {
+                let i = y * w + x;
+                if self.state[i] == OBJECT {
+                    mask[i] = 1;
+                    pixels += 1;
+                    if self.z[i] > 0.0 {
+                        let [rx, ry] = frame.rays.rays[i];
+                        let z = self.z[i];
+                        points.push([rx * z, ry * z, z]);
+                    }
+                }
+            }
+        }
+        let min_px = (cfg.min_mask_share * n as f32) as usize;
+        if pixels < min_px.max(1) {
+            let flag =
+                if hand_px > min_px { SegmentFlag::HandCovers } else { SegmentFlag::TooSmall };
+            let mut failed = Segmentation::failed(width, height, flag);
+            failed.flags.extend(flags);
+            return failed;
+        }
+        let consistency = match (&self.previous, iou_prev) {
+            (Some((_, _, prev)), Some(())) => iou(prev, &mask),
+            _ => 1.0,
+        };
+        let support = seeded as f32 / sources.max(1) as f32;
+        let mut confidence = support * (0.4 + 0.6 * consistency);
+        if !flags.is_empty() {
+            confidence *= 0.5;
+        }
+        // A hand bigger than the object in view hides much of it.
+        if hand_px > pixels {
+            flags.push(SegmentFlag::HandCovers);
+            confidence *= 0.5;
+        }
+        let part_centre = match (prior.motion_dir, prior.p) {
+            (Some(dir), Some(p)) => self.part_centre(frame, roi, &dir, &p),
+            _ => None,
+        };
+        let object_box = robust_box(&points);
+        if points.len() > cfg.max_points.max(1) {
+            let keep = points.len().div_ceil(cfg.max_points.max(1));
+            points = points.into_iter().step_by(keep).collect();
+        }
+        let contours = crate::contour::contours(&mask, width, height).unwrap_or_default();
+        Segmentation {
+            width,
+            height,
+            mask,
+            pixels,
+            points,
+            object_box,
+            part_centre,
+            contours,
+            confidence: confidence.clamp(0.0, 1.0),
+            flags,
+        }
+    }
+
+    /// RANSAC for the supporting plane among the region's free points: horizontal within the
+    /// tilt (when up is known) and below every seed. The previous frame's plane is the first
+    /// hypothesis.
+    fn support_plane(
+        &mut self,
+        frame: &FrameInput<'_>,
+        roi: Rect,
+        seeds: &[(Point3, [usize; 2])],
+    ) -> Option<Plane> {
+        let cfg = self.config;
+        let w = frame.camera.width as usize;
+        let up = frame.prior.up;
+        let lowest = up.map(|up| seeds.iter().map(|(s, _)| up.dot(&s.coords)).fold(f64::MAX, f64::min));
+        // Sample points on a grid of at most about 4000.
+        let area = roi.width() * roi.height();
+        let stride = ((area as f64 / 4000.0).sqrt().ceil() as usize).max(1);
+        let mut samples: Vec<Point3> = Vec::with_capacity(4096);
+        for y in (roi.y0..roi.y1).step_by(stride) {
+            for x in (roi.x0..roi.x1).step_by(stride) {
+                let i = y * w + x;
+                // Only points near the object (a floor or wall far away can outnumber the
+                // table the object stands on).
+                if self.state[i] == FREE && self.smooth[i] > 0.0 {
+                    let p = point(frame.rays.rays[i], self.smooth[i]);
+                    // The support is below the seeds (a little slack for the lowest one).
+                    if let (Some(up), Some(low)) = (up, lowest)
+                        && up.dot(&p.coords) > low + 0.03
+                    {
+                        continue;
+                    }
+                    samples.push(p);
+                }
+            }
+        }
+        if samples.len() < 3 {
+            return None;
+        }
+        let (thr0, per_m2) = (f64::from(cfg.plane_threshold_m), f64::from(cfg.plane_threshold_per_m2));
+        let on = |plane: &Plane, p: &Point3| plane.height(p).abs() <= thr0.max(per_m2 * p.z * p.z);
+        let cos_tilt = f64::from(cfg.plane_max_tilt_deg).to_radians().cos();
+        let acceptable = |plane: &Plane| {
+            if let Some(up) = up
+                && plane.normal.dot(&up) < cos_tilt
+            {
+                return false;
+            }
+            seeds.iter().all(|(s, _)| plane.height(s) > -0.02)
+        };
+        let orient = |normal: Vec3, through: &Point3| {
+            // Point the normal at the seeds (or up).
+            let towards = up.unwrap_or_else(|| seeds[0].0 - through);
+            let normal = if normal.dot(&towards) < 0.0 { -normal } else { normal };
+            Plane { normal, offset: normal.dot(&through.coords) }
+        };
+        let score = |plane: &Plane| samples.iter().filter(|p| on(plane, p)).count();
+        let mut best: Option<(usize, Plane)> = None;
+        if let Some(prev) = self.plane
+            && acceptable(&prev)
+        {
+            best = Some((score(&prev), prev));
+        }
+        let m = samples.len() as u64;
+        for _ in 0..cfg.plane_iterations {
+            let mut pick = || (splitmix(&mut self.rng) % m) as usize;
+            let (a, b, c) = (samples[pick()], samples[pick()], samples[pick()]);
+            let Some(normal) = (b - a).cross(&(c - a)).try_normalize(1e-12) else { continue };
+            let plane = orient(normal, &a);
+            if !acceptable(&plane) {
+                continue;
+            }
+            let s = score(&plane);
+            if best.is_none_or(|(b, _)| s > b) {
+                best = Some((s, plane));
+            }
+        }
+        let (count, plane) = best?;
+        if std::env::var("SEG_DEBUG").is_ok() {
+            eprintln!("plane {:?} {} count {count} of {}", plane.normal.as_slice(), plane.offset, samples.len());
+        }
+        if count < 30 {
+            return None;
+        }
+        // Least squares through the inliers.
+        let inliers: Vec<&Point3> = samples.iter().filter(|p| on(&plane, p)).collect();
+        let mean = inliers.iter().map(|p| p.coords).sum::<Vec3>() / inliers.len() as f64;
+        let cov = inliers.iter().fold(nalgebra::Matrix3::zeros(), |acc, p| {
+            let d = p.coords - mean;
+            acc + d * d.transpose()
+        });
+        let eig = nalgebra::SymmetricEigen::new(cov);
+        let k = eig.eigenvalues.imin();
+        let refined = orient(eig.eigenvectors.column(k).into_owned(), &Point3::from(mean));
+        Some(if acceptable(&refined) { refined } else { plane })
+    }
+
+    /// Marks the plane's points and everything below it, by the smoothed depth's height.
+    fn remove_plane(&mut self, frame: &FrameInput<'_>, roi: Rect, plane: &Plane) {
+        let w = frame.camera.width as usize;
+        let (thr, per_m2) =
+            (f64::from(self.config.plane_threshold_m), f64::from(self.config.plane_threshold_per_m2));
+        for y in roi.y0..roi.y1 {
+            for x in roi.x0..roi.x1 {
+                let i = y * w + x;
+                if self.state[i] != FREE || self.smooth[i] <= 0.0 {
+                    continue;
+                }
+                let p = point(frame.rays.rays[i], self.smooth[i]);
+                let limit = thr.max(per_m2 * p.z * p.z);
+                let smoothed = plane.height(&p);
+                // Next to the object the window mixes in its heights and lifts table pixels
+                // off the plane, so a pixel's own height on the plane is enough too (the
+                // closing takes back object pixels that noise brought down to it).
+                let own = plane.height(&point(frame.rays.rays[i], self.z[i]));
+                if smoothed < -limit {
+                    self.state[i] = REMOVED;
+                } else if smoothed <= limit || own <= limit {
+                    self.state[i] = PLANE;
+                }
+            }
+        }
+    }
+
+    /// The mean depth of the valid pixels in a `(2r+1)²` window about each pixel of `roi`.
+    fn smooth_depth(&mut self, roi: Rect, w: usize, r: usize) {
+        let (rw, rh) = (roi.width(), roi.height());
+        let mut z = Vec::with_capacity(rw * rh);
+        let mut valid = Vec::with_capacity(rw * rh);
+        for y in roi.y0..roi.y1 {
+            let row = &self.z[y * w + roi.x0..y * w + roi.x1];
+            z.extend_from_slice(row);
+            valid.extend(row.iter().map(|&v| if v > 0.0 { 1.0f32 } else { 0.0 }));
+        }
+        let sums = box_sums(&z, rw, rh, r);
+        let counts = box_sums(&valid, rw, rh, r);
+        self.smooth.clear();
+        self.smooth.resize(self.z.len(), 0.0);
+        for y in 0..rh {
+            for x in 0..rw {
+                let k = y * rw + x;
+                if z[k] > 0.0 {
+                    self.smooth[(roi.y0 + y) * w + roi.x0 + x] = sums[k] / counts[k];
+                }
+            }
+        }
+    }
+
+    /// The surface normal at pixel `(x, y)` from its neighbours `k` pixels away, when they
+    /// have depth.
+    fn normal_at(&self, frame: &FrameInput<'_>, x: usize, y: usize, k: usize) -> Option<Vec3> {
+        let w = frame.camera.width as usize;
+        let h = frame.camera.height as usize;
+        if x < k || y < k || x + k >= w || y + k >= h {
+            return None;
+        }
+        let at = |xx: usize, yy: usize| {
+            let i = yy * w + xx;
+            (self.smooth[i] > 0.0).then(|| point(frame.rays.rays[i], self.smooth[i]))
+        };
+        let (l, r, u, d) = (at(x - k, y)?, at(x + k, y)?, at(x, y - k)?, at(x, y + k)?);
+        (r - l).cross(&(d - u)).try_normalize(1e-12)
+    }
+
+    /// Marks the hands' pixels; returns how many.
+    fn remove_hands(&mut self, frame: &FrameInput<'_>, roi: Rect) -> usize {
+        let camera = frame.camera;
+        let w = camera.width as usize;
+        let margin = f64::from(self.config.hand_margin_m);
+        let mut count = 0;
+        for bone in &frame.prior.hands {
+            let r = bone.radius_m + margin;
+            // The bone's pixel box: its ends projected, grown by its radius at the nearer end.
+            let near = bone.a.z.min(bone.b.z) - r;
+            if near < f64::from(self.config.min_depth_m) * 0.5 {
+                continue;
+            }
+            let (Some(pa), Some(pb)) = (camera.project(&bone.a), camera.project(&bone.b)) else {
+                continue;
+            };
+            let pad = camera.fx.max(camera.fy) * r / near + 1.0;
+            let clamp_x = |v: f64| (v.max(roi.x0 as f64) as usize).min(roi.x1);
+            let clamp_y = |v: f64| (v.max(roi.y0 as f64) as usize).min(roi.y1);
+            let (x0, x1) = (clamp_x(pa[0].min(pb[0]) - pad), clamp_x(pa[0].max(pb[0]) + pad + 1.0));
+            let (y0, y1) = (clamp_y(pa[1].min(pb[1]) - pad), clamp_y(pa[1].max(pb[1]) + pad + 1.0));
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let i = y * w + x;
+                    let inside = match self.state[i] {
+                        HAND => continue,
+                        INVALID => {
+                            let [rx, ry] = frame.rays.rays[i];
+                            bone.ray_distance(&Vec3::new(f64::from(rx), f64::from(ry), 1.0)) <= r
+                        }
+                        _ => bone.contains(&point(frame.rays.rays[i], self.z[i]), margin),
+                    };
+                    if inside {
+                        self.state[i] = HAND;
+                        count += 1;
+                    }
+                }
+            }
+        }
+        count
+    }
+
+    /// Grows the object from the pixels on the stack across depth-continuous neighbours.
+    fn grow(&mut self, roi: Rect, w: usize) {
+        let (step, per_m) = (self.config.step_m, self.config.step_per_m);
+        for &i in &self.stack {
+            self.state[i as usize] = OBJECT;
+        }
+        while let Some(i) = self.stack.pop() {
+            let i = i as usize;
+            let (x, y) = (i % w, i / w);
+            let z = self.z[i];
+            let tol = step + per_m * z;
+            let mut visit = |j: usize| {
+                if self.state[j] == FREE && (self.z[j] - z).abs() <= tol {
+                    self.state[j] = OBJECT;
+                    self.stack.push(j as u32);
+                }
+            };
+            if x > roi.x0 {
+                visit(i - 1);
+            }
+            if x + 1 < roi.x1 {
+                visit(i + 1);
+            }
+            if y > roi.y0 {
+                visit(i - w);
+            }
+            if y + 1 < roi.y1 {
+                visit(i + w);
+            }
+        }
+    }
+
+    /// Fills pixels without depth that the object encloses (not reachable from the region's
+    /// border without crossing it).
+    fn fill_enclosed(&mut self, roi: Rect, w: usize) {
+        // Mark what the border reaches through non-object pixels with a temporary bit.
+        const REACHED: u8 = 0x80;
+        self.stack.clear();
+        let push = |state: &mut [u8], stack: &mut Vec<u32>, i: usize| {
+            if state[i] != OBJECT && state[i] & REACHED == 0 {
+                state[i] |= REACHED;
+                stack.push(i as u32);
+            }
+        };
+        for x in roi.x0..roi.x1 {
+            push(&mut self.state, &mut self.stack, roi.y0 * w + x);
+            push(&mut self.state, &mut self.stack, (roi.y1 - 1) * w + x);
+        }
+        for y in roi.y0..roi.y1 {
+            push(&mut self.state, &mut self.stack, y * w + roi.x0);
+            push(&mut self.state, &mut self.stack, y * w + roi.x1 - 1);
+        }
+        while let Some(i) = self.stack.pop() {
+            let i = i as usize;
+            let (x, y) = (i % w, i / w);
+            if x > roi.x0 {
+                push(&mut self.state, &mut self.stack, i - 1);
+            }
+            if x + 1 < roi.x1 {
+                push(&mut self.state, &mut self.stack, i + 1);
+            }
+            if y > roi.y0 {
+                push(&mut self.state, &mut self.stack, i - w);
+            }
+            if y + 1 < roi.y1 {
+                push(&mut self.state, &mut self.stack, i + w);
+            }
+        }
+        for y in roi.y0..roi.y1 {
+            for x in roi.x0..roi.x1 {
+                let i = y * w + x;
+                let s = self.state[i];
+                if s & REACHED != 0 {
+                    self.state[i] = s & !REACHED;
+                } else if s == INVALID {
+                    self.state[i] = OBJECT;
+                }
+            }
+        }
+    }
+
+    /// A closing of the mask (dilate, then erode, by `r` pixels, square) whose new pixels
+    /// are kept unless a hand, or below the plane (gaps this narrow are depth edges, not
+    /// background).
+    fn close_gaps(&mut self, roi: Rect, w: usize, r: usize) {
+        let (rw, rh) = (roi.width(), roi.height());
+        let mut m: Vec<u8> = Vec::with_capacity(rw * rh);
+        for y in roi.y0..roi.y1 {
+            m.extend(self.state[y * w + roi.x0..y * w + roi.x1].iter().map(|&s| u8::from(s == OBJECT)));
+        }
+        let dilated = box_filter(&m, rw, rh, r, |count, _| count > 0);
+        let closed = box_filter(&dilated, rw, rh, r, |count, full| count == full);
+        for y in 0..rh {
+            for x in 0..rw {
+                let i = (roi.y0 + y) * w + roi.x0 + x;
+                if closed[y * rw + x] == 1 && matches!(self.state[i], INVALID | PLANE | FREE) {
+                    self.state[i] = OBJECT;
+                }
+            }
+        }
+    }
+
+    /// The moving part's centre: the centroid of the object's points on its face across the
+    /// motion (the face whose normal is along `dir`, nearest p along it).
+    fn part_centre(
+        &self,
+        frame: &FrameInput<'_>,
+        roi: Rect,
+        dir: &Vec3,
+        p: &Point3,
+    ) -> Option<[f64; 3]> {
+        let w = frame.camera.width as usize;
+        let step = ((w as f64 / 424.0).round() as usize).max(1);
+        let s_p = dir.dot(&p.coords);
+        const BIN_M: f64 = 0.005;
+        const HALF_RANGE_M: f64 = 0.1;
+        let bins = (2.0 * HALF_RANGE_M / BIN_M) as usize;
+        let mut hist = vec![0u32; bins];
+        let mut face: Vec<(f64, Point3)> = Vec::new();
+        for y in (roi.y0..roi.y1).step_by(step) {
+            for x in (roi.x0..roi.x1).step_by(step) {
+                let i = y * w + x;
+                if self.state[i] != OBJECT || self.z[i] <= 0.0 {
+                    continue;
+                }
+                let q = point(frame.rays.rays[i], self.z[i]);
+                let s = dir.dot(&q.coords) - s_p;
+                if s.abs() >= HALF_RANGE_M {
+                    continue;
+                }
+                let Some(n) = self.normal_at(frame, x, y, 2 * step) else { continue };
+                if n.dot(dir).abs() < 0.85 {
+                    continue;
+                }
+                hist[((s + HALF_RANGE_M) / BIN_M) as usize] += 1;
+                face.push((s, q));
+            }
+        }
+        let smoothed = |b: usize| {
+            hist[b.saturating_sub(1)..(b + 2).min(bins)].iter().sum::<u32>()
+        };
+        let peak = (0..bins).max_by_key(|&b| smoothed(b))?;
+        let s_peak = (peak as f64 + 0.5) * BIN_M - HALF_RANGE_M;
+        let on: Vec<&Point3> =
+            face.iter().filter(|(s, _)| (s - s_peak).abs() <= 0.012).map(|(_, q)| q).collect();
+        if on.len() < 30 {
+            return None;
+        }
+        let c = on.iter().map(|q| q.coords).sum::<Vec3>() / on.len() as f64;
+        Some([c.x, c.y, c.z])
+    }
+}
+
+/// The region of interest: the pixels a sphere of `radius` about `centre` can cover.
+fn roi_of(frame: &FrameInput<'_>, centre: &Point3, radius: f64) -> Rect {
+    let camera = frame.camera;
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let whole = Rect { x0: 0, y0: 0, x1: w, y1: h };
+    let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for corner in 0..8 {
+        let sign = |bit: usize| if corner & bit == 0 { -radius } else { radius };
+        let c = centre + Vec3::new(sign(1), sign(2), sign(4));
+        if c.z < 0.05 {
+            return whole;
+        }
+        let Some([u, v]) = camera.project(&c) else { return whole };
+        (u0, v0, u1, v1) = (u0.min(u), v0.min(v), u1.max(u), v1.max(v));
+    }
+    let cx = |v: f64| (v.max(0.0) as usize).min(w);
+    let cy = |v: f64| (v.max(0.0) as usize).min(h);
+    let r = Rect { x0: cx(u0.floor()), y0: cy(v0.floor()), x1: cx(u1.ceil() + 1.0), y1: cy(v1.ceil() + 1.0) };
+    if r.x1 <= r.x0 || r.y1 <= r.y0 { whole } else { r }
+}
+
+/// Sums over the square `(2r+1)²` window about each pixel (clipped at the border).
+fn box_sums(m: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    // Column sums over the vertical window, then a running sum along each row. Sums of
+    // whole numbers below 2²⁴ are exact in f32.
+    let mut col = vec![0f32; w];
+    let mut out = vec![0f32; w * h];
+    let row = |y: usize| &m[y * w..(y + 1) * w];
+    for y in 0..r.min(h) {
+        for (c, v) in col.iter_mut().zip(row(y)) {
+            *c += *v;
+        }
+    }
+    for y in 0..h {
+        if y + r < h {
+            for (c, v) in col.iter_mut().zip(row(y + r)) {
+                *c += *v;
+            }
+        }
+        if y > r {
+            for (c, v) in col.iter_mut().zip(row(y - r - 1)) {
+                *c -= *v;
+            }
+        }
+        let mut sum: f32 = col[..r.min(w)].iter().sum();
+        for x in 0..w {
+            if x + r < w {
+                sum += col[x + r];
+            }
+            if x > r {
+                sum -= col[x - r - 1];
+            }
+            out[y * w + x] = sum;
+        }
+    }
+    out
+}
+
+/// A square `(2r+1)²` window filter of a 0/1 image: `keep(count, full)` decides each
+/// output pixel from the count of ones in its window (clipped at the border) and the
+/// window's size.
+fn box_filter(m: &[u8], w: usize, h: usize, r: usize, keep: impl Fn(u32, u32) -> bool) -> Vec<u8> {
+    let ones: Vec<f32> = m.iter().map(|&v| f32::from(v)).collect();
+    let sums = box_sums(&ones, w, h, r);
+    let mut out = vec![0u8; w * h];
+    for y in 0..h {
+        let rows = (y + r).min(h - 1) + 1 - y.saturating_sub(r);
+        for x in 0..w {
+            let cols = (x + r).min(w - 1) + 1 - x.saturating_sub(r);
+            out[y * w + x] = u8::from(keep(sums[y * w + x] as u32, (rows * cols) as u32));
+        }
+    }
+    out
+}
+
+/// Intersection over union of two 0/1 masks of one size.
+pub fn iou(a: &[u8], b: &[u8]) -> f32 {
+    let (mut inter, mut union) = (0u32, 0u32);
+    for (x, y) in a.iter().zip(b) {
+        inter += u32::from(x & y);
+        union += u32::from(x | y);
+    }
+    if union == 0 { 1.0 } else { inter as f32 / union as f32 }
+}
+
+/// The box from the 1st to the 99th percentile of the points on each axis (flying pixels
+/// at depth edges would otherwise stretch it).
+fn robust_box(points: &[[f32; 3]]) -> Option<BoundingBox> {
+    if points.len() < 10 {
+        return None;
+    }
+    let mut min = [0.0; 3];
+    let mut max = [0.0; 3];
+    let mut axis: Vec<f32> = Vec::with_capacity(points.len());
+    for k in 0..3 {
+        axis.clear();
+        axis.extend(points.iter().map(|p| p[k]));
+        let lo = points.len() / 100;
+        let hi = points.len() - 1 - lo;
+        min[k] = f64::from(*axis.select_nth_unstable_by(lo, f32::total_cmp).1);
+        max[k] = f64::from(*axis.select_nth_unstable_by(hi, f32::total_cmp).1);
+    }
+    Some(BoundingBox { min, max })
+}
+
+/// SplitMix64: the RANSAC sampler's deterministic randomness.
+fn splitmix(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_filter_dilates_and_erodes() {
+        let (w, h) = (7, 5);
+        let mut m = vec![0u8; w * h];
+        m[2 * w + 3] = 1;
+        let d = box_filter(&m, w, h, 1, |c, _| c > 0);
+        let ones: Vec<usize> = (0..w * h).filter(|&i| d[i] == 1).collect();
+        assert_eq!(ones, vec![w + 2, w + 3, w + 4, 2 * w + 2, 2 * w + 3, 2 * w + 4, 3 * w + 2, 3 * w + 3, 3 * w + 4]);
+        let e = box_filter(&d, w, h, 1, |c, full| c == full);
+        assert_eq!(e, m, "erosion undoes the dilation of a single pixel");
+    }
+
+    #[test]
+    fn iou_of_known_masks() {
+        assert_eq!(iou(&[1, 1, 0, 0], &[1, 0, 1, 0]), 1.0 / 3.0);
+        assert_eq!(iou(&[0, 0], &[0, 0]), 1.0);
+    }
+}

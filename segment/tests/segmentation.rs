@@ -1,0 +1,304 @@
+//! Segmentation of simulated takes against the simulator's true object mask, all six part
+//! classes with the hand in view, beside a plain baseline; and frames that cannot be
+//! segmented (no depth, object out of view, hand covering it).
+//!
+//! Run with `--nocapture` for the per-class table of the README.
+
+use std::collections::HashMap;
+
+use vrgps_geometry::{CameraModel, Capsule, Point3};
+use vrgps_label::{FramePrior, LabelConfig, Labeller, TakeFacts, Timing};
+use vrgps_protocol::{Message, PartClass, RgbdFrame};
+use vrgps_segment::{
+    GeometricSegmenter, SegmentConfig, SegmentFlag, Segmenter, TakeCamera, depth_of, iou,
+    segment_frame,
+};
+use vrgps_sim::scene::Label;
+use vrgps_sim::session::{FrameTruth, Session, SimConfig};
+
+const HOST_START_NS: i64 = 1_800_000_000_000_000_000;
+
+/// Per-frame results of one class.
+#[derive(Default)]
+struct ClassResult {
+    iou: Vec<f64>,
+    baseline_iou: Vec<f64>,
+    hand_px: u64,
+    hand_in_mask_px: u64,
+    confidence: Vec<f64>,
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() { f64::NAN } else { v[v.len() / 2] }
+}
+
+fn truth_labels(truth: &FrameTruth) -> Vec<u8> {
+    let mut labels = Vec::new();
+    for pair in truth.label_runs.chunks_exact(2) {
+        labels.extend(std::iter::repeat_n(pair[0] as u8, pair[1] as usize));
+    }
+    labels
+}
+
+/// A simulated take: its frames with their priors and truth, and its camera.
+struct Take {
+    frames: Vec<(RgbdFrame, FramePrior, FrameTruth)>,
+    camera: TakeCamera,
+}
+
+fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
+    let config = SimConfig { seed, part_class: class, takes: 1, width, height, ..SimConfig::default() };
+    let mut session = Session::new(config.clone(), HOST_START_NS);
+    let (messages, truths) = session.received_messages();
+    let mut labeller = Labeller::new(LabelConfig::default());
+    let mut frames: HashMap<u64, RgbdFrame> = HashMap::new();
+    let mut camera = None;
+    for (received, message) in &messages {
+        labeller.push(*received, message);
+        match message {
+            Message::RgbdFrame(f) => {
+                frames.insert(f.colour_frame_number, f.clone());
+            }
+            Message::CameraInfo(c) => camera = Some(c.clone()),
+            _ => {}
+        }
+    }
+    let facts = TakeFacts {
+        part_class: class,
+        interacting: config.interacting_hand,
+        camera_from_headset: config.camera_from_headset(),
+    };
+    let labels = labeller.label(&facts, Timing::ClockModel);
+    let priors = labeller.frame_priors(&labels);
+    let truth: HashMap<u64, FrameTruth> =
+        truths.into_iter().map(|t| (t.frame_number, t)).collect();
+    let info = camera.expect("CameraInfo");
+    let model = CameraModel::from_intrinsics(&info.colour).expect("intrinsics");
+    let frames = priors
+        .into_iter()
+        .filter_map(|prior| {
+            let t = truth.get(&prior.frame_number)?.clone();
+            let f = frames.remove(&prior.frame_number)?;
+            t.recording.then_some((f, prior, t))
+        })
+        .collect();
+    Take { frames, camera: TakeCamera::new(model, info.depth_scale_m) }
+}
+
+/// The plain baseline: every pixel whose depth is within the object's reach (0.15 m) of
+/// the depth at the projected part point.
+fn baseline(depth: &[u16], scale: f32, camera: &CameraModel, p: &Point3) -> Vec<u8> {
+    let Some([u, v]) = camera.project(p) else { return vec![0; depth.len()] };
+    let (w, h) = (camera.width as i64, camera.height as i64);
+    let (u, v) = (u.round() as i64, v.round() as i64);
+    if u < 0 || v < 0 || u >= w || v >= h {
+        return vec![0; depth.len()];
+    }
+    // The nearest valid depth around p (p itself is often on the fingers).
+    let mut zs: Vec<f32> = Vec::new();
+    for y in (v - 4).max(0)..(v + 5).min(h) {
+        for x in (u - 4).max(0)..(u + 5).min(w) {
+            let d = depth[(y * w + x) as usize];
+            if d > 0 {
+                zs.push(f32::from(d) * scale);
+            }
+        }
+    }
+    zs.sort_by(f32::total_cmp);
+    let Some(&z) = zs.get(zs.len() / 2) else { return vec![0; depth.len()] };
+    depth.iter().map(|&d| u8::from(d > 0 && (f32::from(d) * scale - z).abs() <= 0.15)).collect()
+}
+
+/// The settings under test: the defaults, or `VRGPS_SEGMENT_CONFIG` (TOML) for tuning.
+fn config() -> SegmentConfig {
+    std::env::var("VRGPS_SEGMENT_CONFIG")
+        .map(|t| toml::from_str(&t).expect("VRGPS_SEGMENT_CONFIG"))
+        .unwrap_or_default()
+}
+
+fn evaluate(class: PartClass, seeds: &[u64], width: u32, height: u32) -> ClassResult {
+    let mut r = ClassResult::default();
+    for &seed in seeds {
+        let take = take(class, seed, width, height);
+        let mut segmenter = GeometricSegmenter::new(config());
+        for (frame, prior, truth) in &take.frames {
+            let seg = segment_frame(&mut segmenter, &take.camera, frame, prior, false);
+            let labels = truth_labels(truth);
+            let hand_in_view = labels.iter().any(|&l| l == Label::LeftHand as u8 || l == Label::RightHand as u8);
+            let object: Vec<u8> = labels
+                .iter()
+                .map(|&l| u8::from(l == Label::ObjectBase as u8 || l == Label::ObjectPart as u8))
+                .collect();
+            if !hand_in_view || object.iter().all(|&o| o == 0) {
+                continue;
+            }
+            let mask = if seg.mask.is_empty() { vec![0; object.len()] } else { seg.mask.clone() };
+            r.iou.push(f64::from(iou(&mask, &object)));
+            if std::env::var("SEG_DEBUG").is_ok() {
+                let mut missed = [0usize; 8];
+                for (k, (&o, &m)) in object.iter().zip(&mask).enumerate() {
+                    if o == 1 && m == 0 {
+                        missed[usize::from(segmenter.last_classes()[k].min(7))] += 1;
+                    }
+                }
+                let extra = mask.iter().zip(&object).filter(|(m, o)| **m == 1 && **o == 0).count();
+                println!("missed by class {missed:?}, extra {extra}, object {}", object.iter().filter(|o| **o == 1).count());
+            }
+            if let Ok(dir) = std::env::var("VRGPS_SEGMENT_DUMP")
+                && (r.iou.len() % 60 == 30 || (*r.iou.last().expect("pushed") < 0.6 && r.iou.len() % 7 == 0))
+            {
+                dump(&dir, class, seed, r.iou.len(), width, height, &mask, &labels, frame);
+                println!("{} {seed} {}: iou {:.3} flags {:?} conf {:.2}", class.name(), r.iou.len(), r.iou.last().expect("pushed"), seg.flags, seg.confidence);
+            }
+            r.confidence.push(f64::from(seg.confidence));
+            for (l, m) in labels.iter().zip(&mask) {
+                if *l == Label::LeftHand as u8 || *l == Label::RightHand as u8 {
+                    r.hand_px += 1;
+                    r.hand_in_mask_px += u64::from(*m);
+                }
+            }
+            if let Some(p) = prior.p {
+                let depth = depth_of(frame).expect("depth");
+                let b = baseline(&depth, take.camera.depth_scale_m, &take.camera.camera, &p);
+                r.baseline_iou.push(f64::from(iou(&b, &object)));
+            }
+        }
+    }
+    r
+}
+
+/// Writes a PPM for looking at: true positives white, missed object pixels red, wrong
+/// pixels blue, hand pixels green, the rest the colour image darkened.
+#[allow(clippy::too_many_arguments)]
+fn dump(dir: &str, class: PartClass, seed: u64, k: usize, w: u32, h: u32, mask: &[u8], labels: &[u8], frame: &RgbdFrame) {
+    let mut out = format!("P6 {w} {h} 255\n").into_bytes();
+    for (i, (&m, &l)) in mask.iter().zip(labels).enumerate() {
+        let obj = l == 3 || l == 4;
+        let px = match (m == 1, obj) {
+            (true, true) => [255, 255, 255],
+            (false, true) => [255, 0, 0],
+            (true, false) => [0, 0, 255],
+            _ if l == 5 || l == 6 => [0, 200, 0],
+            _ => [frame.colour.data[3 * i] / 3, frame.colour.data[3 * i + 1] / 3, frame.colour.data[3 * i + 2] / 3],
+        };
+        out.extend(px);
+    }
+    std::fs::write(format!("{dir}/{}-{seed}-{k}.ppm", class.name()), out).expect("dump");
+}
+
+#[test]
+fn masks_match_the_true_object_with_the_hand_taken_out() {
+    // 424×240 keeps the debug test quick; the README's table is this test's output.
+    let (width, height) = match std::env::var("VRGPS_SEGMENT_SIZE").as_deref() {
+        Ok("848x480") => (848, 480),
+        _ => (424, 240),
+    };
+    println!("| class | frames | median IoU | p10 IoU | hand inside | baseline median IoU |");
+    println!("|---|---|---|---|---|---|");
+    let mut failures = Vec::new();
+    let only = std::env::var("VRGPS_SEGMENT_CLASS").ok();
+    for class in PartClass::ALL.into_iter().filter(|c| only.as_deref().is_none_or(|o| o == c.name())) {
+        let r = evaluate(class, &[21, 22], width, height);
+        assert!(r.iou.len() > 50, "{class:?}: {} frames with the hand in view", r.iou.len());
+        let mut sorted = r.iou.clone();
+        sorted.sort_by(f64::total_cmp);
+        let hand_share = r.hand_in_mask_px as f64 / r.hand_px.max(1) as f64;
+        println!(
+            "| {} | {} | {:.3} | {:.3} | {:.2} % | {:.3} |",
+            class.name(),
+            r.iou.len(),
+            median(&r.iou),
+            sorted[sorted.len() / 10],
+            100.0 * hand_share,
+            median(&r.baseline_iou),
+        );
+        if median(&r.iou) < 0.9 {
+            failures.push(format!("{class:?}: median IoU {:.3} < 0.9", median(&r.iou)));
+        }
+        if hand_share > 0.02 {
+            failures.push(format!("{class:?}: {:.2} % of the hand inside the mask", 100.0 * hand_share));
+        }
+        assert!(median(&r.confidence) > 0.5, "{class:?}: confidence {}", median(&r.confidence));
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// One frame of a take with the hand in view, for the bad-frame cases.
+fn a_frame() -> (RgbdFrame, FramePrior, TakeCamera) {
+    let mut t = take(PartClass::Door, 23, 212, 120);
+    let k = t.frames.len() / 2;
+    let (f, p, _) = t.frames.swap_remove(k);
+    (f, p, t.camera)
+}
+
+#[test]
+fn bad_frames_give_an_empty_mask_a_low_confidence_and_a_flag() {
+    let (frame, prior, camera) = a_frame();
+    let mut s = GeometricSegmenter::new(SegmentConfig::default());
+    let good = segment_frame(&mut s, &camera, &frame, &prior, false);
+    assert!(good.pixels > 0 && good.confidence > 0.5, "the frame itself segments: {good:?}");
+
+    // All depth missing.
+    let mut no_depth = frame.clone();
+    no_depth.depth.data = vec![0u8; no_depth.depth.data.len()].into();
+    s.reset();
+    let seg = segment_frame(&mut s, &camera, &no_depth, &prior, false);
+    assert!(seg.mask.is_empty() && seg.confidence == 0.0, "{:?}", seg.flags);
+    assert_eq!(seg.flags, vec![SegmentFlag::NoDepth]);
+
+    // The object out of view: every seed behind the camera.
+    let mut away = prior.clone();
+    for s in &mut away.seeds {
+        s.z = -s.z;
+    }
+    away.p = away.p.map(|p| Point3::new(p.x, p.y, -p.z));
+    let seg = segment_frame(&mut s, &camera, &frame, &away, false);
+    assert_eq!((seg.pixels, seg.flags.clone()), (0, vec![SegmentFlag::OutOfView]));
+
+    // A hand covering the object: one big capsule through every seed.
+    let mut covered = prior.clone();
+    let (a, b) = (prior.seeds[0], prior.seeds[prior.seeds.len() - 1]);
+    covered.hands = vec![Capsule { a, b, radius_m: 0.5 }];
+    s.reset();
+    let seg = segment_frame(&mut s, &camera, &frame, &covered, false);
+    assert!(seg.mask.is_empty() && seg.confidence == 0.0);
+    assert_eq!(seg.flags.first(), Some(&SegmentFlag::HandCovers));
+
+    // Depth of the wrong size.
+    let mut short = frame.clone();
+    short.depth.data = short.depth.data.slice(..10);
+    let seg = segment_frame(&mut s, &camera, &short, &prior, false);
+    assert_eq!(seg.flags, vec![SegmentFlag::BadInput]);
+}
+
+#[test]
+fn colour_refinement_recovers_object_pixels_without_depth() {
+    // Knock the depth out of a band across the object: the depth-only mask loses what is
+    // not enclosed; GrabCut gets much of it back from colour.
+    let mut t = take(PartClass::Door, 24, 424, 240);
+    let k = t.frames.len() / 3;
+    let (mut frame, prior, truth) = t.frames.swap_remove(k);
+    let labels = truth_labels(&truth);
+    let object: Vec<u8> = labels.iter().map(|&l| u8::from(l == 3 || l == 4)).collect();
+    let (w, _) = (424usize, 240usize);
+    let cols: Vec<usize> = (0..w).filter(|x| (0..240).any(|y| object[y * w + x] == 1)).collect();
+    let right = *cols.last().expect("object in view");
+    let mut data = frame.depth.data.to_vec();
+    for y in 0..240 {
+        for x in right.saturating_sub(25)..w {
+            data[(y * w + x) * 2] = 0;
+            data[(y * w + x) * 2 + 1] = 0;
+        }
+    }
+    frame.depth.data = data.into();
+    let mut plain = GeometricSegmenter::new(SegmentConfig::default());
+    let without = segment_frame(&mut plain, &t.camera, &frame, &prior, false);
+    let mut refined =
+        GeometricSegmenter::new(SegmentConfig { colour_refine: true, ..SegmentConfig::default() });
+    let with = segment_frame(&mut refined, &t.camera, &frame, &prior, true);
+    let (a, b) = (iou(&without.mask, &object), iou(&with.mask, &object));
+    println!("IoU without colour {a:.3}, with GrabCut {b:.3}");
+    assert!(b > a + 0.02, "GrabCut should recover pixels: {a:.3} → {b:.3}");
+}
