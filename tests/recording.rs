@@ -69,6 +69,12 @@ fn three_simulated_takes_are_three_episodes_the_python_reader_opens() {
         // simulator's 1 % dropped frames.
         let frames = e["frames"].as_u64().expect("frames");
         assert!((170..=240).contains(&frames), "{e}");
+        // Segmented by the server too: a mask in nearly every frame, matching the truth
+        // (segment/tests/segmentation.rs: medians 0.87-0.97 per class).
+        let seg = &e["segmentation"];
+        assert!(seg["segmented"].as_u64() >= Some(frames * 9 / 10), "{seg}");
+        let iou = seg["median_iou"].as_f64().expect("IoU against the truth");
+        assert!(iou > 0.8, "median mask IoU {iou}: {seg}");
     }
     let mut files: Vec<_> = std::fs::read_dir(data.join("episodes/rig-1"))
         .expect("episodes dir")

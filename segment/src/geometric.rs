@@ -290,7 +290,10 @@ impl GeometricSegmenter {
                     }
                 }
             }
-            seeded += usize::from(self.stack.len() > before);
+            // A seed hidden behind a surface (a drawer's axis inside its cabinet) is
+            // consistent with the frame, though it starts nothing.
+            let hidden = self.z[v * w + u] > 0.0 && f64::from(self.z[v * w + u]) < s.z - r;
+            seeded += usize::from(self.stack.len() > before || hidden);
         }
         let mut iou_prev = None;
         if let Some((pw, ph, prev)) = &self.previous

@@ -25,6 +25,8 @@ from mcap_protobuf.decoder import DecoderFactory
 import foxglove_schemas_protobuf.CameraCalibration_pb2 as CameraCalibration
 import foxglove_schemas_protobuf.CompressedImage_pb2 as CompressedImage
 import foxglove_schemas_protobuf.FrameTransforms_pb2 as FrameTransforms
+import foxglove_schemas_protobuf.ImageAnnotations_pb2 as ImageAnnotations
+import foxglove_schemas_protobuf.PointCloud_pb2 as PointCloud
 import foxglove_schemas_protobuf.PosesInFrame_pb2 as PosesInFrame
 import foxglove_schemas_protobuf.RawImage_pb2 as RawImage
 import foxglove_schemas_protobuf.SceneUpdate_pb2 as SceneUpdate
@@ -36,6 +38,8 @@ FOXGLOVE = {
     "foxglove.FrameTransforms": FrameTransforms.FrameTransforms,
     "foxglove.PosesInFrame": PosesInFrame.PosesInFrame,
     "foxglove.SceneUpdate": SceneUpdate.SceneUpdate,
+    "foxglove.ImageAnnotations": ImageAnnotations.ImageAnnotations,
+    "foxglove.PointCloud": PointCloud.PointCloud,
 }
 
 
@@ -137,7 +141,7 @@ def check(data_dir, row, truth):
     if file.stat().st_size != size_bytes or sha256(file) != catalog_sha256:
         fail("%s: size or SHA-256 differ from the catalog's (%s bytes, %s)" % (
             file, size_bytes, catalog_sha256))
-    counts, foxglove_counts, labels = {}, {}, []
+    counts, foxglove_counts, labels, segments, masks = {}, {}, [], [], []
     transforms, edges = 0, set()
     with open(file, "rb") as f:
         reader = make_reader(f)
@@ -155,6 +159,13 @@ def check(data_dir, row, truth):
                 if index["host_ns"] != message.log_time or index["depth"]["encoding"] != "z16":
                     fail("%s: bad frame index %r" % (file, index))
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
+                continue
+            if channel.topic == "/segment/info":
+                record = json.loads(message.data)
+                if record["host_ns"] != message.log_time:
+                    fail("%s: segmentation of frame %s at log time %d" % (
+                        file, record["frame_number"], message.log_time))
+                segments.append(record)
                 continue
             if channel.topic == "/gps/labels":
                 label = json.loads(message.data)
@@ -184,6 +195,10 @@ def check(data_dir, row, truth):
                     fail("%s: depth image %s %dx%d with %d bytes" % (
                         file, own.encoding, own.width, own.height, len(own.data)))
             foxglove_counts[channel.topic] = foxglove_counts.get(channel.topic, 0) + 1
+            if channel.topic == "/segment/mask":
+                if own.format != "png" or own.frame_id != "camera":
+                    fail("%s: mask image %r in %r" % (file, own.format, own.frame_id))
+                masks.append(own.data)
             if schema.name == "foxglove.FrameTransforms":
                 # Rerun has one row per transform; the frame tree must reach the camera.
                 transforms += len(own.transforms)
@@ -209,9 +224,57 @@ def check(data_dir, row, truth):
                 file, len(labels), scenes, frames))
         if truth is not None:
             result["label_errors"] = label_errors(labels, truth)
+        result["segmentation"] = check_segments(file, segments, masks, frames, truth)
     if edges != {("world", "headset"), ("headset", "camera")}:
         fail("%s: frame tree %r, not world -> headset -> camera" % (file, sorted(edges)))
     result["rerun"] = check_rerun(file, dict(foxglove_counts, **{"/tf": transforms}))
+    return result
+
+
+def runs_to_mask(runs, label_runs=False):
+    """A row-major mask (list of 0/1) from [zeros, ones, ...] runs, or, with label_runs,
+    the object mask from the truth's [label, count, ...] runs (labels 3 and 4)."""
+    out = []
+    if label_runs:
+        for label, count in zip(runs[0::2], runs[1::2]):
+            out.extend([1 if label in (3, 4) else 0] * count)
+    else:
+        for k, count in enumerate(runs):
+            out.extend([k % 2] * count)
+    return out
+
+
+def iou(a, b):
+    inter = sum(x & y for x, y in zip(a, b))
+    union = sum(x | y for x, y in zip(a, b))
+    return inter / union if union else 1.0
+
+
+def check_segments(file, segments, masks, frames, truth):
+    """Every frame has its segmentation facts; masks are PNGs of the image's size whose
+    pixel count matches; against the truth, the median IoU of the object mask."""
+    if len(segments) != frames:
+        fail("%s: %d segmentation records for %d frames" % (file, len(segments), frames))
+    with_mask = [s for s in segments if s["pixels"] > 0]
+    if len(masks) != len(with_mask):
+        fail("%s: %d mask images for %d non-empty masks" % (file, len(masks), len(with_mask)))
+    for png in masks[:5]:
+        if png[:8] != b"\x89PNG\r\n\x1a\n":
+            fail("%s: a mask is not a PNG" % file)
+        width, height = int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
+        if (width, height, png[24]) != (segments[0]["width"], segments[0]["height"], 1):
+            fail("%s: mask PNG %dx%d depth %d" % (file, width, height, png[24]))
+    for s in with_mask:
+        if sum(s["mask_runs"][1::2]) != s["pixels"]:
+            fail("%s: frame %d: mask runs and pixel count differ" % (file, s["frame_number"]))
+    result = {"segmented": len(with_mask)}
+    if truth is not None:
+        ious = []
+        for s in with_mask[::5]:
+            t = truth.get(s["frame_number"])
+            if t is not None and t["recording"] and t.get("label_runs"):
+                ious.append(iou(runs_to_mask(s["mask_runs"]), runs_to_mask(t["label_runs"], True)))
+        result["median_iou"] = median(ious)
     return result
 
 
