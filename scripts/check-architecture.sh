@@ -35,12 +35,19 @@ for dep in tokio zenoh axum opencv; do
   forbid vrgps-record "$dep" "record is the sans-IO pinch detector and episode state machine"
   forbid vrgps-storage "$dep" "storage writes files and the catalog; it knows no network"
 done
-# OpenCV is linked by vrgps-segment alone (and the binary that uses it).
-for crate in vrgps-label vrgps-server vrgps-storage vrgps-sim vrgps-transport; do
+# OpenCV is linked by vrgps-segment alone: no other crate depends on it directly (the
+# server and the binary reach it only through vrgps-segment).
+for crate in vrgps-label vrgps-storage vrgps-sim vrgps-transport vrgps-record vrgps-realsense; do
   forbid "$crate" opencv "only vrgps-segment links OpenCV"
 done
+for crate in vrgps-server vrgps; do
+  if cargo tree --locked -p "$crate" -e normal --depth 1 --prefix none 2>/dev/null | awk '{print $1}' | grep -qx opencv; then
+    echo "architecture: $crate depends on opencv directly (only vrgps-segment links OpenCV)"
+    fail=1
+  fi
+done
 for dep in tokio zenoh axum rusqlite mcap vrgps-sim vrgps-storage; do
-  forbid vrgps-segment "$dep" "vision is pure computation on images and poses"
+  forbid vrgps-segment "$dep" "segment is pure computation on images and poses"
 done
 for dep in tokio zenoh axum opencv rusqlite mcap vrgps-sim vrgps-storage; do
   forbid vrgps-label "$dep" "label is the sans-IO clock model, alignment and labeller"

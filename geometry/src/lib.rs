@@ -17,5 +17,5 @@ pub mod shape;
 pub mod unity;
 
 pub use camera::{CameraModel, GeometryError, RayTable};
-pub use shape::Capsule;
 pub use math::{Iso3, IsoParts, Point3, Real, UnitQuat, Vec3, iso_from_parts, iso_to_parts};
+pub use shape::Capsule;

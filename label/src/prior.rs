@@ -154,7 +154,8 @@ impl Labeller {
             .frames
             .iter()
             .map(|f| {
-                let camera_from_world = f.world_from_camera.as_ref().map(|w| iso_from_parts(w).inverse());
+                let camera_from_world =
+                    f.world_from_camera.as_ref().map(|w| iso_from_parts(w).inverse());
                 let mut hands = Vec::new();
                 if let Some(c) = camera_from_world {
                     for track in &hand_tracks {

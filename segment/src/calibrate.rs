@@ -349,7 +349,10 @@ fn consistent_order(observations: &mut [Observation], spec: &BoardSpec) {
 }
 
 /// One OpenCV method's `(camera_from_headset, world_from_board)`.
-fn opencv_solve(observations: &[Observation], method: Method) -> Result<(Iso3, Iso3), SegmentError> {
+fn opencv_solve(
+    observations: &[Observation],
+    method: Method,
+) -> Result<(Iso3, Iso3), SegmentError> {
     use opencv::calib3d as c;
     let mats = |isos: Vec<Iso3>| -> Result<(Vector<Mat>, Vector<Mat>), SegmentError> {
         let mut rs = Vector::new();

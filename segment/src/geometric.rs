@@ -204,7 +204,8 @@ impl GeometricSegmenter {
             || frame.rays.width != camera.width
             || frame.rays.height != camera.height
             || frame.colour.is_some_and(|c| c.len() != 3 * n)
-            || !(frame.depth_scale_m > 0.0)
+            || frame.depth_scale_m.is_nan()
+            || frame.depth_scale_m <= 0.0
         {
             return Segmentation::failed(width, height, SegmentFlag::BadInput);
         }
@@ -223,8 +224,9 @@ impl GeometricSegmenter {
         if in_view.is_empty() {
             return Segmentation::failed(width, height, SegmentFlag::OutOfView);
         }
-        let centre =
-            Point3::from(in_view.iter().map(|(s, _)| s.coords).sum::<Vec3>() / in_view.len() as f64);
+        let centre = Point3::from(
+            in_view.iter().map(|(s, _)| s.coords).sum::<Vec3>() / in_view.len() as f64,
+        );
         let spread = in_view.iter().map(|(s, _)| (s - centre).norm()).fold(0.0, f64::max);
         let radius = spread + f64::from(cfg.object_margin_m);
         let roi = roi_of(frame, &centre, radius);
@@ -416,7 +418,8 @@ impl GeometricSegmenter {
         let cfg = self.config;
         let w = frame.camera.width as usize;
         let up = frame.prior.up;
-        let lowest = up.map(|up| seeds.iter().map(|(s, _)| up.dot(&s.coords)).fold(f64::MAX, f64::min));
+        let lowest =
+            up.map(|up| seeds.iter().map(|(s, _)| up.dot(&s.coords)).fold(f64::MAX, f64::min));
         // Sample points on a grid of at most about 4000.
         let area = roi.width() * roi.height();
         let stride = ((area as f64 / 4000.0).sqrt().ceil() as usize).max(1);
@@ -441,7 +444,8 @@ impl GeometricSegmenter {
         if samples.len() < 3 {
             return None;
         }
-        let (thr0, per_m2) = (f64::from(cfg.plane_threshold_m), f64::from(cfg.plane_threshold_per_m2));
+        let (thr0, per_m2) =
+            (f64::from(cfg.plane_threshold_m), f64::from(cfg.plane_threshold_per_m2));
         let on = |plane: &Plane, p: &Point3| plane.height(p).abs() <= thr0.max(per_m2 * p.z * p.z);
         let cos_tilt = f64::from(cfg.plane_max_tilt_deg).to_radians().cos();
         let acceptable = |plane: &Plane| {
@@ -480,9 +484,6 @@ impl GeometricSegmenter {
             }
         }
         let (count, plane) = best?;
-        if std::env::var("SEG_DEBUG").is_ok() {
-            eprintln!("plane {:?} {} count {count} of {}", plane.normal.as_slice(), plane.offset, samples.len());
-        }
         if count < 30 {
             return None;
         }
@@ -502,8 +503,10 @@ impl GeometricSegmenter {
     /// Marks the plane's points and everything below it, by the smoothed depth's height.
     fn remove_plane(&mut self, frame: &FrameInput<'_>, roi: Rect, plane: &Plane) {
         let w = frame.camera.width as usize;
-        let (thr, per_m2) =
-            (f64::from(self.config.plane_threshold_m), f64::from(self.config.plane_threshold_per_m2));
+        let (thr, per_m2) = (
+            f64::from(self.config.plane_threshold_m),
+            f64::from(self.config.plane_threshold_per_m2),
+        );
         for y in roi.y0..roi.y1 {
             for x in roi.x0..roi.x1 {
                 let i = y * w + x;
@@ -696,7 +699,9 @@ impl GeometricSegmenter {
         let (rw, rh) = (roi.width(), roi.height());
         let mut m: Vec<u8> = Vec::with_capacity(rw * rh);
         for y in roi.y0..roi.y1 {
-            m.extend(self.state[y * w + roi.x0..y * w + roi.x1].iter().map(|&s| u8::from(s == OBJECT)));
+            m.extend(
+                self.state[y * w + roi.x0..y * w + roi.x1].iter().map(|&s| u8::from(s == OBJECT)),
+            );
         }
         let dilated = box_filter(&m, rw, rh, r, |count, _| count > 0);
         let closed = box_filter(&dilated, rw, rh, r, |count, full| count == full);
@@ -746,9 +751,7 @@ impl GeometricSegmenter {
                 face.push((s, q));
             }
         }
-        let smoothed = |b: usize| {
-            hist[b.saturating_sub(1)..(b + 2).min(bins)].iter().sum::<u32>()
-        };
+        let smoothed = |b: usize| hist[b.saturating_sub(1)..(b + 2).min(bins)].iter().sum::<u32>();
         let peak = (0..bins).max_by_key(|&b| smoothed(b))?;
         let s_peak = (peak as f64 + 0.5) * BIN_M - HALF_RANGE_M;
         let on: Vec<&Point3> =
@@ -778,7 +781,12 @@ fn roi_of(frame: &FrameInput<'_>, centre: &Point3, radius: f64) -> Rect {
     }
     let cx = |v: f64| (v.max(0.0) as usize).min(w);
     let cy = |v: f64| (v.max(0.0) as usize).min(h);
-    let r = Rect { x0: cx(u0.floor()), y0: cy(v0.floor()), x1: cx(u1.ceil() + 1.0), y1: cy(v1.ceil() + 1.0) };
+    let r = Rect {
+        x0: cx(u0.floor()),
+        y0: cy(v0.floor()),
+        x1: cx(u1.ceil() + 1.0),
+        y1: cy(v1.ceil() + 1.0),
+    };
     if r.x1 <= r.x0 || r.y1 <= r.y0 { whole } else { r }
 }
 
@@ -886,7 +894,20 @@ mod tests {
         m[2 * w + 3] = 1;
         let d = box_filter(&m, w, h, 1, |c, _| c > 0);
         let ones: Vec<usize> = (0..w * h).filter(|&i| d[i] == 1).collect();
-        assert_eq!(ones, vec![w + 2, w + 3, w + 4, 2 * w + 2, 2 * w + 3, 2 * w + 4, 3 * w + 2, 3 * w + 3, 3 * w + 4]);
+        assert_eq!(
+            ones,
+            vec![
+                w + 2,
+                w + 3,
+                w + 4,
+                2 * w + 2,
+                2 * w + 3,
+                2 * w + 4,
+                3 * w + 2,
+                3 * w + 3,
+                3 * w + 4
+            ]
+        );
         let e = box_filter(&d, w, h, 1, |c, full| c == full);
         assert_eq!(e, m, "erosion undoes the dilation of a single pixel");
     }

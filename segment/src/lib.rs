@@ -20,8 +20,10 @@ pub use calibrate::{
 };
 pub use geometric::{GeometricSegmenter, SegmentConfig, iou};
 pub use segmenter::{FrameInput, SegmentFlag, Segmentation, Segmenter};
-pub use take::{TakeCamera, colour_of, depth_of, mask_from_runs, mask_runs, segment_frame, segment_take};
 pub use still::{Still, StillLimits, session_views, still_stretches};
+pub use take::{
+    TakeCamera, colour_of, depth_of, mask_from_runs, mask_runs, segment_frame, segment_take,
+};
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]

@@ -62,7 +62,8 @@ fn run(
     if object == 0 || (unknown as f32) < min_share * object as f32 {
         return Ok(false);
     }
-    let mut image = Mat::new_rows_cols_with_default(rh as i32, rw as i32, CV_8UC3, Scalar::all(0.0))?;
+    let mut image =
+        Mat::new_rows_cols_with_default(rh as i32, rw as i32, CV_8UC3, Scalar::all(0.0))?;
     {
         let bytes = image.data_bytes_mut()?;
         for y in 0..rh {
@@ -70,7 +71,8 @@ fn run(
             bytes[y * rw * 3..(y + 1) * rw * 3].copy_from_slice(src);
         }
     }
-    let mut mask = Mat::new_rows_cols_with_default(rh as i32, rw as i32, CV_8UC1, Scalar::all(0.0))?;
+    let mut mask =
+        Mat::new_rows_cols_with_default(rh as i32, rw as i32, CV_8UC1, Scalar::all(0.0))?;
     {
         let m = mask.data_bytes_mut()?;
         for y in 0..rh {

@@ -112,14 +112,20 @@ pub fn segment_take<T: Send>(
                     let mut segmenter = make();
                     part.iter()
                         .map(|(f, prior)| {
-                            each(f, segment_frame(segmenter.as_mut(), camera, f, prior, with_colour))
+                            each(
+                                f,
+                                segment_frame(segmenter.as_mut(), camera, f, prior, with_colour),
+                            )
                         })
                         .collect::<Vec<T>>()
                 })
             })
             .collect();
         // A panic in a segmenter is a bug; it propagates rather than losing frames silently.
-        handles.into_iter().flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect()
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
     })
 }
 

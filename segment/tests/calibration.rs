@@ -3,8 +3,8 @@
 
 use vrgps_geometry::Iso3;
 use vrgps_protocol::Message;
-use vrgps_sim::session::{Session, SimConfig};
 use vrgps_segment::{BoardSpec, CalibrationLimits, StillLimits, calibrate, observe, session_views};
+use vrgps_sim::session::{Session, SimConfig};
 
 const HOST_START_NS: i64 = 1_800_000_000_000_000_000;
 

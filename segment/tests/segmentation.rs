@@ -2,7 +2,11 @@
 //! classes with the hand in view, beside a plain baseline; and frames that cannot be
 //! segmented (no depth, object out of view, hand covering it).
 //!
-//! Run with `--nocapture` for the per-class table of the README.
+//! Run with `--nocapture` for the per-class table of the README; `VRGPS_SEGMENT_SIZE=848x480`,
+//! `VRGPS_SEGMENT_CLASS`, `VRGPS_SEGMENT_CONFIG` (TOML) and `VRGPS_SEGMENT_DUMP` (a directory
+//! for PPM pictures of some frames) are for tuning.
+
+#![allow(clippy::print_stdout)]
 
 use std::collections::HashMap;
 
@@ -49,7 +53,8 @@ struct Take {
 }
 
 fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
-    let config = SimConfig { seed, part_class: class, takes: 1, width, height, ..SimConfig::default() };
+    let config =
+        SimConfig { seed, part_class: class, takes: 1, width, height, ..SimConfig::default() };
     let mut session = Session::new(config.clone(), HOST_START_NS);
     let (messages, truths) = session.received_messages();
     let mut labeller = Labeller::new(LabelConfig::default());
@@ -72,8 +77,7 @@ fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
     };
     let labels = labeller.label(&facts, Timing::ClockModel);
     let priors = labeller.frame_priors(&labels);
-    let truth: HashMap<u64, FrameTruth> =
-        truths.into_iter().map(|t| (t.frame_number, t)).collect();
+    let truth: HashMap<u64, FrameTruth> = truths.into_iter().map(|t| (t.frame_number, t)).collect();
     let info = camera.expect("CameraInfo");
     let model = CameraModel::from_intrinsics(&info.colour).expect("intrinsics");
     let frames = priors
@@ -126,7 +130,8 @@ fn evaluate(class: PartClass, seeds: &[u64], width: u32, height: u32) -> ClassRe
         for (frame, prior, truth) in &take.frames {
             let seg = segment_frame(&mut segmenter, &take.camera, frame, prior, false);
             let labels = truth_labels(truth);
-            let hand_in_view = labels.iter().any(|&l| l == Label::LeftHand as u8 || l == Label::RightHand as u8);
+            let hand_in_view =
+                labels.iter().any(|&l| l == Label::LeftHand as u8 || l == Label::RightHand as u8);
             let object: Vec<u8> = labels
                 .iter()
                 .map(|&l| u8::from(l == Label::ObjectBase as u8 || l == Label::ObjectPart as u8))
@@ -136,21 +141,19 @@ fn evaluate(class: PartClass, seeds: &[u64], width: u32, height: u32) -> ClassRe
             }
             let mask = if seg.mask.is_empty() { vec![0; object.len()] } else { seg.mask.clone() };
             r.iou.push(f64::from(iou(&mask, &object)));
-            if std::env::var("SEG_DEBUG").is_ok() {
-                let mut missed = [0usize; 8];
-                for (k, (&o, &m)) in object.iter().zip(&mask).enumerate() {
-                    if o == 1 && m == 0 {
-                        missed[usize::from(segmenter.last_classes()[k].min(7))] += 1;
-                    }
-                }
-                let extra = mask.iter().zip(&object).filter(|(m, o)| **m == 1 && **o == 0).count();
-                println!("missed by class {missed:?}, extra {extra}, object {}", object.iter().filter(|o| **o == 1).count());
-            }
             if let Ok(dir) = std::env::var("VRGPS_SEGMENT_DUMP")
-                && (r.iou.len() % 60 == 30 || (*r.iou.last().expect("pushed") < 0.6 && r.iou.len() % 7 == 0))
+                && (r.iou.len() % 60 == 30
+                    || (*r.iou.last().expect("pushed") < 0.6 && r.iou.len() % 7 == 0))
             {
                 dump(&dir, class, seed, r.iou.len(), width, height, &mask, &labels, frame);
-                println!("{} {seed} {}: iou {:.3} flags {:?} conf {:.2}", class.name(), r.iou.len(), r.iou.last().expect("pushed"), seg.flags, seg.confidence);
+                println!(
+                    "{} {seed} {}: iou {:.3} flags {:?} conf {:.2}",
+                    class.name(),
+                    r.iou.len(),
+                    r.iou.last().expect("pushed"),
+                    seg.flags,
+                    seg.confidence
+                );
             }
             r.confidence.push(f64::from(seg.confidence));
             for (l, m) in labels.iter().zip(&mask) {
@@ -172,7 +175,17 @@ fn evaluate(class: PartClass, seeds: &[u64], width: u32, height: u32) -> ClassRe
 /// Writes a PPM for looking at: true positives white, missed object pixels red, wrong
 /// pixels blue, hand pixels green, the rest the colour image darkened.
 #[allow(clippy::too_many_arguments)]
-fn dump(dir: &str, class: PartClass, seed: u64, k: usize, w: u32, h: u32, mask: &[u8], labels: &[u8], frame: &RgbdFrame) {
+fn dump(
+    dir: &str,
+    class: PartClass,
+    seed: u64,
+    k: usize,
+    w: u32,
+    h: u32,
+    mask: &[u8],
+    labels: &[u8],
+    frame: &RgbdFrame,
+) {
     let mut out = format!("P6 {w} {h} 255\n").into_bytes();
     for (i, (&m, &l)) in mask.iter().zip(labels).enumerate() {
         let obj = l == 3 || l == 4;
@@ -181,7 +194,11 @@ fn dump(dir: &str, class: PartClass, seed: u64, k: usize, w: u32, h: u32, mask: 
             (false, true) => [255, 0, 0],
             (true, false) => [0, 0, 255],
             _ if l == 5 || l == 6 => [0, 200, 0],
-            _ => [frame.colour.data[3 * i] / 3, frame.colour.data[3 * i + 1] / 3, frame.colour.data[3 * i + 2] / 3],
+            _ => [
+                frame.colour.data[3 * i] / 3,
+                frame.colour.data[3 * i + 1] / 3,
+                frame.colour.data[3 * i + 2] / 3,
+            ],
         };
         out.extend(px);
     }
@@ -238,7 +255,10 @@ fn check_classes(classes: &[PartClass]) {
             failures.push(format!("{class:?}: median IoU {:.3} < 0.9", median(&r.iou)));
         }
         if hand_share > 0.02 {
-            failures.push(format!("{class:?}: {:.2} % of the hand inside the mask", 100.0 * hand_share));
+            failures.push(format!(
+                "{class:?}: {:.2} % of the hand inside the mask",
+                100.0 * hand_share
+            ));
         }
         assert!(median(&r.confidence) > 0.5, "{class:?}: confidence {}", median(&r.confidence));
     }

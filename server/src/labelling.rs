@@ -295,7 +295,12 @@ fn segment_take(
             flags: seg
                 .flags
                 .iter()
-                .map(|f| serde_json::to_value(f).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default())
+                .map(|f| {
+                    serde_json::to_value(f)
+                        .ok()
+                        .and_then(|v| v.as_str().map(str::to_owned))
+                        .unwrap_or_default()
+                })
                 .collect(),
             mask_runs: if seg.mask.is_empty() { Vec::new() } else { mask_runs(&seg.mask) },
             outlines: seg.contours,

@@ -120,7 +120,7 @@ impl Recorder {
         let labeller = if config.labels.enabled {
             Some(crate::labelling::spawn(
                 &data_dir,
-                LabelSettings::from_config(&config),
+                LabelSettings::from_config(config),
                 LABEL_QUEUE,
             )?)
         } else {

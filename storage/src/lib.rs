@@ -30,10 +30,10 @@ pub use error::StorageError;
 pub use hash::hash_file;
 pub use labels::{GPS_LABEL_SCHEMA, label_channels};
 pub use read::{TakeFile, read_take};
-pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
 pub use recover::{
     ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, verify,
 };
+pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
 
 /// The catalog's file in a data directory.
 pub fn catalog_path(data_dir: &std::path::Path) -> std::path::PathBuf {

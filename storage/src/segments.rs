@@ -189,7 +189,7 @@ mod tests {
     fn mask_png_decodes_to_the_mask() {
         let (w, h) = (11u32, 3u32);
         // Row 0: nothing; row 1: x 2..9; row 2: x 0.
-        let runs = vec![11 + 2, 7, 2 + 0, 1, 10];
+        let runs = vec![11 + 2, 7, 2, 1, 10];
         let png = mask_png(w, h, &runs).expect("png");
         let decoder = png::Decoder::new(std::io::Cursor::new(png));
         let mut reader = decoder.read_info().expect("header");
@@ -198,7 +198,10 @@ mod tests {
         assert_eq!((info.width, info.height, info.bit_depth), (w, h, png::BitDepth::One));
         let bit = |x: usize, y: usize| buf[y * info.line_size + x / 8] >> (7 - x % 8) & 1;
         assert_eq!((0..11).map(|x| bit(x, 0)).sum::<u8>(), 0);
-        assert_eq!((0..11).map(|x| bit(x, 1)).collect::<Vec<_>>(), [0, 0, 1, 1, 1, 1, 1, 1, 1, 0, 0]);
+        assert_eq!(
+            (0..11).map(|x| bit(x, 1)).collect::<Vec<_>>(),
+            [0, 0, 1, 1, 1, 1, 1, 1, 1, 0, 0]
+        );
         assert_eq!((bit(0, 2), bit(1, 2)), (1, 0));
         assert!(mask_png(w, h, &[5]).is_none(), "runs must cover the image");
     }
