@@ -61,8 +61,8 @@ pub struct SegmentConfig {
     pub min_mask_share: f32,
     /// Smallest share of pixels with depth in the region of interest.
     pub min_valid_share: f32,
-    /// Most object points kept per frame (evenly thinned beyond it; the box and the part's
-    /// centre use them all).
+    /// Most object points kept per frame (evenly thinned beyond it; the part's centre uses
+    /// them all).
     pub max_points: usize,
     /// Refine pixels without depth by colour (GrabCut); off by default (it costs about
     /// 50 ms a frame).
@@ -239,7 +239,8 @@ impl GeometricSegmenter {
         self.state.resize(n, INVALID);
         let (zmin, zmax) = (cfg.min_depth_m, cfg.max_depth_m);
         let mut valid = 0usize;
-        let r2 = radius * radius;
+        let r2 = (radius * radius) as f32;
+        let c32 = [centre.x as f32, centre.y as f32, centre.z as f32];
         for y in roi.y0..roi.y1 {
             for x in roi.x0..roi.x1 {
                 let i = y * w + x;
@@ -249,8 +250,10 @@ impl GeometricSegmenter {
                 }
                 self.z[i] = z;
                 valid += 1;
-                let p = point(frame.rays.rays[i], z);
-                self.state[i] = if (p - centre).norm_squared() <= r2 { FREE } else { REMOVED };
+                let [rx, ry] = frame.rays.rays[i];
+                let (dx, dy, dz) = (rx * z - c32[0], ry * z - c32[1], z - c32[2]);
+                let inside = dx * dx + dy * dy + dz * dz <= r2;
+                self.state[i] = if inside { FREE } else { REMOVED };
             }
         }
         let roi_area = roi.width() * roi.height();
@@ -325,8 +328,17 @@ impl GeometricSegmenter {
 
         // 5. Clean-up.
         let close = ((f64::from(cfg.close_px) * scale_px).round() as usize).max(1);
-        self.fill_enclosed(roi, w);
-        self.close_gaps(roi, w, close);
+        // Only the mask's box (grown by the closing's radius) can change.
+        if let Some(b) = self.object_bounds(roi, w) {
+            let grown = Rect {
+                x0: b.x0.saturating_sub(close + 1).max(roi.x0),
+                y0: b.y0.saturating_sub(close + 1).max(roi.y0),
+                x1: (b.x1 + close + 1).min(roi.x1),
+                y1: (b.y1 + close + 1).min(roi.y1),
+            };
+            self.fill_enclosed(grown, w);
+            self.close_gaps(grown, w, close);
+        }
 
         // 6. Colour refinement where depth is missing.
         if cfg.colour_refine
@@ -386,11 +398,13 @@ impl GeometricSegmenter {
             (Some(dir), Some(p)) => self.part_centre(frame, roi, &dir, &p),
             _ => None,
         };
-        let object_box = robust_box(&points);
         if points.len() > cfg.max_points.max(1) {
             let keep = points.len().div_ceil(cfg.max_points.max(1));
             points = points.into_iter().step_by(keep).collect();
         }
+        // Percentiles of the evenly thinned points are the whole set's, to well within a
+        // millimetre.
+        let object_box = robust_box(&points);
         let contours = crate::contour::contours(&mask, width, height).unwrap_or_default();
         Segmentation {
             width,
@@ -503,23 +517,25 @@ impl GeometricSegmenter {
     /// Marks the plane's points and everything below it, by the smoothed depth's height.
     fn remove_plane(&mut self, frame: &FrameInput<'_>, roi: Rect, plane: &Plane) {
         let w = frame.camera.width as usize;
-        let (thr, per_m2) = (
-            f64::from(self.config.plane_threshold_m),
-            f64::from(self.config.plane_threshold_per_m2),
-        );
+        let (thr, per_m2) = (self.config.plane_threshold_m, self.config.plane_threshold_per_m2);
+        let n = [plane.normal.x as f32, plane.normal.y as f32, plane.normal.z as f32];
+        let offset = plane.offset as f32;
         for y in roi.y0..roi.y1 {
             for x in roi.x0..roi.x1 {
                 let i = y * w + x;
-                if self.state[i] != FREE || self.smooth[i] <= 0.0 {
+                let zs = self.smooth[i];
+                if self.state[i] != FREE || zs <= 0.0 {
                     continue;
                 }
-                let p = point(frame.rays.rays[i], self.smooth[i]);
-                let limit = thr.max(per_m2 * p.z * p.z);
-                let smoothed = plane.height(&p);
+                let [rx, ry] = frame.rays.rays[i];
+                // Height of the point on the ray at depth z: z · (n · ray) − offset.
+                let along = n[0] * rx + n[1] * ry + n[2];
+                let limit = thr.max(per_m2 * zs * zs);
+                let smoothed = zs * along - offset;
                 // Next to the object the window mixes in its heights and lifts table pixels
                 // off the plane, so a pixel's own height on the plane is enough too (the
                 // closing takes back object pixels that noise brought down to it).
-                let own = plane.height(&point(frame.rays.rays[i], self.z[i]));
+                let own = self.z[i] * along - offset;
                 if smoothed < -limit {
                     self.state[i] = REMOVED;
                 } else if smoothed <= limit || own <= limit {
@@ -643,6 +659,25 @@ impl GeometricSegmenter {
         }
     }
 
+    /// The bounding rectangle of the object's pixels in `roi`.
+    fn object_bounds(&self, roi: Rect, w: usize) -> Option<Rect> {
+        let mut b: Option<Rect> = None;
+        for y in roi.y0..roi.y1 {
+            let row = &self.state[y * w + roi.x0..y * w + roi.x1];
+            let (Some(first), Some(last)) =
+                (row.iter().position(|&s| s == OBJECT), row.iter().rposition(|&s| s == OBJECT))
+            else {
+                continue;
+            };
+            let (x0, x1) = (roi.x0 + first, roi.x0 + last + 1);
+            b = Some(match b {
+                None => Rect { x0, y0: y, x1, y1: y + 1 },
+                Some(r) => Rect { x0: r.x0.min(x0), y0: r.y0, x1: r.x1.max(x1), y1: y + 1 },
+            });
+        }
+        b
+    }
+
     /// Fills pixels without depth that the object encloses (not reachable from the region's
     /// border without crossing it).
     fn fill_enclosed(&mut self, roi: Rect, w: usize) {
@@ -715,8 +750,8 @@ impl GeometricSegmenter {
         }
     }
 
-    /// The moving part's centre: the centroid of the object's points on its face across the
-    /// motion (the face whose normal is along `dir`, nearest p along it).
+    /// The moving part's centre: the middle of the object's face across the motion (the
+    /// face whose normal is along `dir`, the most populated slab near p along it).
     fn part_centre(
         &self,
         frame: &FrameInput<'_>,
@@ -759,7 +794,21 @@ impl GeometricSegmenter {
         if on.len() < 30 {
             return None;
         }
-        let c = on.iter().map(|q| q.coords).sum::<Vec3>() / on.len() as f64;
+        // The middle of the face's extent across the motion, not its centroid: the hand
+        // and the handle cut holes in the face on one side, which would pull a centroid
+        // away from them. Any two directions across the motion do for a centrally
+        // symmetric face; the 2nd to 98th percentiles ignore flying pixels at its rim.
+        let helper = if dir.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
+        let u = dir.cross(&helper).try_normalize(1e-9)?;
+        let v = dir.cross(&u);
+        let middle = |axis: &Vec3| {
+            let mut c: Vec<f64> = on.iter().map(|q| q.coords.dot(axis)).collect();
+            c.sort_by(f64::total_cmp);
+            let k = c.len() / 50;
+            (c[k] + c[c.len() - 1 - k]) / 2.0
+        };
+        let along = on.iter().map(|q| q.coords.dot(dir)).sum::<f64>() / on.len() as f64;
+        let c = u * middle(&u) + v * middle(&v) + dir * along;
         Some([c.x, c.y, c.z])
     }
 }
@@ -814,14 +863,25 @@ fn box_sums(m: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
             }
         }
         let mut sum: f32 = col[..r.min(w)].iter().sum();
-        for x in 0..w {
+        let out_row = &mut out[y * w..(y + 1) * w];
+        // Left edge, middle (no bounds to test), right edge.
+        let left = (r + 1).min(w);
+        for x in 0..left {
             if x + r < w {
                 sum += col[x + r];
             }
+            out_row[x] = sum;
+        }
+        let right = w.saturating_sub(r).max(left);
+        for x in left..right {
+            sum += col[x + r] - col[x - r - 1];
+            out_row[x] = sum;
+        }
+        for x in right..w {
             if x > r {
                 sum -= col[x - r - 1];
             }
-            out[y * w + x] = sum;
+            out_row[x] = sum;
         }
     }
     out

@@ -50,6 +50,8 @@ fn truth_labels(truth: &FrameTruth) -> Vec<u8> {
 struct Take {
     frames: Vec<(RgbdFrame, FramePrior, FrameTruth)>,
     camera: TakeCamera,
+    /// The labeller's own axis (q1, q2) of each frame, before segmentation.
+    axes: HashMap<u64, (Point3, Point3)>,
 }
 
 fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
@@ -77,6 +79,11 @@ fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
     };
     let labels = labeller.label(&facts, Timing::ClockModel);
     let priors = labeller.frame_priors(&labels);
+    let axes = labels
+        .frames
+        .iter()
+        .filter_map(|f| Some((f.frame_number, (Point3::from(f.q1?), Point3::from(f.q2?)))))
+        .collect();
     let truth: HashMap<u64, FrameTruth> = truths.into_iter().map(|t| (t.frame_number, t)).collect();
     let info = camera.expect("CameraInfo");
     let model = CameraModel::from_intrinsics(&info.colour).expect("intrinsics");
@@ -88,7 +95,7 @@ fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
             t.recording.then_some((f, prior, t))
         })
         .collect();
-    Take { frames, camera: TakeCamera::new(model, info.depth_scale_m) }
+    Take { frames, camera: TakeCamera::new(model, info.depth_scale_m), axes }
 }
 
 /// The plain baseline: every pixel whose depth is within the object's reach (0.15 m) of
@@ -341,4 +348,49 @@ fn colour_refinement_recovers_object_pixels_without_depth() {
     let (a, b) = (iou(&without.mask, &object), iou(&with.mask, &object));
     println!("IoU without colour {a:.3}, with GrabCut {b:.3}");
     assert!(b > a + 0.02, "GrabCut should recover pixels: {a:.3} → {b:.3}");
+}
+
+/// Distance between the line through `a`, `b` and the point `c`, metres.
+fn line_point_distance(a: &Point3, b: &Point3, c: &Point3) -> f64 {
+    let u = (b - a).normalize();
+    let d = c - a;
+    (d - u * d.dot(&u)).norm()
+}
+
+#[test]
+fn a_drawers_axis_passes_through_its_centre_from_the_mask() {
+    // The labeller alone puts a prismatic axis through the depth points near p (the hand
+    // is among them); with the mask, through the drawer front's centre. Measured across the
+    // axis (a line's position along itself is not observable), against the simulator's
+    // axis through the drawer's centre.
+    let mut before = Vec::new();
+    let mut after = Vec::new();
+    for seed in [21, 22, 25] {
+        let t = take(PartClass::Drawer, seed, 424, 240);
+        let mut s = GeometricSegmenter::new(SegmentConfig::default());
+        for (frame, prior, truth) in &t.frames {
+            let (Some(tq1), Some(tq2)) = (truth.q1, truth.q2) else { continue };
+            if !truth.contact {
+                continue;
+            }
+            let (tq1, tq2) = (Point3::from(tq1), Point3::from(tq2));
+            let seg = segment_frame(&mut s, &t.camera, frame, prior, false);
+            let Some(c) = seg.part_centre else { continue };
+            after.push(line_point_distance(&tq1, &tq2, &Point3::from(c)) * 1e3);
+            let _ = prior;
+            // The labeller's line against the true centre point.
+            if let Some((q1, q2)) = t.axes.get(&frame.colour_frame_number) {
+                let centre = Point3::from((tq1.coords + tq2.coords) / 2.0);
+                before.push(line_point_distance(q1, q2, &centre) * 1e3);
+            }
+        }
+    }
+    let (b, a) = (median(&before), median(&after));
+    println!(
+        "drawer axis offset across the axis: depth near p {b:.1} mm, mask {a:.1} mm ({} frames)",
+        after.len()
+    );
+    assert!(after.len() > 200, "{} frames with a part centre", after.len());
+    assert!(a < 10.0, "median offset {a:.1} mm");
+    assert!(a < b / 2.0, "the mask halves the offset at least: {b:.1} → {a:.1} mm");
 }
