@@ -17,7 +17,9 @@ const GPS_LABEL_JSON_SCHEMA: &str = r#"{"type":"object","properties":{
 "p":{"type":["array","null"],"items":{"type":"number"}},"m":{"type":["array","null"],"items":{"type":"number"}},
 "pose":{"enum":["interpolated","extrapolated","gap","missing"]},"hand":{"enum":["interpolated","extrapolated","gap","missing"]},
 "pose_degraded":{"type":"boolean"},"hand_confidence":{"type":"number"},"p_in_image":{"type":["boolean","null"]},
-"world_from_camera":{"type":["array","null"]}}}"#;
+"world_from_camera":{"type":["array","null"]},
+"axis_centre":{"enum":["mask","depth_near_part","placed",null]},"segment_confidence":{"type":["number","null"]},
+"object_box":{"type":["object","null"]},"normalised":{"type":["object","null"]}}}"#;
 
 /// The label channels of a take.
 pub fn label_channels(labels: &TakeLabels) -> Vec<ExtraChannel> {
