@@ -69,6 +69,44 @@ ALTER TABLE episodes ADD COLUMN label_summary TEXT;
     r#"
 ALTER TABLE calibrations ADD COLUMN report TEXT;
 "#,
+    r#"
+ALTER TABLE episodes ADD COLUMN review_state TEXT NOT NULL DEFAULT 'new' CHECK (review_state IN
+    ('new', 'in_review', 'accepted', 'rejected', 'needs_rerecord'));
+ALTER TABLE episodes ADD COLUMN review_version INTEGER NOT NULL DEFAULT 1;
+ALTER TABLE episodes ADD COLUMN review_reason TEXT;
+CREATE INDEX episodes_by_review ON episodes (review_state, qa_score);
+CREATE INDEX episodes_by_score ON episodes (qa_score, id);
+CREATE TABLE users (
+    name TEXT PRIMARY KEY,
+    role TEXT NOT NULL CHECK (role IN ('annotator', 'reviewer', 'admin')),
+    token_hash TEXT NOT NULL,
+    created_ns INTEGER NOT NULL
+);
+CREATE TABLE audit (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    at_ns INTEGER NOT NULL,
+    user TEXT NOT NULL,
+    action TEXT NOT NULL,
+    episode_id TEXT,
+    detail TEXT NOT NULL
+);
+CREATE INDEX audit_by_episode ON audit (episode_id, seq);
+CREATE TRIGGER audit_is_append_only_update BEFORE UPDATE ON audit
+BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
+CREATE TRIGGER audit_is_append_only_delete BEFORE DELETE ON audit
+BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
+CREATE TABLE frame_ranges (
+    id INTEGER PRIMARY KEY,
+    episode_id TEXT NOT NULL REFERENCES episodes(id),
+    kind TEXT NOT NULL CHECK (kind IN ('issue', 'trim')),
+    first_frame INTEGER NOT NULL,
+    last_frame INTEGER NOT NULL CHECK (first_frame <= last_frame),
+    comment TEXT NOT NULL,
+    user TEXT NOT NULL,
+    at_ns INTEGER NOT NULL
+);
+CREATE INDEX frame_ranges_by_episode ON frame_ranges (episode_id);
+"#,
 ];
 
 /// One row of `episodes`.
@@ -143,6 +181,16 @@ pub struct StoredCalibration {
 /// The open catalog.
 pub struct Catalog {
     conn: Connection,
+}
+
+impl Catalog {
+    pub(crate) fn conn(&self) -> &Connection {
+        &self.conn
+    }
+
+    pub(crate) fn conn_mut(&mut self) -> &mut Connection {
+        &mut self.conn
+    }
 }
 
 impl Catalog {

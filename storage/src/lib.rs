@@ -19,6 +19,7 @@ mod hash;
 mod labels;
 mod read;
 mod recover;
+mod review;
 mod segments;
 
 pub use catalog::{Catalog, EpisodeRow, LabelRecord, StoredCalibration};
@@ -32,6 +33,10 @@ pub use labels::{GPS_LABEL_SCHEMA, label_channels};
 pub use read::{TakeFile, read_take};
 pub use recover::{
     ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, verify,
+};
+pub use review::{
+    AuditEntry, Cursor, Decision, EpisodeFilter, EpisodeSort, EpisodeSummary, FrameRange,
+    ReviewError, ReviewState, ReviewStats, Role, User,
 };
 pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
 

@@ -1,0 +1,849 @@
+//! Review in the catalog: each episode's review state and version, reviewer users, frame
+//! ranges (issues and trims), the append-only audit log, filtered listing with cursors,
+//! and counts. Every change is one transaction that checks the expected version, makes
+//! the change and appends its audit entry, so a stale write changes nothing.
+
+use rusqlite::{OptionalExtension, params};
+use serde::{Deserialize, Serialize};
+
+use crate::StorageError;
+use crate::catalog::Catalog;
+
+/// Where an episode is in review.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReviewState {
+    /// Not looked at yet.
+    New,
+    /// A reviewer has it open.
+    InReview,
+    /// Good for training.
+    Accepted,
+    /// Not usable (with a reason).
+    Rejected,
+    /// The take should be recorded again (with a reason).
+    NeedsRerecord,
+}
+
+impl ReviewState {
+    /// Every state.
+    pub const ALL: [ReviewState; 5] = [
+        ReviewState::New,
+        ReviewState::InReview,
+        ReviewState::Accepted,
+        ReviewState::Rejected,
+        ReviewState::NeedsRerecord,
+    ];
+
+    /// Its name in the catalog and the API.
+    pub fn name(self) -> &'static str {
+        match self {
+            ReviewState::New => "new",
+            ReviewState::InReview => "in_review",
+            ReviewState::Accepted => "accepted",
+            ReviewState::Rejected => "rejected",
+            ReviewState::NeedsRerecord => "needs_rerecord",
+        }
+    }
+
+    /// The state of a name.
+    pub fn from_name(name: &str) -> Option<ReviewState> {
+        ReviewState::ALL.into_iter().find(|s| s.name() == name)
+    }
+
+    /// A decision (accepted, rejected, needs re-record).
+    pub fn is_decision(self) -> bool {
+        matches!(self, ReviewState::Accepted | ReviewState::Rejected | ReviewState::NeedsRerecord)
+    }
+
+    /// Whether review may move from `self` to `to`: new → in review; new or in review → a
+    /// decision; a decision → in review (reopened).
+    pub fn can_become(self, to: ReviewState) -> bool {
+        use ReviewState::*;
+        match (self, to) {
+            (New, InReview) => true,
+            (New | InReview, d) if d.is_decision() => true,
+            (d, InReview) if d.is_decision() => true,
+            _ => false,
+        }
+    }
+
+    /// Whether moving to it needs a reason.
+    pub fn needs_reason(self) -> bool {
+        matches!(self, ReviewState::Rejected | ReviewState::NeedsRerecord)
+    }
+}
+
+/// A user's role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Records takes; may read and comment, not decide on their own takes.
+    Annotator,
+    /// Reviews takes.
+    Reviewer,
+    /// Everything, users included.
+    Admin,
+}
+
+impl Role {
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Annotator => "annotator",
+            Role::Reviewer => "reviewer",
+            Role::Admin => "admin",
+        }
+    }
+
+    /// The role of a name.
+    pub fn from_name(name: &str) -> Option<Role> {
+        [Role::Annotator, Role::Reviewer, Role::Admin].into_iter().find(|r| r.name() == name)
+    }
+}
+
+/// A user as stored (the token only as its hash).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct User {
+    /// Name (unique); for annotators, the annotator id their takes carry.
+    pub name: String,
+    /// Role.
+    pub role: Role,
+    /// The token's hash (PHC string).
+    #[serde(skip)]
+    pub token_hash: String,
+    /// When created, host clock.
+    pub created_ns: i64,
+}
+
+/// A review change refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReviewError {
+    /// No such episode.
+    #[error("no episode {0}")]
+    NotFound(String),
+    /// The episode changed since the version the caller saw.
+    #[error("episode {id} is at version {current}, not {expected}: reload it")]
+    Stale {
+        /// The episode.
+        id: String,
+        /// Its version now.
+        current: i64,
+        /// The version the caller saw.
+        expected: i64,
+    },
+    /// Not a move the state machine allows.
+    #[error("cannot go from {from} to {to}")]
+    Transition {
+        /// From.
+        from: &'static str,
+        /// To.
+        to: &'static str,
+    },
+    /// A required reason is missing.
+    #[error("{0} needs a reason")]
+    ReasonRequired(&'static str),
+    /// A frame range outside the episode or reversed.
+    #[error("frames {first}–{last} are not within the episode's 0–{frames}")]
+    BadRange {
+        /// First frame.
+        first: i64,
+        /// Last frame.
+        last: i64,
+        /// Frames in the episode.
+        frames: i64,
+    },
+}
+
+/// A review change: the new state, the version the caller saw, who and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision<'a> {
+    /// The state to move to.
+    pub to: ReviewState,
+    /// The version the caller saw.
+    pub expected_version: i64,
+    /// Who.
+    pub user: &'a str,
+    /// Why (required for rejected and needs re-record).
+    pub reason: Option<&'a str>,
+    /// When, host clock.
+    pub at_ns: i64,
+}
+
+/// One entry of the audit log.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AuditEntry {
+    /// Position in the log (increasing).
+    pub seq: i64,
+    /// When, host clock, nanoseconds.
+    pub at_ns: i64,
+    /// Who.
+    pub user: String,
+    /// What: `review`, `frame_range`, `note`, `user_add`.
+    pub action: String,
+    /// Which episode, if any.
+    pub episode_id: Option<String>,
+    /// The details, JSON.
+    pub detail: serde_json::Value,
+}
+
+/// A frame range of an episode: an issue to look at, or frames to leave out of exports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameRange {
+    /// Id.
+    pub id: i64,
+    /// `issue` or `trim`.
+    pub kind: String,
+    /// First frame (index in the episode, 0-based).
+    pub first_frame: i64,
+    /// Last frame, inclusive.
+    pub last_frame: i64,
+    /// What is wrong there.
+    pub comment: String,
+    /// Who.
+    pub user: String,
+    /// When, host clock.
+    pub at_ns: i64,
+}
+
+/// How to filter and order a listing (every field optional).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EpisodeFilter {
+    /// Review state.
+    pub review: Option<String>,
+    /// Recording state (complete, incomplete, recovered, ...).
+    pub state: Option<String>,
+    /// Part class.
+    pub part_class: Option<String>,
+    /// Object id.
+    pub object: Option<String>,
+    /// Annotator.
+    pub annotator: Option<String>,
+    /// Rig.
+    pub rig: Option<String>,
+    /// Started at or after, host clock, nanoseconds.
+    pub from_ns: Option<i64>,
+    /// Started before.
+    pub to_ns: Option<i64>,
+    /// Quality score at least.
+    pub min_qa: Option<f64>,
+    /// Quality score at most.
+    pub max_qa: Option<f64>,
+    /// A quality flag the take must have.
+    pub flag: Option<String>,
+    /// Text the notes (or the review reason) must contain.
+    pub text: Option<String>,
+}
+
+/// Listing order.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeSort {
+    /// Worst quality score first (unscored last), then oldest: the review queue.
+    #[default]
+    QaScore,
+    /// Newest first.
+    Newest,
+}
+
+/// One row of a listing.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeSummary {
+    /// Id.
+    pub id: String,
+    /// Rig.
+    pub rig: String,
+    /// Take number.
+    pub take: u32,
+    /// Object.
+    pub object_id: String,
+    /// Part class.
+    pub part_class: String,
+    /// Annotator.
+    pub annotator: String,
+    /// When recording began, host clock, nanoseconds.
+    pub started_ns: i64,
+    /// Recording state.
+    pub state: String,
+    /// Frames.
+    pub frames: u64,
+    /// Quality score.
+    pub qa_score: Option<f64>,
+    /// Quality flags.
+    pub qa_flags: Vec<String>,
+    /// Review state.
+    pub review: ReviewState,
+    /// Review version (for If-Match).
+    pub version: i64,
+    /// The reason of the last decision.
+    pub review_reason: Option<String>,
+    /// Notes.
+    pub notes: Option<String>,
+}
+
+const SUMMARY_COLUMNS: &str = "id, rig, take, object_id, part_class, annotator, started_ns, state, \
+    frames, qa_score, qa_flags, review_state, review_version, review_reason, notes";
+
+fn summary_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<EpisodeSummary> {
+    let flags: Option<String> = r.get(10)?;
+    let review: String = r.get(11)?;
+    Ok(EpisodeSummary {
+        id: r.get(0)?,
+        rig: r.get(1)?,
+        take: r.get(2)?,
+        object_id: r.get(3)?,
+        part_class: r.get(4)?,
+        annotator: r.get(5)?,
+        started_ns: r.get(6)?,
+        state: r.get(7)?,
+        frames: r.get(8)?,
+        qa_score: r.get(9)?,
+        qa_flags: flags
+            .unwrap_or_default()
+            .split(',')
+            .filter(|f| !f.is_empty())
+            .map(str::to_owned)
+            .collect(),
+        review: ReviewState::from_name(&review).unwrap_or(ReviewState::New),
+        version: r.get(12)?,
+        review_reason: r.get(13)?,
+        notes: r.get(14)?,
+    })
+}
+
+/// Where a listing continues: the last row's sort key and id.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Cursor {
+    /// The sort key of the last row (quality score, with unscored as 2; or started_ns).
+    pub key: f64,
+    /// Its id (ties).
+    pub id: String,
+}
+
+/// Counts for the stats page.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct ReviewStats {
+    /// (part class, review state, episodes).
+    pub by_class_and_state: Vec<(String, String, u64)>,
+    /// (annotator, day as YYYY-MM-DD UTC, takes).
+    pub per_annotator_per_day: Vec<(String, String, u64)>,
+    /// (reason, episodes) of rejected and needs-re-record takes.
+    pub rejection_reasons: Vec<(String, u64)>,
+}
+
+impl Catalog {
+    /// A page of episodes matching `filter` in `sort` order after `after`, at most `limit`
+    /// (1–500), and the cursor of the next page if there may be one. Only finished takes
+    /// (complete, incomplete, recovered) are listed.
+    pub fn list_episodes(
+        &self,
+        filter: &EpisodeFilter,
+        sort: EpisodeSort,
+        after: Option<&Cursor>,
+        limit: usize,
+    ) -> Result<(Vec<EpisodeSummary>, Option<Cursor>), StorageError> {
+        let limit = limit.clamp(1, 500);
+        let mut clauses = vec!["state IN ('complete', 'incomplete', 'recovered')".to_owned()];
+        let mut values: Vec<rusqlite::types::Value> = Vec::new();
+        let mut eq =
+            |column: &str, v: &Option<String>, values: &mut Vec<rusqlite::types::Value>| {
+                if let Some(v) = v {
+                    values.push(v.clone().into());
+                    clauses.push(format!("{column} = ?{}", values.len()));
+                }
+            };
+        eq("review_state", &filter.review, &mut values);
+        eq("state", &filter.state, &mut values);
+        eq("part_class", &filter.part_class, &mut values);
+        eq("object_id", &filter.object, &mut values);
+        eq("annotator", &filter.annotator, &mut values);
+        eq("rig", &filter.rig, &mut values);
+        let mut push = |sql: &str, v: rusqlite::types::Value| {
+            values.push(v);
+            clauses.push(sql.replace('?', &format!("?{}", values.len())));
+        };
+        if let Some(v) = filter.from_ns {
+            push("started_ns >= ?", v.into());
+        }
+        if let Some(v) = filter.to_ns {
+            push("started_ns < ?", v.into());
+        }
+        if let Some(v) = filter.min_qa {
+            push("qa_score >= ?", v.into());
+        }
+        if let Some(v) = filter.max_qa {
+            push("qa_score <= ?", v.into());
+        }
+        if let Some(f) = &filter.flag {
+            push("(',' || IFNULL(qa_flags, '') || ',') LIKE ('%,' || ? || ',%')", f.clone().into());
+        }
+        if let Some(t) = &filter.text {
+            push(
+                "(IFNULL(notes, '') || ' ' || IFNULL(review_reason, '')) LIKE ('%' || ? || '%')",
+                t.clone().into(),
+            );
+        }
+        let key = match sort {
+            EpisodeSort::QaScore => "IFNULL(qa_score, 2.0)",
+            EpisodeSort::Newest => "CAST(started_ns AS REAL)",
+        };
+        let (cmp, order) = match sort {
+            EpisodeSort::QaScore => (">", "ASC"),
+            EpisodeSort::Newest => ("<", "DESC"),
+        };
+        if let Some(c) = after {
+            values.push(c.key.into());
+            let k = values.len();
+            values.push(c.id.clone().into());
+            let i = values.len();
+            clauses.push(format!("({key} {cmp} ?{k} OR ({key} = ?{k} AND id > ?{i}))"));
+        }
+        let sql = format!(
+            "SELECT {SUMMARY_COLUMNS}, {key} FROM episodes WHERE {} ORDER BY {key} {order}, id ASC \
+             LIMIT {}",
+            clauses.join(" AND "),
+            limit + 1
+        );
+        let mut stmt = self.conn().prepare_cached(&sql)?;
+        let mut keys = Vec::new();
+        let mut rows = Vec::new();
+        let mut q = stmt.query(rusqlite::params_from_iter(values))?;
+        while let Some(r) = q.next()? {
+            rows.push(summary_of(r)?);
+            keys.push(r.get::<_, f64>(15)?);
+        }
+        let next = (rows.len() > limit).then(|| {
+            rows.truncate(limit);
+            Cursor { key: keys[limit - 1], id: rows[limit - 1].id.clone() }
+        });
+        Ok((rows, next))
+    }
+
+    /// One episode's review summary.
+    pub fn episode_summary(&self, id: &str) -> Result<Option<EpisodeSummary>, StorageError> {
+        Ok(self
+            .conn()
+            .query_row(
+                &format!("SELECT {SUMMARY_COLUMNS} FROM episodes WHERE id = ?1"),
+                params![id],
+                summary_of,
+            )
+            .optional()?)
+    }
+
+    /// The stored label summary (JSON) and calibration id of an episode.
+    pub fn episode_extras(
+        &self,
+        id: &str,
+    ) -> Result<Option<(Option<String>, Option<String>)>, StorageError> {
+        Ok(self
+            .conn()
+            .query_row(
+                "SELECT label_summary, calibration_id FROM episodes WHERE id = ?1",
+                params![id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?)
+    }
+
+    /// Moves an episode's review state, checking its version; appends the audit entry in
+    /// the same transaction. Returns the new version.
+    pub fn decide(
+        &mut self,
+        id: &str,
+        d: &Decision<'_>,
+    ) -> Result<Result<i64, ReviewError>, StorageError> {
+        let tx = self.conn_mut().transaction()?;
+        let Some((state, version)): Option<(String, i64)> = tx
+            .query_row(
+                "SELECT review_state, review_version FROM episodes WHERE id = ?1",
+                params![id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?
+        else {
+            return Ok(Err(ReviewError::NotFound(id.into())));
+        };
+        if version != d.expected_version {
+            return Ok(Err(ReviewError::Stale {
+                id: id.into(),
+                current: version,
+                expected: d.expected_version,
+            }));
+        }
+        let from = ReviewState::from_name(&state).unwrap_or(ReviewState::New);
+        if !from.can_become(d.to) {
+            return Ok(Err(ReviewError::Transition { from: from.name(), to: d.to.name() }));
+        }
+        let reason = d.reason.map(str::trim).filter(|r| !r.is_empty());
+        if d.to.needs_reason() && reason.is_none() {
+            return Ok(Err(ReviewError::ReasonRequired(d.to.name())));
+        }
+        tx.execute(
+            "UPDATE episodes SET review_state = ?2, review_version = review_version + 1, \
+             review_reason = CASE WHEN ?3 IS NULL AND ?2 = 'in_review' THEN review_reason \
+             ELSE ?3 END WHERE id = ?1",
+            params![id, d.to.name(), reason],
+        )?;
+        let detail = serde_json::json!({"from": from.name(), "to": d.to.name(), "reason": reason});
+        append_audit(&tx, d.at_ns, d.user, "review", Some(id), &detail)?;
+        tx.commit()?;
+        Ok(Ok(version + 1))
+    }
+
+    /// Adds a frame range (an issue, or a trim left out of exports); bumps the version and
+    /// appends the audit entry.
+    #[allow(clippy::too_many_arguments)]
+    pub fn add_frame_range(
+        &mut self,
+        id: &str,
+        kind: &str,
+        first: i64,
+        last: i64,
+        comment: &str,
+        user: &str,
+        at_ns: i64,
+    ) -> Result<Result<FrameRange, ReviewError>, StorageError> {
+        let tx = self.conn_mut().transaction()?;
+        let Some(frames): Option<i64> = tx
+            .query_row("SELECT frames FROM episodes WHERE id = ?1", params![id], |r| r.get(0))
+            .optional()?
+        else {
+            return Ok(Err(ReviewError::NotFound(id.into())));
+        };
+        if first < 0 || last < first || last >= frames {
+            return Ok(Err(ReviewError::BadRange { first, last, frames }));
+        }
+        tx.execute(
+            "INSERT INTO frame_ranges (episode_id, kind, first_frame, last_frame, comment, user, \
+             at_ns) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+            params![id, kind, first, last, comment, user, at_ns],
+        )?;
+        let range_id = tx.last_insert_rowid();
+        tx.execute(
+            "UPDATE episodes SET review_version = review_version + 1 WHERE id = ?1",
+            params![id],
+        )?;
+        let detail = serde_json::json!({"kind": kind, "first_frame": first, "last_frame": last,
+            "comment": comment});
+        append_audit(&tx, at_ns, user, "frame_range", Some(id), &detail)?;
+        tx.commit()?;
+        Ok(Ok(FrameRange {
+            id: range_id,
+            kind: kind.into(),
+            first_frame: first,
+            last_frame: last,
+            comment: comment.into(),
+            user: user.into(),
+            at_ns,
+        }))
+    }
+
+    /// An episode's frame ranges, oldest first.
+    pub fn frame_ranges(&self, id: &str) -> Result<Vec<FrameRange>, StorageError> {
+        let mut stmt = self.conn().prepare_cached(
+            "SELECT id, kind, first_frame, last_frame, comment, user, at_ns FROM frame_ranges \
+             WHERE episode_id = ?1 ORDER BY id",
+        )?;
+        let rows = stmt.query_map(params![id], |r| {
+            Ok(FrameRange {
+                id: r.get(0)?,
+                kind: r.get(1)?,
+                first_frame: r.get(2)?,
+                last_frame: r.get(3)?,
+                comment: r.get(4)?,
+                user: r.get(5)?,
+                at_ns: r.get(6)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// The audit log, oldest first, optionally of one episode, after `after_seq`, at most
+    /// `limit`.
+    pub fn audit(
+        &self,
+        episode: Option<&str>,
+        after_seq: i64,
+        limit: usize,
+    ) -> Result<Vec<AuditEntry>, StorageError> {
+        let mut stmt = self.conn().prepare_cached(
+            "SELECT seq, at_ns, user, action, episode_id, detail FROM audit WHERE seq > ?1 AND \
+             (?2 IS NULL OR episode_id = ?2) ORDER BY seq LIMIT ?3",
+        )?;
+        let rows =
+            stmt.query_map(params![after_seq, episode, limit.clamp(1, 1000) as i64], |r| {
+                let detail: String = r.get(5)?;
+                Ok(AuditEntry {
+                    seq: r.get(0)?,
+                    at_ns: r.get(1)?,
+                    user: r.get(2)?,
+                    action: r.get(3)?,
+                    episode_id: r.get(4)?,
+                    detail: serde_json::from_str(&detail).unwrap_or(serde_json::Value::Null),
+                })
+            })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// Adds a user (its token already hashed); records it in the audit log.
+    pub fn add_user(&mut self, user: &User, by: &str) -> Result<(), StorageError> {
+        let tx = self.conn_mut().transaction()?;
+        tx.execute(
+            "INSERT INTO users (name, role, token_hash, created_ns) VALUES (?1, ?2, ?3, ?4) \
+             ON CONFLICT (name) DO UPDATE SET role = ?2, token_hash = ?3",
+            params![user.name, user.role.name(), user.token_hash, user.created_ns],
+        )?;
+        let detail = serde_json::json!({"name": user.name, "role": user.role.name()});
+        append_audit(&tx, user.created_ns, by, "user_add", None, &detail)?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// A user by name.
+    pub fn user(&self, name: &str) -> Result<Option<User>, StorageError> {
+        Ok(self
+            .conn()
+            .query_row(
+                "SELECT name, role, token_hash, created_ns FROM users WHERE name = ?1",
+                params![name],
+                |r| {
+                    let role: String = r.get(1)?;
+                    Ok(User {
+                        name: r.get(0)?,
+                        role: Role::from_name(&role).unwrap_or(Role::Annotator),
+                        token_hash: r.get(2)?,
+                        created_ns: r.get(3)?,
+                    })
+                },
+            )
+            .optional()?)
+    }
+
+    /// Every user, by name.
+    pub fn users(&self) -> Result<Vec<User>, StorageError> {
+        let mut stmt = self
+            .conn()
+            .prepare_cached("SELECT name, role, token_hash, created_ns FROM users ORDER BY name")?;
+        let rows = stmt.query_map([], |r| {
+            let role: String = r.get(1)?;
+            Ok(User {
+                name: r.get(0)?,
+                role: Role::from_name(&role).unwrap_or(Role::Annotator),
+                token_hash: r.get(2)?,
+                created_ns: r.get(3)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// Counts per class and state, takes per annotator per day, rejection reasons.
+    pub fn review_stats(&self) -> Result<ReviewStats, StorageError> {
+        let finished = "state IN ('complete', 'incomplete', 'recovered')";
+        let mut stats = ReviewStats::default();
+        let mut stmt = self.conn().prepare_cached(&format!(
+            "SELECT part_class, review_state, COUNT(*) FROM episodes WHERE {finished} \
+             GROUP BY part_class, review_state ORDER BY part_class, review_state"
+        ))?;
+        stats.by_class_and_state = stmt
+            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
+            .collect::<Result<_, _>>()?;
+        let mut stmt = self.conn().prepare_cached(&format!(
+            "SELECT annotator, date(started_ns / 1000000000, 'unixepoch') AS day, COUNT(*) \
+             FROM episodes WHERE {finished} GROUP BY annotator, day ORDER BY day, annotator"
+        ))?;
+        stats.per_annotator_per_day = stmt
+            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
+            .collect::<Result<_, _>>()?;
+        let mut stmt = self.conn().prepare_cached(
+            "SELECT review_reason, COUNT(*) FROM episodes WHERE review_state IN \
+             ('rejected', 'needs_rerecord') AND review_reason IS NOT NULL \
+             GROUP BY review_reason ORDER BY COUNT(*) DESC, review_reason",
+        )?;
+        stats.rejection_reasons =
+            stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?.collect::<Result<_, _>>()?;
+        Ok(stats)
+    }
+}
+
+fn append_audit(
+    tx: &rusqlite::Transaction<'_>,
+    at_ns: i64,
+    user: &str,
+    action: &str,
+    episode: Option<&str>,
+    detail: &serde_json::Value,
+) -> Result<(), StorageError> {
+    tx.execute(
+        "INSERT INTO audit (at_ns, user, action, episode_id, detail) VALUES (?1, ?2, ?3, ?4, ?5)",
+        params![at_ns, user, action, episode, detail.to_string()],
+    )?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{EpisodeFacts, EpisodeStats, Finished, LabelRecord};
+
+    /// A catalog with `n` finished episodes: scores 0, 0.1, …; class alternating lid and
+    /// drawer; annotator `ann-0` or `ann-1`; started a day apart.
+    fn catalog(n: usize) -> (tempfile::TempDir, Catalog) {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut c = Catalog::open(&dir.path().join("catalog.sqlite")).expect("open");
+        for i in 0..n {
+            let id = format!("ep-{i:03}");
+            let facts = EpisodeFacts {
+                episode_id: id.clone(),
+                rig: "rig-1".into(),
+                take: i as u32 + 1,
+                object_id: format!("obj-{}", i % 3),
+                part_class: if i % 2 == 0 { "lid" } else { "drawer" }.into(),
+                view_index: 0,
+                annotator: format!("ann-{}", i % 2),
+                camera_serial: String::new(),
+                headset_device: String::new(),
+                started_host_ns: 1_800_000_000_000_000_000 + i as i64 * 86_400_000_000_000,
+                calibration_id: String::new(),
+            };
+            c.begin(&facts, &format!("episodes/rig-1/{id}.mcap")).expect("begin");
+            let finished = Finished {
+                path: format!("episodes/rig-1/{id}.mcap").into(),
+                size_bytes: 10,
+                sha256: "00".into(),
+                stats: EpisodeStats { frames: 100, messages: 200, first_ns: None, last_ns: None },
+            };
+            c.finish(
+                &id,
+                "complete",
+                "pinch",
+                &format!("episodes/rig-1/{id}.mcap"),
+                &finished,
+                None,
+            )
+            .expect("finish");
+            let flags = if i % 4 == 0 { "clock_uncertainty,static" } else { "" };
+            let record = LabelRecord {
+                size_bytes: 10,
+                sha256: "00",
+                summary_json: "{}",
+                labelled_ns: 0,
+                qa_score: i as f64 / 10.0,
+                qa_flags: flags,
+            };
+            c.set_labels(&id, &record).expect("labels");
+        }
+        (dir, c)
+    }
+
+    #[test]
+    fn listing_filters_sorts_worst_first_and_pages_with_cursors() {
+        let (_dir, c) = catalog(9);
+        let all = EpisodeFilter::default();
+        let (page, next) = c.list_episodes(&all, EpisodeSort::QaScore, None, 4).expect("list");
+        assert_eq!(
+            page.iter().map(|e| e.id.as_str()).collect::<Vec<_>>(),
+            ["ep-000", "ep-001", "ep-002", "ep-003"]
+        );
+        let (page2, next2) =
+            c.list_episodes(&all, EpisodeSort::QaScore, next.as_ref(), 4).expect("page 2");
+        assert_eq!(page2[0].id, "ep-004");
+        let (page3, next3) =
+            c.list_episodes(&all, EpisodeSort::QaScore, next2.as_ref(), 4).expect("page 3");
+        assert_eq!((page3.len(), next3), (1, None));
+        let drawers =
+            EpisodeFilter { part_class: Some("drawer".into()), min_qa: Some(0.25), ..all.clone() };
+        let (d, _) = c.list_episodes(&drawers, EpisodeSort::Newest, None, 50).expect("drawers");
+        assert_eq!(
+            d.iter().map(|e| e.id.as_str()).collect::<Vec<_>>(),
+            ["ep-007", "ep-005", "ep-003"]
+        );
+        let flagged = EpisodeFilter { flag: Some("static".into()), ..all.clone() };
+        let (f, _) = c.list_episodes(&flagged, EpisodeSort::QaScore, None, 50).expect("flag");
+        assert_eq!(f.len(), 3, "ep-000, ep-004, ep-008");
+        let day = EpisodeFilter {
+            from_ns: Some(1_800_000_000_000_000_000 + 2 * 86_400_000_000_000),
+            to_ns: Some(1_800_000_000_000_000_000 + 4 * 86_400_000_000_000),
+            annotator: Some("ann-0".into()),
+            ..all
+        };
+        let (f, _) = c.list_episodes(&day, EpisodeSort::QaScore, None, 50).expect("dates");
+        assert_eq!(f.iter().map(|e| e.id.as_str()).collect::<Vec<_>>(), ["ep-002"]);
+    }
+
+    #[test]
+    fn decisions_check_the_version_the_state_machine_and_the_reason_and_are_audited() {
+        let (_dir, mut c) = catalog(2);
+        let at =
+            |to, v, reason| Decision { to, expected_version: v, user: "rev", reason, at_ns: 5 };
+        assert_eq!(c.decide("ep-000", &at(ReviewState::InReview, 1, None)).expect("db"), Ok(2));
+        // A stale version changes nothing.
+        assert!(matches!(
+            c.decide("ep-000", &at(ReviewState::Accepted, 1, None)).expect("db"),
+            Err(ReviewError::Stale { current: 2, expected: 1, .. })
+        ));
+        assert_eq!(
+            c.decide("ep-000", &at(ReviewState::Rejected, 2, Some("  "))).expect("db"),
+            Err(ReviewError::ReasonRequired("rejected"))
+        );
+        assert_eq!(
+            c.decide("ep-000", &at(ReviewState::New, 2, None)).expect("db"),
+            Err(ReviewError::Transition { from: "in_review", to: "new" })
+        );
+        assert_eq!(
+            c.decide("ep-000", &at(ReviewState::Rejected, 2, Some("hand lost"))).expect("db"),
+            Ok(3)
+        );
+        assert_eq!(
+            c.decide("nope", &at(ReviewState::InReview, 1, None)).expect("db"),
+            Err(ReviewError::NotFound("nope".into()))
+        );
+        let e = c.episode_summary("ep-000").expect("db").expect("row");
+        assert_eq!(
+            (e.review, e.version, e.review_reason.as_deref()),
+            (ReviewState::Rejected, 3, Some("hand lost"))
+        );
+        let log = c.audit(Some("ep-000"), 0, 100).expect("audit");
+        assert_eq!(log.len(), 2, "only the changes that happened: {log:?}");
+        assert_eq!(log[1].detail["to"], "rejected");
+        // The log cannot be edited or deleted, even with SQL.
+        assert!(c.conn().execute("UPDATE audit SET user = 'x'", []).is_err());
+        assert!(c.conn().execute("DELETE FROM audit", []).is_err());
+        let stats = c.review_stats().expect("stats");
+        assert_eq!(stats.rejection_reasons, vec![("hand lost".to_owned(), 1)]);
+    }
+
+    #[test]
+    fn frame_ranges_stay_inside_the_episode() {
+        let (_dir, mut c) = catalog(1);
+        let r = c.add_frame_range("ep-000", "trim", 90, 99, "hand leaves", "rev", 7).expect("db");
+        assert_eq!(r.as_ref().map(|r| (r.first_frame, r.last_frame)), Ok((90, 99)));
+        assert!(matches!(
+            c.add_frame_range("ep-000", "trim", 90, 100, "", "rev", 7).expect("db"),
+            Err(ReviewError::BadRange { frames: 100, .. })
+        ));
+        assert!(matches!(
+            c.add_frame_range("ep-000", "issue", 5, 4, "", "rev", 7).expect("db"),
+            Err(ReviewError::BadRange { .. })
+        ));
+        assert_eq!(c.frame_ranges("ep-000").expect("db").len(), 1);
+        assert_eq!(c.episode_summary("ep-000").expect("db").expect("row").version, 2);
+    }
+
+    #[test]
+    fn the_state_machine_allows_what_the_issue_says() {
+        use ReviewState::*;
+        assert!(New.can_become(InReview));
+        assert!(New.can_become(Rejected) && InReview.can_become(Accepted));
+        assert!(Accepted.can_become(InReview), "a decision can be reopened");
+        assert!(!Accepted.can_become(Rejected), "not straight from one decision to another");
+        assert!(!InReview.can_become(New) && !New.can_become(New));
+        assert!(
+            Rejected.needs_reason() && NeedsRerecord.needs_reason() && !Accepted.needs_reason()
+        );
+        for s in ReviewState::ALL {
+            assert_eq!(ReviewState::from_name(s.name()), Some(s));
+        }
+    }
+}
