@@ -119,6 +119,39 @@ enum Command {
         #[arg(long)]
         latest_calibration: bool,
     },
+    /// Users of the review API.
+    #[command(subcommand)]
+    User(UserCommand),
+}
+
+/// `vrgps user …`.
+#[derive(Debug, Subcommand)]
+enum UserCommand {
+    /// Adds a user (or gives an existing one a new token and role) and prints its token,
+    /// which is shown only this once (the catalog keeps its Argon2 hash).
+    Add {
+        /// The name: 1 to 64 of A-Z a-z 0-9 _ - (for annotators, the annotator id their
+        /// takes carry).
+        name: String,
+        /// annotator, reviewer or admin.
+        #[arg(long, default_value = "reviewer")]
+        role: String,
+        /// A TOML file layered over the embedded defaults.
+        #[arg(long, env = "VRGPS_CONFIG")]
+        config: Option<PathBuf>,
+        /// The data directory holding the catalog.
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+    },
+    /// Lists the users.
+    List {
+        /// A TOML file layered over the embedded defaults.
+        #[arg(long, env = "VRGPS_CONFIG")]
+        config: Option<PathBuf>,
+        /// The data directory holding the catalog.
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+    },
 }
 
 /// The simulated session: which object and how much.
@@ -279,6 +312,7 @@ fn main() -> anyhow::Result<()> {
             relabel(&episode, config, data_dir, latest_calibration)
         }
         Command::Eval { predictions, ground_truth } => eval(&predictions, &ground_truth),
+        Command::User(command) => user(command),
         Command::RecordSession { out, rig, seconds, idle_s, zenoh_connect, zenoh_listen } => {
             let zenoh = (zenoh_listen, zenoh_connect);
             runtime.block_on(record_session(&out, &rig, seconds, idle_s, zenoh))
@@ -554,6 +588,32 @@ fn eval(predictions: &std::path::Path, ground_truth: &std::path::Path) -> anyhow
     let truth: Vec<TruthSample> = read_jsonl(ground_truth)?;
     let predicted: Vec<Prediction> = read_jsonl(predictions)?;
     println_json(&evaluate(&truth, &predicted))
+}
+
+fn user(command: UserCommand) -> anyhow::Result<()> {
+    let open = |config: Option<PathBuf>, data_dir: Option<PathBuf>| -> anyhow::Result<_> {
+        let overrides = vrgps_server::Overrides { data_dir, ..Default::default() };
+        let config = Config::load(config.as_deref(), &overrides)?;
+        Ok(vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?)
+    };
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match command {
+        UserCommand::Add { name, role, config, data_dir } => {
+            let role = vrgps_storage::Role::from_name(&role)
+                .with_context(|| format!("unknown role {role:?}: annotator, reviewer or admin"))?;
+            let mut catalog = open(config, data_dir)?;
+            let token = vrgps_server::review::add_user(&mut catalog, &name, role, "cli")
+                .map_err(|e| anyhow::anyhow!("{}", e.message()))?;
+            writeln!(out, "{token}")?;
+        }
+        UserCommand::List { config, data_dir } => {
+            for u in open(config, data_dir)?.users()? {
+                writeln!(out, "{}\t{}", u.name, u.role.name())?;
+            }
+        }
+    }
+    Ok(())
 }
 
 fn relabel(

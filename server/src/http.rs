@@ -32,6 +32,42 @@ impl ApiError {
     pub fn not_found(message: impl Into<String>) -> Self {
         ApiError { status: StatusCode::NOT_FOUND, message: message.into() }
     }
+    /// 403.
+    pub fn forbidden(message: impl Into<String>) -> Self {
+        ApiError { status: StatusCode::FORBIDDEN, message: message.into() }
+    }
+    /// 409.
+    pub fn conflict(message: impl Into<String>) -> Self {
+        ApiError { status: StatusCode::CONFLICT, message: message.into() }
+    }
+    /// 415.
+    pub fn unsupported(message: impl Into<String>) -> Self {
+        ApiError { status: StatusCode::UNSUPPORTED_MEDIA_TYPE, message: message.into() }
+    }
+    /// 422.
+    pub fn unprocessable(message: impl Into<String>) -> Self {
+        ApiError { status: StatusCode::UNPROCESSABLE_ENTITY, message: message.into() }
+    }
+    /// 428: a change without `If-Match`.
+    pub fn precondition(message: impl Into<String>) -> Self {
+        ApiError { status: StatusCode::PRECONDITION_REQUIRED, message: message.into() }
+    }
+    /// 500, logged once here.
+    pub fn internal(message: impl Into<String>) -> Self {
+        let message = message.into();
+        tracing::error!("API: {message}");
+        ApiError { status: StatusCode::INTERNAL_SERVER_ERROR, message }
+    }
+
+    /// The status.
+    pub fn status(&self) -> StatusCode {
+        self.status
+    }
+
+    /// The reason.
+    pub fn message(&self) -> &str {
+        &self.message
+    }
 }
 
 #[derive(Serialize)]
@@ -62,6 +98,7 @@ pub fn app(state: AppState) -> Router {
         .route("/metrics", get(metrics))
         .route("/api/v1/rigs", get(rigs))
         .route("/v1/rigs/{rig}/headset", get(crate::ws::headset_socket))
+        .merge(crate::review::router().with_state(state.review.clone()))
         .fallback(|| async { ApiError::not_found("no such route") })
         .layer(DefaultBodyLimit::max(body_limit))
         .with_state(state)

@@ -14,6 +14,7 @@ pub mod metrics;
 mod outbox;
 mod pipeline;
 mod recorder;
+pub mod review;
 pub mod rigs;
 mod ws;
 pub mod zenoh_edge;
@@ -81,6 +82,8 @@ pub struct AppState {
     pub outbox: Arc<outbox::HeadsetOutbox>,
     /// Cancelled when the server stops.
     pub shutdown: CancellationToken,
+    /// The review API's catalog connection and token cache.
+    pub review: Arc<review::Review>,
 }
 
 /// A bound, not yet serving server.
@@ -108,6 +111,7 @@ impl Server {
             .map_err(|source| ServerError::Bind { addr: config.http.listen, source })?;
         let metrics = Arc::new(Metrics::new());
         let rigs = Arc::new(rigs::RigRegistry::new(&config));
+        let data_dir_for_review = config.data_dir.clone();
         let (pipeline, pipeline_rx) = mpsc::channel(config.ingest.pipeline_capacity);
         let state = AppState {
             config: Arc::new(config),
@@ -116,6 +120,7 @@ impl Server {
             pipeline,
             outbox,
             shutdown: CancellationToken::new(),
+            review: Arc::new(review::Review::open(&data_dir_for_review)?),
         };
         Ok(Server { state, listener, pipeline_rx, recorder, writer })
     }

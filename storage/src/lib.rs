@@ -35,8 +35,8 @@ pub use recover::{
     ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, verify,
 };
 pub use review::{
-    AuditEntry, Cursor, Decision, EpisodeFilter, EpisodeSort, EpisodeSummary, FrameRange,
-    ReviewError, ReviewState, ReviewStats, Role, User,
+    AuditEntry, Cursor, Decision, EpisodeExtras, EpisodeFilter, EpisodeSort, EpisodeSummary,
+    FrameRange, ReviewError, ReviewState, ReviewStats, Role, User,
 };
 pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
 

@@ -312,6 +312,15 @@ fn summary_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<EpisodeSummary> {
     })
 }
 
+/// What an episode's detail adds to its summary.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EpisodeExtras {
+    /// The label summary, JSON, once labelled.
+    pub label_summary: Option<String>,
+    /// The calibration it was recorded with.
+    pub calibration_id: Option<String>,
+}
+
 /// Where a listing continues: the last row's sort key and id.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Cursor {
@@ -432,17 +441,14 @@ impl Catalog {
             .optional()?)
     }
 
-    /// The stored label summary (JSON) and calibration id of an episode.
-    pub fn episode_extras(
-        &self,
-        id: &str,
-    ) -> Result<Option<(Option<String>, Option<String>)>, StorageError> {
+    /// The stored label summary and calibration id of an episode.
+    pub fn episode_extras(&self, id: &str) -> Result<Option<EpisodeExtras>, StorageError> {
         Ok(self
             .conn()
             .query_row(
                 "SELECT label_summary, calibration_id FROM episodes WHERE id = ?1",
                 params![id],
-                |r| Ok((r.get(0)?, r.get(1)?)),
+                |r| Ok(EpisodeExtras { label_summary: r.get(0)?, calibration_id: r.get(1)? }),
             )
             .optional()?)
     }

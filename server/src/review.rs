@@ -1,0 +1,594 @@
+//! The review API under `/api/v1`: episodes (list with filters and cursors, detail), review
+//! decisions with optimistic concurrency (`If-Match: "<version>"`, a stale one gets 409),
+//! frame ranges, bulk decisions on a filter, the audit log, stats and users. Every route
+//! checks the caller's token and role ([`Caller`]).
+//!
+//! Tokens are `<name>.<secret>`; the catalog keeps only the secret's Argon2id hash. A
+//! verified token is remembered by its SHA-256 for the process's life, so Argon2's cost is
+//! paid once per token, not once per request.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use argon2::Argon2;
+use axum::extract::{FromRequestParts, Path as UrlPath, Query, State};
+use axum::http::request::Parts;
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use base64::Engine as _;
+use password_hash::rand_core::{OsRng, RngCore};
+use password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use vrgps_storage::{
+    Catalog, Cursor, Decision, EpisodeFilter, EpisodeSort, ReviewError, ReviewState, Role,
+    StorageError, User,
+};
+
+use crate::http::ApiError;
+
+/// What the review routes share: the catalog (its own connection) and the token cache.
+pub struct Review {
+    catalog: Mutex<Catalog>,
+    data_dir: PathBuf,
+    verified: Mutex<HashMap<[u8; 32], (String, Role)>>,
+}
+
+impl Review {
+    /// Opens the catalog of `data_dir`.
+    pub fn open(data_dir: &Path) -> Result<Review, StorageError> {
+        let catalog = Catalog::open(&vrgps_storage::catalog_path(data_dir))?;
+        Ok(Review {
+            catalog: Mutex::new(catalog),
+            data_dir: data_dir.to_owned(),
+            verified: Mutex::new(HashMap::new()),
+        })
+    }
+
+    /// The data directory.
+    pub fn data_dir(&self) -> &Path {
+        &self.data_dir
+    }
+
+    /// Runs `f` on the catalog off the async threads.
+    async fn with_catalog<T: Send + 'static>(
+        self: &Arc<Self>,
+        f: impl FnOnce(&mut Catalog) -> Result<T, ApiError> + Send + 'static,
+    ) -> Result<T, ApiError> {
+        let me = self.clone();
+        tokio::task::spawn_blocking(move || {
+            let mut catalog = me.catalog.lock().map_err(|_| ApiError::internal("catalog lock"))?;
+            f(&mut catalog)
+        })
+        .await
+        .map_err(|e| ApiError::internal(format!("catalog task: {e}")))?
+    }
+}
+
+/// Shared state of the review routes.
+pub type SharedReview = Arc<Review>;
+
+/// A new user's token: `<name>.<secret>` (shown once) and the hash to store.
+pub fn new_token(name: &str) -> Result<(String, String), ApiError> {
+    let mut secret = [0u8; 32];
+    OsRng.fill_bytes(&mut secret);
+    let secret = base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(secret);
+    let salt = SaltString::generate(&mut OsRng);
+    let hash = Argon2::default()
+        .hash_password(secret.as_bytes(), &salt)
+        .map_err(|e| ApiError::internal(format!("hashing: {e}")))?
+        .to_string();
+    Ok((format!("{name}.{secret}"), hash))
+}
+
+/// Whether `name` may name a user: 1 to 64 of `A-Z a-z 0-9 _ -`.
+pub fn valid_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 64
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
+/// Adds (or re-keys) a user in `catalog`; returns the token.
+pub fn add_user(
+    catalog: &mut Catalog,
+    name: &str,
+    role: Role,
+    by: &str,
+) -> Result<String, ApiError> {
+    if !valid_name(name) {
+        return Err(ApiError::unprocessable("a user name is 1 to 64 of A-Z a-z 0-9 _ -"));
+    }
+    let (token, token_hash) = new_token(name)?;
+    let user =
+        User { name: name.into(), role, token_hash, created_ns: vrgps_transport::host_now_ns() };
+    catalog.add_user(&user, by).map_err(ApiError::from)?;
+    Ok(token)
+}
+
+/// The authenticated caller.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Caller {
+    /// User name.
+    pub name: String,
+    /// Role.
+    pub role: Role,
+}
+
+impl Caller {
+    fn require(&self, at_least: Role) -> Result<(), ApiError> {
+        if self.role >= at_least {
+            Ok(())
+        } else {
+            Err(ApiError::forbidden(format!(
+                "{} may not do this (needs {})",
+                self.role.name(),
+                at_least.name()
+            )))
+        }
+    }
+}
+
+impl FromRequestParts<SharedReview> for Caller {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut Parts,
+        state: &SharedReview,
+    ) -> Result<Self, Self::Rejection> {
+        let token = parts
+            .headers
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .ok_or_else(|| {
+                ApiError::unauthorized("an Authorization: Bearer <token> header is needed")
+            })?
+            .trim()
+            .to_owned();
+        let key: [u8; 32] = Sha256::digest(token.as_bytes()).into();
+        if let Some((name, role)) = state.verified.lock().ok().and_then(|m| m.get(&key).cloned()) {
+            return Ok(Caller { name, role });
+        }
+        let (name, secret) = token
+            .split_once('.')
+            .filter(|(n, _)| valid_name(n))
+            .ok_or_else(|| ApiError::unauthorized("malformed token"))?;
+        let (name, secret) = (name.to_owned(), secret.to_owned());
+        let user = state
+            .with_catalog(move |c| c.user(&name).map_err(ApiError::from))
+            .await?
+            .ok_or_else(|| ApiError::unauthorized("unknown token"))?;
+        let ok = tokio::task::spawn_blocking(move || {
+            PasswordHash::new(&user.token_hash)
+                .map(|h| Argon2::default().verify_password(secret.as_bytes(), &h).is_ok())
+                .unwrap_or(false)
+                .then_some(user)
+        })
+        .await
+        .map_err(|e| ApiError::internal(format!("verify: {e}")))?;
+        let user = ok.ok_or_else(|| ApiError::unauthorized("unknown token"))?;
+        if let Ok(mut m) = state.verified.lock() {
+            m.insert(key, (user.name.clone(), user.role));
+        }
+        Ok(Caller { name: user.name, role: user.role })
+    }
+}
+
+impl From<StorageError> for ApiError {
+    fn from(e: StorageError) -> Self {
+        ApiError::internal(e.to_string())
+    }
+}
+
+impl From<ReviewError> for ApiError {
+    fn from(e: ReviewError) -> Self {
+        match e {
+            ReviewError::NotFound(_) => ApiError::not_found(e.to_string()),
+            ReviewError::Stale { .. } => ApiError::conflict(e.to_string()),
+            ReviewError::Transition { .. }
+            | ReviewError::ReasonRequired(_)
+            | ReviewError::BadRange { .. } => ApiError::unprocessable(e.to_string()),
+        }
+    }
+}
+
+/// The review routes.
+pub fn router() -> Router<SharedReview> {
+    Router::new()
+        .route("/api/v1/episodes", get(list))
+        .route("/api/v1/episodes/review", post(bulk_review))
+        .route("/api/v1/episodes/{id}", get(detail))
+        .route("/api/v1/episodes/{id}/review", post(review))
+        .route("/api/v1/episodes/{id}/ranges", post(add_range))
+        .route("/api/v1/audit", get(audit))
+        .route("/api/v1/stats", get(stats))
+        .route("/api/v1/users", get(users).post(create_user))
+}
+
+/// Query of `GET /api/v1/episodes`: the filter's fields, `sort` (`qa_score`, the default,
+/// or `newest`), `cursor` (from the previous page) and `limit` (1–500, 50 by default).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ListQuery {
+    review: Option<String>,
+    state: Option<String>,
+    part_class: Option<String>,
+    object: Option<String>,
+    annotator: Option<String>,
+    rig: Option<String>,
+    from_ns: Option<i64>,
+    to_ns: Option<i64>,
+    min_qa: Option<f64>,
+    max_qa: Option<f64>,
+    flag: Option<String>,
+    text: Option<String>,
+    sort: Option<EpisodeSort>,
+    cursor: Option<String>,
+    limit: Option<usize>,
+}
+
+impl ListQuery {
+    fn filter(&self) -> Result<EpisodeFilter, ApiError> {
+        if let Some(r) = &self.review
+            && ReviewState::from_name(r).is_none()
+        {
+            return Err(ApiError::bad_request(format!("unknown review state {r:?}")));
+        }
+        Ok(EpisodeFilter {
+            review: self.review.clone(),
+            state: self.state.clone(),
+            part_class: self.part_class.clone(),
+            object: self.object.clone(),
+            annotator: self.annotator.clone(),
+            rig: self.rig.clone(),
+            from_ns: self.from_ns,
+            to_ns: self.to_ns,
+            min_qa: self.min_qa,
+            max_qa: self.max_qa,
+            flag: self.flag.clone(),
+            text: self.text.clone(),
+        })
+    }
+}
+
+fn encode_cursor(c: &Cursor) -> String {
+    base64::engine::general_purpose::URL_SAFE_NO_PAD
+        .encode(serde_json::to_vec(c).unwrap_or_default())
+}
+
+fn decode_cursor(s: &str) -> Result<Cursor, ApiError> {
+    base64::engine::general_purpose::URL_SAFE_NO_PAD
+        .decode(s)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .ok_or_else(|| ApiError::bad_request("malformed cursor"))
+}
+
+#[derive(Serialize)]
+struct Page {
+    episodes: Vec<vrgps_storage::EpisodeSummary>,
+    next_cursor: Option<String>,
+}
+
+async fn list(
+    State(state): State<SharedReview>,
+    _caller: Caller,
+    query: Result<Query<ListQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<Page>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let filter = q.filter()?;
+    let cursor = q.cursor.as_deref().map(decode_cursor).transpose()?;
+    let sort = q.sort.unwrap_or_default();
+    let limit = q.limit.unwrap_or(50);
+    if !(1..=500).contains(&limit) {
+        return Err(ApiError::bad_request("limit is 1 to 500"));
+    }
+    let (episodes, next) = state
+        .with_catalog(move |c| {
+            c.list_episodes(&filter, sort, cursor.as_ref(), limit).map_err(ApiError::from)
+        })
+        .await?;
+    Ok(Json(Page { episodes, next_cursor: next.as_ref().map(encode_cursor) }))
+}
+
+/// An episode id as it may appear in a URL: the recorder's `<rig>-<ms>-t<take>` shape, so
+/// no id reaches outside the data directory.
+fn check_id(id: &str) -> Result<(), ApiError> {
+    if valid_name(id) && id.len() <= 128 {
+        Ok(())
+    } else {
+        Err(ApiError::bad_request("an episode id is 1 to 64 of A-Z a-z 0-9 _ -"))
+    }
+}
+
+#[derive(Serialize)]
+struct Detail {
+    #[serde(flatten)]
+    summary: vrgps_storage::EpisodeSummary,
+    calibration_id: Option<String>,
+    label_summary: Option<serde_json::Value>,
+    frame_ranges: Vec<vrgps_storage::FrameRange>,
+}
+
+fn etag(version: i64) -> [(header::HeaderName, HeaderValue); 1] {
+    [(
+        header::ETAG,
+        HeaderValue::from_str(&format!("\"{version}\""))
+            .unwrap_or(HeaderValue::from_static("\"0\"")),
+    )]
+}
+
+async fn detail(
+    State(state): State<SharedReview>,
+    _caller: Caller,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Response, ApiError> {
+    check_id(&id)?;
+    let detail = state
+        .with_catalog(move |c| {
+            let summary = c
+                .episode_summary(&id)?
+                .ok_or_else(|| ApiError::not_found(format!("no episode {id}")))?;
+            let extras = c.episode_extras(&id)?.unwrap_or_default();
+            Ok(Detail {
+                summary,
+                calibration_id: extras.calibration_id,
+                label_summary: extras.label_summary.and_then(|j| serde_json::from_str(&j).ok()),
+                frame_ranges: c.frame_ranges(&id)?,
+            })
+        })
+        .await?;
+    Ok((etag(detail.summary.version), Json(detail)).into_response())
+}
+
+/// The version in `If-Match: "<version>"`, required for every change.
+fn expected_version(headers: &HeaderMap) -> Result<i64, ApiError> {
+    let v = headers.get(header::IF_MATCH).ok_or_else(|| {
+        ApiError::precondition("an If-Match header with the episode's ETag is needed")
+    })?;
+    v.to_str()
+        .ok()
+        .map(|s| s.trim().trim_start_matches("W/").trim_matches('"'))
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| ApiError::bad_request("If-Match is the episode's ETag, a quoted number"))
+}
+
+/// Body of a review decision.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReviewBody {
+    /// The state to move to.
+    pub to: ReviewState,
+    /// Why (required for `rejected` and `needs_rerecord`).
+    #[serde(default)]
+    pub reason: Option<String>,
+}
+
+/// May `caller` move the episode annotated by `annotator` to `to`?
+fn may_decide(caller: &Caller, annotator: &str, to: ReviewState) -> Result<(), ApiError> {
+    if caller.role == Role::Annotator && caller.name == annotator && to.is_decision() {
+        return Err(ApiError::forbidden("an annotator cannot decide on their own takes"));
+    }
+    Ok(())
+}
+
+async fn review(
+    State(state): State<SharedReview>,
+    caller: Caller,
+    UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
+    body: Result<Json<ReviewBody>, axum::extract::rejection::JsonRejection>,
+) -> Result<Response, ApiError> {
+    check_id(&id)?;
+    let Json(body) = body.map_err(json_rejection)?;
+    let expected = expected_version(&headers)?;
+    let version = state
+        .with_catalog(move |c| {
+            let summary = c
+                .episode_summary(&id)?
+                .ok_or_else(|| ApiError::not_found(format!("no episode {id}")))?;
+            may_decide(&caller, &summary.annotator, body.to)?;
+            let d = Decision {
+                to: body.to,
+                expected_version: expected,
+                user: &caller.name,
+                reason: body.reason.as_deref(),
+                at_ns: vrgps_transport::host_now_ns(),
+            };
+            Ok(c.decide(&id, &d)??)
+        })
+        .await?;
+    Ok((etag(version), Json(serde_json::json!({"version": version}))).into_response())
+}
+
+/// Body of `POST /api/v1/episodes/{id}/ranges`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RangeBody {
+    /// `issue` (something to look at) or `trim` (left out of exports).
+    pub kind: String,
+    /// First frame, 0-based.
+    pub first_frame: i64,
+    /// Last frame, inclusive.
+    pub last_frame: i64,
+    /// What is wrong there.
+    #[serde(default)]
+    pub comment: String,
+}
+
+async fn add_range(
+    State(state): State<SharedReview>,
+    caller: Caller,
+    UrlPath(id): UrlPath<String>,
+    headers: HeaderMap,
+    body: Result<Json<RangeBody>, axum::extract::rejection::JsonRejection>,
+) -> Result<Response, ApiError> {
+    check_id(&id)?;
+    let Json(body) = body.map_err(json_rejection)?;
+    if body.kind != "issue" && body.kind != "trim" {
+        return Err(ApiError::unprocessable("kind is issue or trim"));
+    }
+    if body.kind == "trim" {
+        caller.require(Role::Reviewer)?;
+    }
+    if body.comment.len() > 2000 {
+        return Err(ApiError::unprocessable("a comment is at most 2000 bytes"));
+    }
+    let expected = expected_version(&headers)?;
+    let range = state
+        .with_catalog(move |c| {
+            let summary = c
+                .episode_summary(&id)?
+                .ok_or_else(|| ApiError::not_found(format!("no episode {id}")))?;
+            if summary.version != expected {
+                return Err(ReviewError::Stale { id, current: summary.version, expected }.into());
+            }
+            let at = vrgps_transport::host_now_ns();
+            let r = c.add_frame_range(
+                &id,
+                &body.kind,
+                body.first_frame,
+                body.last_frame,
+                &body.comment,
+                &caller.name,
+                at,
+            )??;
+            Ok((r, summary.version + 1))
+        })
+        .await?;
+    Ok((StatusCode::CREATED, etag(range.1), Json(range.0)).into_response())
+}
+
+/// Body of a bulk decision: every episode matching `filter` moves to `to`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BulkBody {
+    /// Which episodes.
+    #[serde(default)]
+    pub filter: EpisodeFilter,
+    /// The state to move to.
+    pub to: ReviewState,
+    /// Why.
+    #[serde(default)]
+    pub reason: Option<String>,
+    /// At most this many (1–1000).
+    #[serde(default = "default_bulk_limit")]
+    pub limit: usize,
+}
+
+fn default_bulk_limit() -> usize {
+    500
+}
+
+#[derive(Serialize)]
+struct BulkResult {
+    changed: Vec<String>,
+    refused: Vec<(String, String)>,
+}
+
+async fn bulk_review(
+    State(state): State<SharedReview>,
+    caller: Caller,
+    body: Result<Json<BulkBody>, axum::extract::rejection::JsonRejection>,
+) -> Result<Json<BulkResult>, ApiError> {
+    caller.require(Role::Reviewer)?;
+    let Json(body) = body.map_err(json_rejection)?;
+    if !(1..=1000).contains(&body.limit) {
+        return Err(ApiError::unprocessable("limit is 1 to 1000"));
+    }
+    if body.to.needs_reason() && body.reason.as_deref().is_none_or(|r| r.trim().is_empty()) {
+        return Err(ApiError::unprocessable(format!("{} needs a reason", body.to.name())));
+    }
+    state
+        .with_catalog(move |c| {
+            let (episodes, _) =
+                c.list_episodes(&body.filter, EpisodeSort::QaScore, None, body.limit.min(500))?;
+            let mut result = BulkResult { changed: Vec::new(), refused: Vec::new() };
+            for e in episodes {
+                let d = Decision {
+                    to: body.to,
+                    expected_version: e.version,
+                    user: &caller.name,
+                    reason: body.reason.as_deref(),
+                    at_ns: vrgps_transport::host_now_ns(),
+                };
+                match c.decide(&e.id, &d)? {
+                    Ok(_) => result.changed.push(e.id),
+                    Err(why) => result.refused.push((e.id, why.to_string())),
+                }
+            }
+            Ok(Json(result))
+        })
+        .await
+}
+
+/// Query of `GET /api/v1/audit`.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AuditQuery {
+    episode: Option<String>,
+    after: i64,
+    limit: Option<usize>,
+}
+
+async fn audit(
+    State(state): State<SharedReview>,
+    _caller: Caller,
+    query: Result<Query<AuditQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<Vec<vrgps_storage::AuditEntry>>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    if let Some(id) = &q.episode {
+        check_id(id)?;
+    }
+    let limit = q.limit.unwrap_or(200);
+    state.with_catalog(move |c| Ok(Json(c.audit(q.episode.as_deref(), q.after, limit)?))).await
+}
+
+async fn stats(
+    State(state): State<SharedReview>,
+    _caller: Caller,
+) -> Result<Json<vrgps_storage::ReviewStats>, ApiError> {
+    state.with_catalog(|c| Ok(Json(c.review_stats()?))).await
+}
+
+async fn users(
+    State(state): State<SharedReview>,
+    caller: Caller,
+) -> Result<Json<Vec<User>>, ApiError> {
+    caller.require(Role::Admin)?;
+    state.with_catalog(|c| Ok(Json(c.users()?))).await
+}
+
+/// Body of `POST /api/v1/users`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NewUser {
+    /// Name.
+    pub name: String,
+    /// Role.
+    pub role: Role,
+}
+
+async fn create_user(
+    State(state): State<SharedReview>,
+    caller: Caller,
+    body: Result<Json<NewUser>, axum::extract::rejection::JsonRejection>,
+) -> Result<Response, ApiError> {
+    caller.require(Role::Admin)?;
+    let Json(body) = body.map_err(json_rejection)?;
+    let token =
+        state.with_catalog(move |c| add_user(c, &body.name, body.role, &caller.name)).await?;
+    Ok((StatusCode::CREATED, Json(serde_json::json!({"token": token}))).into_response())
+}
+
+fn json_rejection(e: axum::extract::rejection::JsonRejection) -> ApiError {
+    use axum::extract::rejection::JsonRejection::*;
+    match e {
+        JsonDataError(e) => ApiError::unprocessable(e.body_text()),
+        MissingJsonContentType(e) => ApiError::unsupported(e.body_text()),
+        e => ApiError::bad_request(e.body_text()),
+    }
+}

@@ -1,0 +1,369 @@
+//! The review API, route by route, through `router().with_state(..).oneshot(..)` on a real
+//! SQLite catalog, and once over a real socket.
+
+use std::sync::Arc;
+
+use axum::Router;
+use axum::body::Body;
+use axum::http::{Request, StatusCode, header};
+use http_body_util::BodyExt as _;
+use serde_json::{Value, json};
+use tower::ServiceExt as _;
+use vrgps_server::review::{Review, add_user, router};
+use vrgps_storage::{Catalog, EpisodeFacts, EpisodeStats, Finished, LabelRecord, Role};
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    app: Router,
+    admin: String,
+    reviewer: String,
+    /// The annotator of the even-numbered takes.
+    annotator: String,
+}
+
+/// Six finished takes (quality 0.0–0.5; lid and drawer alternating; annotators `ann-0` and
+/// `ann-1`), and an admin, a reviewer and the annotator `ann-0`.
+fn fixture() -> Fixture {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
+    for i in 0..6 {
+        let id = format!("rig-1-100-t{i:03}");
+        let facts = EpisodeFacts {
+            episode_id: id.clone(),
+            rig: "rig-1".into(),
+            take: i + 1,
+            object_id: format!("obj-{}", i % 3),
+            part_class: if i % 2 == 0 { "lid" } else { "drawer" }.into(),
+            view_index: 0,
+            annotator: format!("ann-{}", i % 2),
+            camera_serial: String::new(),
+            headset_device: String::new(),
+            started_host_ns: 1_800_000_000_000_000_000 + i64::from(i) * 1_000_000_000,
+            calibration_id: String::new(),
+        };
+        let file = format!("episodes/rig-1/{id}.mcap");
+        c.begin(&facts, &file).expect("begin");
+        let finished = Finished {
+            path: file.clone().into(),
+            size_bytes: 1,
+            sha256: "00".into(),
+            stats: EpisodeStats { frames: 100, messages: 300, first_ns: None, last_ns: None },
+        };
+        c.finish(&id, "complete", "pinch", &file, &finished, None).expect("finish");
+        let record = LabelRecord {
+            size_bytes: 1,
+            sha256: "00",
+            summary_json: r#"{"frames":100}"#,
+            labelled_ns: 1,
+            qa_score: f64::from(i) / 10.0,
+            qa_flags: if i == 0 { "tracking_jumps" } else { "" },
+        };
+        c.set_labels(&id, &record).expect("labels");
+    }
+    let admin = add_user(&mut c, "alice", Role::Admin, "test").expect("admin");
+    let reviewer = add_user(&mut c, "rob", Role::Reviewer, "test").expect("reviewer");
+    let annotator = add_user(&mut c, "ann-0", Role::Annotator, "test").expect("annotator");
+    drop(c);
+    let review = Arc::new(Review::open(dir.path()).expect("review"));
+    Fixture { _dir: dir, app: router().with_state(review), admin, reviewer, annotator }
+}
+
+async fn call(
+    app: &Router,
+    method: &str,
+    uri: &str,
+    token: Option<&str>,
+    if_match: Option<&str>,
+    body: Option<Value>,
+) -> (StatusCode, Option<String>, Value) {
+    let mut req = Request::builder().method(method).uri(uri);
+    if let Some(t) = token {
+        req = req.header(header::AUTHORIZATION, format!("Bearer {t}"));
+    }
+    if let Some(m) = if_match {
+        req = req.header(header::IF_MATCH, m);
+    }
+    let req = match body {
+        Some(b) => {
+            req.header(header::CONTENT_TYPE, "application/json").body(Body::from(b.to_string()))
+        }
+        None => req.body(Body::empty()),
+    }
+    .expect("request");
+    let res = app.clone().oneshot(req).await.expect("response");
+    let status = res.status();
+    let etag = res.headers().get(header::ETAG).map(|v| v.to_str().expect("ascii").to_owned());
+    let bytes = res.into_body().collect().await.expect("body").to_bytes();
+    let value = if bytes.is_empty() {
+        Value::Null
+    } else {
+        serde_json::from_slice(&bytes)
+            .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into()))
+    };
+    (status, etag, value)
+}
+
+fn ids(page: &Value) -> Vec<String> {
+    page["episodes"]
+        .as_array()
+        .expect("episodes")
+        .iter()
+        .map(|e| e["id"].as_str().expect("id").to_owned())
+        .collect()
+}
+
+#[tokio::test]
+async fn every_route_wants_a_valid_token() {
+    let f = fixture();
+    for uri in ["/api/v1/episodes", "/api/v1/audit", "/api/v1/stats", "/api/v1/users"] {
+        let (s, _, body) = call(&f.app, "GET", uri, None, None, None).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "{uri}: {body}");
+        assert!(body["error"]["message"].as_str().is_some_and(|m| m.contains("Bearer")), "{body}");
+        let (s, _, _) = call(&f.app, "GET", uri, Some("alice.wrong"), None, None).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "{uri}");
+        let (s, _, _) = call(&f.app, "GET", uri, Some("nodot"), None, None).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "{uri}");
+    }
+}
+
+#[tokio::test]
+async fn the_queue_lists_worst_first_filters_and_pages() {
+    let f = fixture();
+    let t = Some(f.reviewer.as_str());
+    let (s, _, page) = call(&f.app, "GET", "/api/v1/episodes?limit=4", t, None, None).await;
+    assert_eq!(s, StatusCode::OK, "{page}");
+    assert_eq!(ids(&page)[0], "rig-1-100-t000", "worst quality first");
+    let cursor = page["next_cursor"].as_str().expect("a next page");
+    let (_, _, page2) =
+        call(&f.app, "GET", &format!("/api/v1/episodes?limit=4&cursor={cursor}"), t, None, None)
+            .await;
+    assert_eq!(ids(&page2), ["rig-1-100-t004", "rig-1-100-t005"]);
+    assert!(page2["next_cursor"].is_null());
+    let (_, _, drawers) = call(
+        &f.app,
+        "GET",
+        "/api/v1/episodes?part_class=drawer&min_qa=0.2&sort=newest",
+        t,
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(ids(&drawers), ["rig-1-100-t005", "rig-1-100-t003"]);
+    let (_, _, flagged) =
+        call(&f.app, "GET", "/api/v1/episodes?flag=tracking_jumps", t, None, None).await;
+    assert_eq!(ids(&flagged), ["rig-1-100-t000"]);
+    for bad in [
+        "/api/v1/episodes?limit=0",
+        "/api/v1/episodes?cursor=%%%",
+        "/api/v1/episodes?review=maybe",
+        "/api/v1/episodes?min_qa=high",
+        "/api/v1/episodes?colour=red",
+    ] {
+        let (s, _, body) = call(&f.app, "GET", bad, t, None, None).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{bad}: {body}");
+    }
+}
+
+#[tokio::test]
+async fn decisions_need_the_current_version_a_reason_to_reject_and_the_right_role() {
+    let f = fixture();
+    let ep = "/api/v1/episodes/rig-1-100-t000";
+    let (s, etag, detail) = call(&f.app, "GET", ep, Some(&f.reviewer), None, None).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(etag.as_deref(), Some("\"1\""));
+    assert_eq!(
+        (detail["review"].as_str(), detail["label_summary"]["frames"].as_u64()),
+        (Some("new"), Some(100))
+    );
+    let review = format!("{ep}/review");
+    // No If-Match: 428.
+    let (s, _, _) =
+        call(&f.app, "POST", &review, Some(&f.reviewer), None, Some(json!({"to": "in_review"})))
+            .await;
+    assert_eq!(s, StatusCode::PRECONDITION_REQUIRED);
+    let (s, etag, _) = call(
+        &f.app,
+        "POST",
+        &review,
+        Some(&f.reviewer),
+        Some("\"1\""),
+        Some(json!({"to": "in_review"})),
+    )
+    .await;
+    assert_eq!((s, etag.as_deref()), (StatusCode::OK, Some("\"2\"")));
+    // A stale version: 409, nothing changes.
+    let (s, _, body) = call(
+        &f.app,
+        "POST",
+        &review,
+        Some(&f.reviewer),
+        Some("\"1\""),
+        Some(json!({"to": "accepted"})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CONFLICT, "{body}");
+    // Rejecting needs a reason: 422.
+    let (s, _, _) = call(
+        &f.app,
+        "POST",
+        &review,
+        Some(&f.reviewer),
+        Some("\"2\""),
+        Some(json!({"to": "rejected"})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    // Not a state: 422; not JSON: 400; no content type: 415.
+    let (s, _, _) = call(
+        &f.app,
+        "POST",
+        &review,
+        Some(&f.reviewer),
+        Some("\"2\""),
+        Some(json!({"to": "maybe"})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    let req = Request::builder()
+        .method("POST")
+        .uri(&review)
+        .header(header::AUTHORIZATION, format!("Bearer {}", f.reviewer))
+        .header(header::IF_MATCH, "\"2\"")
+        .body(Body::from("{\"to\":"))
+        .expect("request");
+    assert_eq!(
+        f.app.clone().oneshot(req).await.expect("response").status(),
+        StatusCode::UNSUPPORTED_MEDIA_TYPE
+    );
+    // The annotator of a take cannot decide on it; on another's take they may.
+    let (s, _, _) = call(
+        &f.app,
+        "POST",
+        &review,
+        Some(&f.annotator),
+        Some("\"2\""),
+        Some(json!({"to": "accepted"})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::FORBIDDEN);
+    let (s, _, body) = call(
+        &f.app,
+        "POST",
+        &review,
+        Some(&f.reviewer),
+        Some("\"2\""),
+        Some(json!({"to": "rejected", "reason": "hand left the view"})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK, "{body}");
+    // The audit log has both changes, who made them and the reason.
+    let (_, _, log) =
+        call(&f.app, "GET", "/api/v1/audit?episode=rig-1-100-t000", Some(&f.annotator), None, None)
+            .await;
+    let log = log.as_array().expect("entries").clone();
+    assert_eq!(log.len(), 2, "{log:?}");
+    assert_eq!(
+        (log[1]["user"].as_str(), log[1]["detail"]["reason"].as_str()),
+        (Some("rob"), Some("hand left the view"))
+    );
+    let (_, _, stats) = call(&f.app, "GET", "/api/v1/stats", Some(&f.reviewer), None, None).await;
+    assert_eq!(stats["rejection_reasons"][0][0], "hand left the view");
+    // Unknown episode 404; an id with a path in it 400.
+    let (s, _, _) =
+        call(&f.app, "GET", "/api/v1/episodes/rig-9-1-t001", Some(&f.reviewer), None, None).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    let (s, _, _) = call(
+        &f.app,
+        "GET",
+        "/api/v1/episodes/..%2F..%2Fcatalog.sqlite",
+        Some(&f.reviewer),
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(s, StatusCode::BAD_REQUEST);
+}
+
+#[tokio::test]
+async fn frame_ranges_bulk_decisions_and_users_check_roles() {
+    let f = fixture();
+    let ranges = "/api/v1/episodes/rig-1-100-t001/ranges";
+    let trim =
+        json!({"kind": "trim", "first_frame": 90, "last_frame": 99, "comment": "hand leaves"});
+    let (s, _, _) =
+        call(&f.app, "POST", ranges, Some(&f.annotator), Some("\"1\""), Some(trim.clone())).await;
+    assert_eq!(s, StatusCode::FORBIDDEN, "only reviewers trim");
+    let (s, etag, body) =
+        call(&f.app, "POST", ranges, Some(&f.reviewer), Some("\"1\""), Some(trim.clone())).await;
+    assert_eq!((s, etag.as_deref()), (StatusCode::CREATED, Some("\"2\"")), "{body}");
+    let beyond = json!({"kind": "issue", "first_frame": 90, "last_frame": 100});
+    let (s, _, _) =
+        call(&f.app, "POST", ranges, Some(&f.annotator), Some("\"2\""), Some(beyond)).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    let (_, _, detail) =
+        call(&f.app, "GET", "/api/v1/episodes/rig-1-100-t001", Some(&f.reviewer), None, None).await;
+    assert_eq!(detail["frame_ranges"][0]["kind"], "trim");
+    // Bulk: reviewers only; accepts every lid of quality ≥ 0.2.
+    let bulk = json!({"filter": {"part_class": "lid", "min_qa": 0.2}, "to": "accepted"});
+    let (s, _, _) = call(
+        &f.app,
+        "POST",
+        "/api/v1/episodes/review",
+        Some(&f.annotator),
+        None,
+        Some(bulk.clone()),
+    )
+    .await;
+    assert_eq!(s, StatusCode::FORBIDDEN);
+    let (s, _, result) =
+        call(&f.app, "POST", "/api/v1/episodes/review", Some(&f.reviewer), None, Some(bulk)).await;
+    assert_eq!(s, StatusCode::OK, "{result}");
+    assert_eq!(result["changed"], json!(["rig-1-100-t002", "rig-1-100-t004"]));
+    let (_, _, accepted) =
+        call(&f.app, "GET", "/api/v1/episodes?review=accepted", Some(&f.reviewer), None, None)
+            .await;
+    assert_eq!(ids(&accepted).len(), 2);
+    // Users: admins only.
+    let new = json!({"name": "carol", "role": "reviewer"});
+    let (s, _, _) =
+        call(&f.app, "POST", "/api/v1/users", Some(&f.reviewer), None, Some(new.clone())).await;
+    assert_eq!(s, StatusCode::FORBIDDEN, "a reviewer cannot change users");
+    let (s, _, body) = call(&f.app, "POST", "/api/v1/users", Some(&f.admin), None, Some(new)).await;
+    assert_eq!(s, StatusCode::CREATED);
+    let token = body["token"].as_str().expect("token").to_owned();
+    let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&token), None, None).await;
+    assert_eq!(s, StatusCode::OK, "the new token works");
+    let (s, _, _) = call(
+        &f.app,
+        "POST",
+        "/api/v1/users",
+        Some(&f.admin),
+        None,
+        Some(json!({"name": "../x", "role": "admin"})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    let (_, _, users) = call(&f.app, "GET", "/api/v1/users", Some(&f.admin), None, None).await;
+    assert_eq!(users.as_array().map(Vec::len), Some(4));
+    assert!(users.to_string().find("argon2").is_none(), "no hash leaves the server");
+}
+
+#[tokio::test]
+async fn over_a_real_socket() {
+    let f = fixture();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    let app = f.app.clone();
+    tokio::spawn(async move { axum::serve(listener, app).await });
+    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let req = format!(
+        "GET /api/v1/episodes?limit=1 HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {}\r\nConnection: close\r\n\r\n",
+        f.reviewer
+    );
+    s.write_all(req.as_bytes()).await.expect("write");
+    let mut out = String::new();
+    s.read_to_string(&mut out).await.expect("read");
+    assert!(out.starts_with("HTTP/1.1 200"), "{out}");
+    assert!(out.contains("rig-1-100-t000"), "{out}");
+}
