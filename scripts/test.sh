@@ -9,5 +9,8 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt ./camera
 
+# playwright-core for the review page's test in Debian's Chromium (tests/review.rs).
+(cd tests/browser && npm ci --no-audit --no-fund --silent)
+
 .venv/bin/python -m unittest discover -s camera/tests
 cargo test --workspace --locked

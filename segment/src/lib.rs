@@ -10,6 +10,7 @@
 pub mod calibrate;
 pub mod contour;
 pub mod geometric;
+pub mod overlay;
 mod refine;
 pub mod segmenter;
 pub mod still;
@@ -19,6 +20,7 @@ pub use calibrate::{
     detect_board, gray_of, observe,
 };
 pub use geometric::{GeometricSegmenter, SegmentConfig, iou};
+pub use overlay::{Overlay, preview_jpeg, strip_jpeg};
 pub use segmenter::{FrameInput, SegmentFlag, Segmentation, Segmenter};
 pub use still::{Still, StillLimits, session_views, still_stretches};
 pub use take::{

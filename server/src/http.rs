@@ -94,6 +94,8 @@ impl IntoResponse for ApiError {
 pub fn app(state: AppState) -> Router {
     let body_limit = state.config.http.max_body_bytes;
     Router::new()
+        .route("/", get(page))
+        .route("/index.html", get(page))
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
         .route("/api/v1/rigs", get(rigs))
@@ -102,6 +104,22 @@ pub fn app(state: AppState) -> Router {
         .fallback(|| async { ApiError::not_found("no such route") })
         .layer(DefaultBodyLimit::max(body_limit))
         .with_state(state)
+}
+
+/// The review page: one self-contained file, served as is (no install step).
+const PAGE: &str = include_str!("page/index.html");
+
+async fn page() -> impl IntoResponse {
+    (
+        [
+            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
+            (
+                header::CONTENT_SECURITY_POLICY,
+                "default-src 'self'; img-src 'self' blob:; style-src 'unsafe-inline'; script-src 'unsafe-inline'",
+            ),
+        ],
+        PAGE,
+    )
 }
 
 #[derive(Serialize)]

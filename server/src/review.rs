@@ -24,7 +24,7 @@ use password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use vrgps_storage::{
-    Catalog, Cursor, Decision, EpisodeFilter, EpisodeSort, ReviewError, ReviewState, Role,
+    Catalog, Cursor, Decision, EpisodeFilter, EpisodeSort, Preview, ReviewError, ReviewState, Role,
     StorageError, User,
 };
 
@@ -35,7 +35,12 @@ pub struct Review {
     catalog: Mutex<Catalog>,
     data_dir: PathBuf,
     verified: Mutex<HashMap<[u8; 32], (String, Role)>>,
+    /// The previews of the episodes looked at last, newest last.
+    previews: Mutex<Vec<(String, Arc<Preview>)>>,
 }
+
+/// Episodes whose previews are kept in memory (a 30 s take's JPEG frames are ~45 MB).
+const PREVIEW_CACHE: usize = 4;
 
 impl Review {
     /// Opens the catalog of `data_dir`.
@@ -45,6 +50,7 @@ impl Review {
             catalog: Mutex::new(catalog),
             data_dir: data_dir.to_owned(),
             verified: Mutex::new(HashMap::new()),
+            previews: Mutex::new(Vec::new()),
         })
     }
 
@@ -65,6 +71,53 @@ impl Review {
         })
         .await
         .map_err(|e| ApiError::internal(format!("catalog task: {e}")))?
+    }
+}
+
+impl Review {
+    /// The preview of episode `id`, from the cache or read from its file.
+    async fn preview(self: &Arc<Self>, id: String) -> Result<Arc<Preview>, ApiError> {
+        if let Some(p) = self
+            .previews
+            .lock()
+            .ok()
+            .and_then(|c| c.iter().find(|(i, _)| *i == id).map(|(_, p)| p.clone()))
+        {
+            return Ok(p);
+        }
+        let me = self.clone();
+        let key = id.clone();
+        let file = self
+            .with_catalog(move |c| {
+                let row = c
+                    .episode(&id)?
+                    .ok_or_else(|| ApiError::not_found(format!("no episode {id}")))?;
+                Ok(row.file_path)
+            })
+            .await?;
+        // Catalog paths are relative and stay inside the data directory.
+        let relative = Path::new(&file);
+        if relative.is_absolute()
+            || relative.components().any(|c| !matches!(c, std::path::Component::Normal(_)))
+        {
+            return Err(ApiError::internal(format!(
+                "catalog path {file:?} leaves the data directory"
+            )));
+        }
+        let path = self.data_dir.join(relative);
+        let preview = tokio::task::spawn_blocking(move || vrgps_storage::read_preview(&path))
+            .await
+            .map_err(|e| ApiError::internal(format!("preview task: {e}")))?
+            .map_err(|e| ApiError::not_found(format!("episode file: {e}")))?;
+        let preview = Arc::new(preview);
+        if let Ok(mut c) = me.previews.lock() {
+            c.retain(|(i, _)| *i != key);
+            c.push((key, preview.clone()));
+            if c.len() > PREVIEW_CACHE {
+                c.remove(0);
+            }
+        }
+        Ok(preview)
     }
 }
 
@@ -203,6 +256,8 @@ pub fn router() -> Router<SharedReview> {
         .route("/api/v1/episodes/{id}", get(detail))
         .route("/api/v1/episodes/{id}/review", post(review))
         .route("/api/v1/episodes/{id}/ranges", post(add_range))
+        .route("/api/v1/episodes/{id}/frames/{index}/preview.jpg", get(frame_preview))
+        .route("/api/v1/episodes/{id}/thumbnails.jpg", get(thumbnails))
         .route("/api/v1/audit", get(audit))
         .route("/api/v1/stats", get(stats))
         .route("/api/v1/users", get(users).post(create_user))
@@ -523,6 +578,88 @@ async fn bulk_review(
             Ok(Json(result))
         })
         .await
+}
+
+/// Query of the image routes.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImageQuery {
+    /// Largest width, pixels (16–1920).
+    width: Option<u32>,
+    /// Thumbnails in the strip (1–48).
+    count: Option<usize>,
+}
+
+fn jpeg_response(bytes: Vec<u8>) -> Response {
+    ([(header::CONTENT_TYPE, "image/jpeg"), (header::CACHE_CONTROL, "private, max-age=60")], bytes)
+        .into_response()
+}
+
+async fn frame_preview(
+    State(state): State<SharedReview>,
+    _caller: Caller,
+    UrlPath((id, index)): UrlPath<(String, String)>,
+    query: Result<Query<ImageQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Response, ApiError> {
+    check_id(&id)?;
+    let index: usize =
+        index.parse().map_err(|_| ApiError::bad_request("a frame index is a number from 0"))?;
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let width = q.width.unwrap_or(848);
+    if !(16..=1920).contains(&width) {
+        return Err(ApiError::bad_request("width is 16 to 1920"));
+    }
+    let preview = state.preview(id.clone()).await?;
+    let frames = preview.frames.len();
+    if index >= frames {
+        return Err(ApiError::not_found(format!(
+            "episode {id} has frames 0 to {}",
+            frames.saturating_sub(1)
+        )));
+    }
+    let camera = preview
+        .camera
+        .as_ref()
+        .and_then(|c| vrgps_geometry::CameraModel::from_intrinsics(&c.colour).ok())
+        .ok_or_else(|| ApiError::not_found(format!("episode {id} has no camera intrinsics")))?;
+    let jpeg = tokio::task::spawn_blocking(move || {
+        let f = &preview.frames[index];
+        let overlay =
+            vrgps_segment::Overlay { q1: f.q1, q2: f.q2, p: f.p, outlines: f.outlines.clone() };
+        vrgps_segment::preview_jpeg(&f.colour, &camera, &overlay, width)
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("preview task: {e}")))?
+    .map_err(|e| ApiError::unprocessable(format!("frame {index}: {e}")))?;
+    Ok(jpeg_response(jpeg))
+}
+
+async fn thumbnails(
+    State(state): State<SharedReview>,
+    _caller: Caller,
+    UrlPath(id): UrlPath<String>,
+    query: Result<Query<ImageQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Response, ApiError> {
+    check_id(&id)?;
+    let Query(q) = query.map_err(|e| ApiError::bad_request(e.body_text()))?;
+    let (count, width) = (q.count.unwrap_or(12), q.width.unwrap_or(160));
+    if !(1..=48).contains(&count) || !(16..=640).contains(&width) {
+        return Err(ApiError::bad_request("count is 1 to 48 and width 16 to 640"));
+    }
+    let preview = state.preview(id.clone()).await?;
+    if preview.frames.is_empty() {
+        return Err(ApiError::not_found(format!("episode {id} has no frames")));
+    }
+    let jpeg = tokio::task::spawn_blocking(move || {
+        let n = preview.frames.len();
+        let picks: Vec<&vrgps_protocol::ColourImage> =
+            (0..count.min(n)).map(|k| &preview.frames[k * n / count.min(n)].colour).collect();
+        vrgps_segment::strip_jpeg(&picks, width)
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("thumbnail task: {e}")))?
+    .map_err(|e| ApiError::unprocessable(e.to_string()))?;
+    Ok(jpeg_response(jpeg))
 }
 
 /// Query of `GET /api/v1/audit`.

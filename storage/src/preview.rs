@@ -1,0 +1,126 @@
+//! What a reviewer's frame preview needs from an episode file, read once: each frame's
+//! colour image, its labels (q1, q2, p, camera frame) and its mask outlines, and the
+//! camera's intrinsics. Depth is skipped.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use bytes::Bytes;
+use foxglove::schemas::{CompressedImage, ImageAnnotations, RawImage};
+use prost::Message as _;
+use vrgps_protocol::{CameraInfo, ColourEncoding, ColourImage, Message, decode};
+
+use crate::StorageError;
+use crate::episode::{RAW_PREFIX, topics};
+
+/// One frame of a preview.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreviewFrame {
+    /// Host time (mid-exposure), nanoseconds.
+    pub host_ns: i64,
+    /// The camera's colour frame number, once labelled.
+    pub frame_number: Option<u64>,
+    /// The colour image as stored (JPEG, or rgb8).
+    pub colour: ColourImage,
+    /// q1, q2 and p, camera frame, metres, where labelled.
+    pub q1: Option<[f64; 3]>,
+    /// See `q1`.
+    pub q2: Option<[f64; 3]>,
+    /// See `q1`.
+    pub p: Option<[f64; 3]>,
+    /// The mask's outlines, pixels.
+    pub outlines: Vec<Vec<[f32; 2]>>,
+}
+
+/// An episode's preview frames (in time order) and its camera.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Preview {
+    /// The frames.
+    pub frames: Vec<PreviewFrame>,
+    /// The camera's last `CameraInfo`.
+    pub camera: Option<CameraInfo>,
+}
+
+#[derive(Default)]
+struct Parts {
+    colour: Option<ColourImage>,
+    label: Option<serde_json::Value>,
+    outlines: Vec<Vec<[f32; 2]>>,
+}
+
+/// Reads the preview of the episode at `path`.
+pub fn read_preview(path: &Path) -> Result<Preview, StorageError> {
+    let bytes = std::fs::read(path).map_err(StorageError::io(path))?;
+    let unreadable =
+        |reason: String| StorageError::Unreadable { path: path.display().to_string(), reason };
+    let camera_topic = format!("{RAW_PREFIX}{}", vrgps_protocol::MessageType::CameraInfo.name());
+    let mut parts: BTreeMap<u64, Parts> = BTreeMap::new();
+    let mut preview = Preview::default();
+    let stream = mcap::MessageStream::new(&bytes).map_err(|e| unreadable(e.to_string()))?;
+    for message in stream {
+        let m = message.map_err(|e| unreadable(e.to_string()))?;
+        let at = m.log_time;
+        let topic = m.channel.topic.as_str();
+        let bad = |e: &dyn std::fmt::Display| unreadable(format!("{topic} at {at}: {e}"));
+        match topic {
+            topics::COLOUR => {
+                let i = CompressedImage::decode(&*m.data).map_err(|e| bad(&e))?;
+                parts.entry(at).or_default().colour = Some(ColourImage {
+                    encoding: ColourEncoding::Jpeg,
+                    width: 0,
+                    height: 0,
+                    data: i.data,
+                });
+            }
+            topics::COLOUR_RAW => {
+                let i = RawImage::decode(&*m.data).map_err(|e| bad(&e))?;
+                parts.entry(at).or_default().colour = Some(ColourImage {
+                    encoding: ColourEncoding::Rgb8,
+                    width: u16::try_from(i.width).unwrap_or(0),
+                    height: u16::try_from(i.height).unwrap_or(0),
+                    data: i.data,
+                });
+            }
+            topics::GPS_LABELS => {
+                parts.entry(at).or_default().label =
+                    Some(serde_json::from_slice(&m.data).map_err(|e| bad(&e))?);
+            }
+            topics::SEGMENT_OUTLINE => {
+                let a = ImageAnnotations::decode(&*m.data).map_err(|e| bad(&e))?;
+                parts.entry(at).or_default().outlines = a
+                    .points
+                    .iter()
+                    .map(|p| p.points.iter().map(|q| [q.x as f32, q.y as f32]).collect())
+                    .collect();
+            }
+            t if t == camera_topic => {
+                if let Ok(Message::CameraInfo(c)) = decode(Bytes::copy_from_slice(&m.data)) {
+                    preview.camera = Some(c);
+                }
+            }
+            _ => {}
+        }
+    }
+    let (w, h) = preview.camera.as_ref().map_or((0, 0), |c| (c.colour.width, c.colour.height));
+    let point = |v: &serde_json::Value, k: &str| -> Option<[f64; 3]> {
+        let a = v.get(k)?.as_array()?;
+        Some([a.first()?.as_f64()?, a.get(1)?.as_f64()?, a.get(2)?.as_f64()?])
+    };
+    for (at, p) in parts {
+        let Some(mut colour) = p.colour else { continue };
+        if colour.encoding == ColourEncoding::Jpeg {
+            (colour.width, colour.height) = (w, h);
+        }
+        let label = p.label.unwrap_or(serde_json::Value::Null);
+        preview.frames.push(PreviewFrame {
+            host_ns: at as i64,
+            frame_number: label.get("frame_number").and_then(serde_json::Value::as_u64),
+            colour,
+            q1: point(&label, "q1"),
+            q2: point(&label, "q2"),
+            p: point(&label, "p"),
+            outlines: p.outlines,
+        });
+    }
+    Ok(preview)
+}

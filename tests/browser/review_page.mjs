@@ -1,0 +1,67 @@
+// The review page in a real headless Chromium (Debian's /usr/bin/chromium), driven by
+// playwright-core: log in as a reviewer, filter the queue, open an episode, see its
+// overlay image, reject it with a reason, find the decision in the audit trail.
+// Usage: node review_page.mjs BASE_URL TOKEN SCREENSHOT.png
+import { chromium } from "playwright-core";
+
+const [base, token, screenshot] = process.argv.slice(2);
+if (!base || !token || !screenshot) {
+  console.error("usage: node review_page.mjs BASE_URL TOKEN SCREENSHOT.png");
+  process.exit(2);
+}
+const browser = await chromium.launch({
+  executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
+  args: ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"],
+});
+const result = {};
+try {
+  const page = await browser.newPage({ viewport: { width: 1400, height: 1000 } });
+  const errors = [];
+  page.on("pageerror", (e) => errors.push(String(e)));
+  await page.goto(base + "/");
+  await page.fill("#token", token);
+  await page.click("#login-form button[type=submit]");
+  await page.waitForSelector("#queue tr.row");
+  result.queue_before = await page.locator("#queue tr.row").count();
+  await page.selectOption("select[name=part_class]", "lid");
+  await page.click("#filters button[type=submit]");
+  await page.waitForFunction(() => [...document.querySelectorAll("#queue tr.row td:nth-child(2)")]
+    .every((td) => td.textContent === "lid") && document.querySelectorAll("#queue tr.row").length > 0);
+  result.queue_lids = await page.locator("#queue tr.row").count();
+  await page.locator("#queue tr.row").first().click();
+  await page.waitForSelector("#episode:not([hidden])");
+  result.episode = await page.textContent("#ep-title");
+  // Move the scrubber to a frame with the hand on the part, and wait for its preview.
+  await page.locator("#scrub").evaluate((el) => { el.value = Math.floor(el.max * 0.6); el.dispatchEvent(new Event("input")); });
+  await page.waitForFunction(() => {
+    const img = document.getElementById("frame");
+    return img.complete && img.naturalWidth > 0 && img.src.startsWith("blob:");
+  });
+  result.frame_size = await page.locator("#frame").evaluate((img) => [img.naturalWidth, img.naturalHeight]);
+  // The overlay: the preview has strongly red and yellow pixels (axis, outline) in it.
+  result.overlay_pixels = await page.locator("#frame").evaluate((img) => {
+    const c = document.createElement("canvas");
+    c.width = img.naturalWidth; c.height = img.naturalHeight;
+    const g = c.getContext("2d"); g.drawImage(img, 0, 0);
+    const d = g.getImageData(0, 0, c.width, c.height).data;
+    let red = 0, yellow = 0;
+    for (let i = 0; i < d.length; i += 4) {
+      if (d[i] > 180 && d[i + 1] < 80 && d[i + 2] < 80) red++;
+      if (d[i] > 200 && d[i + 1] > 180 && d[i + 2] < 60) yellow++;
+    }
+    return { red, yellow };
+  });
+  result.checks = await page.locator("#checks li").count();
+  await page.fill("#reason", "lid slips out of the hand");
+  await page.click("#reject");
+  await page.waitForFunction(() => [...document.querySelectorAll("#audit li")]
+    .some((li) => li.textContent.includes("→ rejected (lid slips out of the hand)")));
+  result.audit = await page.locator("#audit li").allTextContents();
+  result.meta = await page.textContent("#ep-meta");
+  await page.locator("#episode").screenshot({ path: screenshot });
+  result.page_errors = errors;
+  console.log(JSON.stringify(result));
+} finally {
+  await browser.close();
+}

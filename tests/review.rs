@@ -1,0 +1,218 @@
+//! Review end to end: a simulated take recorded, labelled and segmented by the real
+//! server, a reviewer added with `vrgps user add`, then the review API of a restarted
+//! `vrgps serve` over HTTP: the queue, the episode, a frame preview with its overlay, the
+//! thumbnail strip, a rejection and the audit log.
+
+mod common;
+
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::process::Command;
+
+use common::RunningServer;
+
+/// One HTTP/1.1 request; (status, content type, body).
+fn request(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    token: &str,
+    extra: &[(&str, &str)],
+    body: &str,
+) -> (u16, String, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).expect("connect");
+    let mut head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {token}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    for (k, v) in extra {
+        head.push_str(&format!("{k}: {v}\r\n"));
+    }
+    head.push_str("\r\n");
+    s.write_all(head.as_bytes()).expect("write");
+    s.write_all(body.as_bytes()).expect("write body");
+    let mut out = Vec::new();
+    s.read_to_end(&mut out).expect("read");
+    let split = out.windows(4).position(|w| w == b"\r\n\r\n").expect("headers end");
+    let headers = String::from_utf8_lossy(&out[..split]).to_string();
+    let status = headers[9..12].parse().expect("status");
+    let content_type = headers
+        .lines()
+        .find_map(|l| l.strip_prefix("content-type: "))
+        .unwrap_or_default()
+        .to_owned();
+    let mut body = out[split + 4..].to_vec();
+    if headers.to_ascii_lowercase().contains("transfer-encoding: chunked") {
+        body = dechunk(&body);
+    }
+    (status, content_type, body)
+}
+
+fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let line = b.windows(2).position(|w| w == b"\r\n").expect("chunk size");
+        let size =
+            usize::from_str_radix(std::str::from_utf8(&b[..line]).expect("ascii").trim(), 16)
+                .expect("hex");
+        if size == 0 {
+            return out;
+        }
+        out.extend_from_slice(&b[line + 2..line + 2 + size]);
+        b = &b[line + 2 + size + 2..];
+    }
+}
+
+fn json(body: &[u8]) -> serde_json::Value {
+    serde_json::from_slice(body)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(body)))
+}
+
+/// A data directory with one simulated take (recorded, labelled and segmented by the
+/// real server) and a reviewer `rob`; its token.
+fn one_take_and_a_reviewer() -> (tempfile::TempDir, std::path::PathBuf, String) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("data");
+    // Ports of its own: the tests of this file run at the same time.
+    let config = dir.path().join("demo.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[http]\nlisten = \"127.0.0.1:{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{}\"]\n",
+            common::free_port(),
+            common::free_port()
+        ),
+    )
+    .expect("config");
+    let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .args(["demo", "--exit", "--takes", "1", "--width", "424", "--height", "240"])
+        .arg("--config")
+        .arg(&config)
+        .arg("--data-dir")
+        .arg(&data)
+        .env("VRGPS_LOG", "info,zenoh=warn")
+        .output()
+        .expect("run vrgps demo");
+    assert!(out.status.success(), "demo: {}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .args(["user", "add", "rob", "--role", "reviewer"])
+        .arg("--data-dir")
+        .arg(&data)
+        .output()
+        .expect("vrgps user add");
+    assert!(out.status.success(), "user add: {}", String::from_utf8_lossy(&out.stderr));
+    let token = String::from_utf8_lossy(&out.stdout).trim().to_owned();
+    assert!(token.starts_with("rob.") && token.len() > 40, "{token}");
+    (dir, data, token)
+}
+
+#[test]
+fn a_reviewer_finds_previews_and_rejects_a_take() {
+    let (_dir, data, token) = one_take_and_a_reviewer();
+    let server = RunningServer::start_on(&data);
+    let addr = server.http;
+    let (status, _, body) =
+        request(addr, "GET", "/api/v1/episodes?part_class=lid", &token, &[], "");
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    let page = json(&body);
+    let episode = page["episodes"][0].clone();
+    let id = episode["id"].as_str().expect("an episode").to_owned();
+    assert_eq!(episode["review"], "new");
+    let (status, _, body) =
+        request(addr, "GET", &format!("/api/v1/episodes/{id}"), &token, &[], "");
+    assert_eq!(status, 200);
+    let detail = json(&body);
+    assert!(detail["label_summary"]["segmentation"]["frames"].as_u64() > Some(100), "{detail}");
+
+    // A frame preview (JPEG with the overlay), twice: the second from the cache.
+    for _ in 0..2 {
+        let (status, kind, jpeg) = request(
+            addr,
+            "GET",
+            &format!("/api/v1/episodes/{id}/frames/100/preview.jpg"),
+            &token,
+            &[],
+            "",
+        );
+        assert_eq!((status, kind.as_str()), (200, "image/jpeg"));
+        assert_eq!(&jpeg[..2], &[0xFF, 0xD8]);
+    }
+    let (status, _, _) = request(
+        addr,
+        "GET",
+        &format!("/api/v1/episodes/{id}/frames/99999/preview.jpg"),
+        &token,
+        &[],
+        "",
+    );
+    assert_eq!(status, 404);
+    let (status, kind, strip) = request(
+        addr,
+        "GET",
+        &format!("/api/v1/episodes/{id}/thumbnails.jpg?count=6&width=80"),
+        &token,
+        &[],
+        "",
+    );
+    assert_eq!((status, kind.as_str()), (200, "image/jpeg"));
+    assert!(strip.len() > 1000);
+
+    // Reject it with a reason, with the ETag seen; the audit log has it.
+    let (status, _, body) = request(
+        addr,
+        "POST",
+        &format!("/api/v1/episodes/{id}/review"),
+        &token,
+        &[("Content-Type", "application/json"), ("If-Match", "\"1\"")],
+        r#"{"to": "rejected", "reason": "lid slips out of the hand"}"#,
+    );
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    let (_, _, body) =
+        request(addr, "GET", &format!("/api/v1/audit?episode={id}"), &token, &[], "");
+    let log = json(&body);
+    assert_eq!(log[0]["detail"]["reason"], "lid slips out of the hand", "{log}");
+    assert_eq!(log[0]["user"], "rob");
+}
+
+#[test]
+fn the_review_page_in_headless_chromium() {
+    // Debian's Chromium driven by playwright-core (`.ci/run` and `scripts/test.sh` install
+    // both; nothing downloads a browser).
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    assert!(
+        std::path::Path::new("/usr/bin/chromium").exists()
+            && root.join("tests/browser/node_modules/playwright-core").exists(),
+        "run scripts/test.sh: it installs chromium and playwright-core"
+    );
+    let (dir, data, token) = one_take_and_a_reviewer();
+    let server = RunningServer::start_on(&data);
+    let shot = dir.path().join("episode.png");
+    let out = Command::new("node")
+        .arg(root.join("tests/browser/review_page.mjs"))
+        .arg(format!("http://{}", server.http))
+        .arg(&token)
+        .arg(&shot)
+        .output()
+        .expect("run node");
+    assert!(
+        out.status.success(),
+        "browser test failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let result = json(&out.stdout);
+    assert!(result["queue_lids"].as_u64() >= Some(1), "{result}");
+    assert_eq!(result["frame_size"], serde_json::json!([424, 240]), "{result}");
+    // The overlay is drawn: the red axis and the yellow mask outline.
+    assert!(result["overlay_pixels"]["red"].as_u64() > Some(20), "{result}");
+    assert!(result["overlay_pixels"]["yellow"].as_u64() > Some(50), "{result}");
+    assert!(result["checks"].as_u64() > Some(5), "the quality checks in words: {result}");
+    assert!(result["meta"].as_str().is_some_and(|m| m.contains("review: rejected")), "{result}");
+    assert_eq!(result["page_errors"], serde_json::json!([]), "{result}");
+    let png = std::fs::read(&shot).expect("screenshot");
+    assert_eq!(&png[1..4], b"PNG");
+    // `VRGPS_SCREENSHOT=docs/review-page.png` keeps it (the README's picture).
+    if let Ok(keep) = std::env::var("VRGPS_SCREENSHOT") {
+        std::fs::write(root.join(keep), &png).expect("keep screenshot");
+    }
+}
