@@ -216,3 +216,35 @@ fn the_review_page_in_headless_chromium() {
         std::fs::write(root.join(keep), &png).expect("keep screenshot");
     }
 }
+
+#[test]
+fn the_openapi_document_holds_up_under_schemathesis() {
+    // schemathesis (tests/python/requirements.txt) generates requests from the served
+    // OpenAPI document against a real server with a real take: no response may be a 5xx.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let cli = root.join(".venv/bin/schemathesis");
+    assert!(cli.exists(), "run scripts/test.sh: it installs schemathesis into .venv");
+    let (_dir, data, token) = one_take_and_a_reviewer();
+    let server = RunningServer::start_on(&data);
+    let out = Command::new(cli)
+        .arg("run")
+        .arg(format!("http://{}/api/v1/openapi.json", server.http))
+        .args(["--checks", "not_a_server_error", "--max-examples", "25", "--seed", "7"])
+        .args(["--workers", "1", "--request-timeout", "20"])
+        .arg("--header")
+        .arg(format!("Authorization: Bearer {token}"))
+        .env("SCHEMATHESIS_HOOKS", "")
+        .output()
+        .expect("run schemathesis");
+    let text = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "schemathesis found problems:\n{text}");
+    // It really tested the operations (not an empty or unreadable document).
+    assert!(text.contains("11 selected") || text.contains("11 total"), "{text}");
+    eprintln!("{}", text.lines().rev().take(12).collect::<Vec<_>>().join("\n"));
+    let log = server.log.lock().expect("log").clone();
+    assert!(!log.contains("panicked"), "the server panicked:\n{log}");
+}

@@ -70,21 +70,23 @@ impl ApiError {
     }
 }
 
-#[derive(Serialize)]
-struct ErrorBody<'a> {
-    error: ErrorDetail<'a>,
+/// Every error's body.
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct ErrorBody {
+    error: ErrorDetail,
 }
 
-#[derive(Serialize)]
-struct ErrorDetail<'a> {
+/// The status again, and the reason in words.
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct ErrorDetail {
     status: u16,
-    message: &'a str,
+    message: String,
 }
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let body = ErrorBody {
-            error: ErrorDetail { status: self.status.as_u16(), message: &self.message },
+            error: ErrorDetail { status: self.status.as_u16(), message: self.message },
         };
         (self.status, Json(body)).into_response()
     }

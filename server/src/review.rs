@@ -23,6 +23,7 @@ use password_hash::rand_core::{OsRng, RngCore};
 use password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
+use utoipa::{IntoParams, OpenApi, ToSchema};
 use vrgps_storage::{
     Catalog, Cursor, Decision, EpisodeFilter, EpisodeSort, Preview, ReviewError, ReviewState, Role,
     StorageError, User,
@@ -261,27 +262,45 @@ pub fn router() -> Router<SharedReview> {
         .route("/api/v1/audit", get(audit))
         .route("/api/v1/stats", get(stats))
         .route("/api/v1/users", get(users).post(create_user))
+        .route("/api/v1/openapi.json", get(openapi))
 }
 
 /// Query of `GET /api/v1/episodes`: the filter's fields, `sort` (`qa_score`, the default,
 /// or `newest`), `cursor` (from the previous page) and `limit` (1–500, 50 by default).
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, IntoParams)]
 #[serde(default, deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct ListQuery {
+    /// Review state: new, in_review, accepted, rejected, needs_rerecord.
     review: Option<String>,
+    /// Recording state: complete, incomplete, recovered.
     state: Option<String>,
+    /// Part class (lid, lid-thin, lid-book, handle, door, drawer).
     part_class: Option<String>,
+    /// Object id.
     object: Option<String>,
+    /// Annotator.
     annotator: Option<String>,
+    /// Rig.
     rig: Option<String>,
+    /// Started at or after (host clock, ns).
     from_ns: Option<i64>,
+    /// Started before (host clock, ns).
     to_ns: Option<i64>,
+    /// Quality score at least.
     min_qa: Option<f64>,
+    /// Quality score at most.
     max_qa: Option<f64>,
+    /// A quality flag the take has.
     flag: Option<String>,
+    /// Text in the notes or the review reason.
     text: Option<String>,
+    /// Order: qa_score (worst first, the default) or newest.
     sort: Option<EpisodeSort>,
+    /// The previous page's `next_cursor`.
     cursor: Option<String>,
+    /// Episodes per page, 1–500 (50).
+    #[param(minimum = 1, maximum = 500)]
     limit: Option<usize>,
 }
 
@@ -322,12 +341,14 @@ fn decode_cursor(s: &str) -> Result<Cursor, ApiError> {
         .ok_or_else(|| ApiError::bad_request("malformed cursor"))
 }
 
-#[derive(Serialize)]
+/// A page of the queue.
+#[derive(Serialize, ToSchema)]
 struct Page {
     episodes: Vec<vrgps_storage::EpisodeSummary>,
     next_cursor: Option<String>,
 }
 
+#[utoipa::path(get, path = "/api/v1/episodes", tag = "episodes", params(ListQuery), security(("token" = [])), responses((status = 200, description = "a page of the queue", body = Page), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn list(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -359,11 +380,13 @@ fn check_id(id: &str) -> Result<(), ApiError> {
     }
 }
 
-#[derive(Serialize)]
+/// An episode in full.
+#[derive(Serialize, ToSchema)]
 struct Detail {
     #[serde(flatten)]
     summary: vrgps_storage::EpisodeSummary,
     calibration_id: Option<String>,
+    #[schema(value_type = Option<Object>)]
     label_summary: Option<serde_json::Value>,
     frame_ranges: Vec<vrgps_storage::FrameRange>,
 }
@@ -376,6 +399,7 @@ fn etag(version: i64) -> [(header::HeaderName, HeaderValue); 1] {
     )]
 }
 
+#[utoipa::path(get, path = "/api/v1/episodes/{id}", tag = "episodes", params(("id" = String, Path, description = "episode id")), security(("token" = [])), responses((status = 200, description = "the episode; its ETag is the review version", body = Detail), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn detail(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -412,7 +436,7 @@ fn expected_version(headers: &HeaderMap) -> Result<i64, ApiError> {
 }
 
 /// Body of a review decision.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ReviewBody {
     /// The state to move to.
@@ -430,6 +454,7 @@ fn may_decide(caller: &Caller, annotator: &str, to: ReviewState) -> Result<(), A
     Ok(())
 }
 
+#[utoipa::path(post, path = "/api/v1/episodes/{id}/review", tag = "review", params(("id" = String, Path, description = "episode id"), ("If-Match" = String, Header, description = "the episode's ETag")), request_body = ReviewBody, security(("token" = [])), responses((status = 200, description = "moved; the new ETag"), (status = 403, description = "not allowed for this role", body = crate::http::ErrorBody), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 409, description = "a stale version", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "not a move the state machine allows, or a reason missing", body = crate::http::ErrorBody), (status = 428, description = "no If-Match", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn review(
     State(state): State<SharedReview>,
     caller: Caller,
@@ -460,7 +485,7 @@ async fn review(
 }
 
 /// Body of `POST /api/v1/episodes/{id}/ranges`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RangeBody {
     /// `issue` (something to look at) or `trim` (left out of exports).
@@ -474,6 +499,7 @@ pub struct RangeBody {
     pub comment: String,
 }
 
+#[utoipa::path(post, path = "/api/v1/episodes/{id}/ranges", tag = "review", params(("id" = String, Path, description = "episode id"), ("If-Match" = String, Header, description = "the episode's ETag")), request_body = RangeBody, security(("token" = [])), responses((status = 201, description = "added", body = vrgps_storage::FrameRange), (status = 403, description = "trims need a reviewer", body = crate::http::ErrorBody), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 409, description = "a stale version", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a range outside the episode", body = crate::http::ErrorBody), (status = 428, description = "no If-Match", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn add_range(
     State(state): State<SharedReview>,
     caller: Caller,
@@ -518,7 +544,7 @@ async fn add_range(
 }
 
 /// Body of a bulk decision: every episode matching `filter` moves to `to`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BulkBody {
     /// Which episodes.
@@ -538,12 +564,23 @@ fn default_bulk_limit() -> usize {
     500
 }
 
-#[derive(Serialize)]
+/// What a bulk decision did.
+#[derive(Serialize, ToSchema)]
 struct BulkResult {
+    /// Episodes moved.
     changed: Vec<String>,
-    refused: Vec<(String, String)>,
+    /// Episodes left as they were, and why.
+    refused: Vec<Refusal>,
 }
 
+/// An episode a bulk decision left alone.
+#[derive(Serialize, ToSchema)]
+struct Refusal {
+    id: String,
+    reason: String,
+}
+
+#[utoipa::path(post, path = "/api/v1/episodes/review", tag = "review", request_body = BulkBody, security(("token" = [])), responses((status = 200, description = "what changed", body = BulkResult), (status = 403, description = "needs a reviewer", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a reason missing, or a bad limit", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn bulk_review(
     State(state): State<SharedReview>,
     caller: Caller,
@@ -572,7 +609,7 @@ async fn bulk_review(
                 };
                 match c.decide(&e.id, &d)? {
                     Ok(_) => result.changed.push(e.id),
-                    Err(why) => result.refused.push((e.id, why.to_string())),
+                    Err(why) => result.refused.push(Refusal { id: e.id, reason: why.to_string() }),
                 }
             }
             Ok(Json(result))
@@ -581,8 +618,9 @@ async fn bulk_review(
 }
 
 /// Query of the image routes.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, IntoParams)]
 #[serde(default, deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct ImageQuery {
     /// Largest width, pixels (16–1920).
     width: Option<u32>,
@@ -595,6 +633,7 @@ fn jpeg_response(bytes: Vec<u8>) -> Response {
         .into_response()
 }
 
+#[utoipa::path(get, path = "/api/v1/episodes/{id}/frames/{index}/preview.jpg", tag = "episodes", params(("id" = String, Path, description = "episode id"), ("index" = u32, Path, description = "frame index, from 0"), ImageQuery), security(("token" = [])), responses((status = 200, description = "the frame with the axis, p and the mask outline", content_type = "image/jpeg"), (status = 404, description = "no such episode or frame", body = crate::http::ErrorBody), (status = 422, description = "the frame cannot be drawn", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn frame_preview(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -634,6 +673,7 @@ async fn frame_preview(
     Ok(jpeg_response(jpeg))
 }
 
+#[utoipa::path(get, path = "/api/v1/episodes/{id}/thumbnails.jpg", tag = "episodes", params(("id" = String, Path, description = "episode id"), ImageQuery), security(("token" = [])), responses((status = 200, description = "evenly spaced frames side by side", content_type = "image/jpeg"), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 422, description = "the frames cannot be drawn", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn thumbnails(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -663,14 +703,19 @@ async fn thumbnails(
 }
 
 /// Query of `GET /api/v1/audit`.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, IntoParams)]
 #[serde(default, deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct AuditQuery {
+    /// Only this episode's entries.
     episode: Option<String>,
+    /// Entries after this sequence number.
     after: i64,
+    /// At most this many (1–1000, 200).
     limit: Option<usize>,
 }
 
+#[utoipa::path(get, path = "/api/v1/audit", tag = "audit", params(AuditQuery), security(("token" = [])), responses((status = 200, description = "entries, oldest first", body = Vec<vrgps_storage::AuditEntry>), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn audit(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -684,6 +729,7 @@ async fn audit(
     state.with_catalog(move |c| Ok(Json(c.audit(q.episode.as_deref(), q.after, limit)?))).await
 }
 
+#[utoipa::path(get, path = "/api/v1/stats", tag = "audit", security(("token" = [])), responses((status = 200, description = "counts", body = vrgps_storage::ReviewStats), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn stats(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -691,6 +737,7 @@ async fn stats(
     state.with_catalog(|c| Ok(Json(c.review_stats()?))).await
 }
 
+#[utoipa::path(get, path = "/api/v1/users", tag = "users", security(("token" = [])), responses((status = 200, description = "every user (no token hashes)", body = Vec<vrgps_storage::User>), (status = 403, description = "needs an admin", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn users(
     State(state): State<SharedReview>,
     caller: Caller,
@@ -700,7 +747,7 @@ async fn users(
 }
 
 /// Body of `POST /api/v1/users`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NewUser {
     /// Name.
@@ -709,6 +756,7 @@ pub struct NewUser {
     pub role: Role,
 }
 
+#[utoipa::path(post, path = "/api/v1/users", tag = "users", request_body = NewUser, security(("token" = [])), responses((status = 201, description = "the new token, shown once"), (status = 403, description = "needs an admin", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a bad name or role", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn create_user(
     State(state): State<SharedReview>,
     caller: Caller,
@@ -728,4 +776,34 @@ fn json_rejection(e: axum::extract::rejection::JsonRejection) -> ApiError {
         MissingJsonContentType(e) => ApiError::unsupported(e.body_text()),
         e => ApiError::bad_request(e.body_text()),
     }
+}
+
+/// The OpenAPI document of the review API, generated from the handlers and types above.
+#[derive(OpenApi)]
+#[openapi(
+    info(title = "vrgps review API", description = "Find, inspect, accept and reject takes."),
+    paths(list, detail, review, add_range, bulk_review, frame_preview, thumbnails, audit, stats, users, create_user),
+    components(schemas(crate::http::ErrorBody, crate::http::ErrorDetail, EpisodeSort)),
+    modifiers(&BearerToken)
+)]
+pub struct ApiDoc;
+
+struct BearerToken;
+
+impl utoipa::Modify for BearerToken {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        let scheme = HttpBuilder::new()
+            .scheme(HttpAuthScheme::Bearer)
+            .description(Some("`<name>.<secret>`, from `vrgps user add`"))
+            .build();
+        openapi
+            .components
+            .get_or_insert_with(Default::default)
+            .add_security_scheme("token", SecurityScheme::Http(scheme));
+    }
+}
+
+async fn openapi() -> Json<utoipa::openapi::OpenApi> {
+    Json(ApiDoc::openapi())
 }

@@ -267,7 +267,7 @@ async fn decisions_need_the_current_version_a_reason_to_reject_and_the_right_rol
         (Some("rob"), Some("hand left the view"))
     );
     let (_, _, stats) = call(&f.app, "GET", "/api/v1/stats", Some(&f.reviewer), None, None).await;
-    assert_eq!(stats["rejection_reasons"][0][0], "hand left the view");
+    assert_eq!(stats["rejection_reasons"][0]["reason"], "hand left the view");
     // Unknown episode 404; an id with a path in it 400.
     let (s, _, _) =
         call(&f.app, "GET", "/api/v1/episodes/rig-9-1-t001", Some(&f.reviewer), None, None).await;
@@ -366,4 +366,51 @@ async fn over_a_real_socket() {
     s.read_to_string(&mut out).await.expect("read");
     assert!(out.starts_with("HTTP/1.1 200"), "{out}");
     assert!(out.contains("rig-1-100-t000"), "{out}");
+}
+
+#[tokio::test]
+async fn the_openapi_document_lists_every_route_and_the_token_scheme() {
+    let f = fixture();
+    let (s, _, doc) = call(&f.app, "GET", "/api/v1/openapi.json", None, None, None).await;
+    assert_eq!(s, StatusCode::OK, "served without a token");
+    assert!(doc["openapi"].as_str().is_some_and(|v| v.starts_with("3.")), "{doc}");
+    let paths: Vec<&str> =
+        doc["paths"].as_object().expect("paths").keys().map(String::as_str).collect();
+    for p in [
+        "/api/v1/episodes",
+        "/api/v1/episodes/{id}",
+        "/api/v1/episodes/{id}/review",
+        "/api/v1/episodes/{id}/ranges",
+        "/api/v1/episodes/review",
+        "/api/v1/episodes/{id}/frames/{index}/preview.jpg",
+        "/api/v1/episodes/{id}/thumbnails.jpg",
+        "/api/v1/audit",
+        "/api/v1/stats",
+        "/api/v1/users",
+    ] {
+        assert!(paths.contains(&p), "{p} missing from {paths:?}");
+    }
+    assert_eq!(doc["components"]["securitySchemes"]["token"]["scheme"], "bearer");
+    assert!(doc["components"]["schemas"]["EpisodeSummary"]["properties"]["qa_score"].is_object());
+    // Every reference resolves.
+    fn refs(v: &Value, out: &mut Vec<String>) {
+        match v {
+            Value::Object(m) => {
+                if let Some(Value::String(r)) = m.get("$ref") {
+                    out.push(r.clone());
+                }
+                m.values().for_each(|v| refs(v, out));
+            }
+            Value::Array(a) => a.iter().for_each(|v| refs(v, out)),
+            _ => {}
+        }
+    }
+    let mut all = Vec::new();
+    refs(&doc, &mut all);
+    let schemas = doc["components"]["schemas"].as_object().expect("schemas");
+    let missing: Vec<&String> = all
+        .iter()
+        .filter(|r| !schemas.contains_key(r.trim_start_matches("#/components/schemas/")))
+        .collect();
+    assert!(missing.is_empty(), "unresolved: {missing:?}");
 }

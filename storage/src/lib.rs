@@ -37,8 +37,9 @@ pub use recover::{
     ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, verify,
 };
 pub use review::{
-    AuditEntry, Cursor, Decision, EpisodeExtras, EpisodeFilter, EpisodeSort, EpisodeSummary,
-    FrameRange, ReviewError, ReviewState, ReviewStats, Role, User,
+    AnnotatorDay, AuditEntry, ClassStateCount, Cursor, Decision, EpisodeExtras, EpisodeFilter,
+    EpisodeSort, EpisodeSummary, FrameRange, ReasonCount, ReviewError, ReviewState, ReviewStats,
+    Role, User,
 };
 pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
 

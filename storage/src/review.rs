@@ -5,12 +5,13 @@
 
 use rusqlite::{OptionalExtension, params};
 use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
 
 use crate::StorageError;
 use crate::catalog::Catalog;
 
 /// Where an episode is in review.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ReviewState {
     /// Not looked at yet.
@@ -75,7 +76,9 @@ impl ReviewState {
 }
 
 /// A user's role.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, ToSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
     /// Records takes; may read and comment, not decide on their own takes.
@@ -103,7 +106,7 @@ impl Role {
 }
 
 /// A user as stored (the token only as its hash).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, ToSchema)]
 pub struct User {
     /// Name (unique); for annotators, the annotator id their takes carry.
     pub name: String,
@@ -171,7 +174,7 @@ pub struct Decision<'a> {
 }
 
 /// One entry of the audit log.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct AuditEntry {
     /// Position in the log (increasing).
     pub seq: i64,
@@ -184,11 +187,12 @@ pub struct AuditEntry {
     /// Which episode, if any.
     pub episode_id: Option<String>,
     /// The details, JSON.
+    #[schema(value_type = Object)]
     pub detail: serde_json::Value,
 }
 
 /// A frame range of an episode: an issue to look at, or frames to leave out of exports.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct FrameRange {
     /// Id.
     pub id: i64,
@@ -207,7 +211,7 @@ pub struct FrameRange {
 }
 
 /// How to filter and order a listing (every field optional).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EpisodeFilter {
     /// Review state.
@@ -237,7 +241,7 @@ pub struct EpisodeFilter {
 }
 
 /// Listing order.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum EpisodeSort {
     /// Worst quality score first (unscored last), then oldest: the review queue.
@@ -248,7 +252,7 @@ pub enum EpisodeSort {
 }
 
 /// One row of a listing.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct EpisodeSummary {
     /// Id.
     pub id: String,
@@ -331,14 +335,45 @@ pub struct Cursor {
 }
 
 /// Counts for the stats page.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, ToSchema)]
 pub struct ReviewStats {
-    /// (part class, review state, episodes).
-    pub by_class_and_state: Vec<(String, String, u64)>,
-    /// (annotator, day as YYYY-MM-DD UTC, takes).
-    pub per_annotator_per_day: Vec<(String, String, u64)>,
-    /// (reason, episodes) of rejected and needs-re-record takes.
-    pub rejection_reasons: Vec<(String, u64)>,
+    /// Episodes per part class and review state.
+    pub by_class_and_state: Vec<ClassStateCount>,
+    /// Takes per annotator per day (UTC).
+    pub per_annotator_per_day: Vec<AnnotatorDay>,
+    /// Rejected and needs-re-record takes per reason.
+    pub rejection_reasons: Vec<ReasonCount>,
+}
+
+/// Episodes of one part class in one review state.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, ToSchema)]
+pub struct ClassStateCount {
+    /// Part class.
+    pub part_class: String,
+    /// Review state.
+    pub review: String,
+    /// Episodes.
+    pub episodes: u64,
+}
+
+/// Takes of one annotator on one day.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, ToSchema)]
+pub struct AnnotatorDay {
+    /// Annotator.
+    pub annotator: String,
+    /// Day, `YYYY-MM-DD`, UTC.
+    pub day: String,
+    /// Takes started that day.
+    pub takes: u64,
+}
+
+/// Episodes rejected (or sent back for re-recording) for one reason.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, ToSchema)]
+pub struct ReasonCount {
+    /// The reason given.
+    pub reason: String,
+    /// Episodes.
+    pub episodes: u64,
 }
 
 impl Catalog {
@@ -653,22 +688,31 @@ impl Catalog {
              GROUP BY part_class, review_state ORDER BY part_class, review_state"
         ))?;
         stats.by_class_and_state = stmt
-            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
+            .query_map([], |r| {
+                Ok(ClassStateCount {
+                    part_class: r.get(0)?,
+                    review: r.get(1)?,
+                    episodes: r.get(2)?,
+                })
+            })?
             .collect::<Result<_, _>>()?;
         let mut stmt = self.conn().prepare_cached(&format!(
             "SELECT annotator, date(started_ns / 1000000000, 'unixepoch') AS day, COUNT(*) \
              FROM episodes WHERE {finished} GROUP BY annotator, day ORDER BY day, annotator"
         ))?;
         stats.per_annotator_per_day = stmt
-            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
+            .query_map([], |r| {
+                Ok(AnnotatorDay { annotator: r.get(0)?, day: r.get(1)?, takes: r.get(2)? })
+            })?
             .collect::<Result<_, _>>()?;
         let mut stmt = self.conn().prepare_cached(
             "SELECT review_reason, COUNT(*) FROM episodes WHERE review_state IN \
              ('rejected', 'needs_rerecord') AND review_reason IS NOT NULL \
              GROUP BY review_reason ORDER BY COUNT(*) DESC, review_reason",
         )?;
-        stats.rejection_reasons =
-            stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?.collect::<Result<_, _>>()?;
+        stats.rejection_reasons = stmt
+            .query_map([], |r| Ok(ReasonCount { reason: r.get(0)?, episodes: r.get(1)? }))?
+            .collect::<Result<_, _>>()?;
         Ok(stats)
     }
 }
@@ -817,7 +861,10 @@ mod tests {
         assert!(c.conn().execute("UPDATE audit SET user = 'x'", []).is_err());
         assert!(c.conn().execute("DELETE FROM audit", []).is_err());
         let stats = c.review_stats().expect("stats");
-        assert_eq!(stats.rejection_reasons, vec![("hand lost".to_owned(), 1)]);
+        assert_eq!(
+            stats.rejection_reasons,
+            vec![ReasonCount { reason: "hand lost".into(), episodes: 1 }]
+        );
     }
 
     #[test]
