@@ -40,6 +40,10 @@ impl ApiError {
     pub fn conflict(message: impl Into<String>) -> Self {
         ApiError { status: StatusCode::CONFLICT, message: message.into() }
     }
+    /// 413.
+    pub fn too_large(message: impl Into<String>) -> Self {
+        ApiError { status: StatusCode::PAYLOAD_TOO_LARGE, message: message.into() }
+    }
     /// 415.
     pub fn unsupported(message: impl Into<String>) -> Self {
         ApiError { status: StatusCode::UNSUPPORTED_MEDIA_TYPE, message: message.into() }

@@ -249,6 +249,9 @@ impl From<ReviewError> for ApiError {
     }
 }
 
+/// The largest request body the review routes take (their bodies are small JSON).
+pub const MAX_BODY_BYTES: usize = 64 * 1024;
+
 /// The review routes.
 pub fn router() -> Router<SharedReview> {
     Router::new()
@@ -263,6 +266,7 @@ pub fn router() -> Router<SharedReview> {
         .route("/api/v1/stats", get(stats))
         .route("/api/v1/users", get(users).post(create_user))
         .route("/api/v1/openapi.json", get(openapi))
+        .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY_BYTES))
 }
 
 /// Query of `GET /api/v1/episodes`: the filter's fields, `sort` (`qa_score`, the default,
@@ -771,6 +775,9 @@ async fn create_user(
 
 fn json_rejection(e: axum::extract::rejection::JsonRejection) -> ApiError {
     use axum::extract::rejection::JsonRejection::*;
+    if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+        return ApiError::too_large(format!("a body is at most {MAX_BODY_BYTES} bytes"));
+    }
     match e {
         JsonDataError(e) => ApiError::unprocessable(e.body_text()),
         MissingJsonContentType(e) => ApiError::unsupported(e.body_text()),

@@ -343,6 +343,12 @@ async fn frame_ranges_bulk_decisions_and_users_check_roles() {
     )
     .await;
     assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    // A body over the limit: 413, with a JSON reason.
+    let huge = json!({"name": "x".repeat(100_000), "role": "admin"});
+    let (s, _, body) =
+        call(&f.app, "POST", "/api/v1/users", Some(&f.admin), None, Some(huge)).await;
+    assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE, "{body}");
+    assert!(body["error"]["message"].as_str().is_some_and(|m| m.contains("at most")), "{body}");
     let (_, _, users) = call(&f.app, "GET", "/api/v1/users", Some(&f.admin), None, None).await;
     assert_eq!(users.as_array().map(Vec::len), Some(4));
     assert!(users.to_string().find("argon2").is_none(), "no hash leaves the server");
