@@ -338,6 +338,7 @@ impl GeometricSegmenter {
             };
             self.fill_enclosed(grown, w);
             self.close_gaps(grown, w, close);
+            self.fill_edge_holes(grown, w);
         }
 
         // 6. Colour refinement where depth is missing.
@@ -724,6 +725,35 @@ impl GeometricSegmenter {
                     self.state[i] = OBJECT;
                 }
             }
+        }
+    }
+
+    /// Gives the object its pixels without depth along its rim: a depth edge loses pixels
+    /// on both of its sides, and a pixel without depth whose neighbours with depth are
+    /// mostly the object's is the object's (one pass, so the mask grows by a pixel at most).
+    fn fill_edge_holes(&mut self, roi: Rect, w: usize) {
+        let mut fill = Vec::new();
+        for y in roi.y0.max(1)..roi.y1.saturating_sub(1) {
+            for x in roi.x0.max(1)..roi.x1.saturating_sub(1) {
+                let i = y * w + x;
+                if self.state[i] != INVALID {
+                    continue;
+                }
+                let (mut object, mut other) = (0, 0);
+                for j in [i - w - 1, i - w, i - w + 1, i - 1, i + 1, i + w - 1, i + w, i + w + 1] {
+                    match self.state[j] {
+                        OBJECT => object += 1,
+                        INVALID => {}
+                        _ => other += 1,
+                    }
+                }
+                if object >= 2 && object > other {
+                    fill.push(i);
+                }
+            }
+        }
+        for i in fill {
+            self.state[i] = OBJECT;
         }
     }
 
