@@ -768,8 +768,14 @@ async fn create_user(
 ) -> Result<Response, ApiError> {
     caller.require(Role::Admin)?;
     let Json(body) = body.map_err(json_rejection)?;
+    let name = body.name.clone();
     let token =
         state.with_catalog(move |c| add_user(c, &body.name, body.role, &caller.name)).await?;
+    // A re-keyed user's old token stops working at once (in this process; a `vrgps user
+    // add` from the command line takes effect at the next start).
+    if let Ok(mut cache) = state.verified.lock() {
+        cache.retain(|_, (n, _)| *n != name);
+    }
     Ok((StatusCode::CREATED, Json(serde_json::json!({"token": token}))).into_response())
 }
 

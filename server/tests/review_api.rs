@@ -333,6 +333,15 @@ async fn frame_ranges_bulk_decisions_and_users_check_roles() {
     let token = body["token"].as_str().expect("token").to_owned();
     let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&token), None, None).await;
     assert_eq!(s, StatusCode::OK, "the new token works");
+    // Re-keying carol: the old token stops working at once, the new one works.
+    let rekey = json!({"name": "carol", "role": "reviewer"});
+    let (_, _, body) =
+        call(&f.app, "POST", "/api/v1/users", Some(&f.admin), None, Some(rekey)).await;
+    let new_token = body["token"].as_str().expect("token").to_owned();
+    let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&token), None, None).await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED, "the old token is revoked");
+    let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&new_token), None, None).await;
+    assert_eq!(s, StatusCode::OK);
     let (s, _, _) = call(
         &f.app,
         "POST",

@@ -407,16 +407,25 @@ impl Catalog {
 
     /// One episode.
     pub fn episode(&self, id: &str) -> Result<Option<EpisodeRow>, StorageError> {
-        Ok(self.episodes()?.into_iter().find(|e| e.id == id))
+        Ok(self.rows_with("WHERE id = ?1", [id])?.into_iter().next())
     }
 
     /// Rows of `episodes` selected and ordered by `tail` (constant SQL, no input).
     fn rows(&self, tail: &str) -> Result<Vec<EpisodeRow>, StorageError> {
-        let mut stmt = self.conn.prepare(&format!(
+        self.rows_with(tail, [])
+    }
+
+    /// Rows of `episodes` selected by `tail` (constant SQL) with its parameters.
+    fn rows_with<P: rusqlite::Params>(
+        &self,
+        tail: &str,
+        params: P,
+    ) -> Result<Vec<EpisodeRow>, StorageError> {
+        let mut stmt = self.conn.prepare_cached(&format!(
             "SELECT id, rig, take, object_id, part_class, state, stop_reason, frames, messages, \
              file_path, size_bytes, sha256, recovered_loss_s FROM episodes {tail}"
         ))?;
-        let rows = stmt.query_map([], |r| {
+        let rows = stmt.query_map(params, |r| {
             Ok(EpisodeRow {
                 id: r.get(0)?,
                 rig: r.get(1)?,
