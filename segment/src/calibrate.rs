@@ -24,7 +24,7 @@ use serde::Serialize;
 use vrgps_geometry::camera::CameraModel;
 use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
 
-use vrgps_protocol::{ColourEncoding, ColourImage, RgbdFrame};
+use vrgps_protocol::{ColourImage, RgbdFrame};
 
 use crate::SegmentError;
 
@@ -200,31 +200,14 @@ fn camera_matrix(camera: &CameraModel) -> Result<(Mat, Mat), SegmentError> {
 
 /// A colour image as 8-bit gray (rgb8 by luma; JPEG decoded by OpenCV).
 pub fn gray_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
-    let (width, height) = (u32::from(colour.width), u32::from(colour.height));
-    let bad = || SegmentError::BadImage { len: colour.data.len(), width, height };
-    match colour.encoding {
-        ColourEncoding::Rgb8 => {
-            if colour.data.len() != (width * height * 3) as usize {
-                return Err(bad());
-            }
-            Ok(colour
-                .data
-                .chunks_exact(3)
-                .map(|p| {
-                    ((299 * u32::from(p[0]) + 587 * u32::from(p[1]) + 114 * u32::from(p[2])) / 1000)
-                        as u8
-                })
-                .collect())
-        }
-        ColourEncoding::Jpeg => {
-            let buf: Vector<u8> = Vector::from_slice(&colour.data);
-            let m = opencv::imgcodecs::imdecode(&buf, opencv::imgcodecs::IMREAD_GRAYSCALE)?;
-            if m.cols() != width as i32 || m.rows() != height as i32 {
-                return Err(bad());
-            }
-            Ok(m.data_bytes()?.to_vec())
-        }
-    }
+    crate::take::pixels_of(colour, opencv::imgcodecs::IMREAD_GRAYSCALE, |rgb| {
+        rgb.chunks_exact(3)
+            .map(|p| {
+                ((299 * u32::from(p[0]) + 587 * u32::from(p[1]) + 114 * u32::from(p[2])) / 1000)
+                    as u8
+            })
+            .collect()
+    })
 }
 
 /// The board's inner corners in an 8-bit gray image (sub-pixel), or `None` when not found.

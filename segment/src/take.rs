@@ -25,9 +25,14 @@ pub fn depth_of(frame: &RgbdFrame) -> Result<Vec<u16>, SegmentError> {
     Ok(d.data.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect())
 }
 
-/// A frame's colour as packed 8-bit pixels (RGB as sent, BGR when decoded from JPEG: only
-/// colour statistics use it).
-pub fn colour_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
+/// The pixels of `colour`: rgb8 as sent (its length checked), JPEG decoded by OpenCV with
+/// `jpeg_flag` (`IMREAD_COLOR` gives BGR, `IMREAD_GRAYSCALE` gray) and checked against the
+/// size the message states. `rgb8` turns rgb8 bytes into the caller's form.
+pub(crate) fn pixels_of(
+    colour: &ColourImage,
+    jpeg_flag: i32,
+    rgb8: impl FnOnce(&[u8]) -> Vec<u8>,
+) -> Result<Vec<u8>, SegmentError> {
     let (width, height) = (u32::from(colour.width), u32::from(colour.height));
     let bad = || SegmentError::BadImage { len: colour.data.len(), width, height };
     match colour.encoding {
@@ -35,17 +40,23 @@ pub fn colour_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
             if colour.data.len() != (width * height * 3) as usize {
                 return Err(bad());
             }
-            Ok(colour.data.to_vec())
+            Ok(rgb8(&colour.data))
         }
         ColourEncoding::Jpeg => {
             let buf: Vector<u8> = Vector::from_slice(&colour.data);
-            let m = imgcodecs::imdecode(&buf, imgcodecs::IMREAD_COLOR)?;
+            let m = imgcodecs::imdecode(&buf, jpeg_flag)?;
             if m.cols() != width as i32 || m.rows() != height as i32 {
                 return Err(bad());
             }
             Ok(m.data_bytes()?.to_vec())
         }
     }
+}
+
+/// A frame's colour as packed 8-bit pixels (RGB as sent, BGR when decoded from JPEG: only
+/// colour statistics use it).
+pub fn colour_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
+    pixels_of(colour, imgcodecs::IMREAD_COLOR, <[u8]>::to_vec)
 }
 
 /// The camera a take's frames are segmented with.
