@@ -40,12 +40,21 @@ done
 for crate in vrgps-label vrgps-storage vrgps-sim vrgps-transport vrgps-record vrgps-realsense; do
   forbid "$crate" opencv "only vrgps-segment links OpenCV"
 done
-for crate in vrgps-server vrgps; do
+for crate in vrgps-server vrgps-export vrgps; do
   if cargo tree --locked -p "$crate" -e normal --depth 1 --prefix none 2>/dev/null | awk '{print $1}' | grep -qx opencv; then
     echo "architecture: $crate depends on opencv directly (only vrgps-segment links OpenCV)"
     fail=1
   fi
 done
+# Export reads the catalog and episode files and writes a dataset: no network, no server.
+for dep in tokio zenoh axum vrgps-server vrgps-transport vrgps-sim; do
+  forbid vrgps-export "$dep" "export is files in, files out"
+done
+# The headset core is plain C#: no UnityEngine in Runtime/Core.
+if grep -rn 'UnityEngine' unity-client/Runtime/Core; then
+  echo "architecture: unity-client/Runtime/Core references UnityEngine"
+  fail=1
+fi
 for dep in tokio zenoh axum rusqlite mcap vrgps-sim vrgps-storage; do
   forbid vrgps-segment "$dep" "segment is pure computation on images and poses"
 done

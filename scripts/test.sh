@@ -13,4 +13,7 @@ fi
 (cd tests/browser && npm ci --no-audit --no-fund --silent)
 
 .venv/bin/python -m unittest discover -s camera/tests
+# The headset client's C# core under Mono: its tests (every golden fixture) and the
+# headless headset that tests/unity_client.rs drives.
+bash unity-client/build.sh test
 cargo test --workspace --locked

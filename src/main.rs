@@ -2,7 +2,7 @@
 //! to a library crate; nothing else lives here.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
@@ -122,6 +122,86 @@ enum Command {
     /// Users of the review API.
     #[command(subcommand)]
     User(UserCommand),
+    /// Export episodes (accepted ones by default) as a training dataset: WebDataset tar
+    /// shards or a folder of PNG, NPY and JSON files, split by object, with a
+    /// manifest.json (docs/dataset.md). Run it again to resume an interrupted export.
+    Export(Box<ExportArgs>),
+}
+
+/// `vrgps export`.
+#[derive(Debug, clap::Args)]
+struct ExportArgs {
+    /// With `--format rerun`: the episode (an id, or an `.mcap` file) to write as a Rerun
+    /// recording.
+    episode: Option<String>,
+    /// The output directory (empty, or an interrupted export of the same plan); with
+    /// `--format rerun`, the `.rrd` file.
+    #[arg(long)]
+    out: PathBuf,
+    /// webdataset (tar shards), folder, or rerun (one episode as an .rrd recording; needs
+    /// a vrgps built with `--features rerun`).
+    #[arg(long, default_value = "webdataset")]
+    format: String,
+    /// Review state to export; `any` for every finished take.
+    #[arg(long, default_value = "accepted")]
+    review: String,
+    /// Recording state (complete, incomplete, recovered).
+    #[arg(long)]
+    state: Option<String>,
+    /// Part class.
+    #[arg(long)]
+    part_class: Option<String>,
+    /// Object id.
+    #[arg(long)]
+    object: Option<String>,
+    /// Annotator.
+    #[arg(long)]
+    annotator: Option<String>,
+    /// Rig.
+    #[arg(long)]
+    rig: Option<String>,
+    /// Takes started at or after, host clock, ns.
+    #[arg(long)]
+    from_ns: Option<i64>,
+    /// Takes started before.
+    #[arg(long)]
+    to_ns: Option<i64>,
+    /// Quality score at least.
+    #[arg(long)]
+    min_qa: Option<f64>,
+    /// Quality score at most.
+    #[arg(long)]
+    max_qa: Option<f64>,
+    /// A quality flag the take must have.
+    #[arg(long)]
+    flag: Option<String>,
+    /// Text the notes or the review reason must contain.
+    #[arg(long)]
+    text: Option<String>,
+    /// Seed of the object split and the point sampling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Shares of objects in train, val and test.
+    #[arg(long, default_value = "0.8,0.1,0.1")]
+    split: String,
+    /// Side of the square crops, pixels.
+    #[arg(long, default_value_t = 640)]
+    crop: u32,
+    /// Points per sample.
+    #[arg(long, default_value_t = 24_576)]
+    points: usize,
+    /// Frames per shard, about (shards end at episode boundaries).
+    #[arg(long, default_value_t = 2_000)]
+    shard_frames: u64,
+    /// Threads making samples.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// A TOML file layered over the embedded defaults.
+    #[arg(long, env = "VRGPS_CONFIG")]
+    config: Option<PathBuf>,
+    /// The data directory holding the catalog.
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
 }
 
 /// `vrgps user …`.
@@ -175,6 +255,10 @@ struct SessionArgs {
     /// Send as fast as the server takes it instead of in real time.
     #[arg(long)]
     fast: bool,
+    /// Play the camera only (CameraInfo and RGB-D frames over zenoh), for a headset client
+    /// of its own, such as the Unity app or its headless core.
+    #[arg(long)]
+    camera_only: bool,
     /// Write the ground truth (session.json, frames.jsonl) into this directory.
     #[arg(long)]
     truth: Option<PathBuf>,
@@ -313,6 +397,7 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Eval { predictions, ground_truth } => eval(&predictions, &ground_truth),
         Command::User(command) => user(command),
+        Command::Export(args) => export(*args),
         Command::RecordSession { out, rig, seconds, idle_s, zenoh_connect, zenoh_listen } => {
             let zenoh = (zenoh_listen, zenoh_connect);
             runtime.block_on(record_session(&out, &rig, seconds, idle_s, zenoh))
@@ -353,6 +438,7 @@ fn rig_options(
         },
         real_time: !session.fast,
         truth_dir: session.truth.clone(),
+        headset: !session.camera_only,
     }
 }
 
@@ -614,6 +700,137 @@ fn user(command: UserCommand) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+fn export(args: ExportArgs) -> anyhow::Result<()> {
+    let overrides =
+        vrgps_server::Overrides { data_dir: args.data_dir.clone(), ..Default::default() };
+    let config = Config::load(args.config.as_deref(), &overrides)?;
+    let format = match args.format.as_str() {
+        "webdataset" => vrgps_export::Format::Webdataset,
+        "folder" => vrgps_export::Format::Folder,
+        "rerun" => return export_rerun(&config.data_dir, args.episode.as_deref(), &args.out),
+        other => anyhow::bail!("unknown export format {other:?}: webdataset, folder or rerun"),
+    };
+    anyhow::ensure!(args.episode.is_none(), "an episode is given only with --format rerun");
+    let shares: Vec<f64> = args
+        .split
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--split {:?}: three numbers, train,val,test", args.split))?;
+    let [train, val, test] = shares[..] else {
+        anyhow::bail!("--split {:?}: three numbers, train,val,test", args.split);
+    };
+    let options = vrgps_export::ExportOptions {
+        format,
+        filter: vrgps_storage::EpisodeFilter {
+            review: (args.review != "any").then_some(args.review),
+            state: args.state,
+            part_class: args.part_class,
+            object: args.object,
+            annotator: args.annotator,
+            rig: args.rig,
+            from_ns: args.from_ns,
+            to_ns: args.to_ns,
+            min_qa: args.min_qa,
+            max_qa: args.max_qa,
+            flag: args.flag,
+            text: args.text,
+        },
+        seed: args.seed,
+        split: vrgps_export::SplitShares { train, val, test },
+        crop_px: args.crop,
+        points: args.points,
+        shard_frames: args.shard_frames,
+        threads: args.threads,
+    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("{}", args.out.display()))?;
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} frames · {per_sec} · {eta} left · {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let report = vrgps_export::export(&config.data_dir, &args.out, &options, &mut |p| {
+        bar.set_length(p.frames_total);
+        bar.set_position(p.frames_done);
+        bar.set_message(format!(
+            "{} samples · shard {}/{}",
+            p.samples, p.shards_done, p.shards_total
+        ));
+    })?;
+    bar.finish_and_clear();
+    let m = &report.manifest;
+    let count = |s: vrgps_export::Split| m.splits.get(&s).map_or(0, |c| c.samples);
+    use std::io::Write as _;
+    writeln!(
+        std::io::stdout(),
+        "exported {} samples from {} episodes into {} (train {}, val {}, test {}); {} shards written, {} resumed",
+        m.samples,
+        m.episodes.len(),
+        args.out.display(),
+        count(vrgps_export::Split::Train),
+        count(vrgps_export::Split::Val),
+        count(vrgps_export::Split::Test),
+        report.written,
+        report.resumed,
+    )?;
+    if !m.skipped.is_empty() {
+        let skipped: Vec<String> = m.skipped.iter().map(|(why, n)| format!("{why} {n}")).collect();
+        writeln!(std::io::stdout(), "frames without a sample: {}", skipped.join(", "))?;
+    }
+    Ok(())
+}
+
+#[cfg(feature = "rerun")]
+fn export_rerun(data_dir: &Path, episode: Option<&str>, out: &Path) -> anyhow::Result<()> {
+    let episode = episode.context("--format rerun needs an episode: an id or an .mcap file")?;
+    let as_file = PathBuf::from(episode);
+    let (path, source) = if as_file.is_file() {
+        let id = as_file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let source = vrgps_export::SourceEpisode {
+            id: id.trim_end_matches(".mcap").to_owned(),
+            object_id: String::new(),
+            part_class: String::new(),
+            file_path: as_file.display().to_string(),
+            sha256: String::new(),
+            frames: 0,
+            trims: Vec::new(),
+            qa_flags: Vec::new(),
+            qa_score: None,
+            annotator: String::new(),
+        };
+        (as_file, source)
+    } else {
+        let options = vrgps_export::ExportOptions {
+            filter: vrgps_storage::EpisodeFilter::default(),
+            ..Default::default()
+        };
+        let source = vrgps_export::source_episodes(data_dir, &options)?
+            .into_iter()
+            .find(|e| e.id == episode)
+            .with_context(|| format!("no episode {episode} in {}", data_dir.display()))?;
+        (data_dir.join(&source.file_path), source)
+    };
+    let report = vrgps_export::rerun_export::episode_to_rrd(&path, source, out)?;
+    use std::io::Write as _;
+    writeln!(
+        std::io::stdout(),
+        "wrote {} ({} frames, {} with labels and object points)",
+        out.display(),
+        report.frames,
+        report.labelled
+    )?;
+    Ok(())
+}
+
+#[cfg(not(feature = "rerun"))]
+fn export_rerun(_: &Path, _: Option<&str>, _: &Path) -> anyhow::Result<()> {
+    anyhow::bail!(
+        "this vrgps was built without Rerun: build it with `cargo build --features rerun`"
+    )
 }
 
 fn relabel(

@@ -5,63 +5,9 @@
 
 mod common;
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream};
 use std::process::Command;
 
 use common::RunningServer;
-
-/// One HTTP/1.1 request; (status, content type, body).
-fn request(
-    addr: SocketAddr,
-    method: &str,
-    path: &str,
-    token: &str,
-    extra: &[(&str, &str)],
-    body: &str,
-) -> (u16, String, Vec<u8>) {
-    let mut s = TcpStream::connect(addr).expect("connect");
-    let mut head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {token}\r\nConnection: close\r\nContent-Length: {}\r\n",
-        body.len()
-    );
-    for (k, v) in extra {
-        head.push_str(&format!("{k}: {v}\r\n"));
-    }
-    head.push_str("\r\n");
-    s.write_all(head.as_bytes()).expect("write");
-    s.write_all(body.as_bytes()).expect("write body");
-    let mut out = Vec::new();
-    s.read_to_end(&mut out).expect("read");
-    let split = out.windows(4).position(|w| w == b"\r\n\r\n").expect("headers end");
-    let headers = String::from_utf8_lossy(&out[..split]).to_string();
-    let status = headers[9..12].parse().expect("status");
-    let content_type = headers
-        .lines()
-        .find_map(|l| l.strip_prefix("content-type: "))
-        .unwrap_or_default()
-        .to_owned();
-    let mut body = out[split + 4..].to_vec();
-    if headers.to_ascii_lowercase().contains("transfer-encoding: chunked") {
-        body = dechunk(&body);
-    }
-    (status, content_type, body)
-}
-
-fn dechunk(mut b: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    loop {
-        let line = b.windows(2).position(|w| w == b"\r\n").expect("chunk size");
-        let size =
-            usize::from_str_radix(std::str::from_utf8(&b[..line]).expect("ascii").trim(), 16)
-                .expect("hex");
-        if size == 0 {
-            return out;
-        }
-        out.extend_from_slice(&b[line + 2..line + 2 + size]);
-        b = &b[line + 2 + size + 2..];
-    }
-}
 
 fn json(body: &[u8]) -> serde_json::Value {
     serde_json::from_slice(body)
@@ -112,21 +58,21 @@ fn a_reviewer_finds_previews_and_rejects_a_take() {
     let server = RunningServer::start_on(&data);
     let addr = server.http;
     let (status, _, body) =
-        request(addr, "GET", "/api/v1/episodes?part_class=lid", &token, &[], "");
+        common::request(addr, "GET", "/api/v1/episodes?part_class=lid", &token, &[], "");
     assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
     let page = json(&body);
     let episode = page["episodes"][0].clone();
     let id = episode["id"].as_str().expect("an episode").to_owned();
     assert_eq!(episode["review"], "new");
     let (status, _, body) =
-        request(addr, "GET", &format!("/api/v1/episodes/{id}"), &token, &[], "");
+        common::request(addr, "GET", &format!("/api/v1/episodes/{id}"), &token, &[], "");
     assert_eq!(status, 200);
     let detail = json(&body);
     assert!(detail["label_summary"]["segmentation"]["frames"].as_u64() > Some(100), "{detail}");
 
     // A frame preview (JPEG with the overlay), twice: the second from the cache.
     for _ in 0..2 {
-        let (status, kind, jpeg) = request(
+        let (status, kind, jpeg) = common::request(
             addr,
             "GET",
             &format!("/api/v1/episodes/{id}/frames/100/preview.jpg"),
@@ -137,7 +83,7 @@ fn a_reviewer_finds_previews_and_rejects_a_take() {
         assert_eq!((status, kind.as_str()), (200, "image/jpeg"));
         assert_eq!(&jpeg[..2], &[0xFF, 0xD8]);
     }
-    let (status, _, _) = request(
+    let (status, _, _) = common::request(
         addr,
         "GET",
         &format!("/api/v1/episodes/{id}/frames/99999/preview.jpg"),
@@ -146,7 +92,7 @@ fn a_reviewer_finds_previews_and_rejects_a_take() {
         "",
     );
     assert_eq!(status, 404);
-    let (status, kind, strip) = request(
+    let (status, kind, strip) = common::request(
         addr,
         "GET",
         &format!("/api/v1/episodes/{id}/thumbnails.jpg?count=6&width=80"),
@@ -158,7 +104,7 @@ fn a_reviewer_finds_previews_and_rejects_a_take() {
     assert!(strip.len() > 1000);
 
     // Reject it with a reason, with the ETag seen; the audit log has it.
-    let (status, _, body) = request(
+    let (status, _, body) = common::request(
         addr,
         "POST",
         &format!("/api/v1/episodes/{id}/review"),
@@ -168,7 +114,7 @@ fn a_reviewer_finds_previews_and_rejects_a_take() {
     );
     assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
     let (_, _, body) =
-        request(addr, "GET", &format!("/api/v1/audit?episode={id}"), &token, &[], "");
+        common::request(addr, "GET", &format!("/api/v1/audit?episode={id}"), &token, &[], "");
     let log = json(&body);
     assert_eq!(log[0]["detail"]["reason"], "lid slips out of the hand", "{log}");
     assert_eq!(log[0]["user"], "rob");

@@ -59,6 +59,18 @@ pub fn colour_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
     pixels_of(colour, imgcodecs::IMREAD_COLOR, <[u8]>::to_vec)
 }
 
+/// A frame's colour as packed RGB pixels: rgb8 as sent, JPEG decoded and turned from
+/// OpenCV's BGR (exports use it).
+pub fn rgb_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
+    let mut pixels = pixels_of(colour, imgcodecs::IMREAD_COLOR, <[u8]>::to_vec)?;
+    if colour.encoding == ColourEncoding::Jpeg {
+        for p in pixels.chunks_exact_mut(3) {
+            p.swap(0, 2);
+        }
+    }
+    Ok(pixels)
+}
+
 /// The camera a take's frames are segmented with.
 #[derive(Debug, Clone)]
 pub struct TakeCamera {

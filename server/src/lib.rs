@@ -171,6 +171,13 @@ impl Server {
             http_cancel.cancel();
         });
         let router = app(state.clone());
+        // No Nagle delay: clock pongs and acks are small and their latency is the clock
+        // fit's uncertainty.
+        let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+            if let Err(e) = tcp.set_nodelay(true) {
+                tracing::debug!("TCP_NODELAY: {e}");
+            }
+        });
         let served = axum::serve(listener, router)
             .with_graceful_shutdown(cancel.clone().cancelled_owned())
             .await

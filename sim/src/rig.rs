@@ -31,6 +31,9 @@ pub struct RigOptions {
     pub real_time: bool,
     /// Where to write the ground truth (`session.json`, `frames.jsonl`); none to skip.
     pub truth_dir: Option<PathBuf>,
+    /// Play the headset's streams too (false: the camera only, for a real or another
+    /// headset client that brings its own).
+    pub headset: bool,
 }
 
 /// What the rig did.
@@ -120,16 +123,22 @@ pub async fn run(
     let info = publisher(&zenoh, stream_key(&options.rig, Source::Camera, MessageType::CameraInfo))
         .await?;
 
-    let url = format!("ws://{}/v1/rigs/{}/headset", options.server, options.rig);
-    let mut request = url.into_client_request().map_err(|e| SimError::WebSocket(e.to_string()))?;
-    let bearer = format!("Bearer {}", options.token)
-        .parse()
-        .map_err(|_| SimError::WebSocket("token is not a valid header".into()))?;
-    request.headers_mut().insert("Authorization", bearer);
-    let (ws, _) = tokio_tungstenite::connect_async(request)
-        .await
-        .map_err(|e| SimError::WebSocket(e.to_string()))?;
-    let (mut ws_tx, mut ws_rx) = ws.split();
+    let (mut ws_tx, mut ws_rx) = if options.headset {
+        let url = format!("ws://{}/v1/rigs/{}/headset", options.server, options.rig);
+        let mut request =
+            url.into_client_request().map_err(|e| SimError::WebSocket(e.to_string()))?;
+        let bearer = format!("Bearer {}", options.token)
+            .parse()
+            .map_err(|_| SimError::WebSocket("token is not a valid header".into()))?;
+        request.headers_mut().insert("Authorization", bearer);
+        let (ws, _) = tokio_tungstenite::connect_async(request)
+            .await
+            .map_err(|e| SimError::WebSocket(e.to_string()))?;
+        let (tx, rx) = ws.split();
+        (Some(tx), Some(rx))
+    } else {
+        (None, None)
+    };
 
     let mut truth = match &options.truth_dir {
         Some(dir) => {
@@ -179,14 +188,16 @@ pub async fn run(
             tokio::time::sleep_until(t0 + Duration::from_nanos(event.deliver_ns.max(0) as u64))
                 .await;
             // Clock sync every 0.5 s, as the headset app does, on the real host clock.
-            if event.deliver_ns >= next_ping_ns {
+            if let Some(ws_tx) = ws_tx.as_mut()
+                && event.deliver_ns >= next_ping_ns
+            {
                 next_ping_ns += 500_000_000;
                 ping_seq += 1;
                 let ping = Message::ClockPing(ClockPing {
                     seq: ping_seq,
                     t1_headset_ns: session.headset_ns(elapsed_s(t0)),
                 });
-                send_ws(&mut ws_tx, &ping, &mut report).await?;
+                send_ws(ws_tx, &ping, &mut report).await?;
             }
         }
         if event.deliver_ns >= next_info_ns {
@@ -197,17 +208,20 @@ pub async fn run(
             });
             put(&info, &camera_info, &mut report).await?;
         }
-        match event.target {
-            Target::Headset => send_ws(&mut ws_tx, &event.message, &mut report).await?,
-            Target::Camera => put(&frames, &event.message, &mut report).await?,
+        match (event.target, ws_tx.as_mut()) {
+            (Target::Headset, Some(ws_tx)) => send_ws(ws_tx, &event.message, &mut report).await?,
+            (Target::Headset, None) => {}
+            (Target::Camera, _) => put(&frames, &event.message, &mut report).await?,
         }
         if let (Some(out), Some(t)) = (truth.as_mut(), &event.truth) {
             serde_json::to_writer(&mut *out, t).map_err(std::io::Error::other)?;
             std::io::Write::write_all(out, b"\n")?;
         }
         // Take what the server said so far without waiting.
-        while let Some(Some(Ok(reply))) = futures_util::FutureExt::now_or_never(ws_rx.next()) {
-            handle_reply(reply, &session, t0, &mut ws_tx, &mut report).await?;
+        if let (Some(ws_tx), Some(ws_rx)) = (ws_tx.as_mut(), ws_rx.as_mut()) {
+            while let Some(Some(Ok(reply))) = futures_util::FutureExt::now_or_never(ws_rx.next()) {
+                handle_reply(reply, &session, t0, ws_tx, &mut report).await?;
+            }
         }
     }
     if let Some(out) = truth.as_mut() {
@@ -220,17 +234,19 @@ pub async fn run(
     // Wait for the acks of every control message, then close.
     let controls = report.sent.get("session_control").copied().unwrap_or(0);
     let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    while report.acks + (report.rejects.len() as u64) < controls
-        && tokio::time::Instant::now() < deadline
-    {
-        match tokio::time::timeout_at(deadline, ws_rx.next()).await {
-            Ok(Some(Ok(reply))) => {
-                handle_reply(reply, &session, t0, &mut ws_tx, &mut report).await?
+    if let (Some(ws_tx), Some(ws_rx)) = (ws_tx.as_mut(), ws_rx.as_mut()) {
+        while report.acks + (report.rejects.len() as u64) < controls
+            && tokio::time::Instant::now() < deadline
+        {
+            match tokio::time::timeout_at(deadline, ws_rx.next()).await {
+                Ok(Some(Ok(reply))) => {
+                    handle_reply(reply, &session, t0, ws_tx, &mut report).await?
+                }
+                _ => break,
             }
-            _ => break,
         }
+        let _ = ws_tx.send(tungstenite::Message::Close(None)).await;
     }
-    let _ = ws_tx.send(tungstenite::Message::Close(None)).await;
     drop(frames);
     drop(info);
     let _ = zenoh.close().await;

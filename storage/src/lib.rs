@@ -22,6 +22,7 @@ mod read;
 mod recover;
 mod review;
 mod segments;
+mod stream;
 
 pub use catalog::{Catalog, EpisodeRow, LabelRecord, StoredCalibration};
 pub use episode::{
@@ -42,6 +43,7 @@ pub use review::{
     Role, User,
 };
 pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
+pub use stream::{FrameStream, StoredFrame, stream_frames};
 
 /// The catalog's file in a data directory.
 pub fn catalog_path(data_dir: &std::path::Path) -> std::path::PathBuf {

@@ -28,10 +28,10 @@ pub struct TakeFile {
 
 /// The parts of a frame found so far, by log time.
 #[derive(Default)]
-struct FrameParts {
-    index: Option<serde_json::Value>,
-    colour: Option<Bytes>,
-    depth: Option<Bytes>,
+pub(crate) struct FrameParts {
+    pub(crate) index: Option<serde_json::Value>,
+    pub(crate) colour: Option<Bytes>,
+    pub(crate) depth: Option<Bytes>,
 }
 
 /// Reads an episode file (finished or recovered).
@@ -106,7 +106,7 @@ pub(crate) fn parse_take(path: &Path, bytes: &[u8]) -> Result<TakeFile, StorageE
 }
 
 /// An `RgbdFrame` from its index and images; `None` when a part is missing (a torn tail).
-fn rebuild(parts: FrameParts) -> Option<RgbdFrame> {
+pub(crate) fn rebuild(parts: FrameParts) -> Option<RgbdFrame> {
     let index = parts.index?;
     let int = |v: &serde_json::Value, k: &str| v.get(k).and_then(serde_json::Value::as_i64);
     let (colour, depth) = (index.get("colour")?, index.get("depth")?);

@@ -43,9 +43,21 @@ impl RunningServer {
     }
 
     fn start_with(data_dir: tempfile::TempDir, data: &Path) -> RunningServer {
-        let zenoh_port = free_port();
+        Self::start_at(data_dir, data, 0, free_port())
+    }
+
+    /// Starts the binary on `data` with fixed ports (a restart that clients reconnect to);
+    /// `http_port` 0 picks a free one.
+    pub fn start_at(
+        data_dir: tempfile::TempDir,
+        data: &Path,
+        http_port: u16,
+        zenoh_port: u16,
+    ) -> RunningServer {
         let mut child = Command::new(env!("CARGO_BIN_EXE_vrgps"))
-            .args(["serve", "--http", "127.0.0.1:0"])
+            .arg("serve")
+            .arg("--http")
+            .arg(format!("127.0.0.1:{http_port}"))
             .arg("--data-dir")
             .arg(data)
             .arg("--zenoh-listen")
@@ -141,32 +153,64 @@ impl Drop for RunningServer {
 
 /// A minimal HTTP/1.1 GET: status and body.
 pub fn http_get(addr: SocketAddr, path: &str) -> (u16, String) {
-    let mut stream = TcpStream::connect(addr).expect("connect");
-    stream.set_read_timeout(Some(Duration::from_secs(10))).expect("timeout");
-    write!(stream, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n")
-        .expect("write");
-    let mut response = String::new();
-    stream.read_to_string(&mut response).expect("read");
-    let status = response.split(' ').nth(1).and_then(|s| s.parse().ok()).expect("status line");
-    let body = response.split_once("\r\n\r\n").map(|(_, b)| b.to_owned()).unwrap_or_default();
-    (status, dechunk(&body))
+    let (status, _, body) = request(addr, "GET", path, "", &[], "");
+    (status, String::from_utf8_lossy(&body).into_owned())
 }
 
-/// Undoes `Transfer-Encoding: chunked` if the body looks chunked.
-fn dechunk(body: &str) -> String {
-    let mut out = String::new();
-    let mut rest = body;
+/// One HTTP/1.1 request, with a bearer token unless `token` is empty; (status, content
+/// type, body).
+pub fn request(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    token: &str,
+    extra: &[(&str, &str)],
+    body: &str,
+) -> (u16, String, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(30))).expect("timeout");
+    let mut head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    if !token.is_empty() {
+        head.push_str(&format!("Authorization: Bearer {token}\r\n"));
+    }
+    for (k, v) in extra {
+        head.push_str(&format!("{k}: {v}\r\n"));
+    }
+    head.push_str("\r\n");
+    s.write_all(head.as_bytes()).expect("write");
+    s.write_all(body.as_bytes()).expect("write body");
+    let mut out = Vec::new();
+    s.read_to_end(&mut out).expect("read");
+    let split = out.windows(4).position(|w| w == b"\r\n\r\n").expect("headers end");
+    let headers = String::from_utf8_lossy(&out[..split]).to_string();
+    let status = headers[9..12].parse().expect("status");
+    let content_type = headers
+        .lines()
+        .find_map(|l| l.to_ascii_lowercase().strip_prefix("content-type: ").map(str::to_owned))
+        .unwrap_or_default();
+    let mut body = out[split + 4..].to_vec();
+    if headers.to_ascii_lowercase().contains("transfer-encoding: chunked") {
+        body = dechunk(&body);
+    }
+    (status, content_type, body)
+}
+
+/// Undoes `Transfer-Encoding: chunked`.
+fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
     loop {
-        let Some((size, after)) = rest.split_once("\r\n") else { return body.to_owned() };
-        let Ok(size) = usize::from_str_radix(size.trim(), 16) else { return body.to_owned() };
+        let line = b.windows(2).position(|w| w == b"\r\n").expect("chunk size");
+        let size =
+            usize::from_str_radix(std::str::from_utf8(&b[..line]).expect("ascii").trim(), 16)
+                .expect("hex");
         if size == 0 {
             return out;
         }
-        if after.len() < size {
-            return body.to_owned();
-        }
-        out.push_str(&after[..size]);
-        rest = after[size..].trim_start_matches("\r\n");
+        out.extend_from_slice(&b[line + 2..line + 2 + size]);
+        b = &b[line + 2 + size + 2..];
     }
 }
 

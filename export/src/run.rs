@@ -1,0 +1,450 @@
+//! The export's IO edge: the plan from the catalog, then each unfinished shard made by a
+//! reader thread (episode files streamed frame by frame), `threads` sample workers and the
+//! writer (this thread), with at most `WINDOW` frames in flight, so memory does not grow
+//! with the dataset. Finished shards are recorded in `.progress/`; a rerun with the same
+//! plan skips them.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::{Arc, Mutex};
+
+use serde::{Deserialize, Serialize};
+use vrgps_storage::{Catalog, EpisodeSort, catalog_path, stream_frames};
+
+use crate::ExportError;
+use crate::files::{ShardRecord, ShardWriter, remove_any, write_atomic};
+use crate::options::{ExportOptions, Format};
+use crate::plan::{Plan, PlannedShard, SourceEpisode};
+use crate::sample::{EpisodeContext, Sample, Skip, make_sample};
+use crate::split::Split;
+
+/// Frames between the reader and the writer at most.
+const WINDOW: usize = 8;
+
+/// The directory of an export's progress records.
+const PROGRESS_DIR: &str = ".progress";
+
+/// How far an export is.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Progress {
+    /// Frames looked at (of shards made in this run).
+    pub frames_done: u64,
+    /// Frames of the shards this run makes.
+    pub frames_total: u64,
+    /// Samples written in this run.
+    pub samples: u64,
+    /// Shards finished, resumed ones included.
+    pub shards_done: usize,
+    /// Shards in the plan.
+    pub shards_total: usize,
+    /// Shards found finished by an earlier run.
+    pub shards_resumed: usize,
+}
+
+/// What a finished shard's progress record holds.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct ShardDone {
+    record: ShardRecord,
+    split: Option<Split>,
+    /// Samples per episode id.
+    samples: BTreeMap<String, u64>,
+    /// Frames without a sample, per reason.
+    skipped: BTreeMap<String, u64>,
+}
+
+/// One episode in the manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ManifestEpisode {
+    /// Id.
+    pub id: String,
+    /// Object.
+    pub object_id: String,
+    /// Part class.
+    pub part_class: String,
+    /// Split.
+    pub split: Split,
+    /// The file, relative to the data directory.
+    pub file: String,
+    /// Its SHA-256 as catalogued.
+    pub sha256: String,
+    /// Frames in the file.
+    pub frames: u64,
+    /// Samples exported.
+    pub samples: u64,
+    /// The shard holding them.
+    pub shard: String,
+}
+
+/// Counts of one split.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SplitCounts {
+    /// Objects.
+    pub objects: usize,
+    /// Episodes.
+    pub episodes: usize,
+    /// Samples.
+    pub samples: u64,
+}
+
+/// `manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Version of this layout.
+    pub format_version: u32,
+    /// The vrgps version that wrote it.
+    pub vrgps_version: String,
+    /// The plan's fingerprint.
+    pub fingerprint: String,
+    /// The options.
+    pub options: ExportOptions,
+    /// Samples in all.
+    pub samples: u64,
+    /// Frames without a sample, per reason.
+    pub skipped: BTreeMap<String, u64>,
+    /// Counts per split.
+    pub splits: BTreeMap<Split, SplitCounts>,
+    /// Samples per part class.
+    pub classes: BTreeMap<String, u64>,
+    /// Objects per split.
+    pub objects: BTreeMap<Split, Vec<String>>,
+    /// The source episodes.
+    pub episodes: Vec<ManifestEpisode>,
+    /// The shards, with their split.
+    pub shards: Vec<(Split, ShardRecord)>,
+}
+
+/// What [`export`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportReport {
+    /// The manifest written.
+    pub manifest: Manifest,
+    /// Shards made in this run.
+    pub written: usize,
+    /// Shards an earlier run had finished.
+    pub resumed: usize,
+}
+
+/// The episodes of `data_dir`'s catalog that `options` selects, with their trims.
+pub fn source_episodes(
+    data_dir: &Path,
+    options: &ExportOptions,
+) -> Result<Vec<SourceEpisode>, ExportError> {
+    let catalog = Catalog::open(&catalog_path(data_dir))?;
+    let mut out = Vec::new();
+    let mut after = None;
+    loop {
+        let (page, next) =
+            catalog.list_episodes(&options.filter, EpisodeSort::Newest, after.as_ref(), 500)?;
+        for s in page {
+            let Some(row) = catalog.episode(&s.id)? else { continue };
+            let trims = catalog
+                .frame_ranges(&s.id)?
+                .into_iter()
+                .filter(|r| r.kind == "trim")
+                .map(|r| [r.first_frame.max(0) as u64, r.last_frame.max(0) as u64])
+                .collect();
+            out.push(SourceEpisode {
+                id: s.id,
+                object_id: s.object_id,
+                part_class: s.part_class,
+                file_path: row.file_path,
+                sha256: row.sha256.unwrap_or_default(),
+                frames: s.frames,
+                trims,
+                qa_flags: s.qa_flags,
+                qa_score: s.qa_score,
+                annotator: s.annotator,
+            });
+        }
+        match next {
+            Some(c) => after = Some(c),
+            None => break,
+        }
+    }
+    Ok(out)
+}
+
+/// Exports the episodes of `data_dir` that `options` selects into `out`, resuming an
+/// interrupted export of the same plan there; `progress` is called after every frame.
+pub fn export(
+    data_dir: &Path,
+    out: &Path,
+    options: &ExportOptions,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<ExportReport, ExportError> {
+    options.check()?;
+    let plan = Plan::new(source_episodes(data_dir, options)?, options);
+    let state = out.join(PROGRESS_DIR);
+    std::fs::create_dir_all(&state).map_err(ExportError::io(&state))?;
+    let plan_file = state.join("plan.json");
+    match std::fs::read_to_string(&plan_file) {
+        Ok(found) if found.trim() != plan.fingerprint => {
+            return Err(ExportError::OtherExport {
+                dir: out.display().to_string(),
+                found: found.trim().to_owned(),
+                wanted: plan.fingerprint.clone(),
+            });
+        }
+        Ok(_) => {}
+        Err(_) => {
+            let leftovers = std::fs::read_dir(out)
+                .map_err(ExportError::io(out))?
+                .filter_map(Result::ok)
+                .any(|e| e.file_name() != PROGRESS_DIR);
+            if leftovers {
+                return Err(ExportError::OtherExport {
+                    dir: out.display().to_string(),
+                    found: "none (files that are not an export)".into(),
+                    wanted: plan.fingerprint.clone(),
+                });
+            }
+            write_atomic(&plan_file, plan.fingerprint.as_bytes())?;
+        }
+    }
+
+    clean_partial(out)?;
+    let folder = options.format == Format::Folder;
+    let done_path = |s: &PlannedShard| state.join(format!("{}.json", s.name));
+    let finished = |s: &PlannedShard| -> Option<ShardDone> {
+        let done: ShardDone = serde_json::from_slice(&std::fs::read(done_path(s)).ok()?).ok()?;
+        let path = out.join(&done.record.path);
+        path.exists().then_some(done)
+    };
+    let mut dones: Vec<Option<ShardDone>> = plan.shards.iter().map(finished).collect();
+    let mut p = Progress {
+        shards_total: plan.shards.len(),
+        shards_resumed: dones.iter().filter(|d| d.is_some()).count(),
+        ..Default::default()
+    };
+    p.shards_done = p.shards_resumed;
+    p.frames_total =
+        plan.shards.iter().zip(&dones).filter(|(_, d)| d.is_none()).map(|(s, _)| s.frames).sum();
+    progress(&p);
+    for (shard, done) in plan.shards.iter().zip(dones.iter_mut()) {
+        if done.is_some() {
+            continue;
+        }
+        let made = make_shard(data_dir, out, folder, &plan, shard, options, &mut p, progress)?;
+        write_atomic(&done_path(shard), &serde_json::to_vec(&made).unwrap_or_default())?;
+        *done = Some(made);
+        p.shards_done += 1;
+        progress(&p);
+    }
+    let dones: Vec<ShardDone> = dones.into_iter().flatten().collect();
+    let manifest = manifest(&plan, options, &dones);
+    let mut bytes = serde_json::to_vec_pretty(&manifest).unwrap_or_default();
+    bytes.push(b'\n');
+    write_atomic(&out.join("manifest.json"), &bytes)?;
+    Ok(ExportReport {
+        manifest,
+        written: p.shards_done - p.shards_resumed,
+        resumed: p.shards_resumed,
+    })
+}
+
+/// A frame to make a sample of.
+struct Job {
+    seq: u64,
+    ctx: Arc<EpisodeContext>,
+    frame: vrgps_storage::StoredFrame,
+}
+
+type Made = (u64, Arc<EpisodeContext>, Result<Sample, Skip>);
+
+#[allow(clippy::too_many_arguments)]
+fn make_shard(
+    data_dir: &Path,
+    out: &Path,
+    folder: bool,
+    plan: &Plan,
+    shard: &PlannedShard,
+    options: &ExportOptions,
+    p: &mut Progress,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<ShardDone, ExportError> {
+    let mut writer = ShardWriter::create(out, &shard.name, folder)?;
+    let mut done = ShardDone { split: Some(shard.split), ..Default::default() };
+    for i in &shard.episodes {
+        done.samples.insert(plan.episodes[*i].0.id.clone(), 0);
+    }
+    let (jobs_tx, jobs_rx) = sync_channel::<Job>(WINDOW);
+    let (made_tx, made_rx) = sync_channel::<Made>(WINDOW);
+    let (tickets_tx, tickets_rx) = sync_channel::<()>(WINDOW);
+    for _ in 0..WINDOW {
+        let _ = tickets_tx.send(());
+    }
+    let jobs_rx = Arc::new(Mutex::new(jobs_rx));
+    std::thread::scope(|scope| -> Result<(), ExportError> {
+        let reader = scope.spawn(|| read_shard(data_dir, plan, shard, jobs_tx, tickets_rx));
+        for _ in 0..options.threads {
+            let (rx, tx) = (Arc::clone(&jobs_rx), made_tx.clone());
+            scope.spawn(move || work(&rx, &tx, options));
+        }
+        drop(made_tx);
+        let mut next = 0u64;
+        let mut waiting: BTreeMap<u64, (Arc<EpisodeContext>, Result<Sample, Skip>)> =
+            BTreeMap::new();
+        let mut failed = None;
+        for (seq, ctx, result) in made_rx.iter() {
+            waiting.insert(seq, (ctx, result));
+            while let Some((ctx, result)) = waiting.remove(&next) {
+                next += 1;
+                let _ = tickets_tx.send(());
+                p.frames_done += 1;
+                match result {
+                    Ok(sample) if failed.is_none() => {
+                        if let Err(e) = writer.add(&sample) {
+                            failed = Some(e);
+                            continue;
+                        }
+                        *done.samples.entry(ctx.episode.id.clone()).or_default() += 1;
+                        p.samples += 1;
+                    }
+                    Ok(_) => {}
+                    Err(skip) => *done.skipped.entry(skip.name().to_owned()).or_default() += 1,
+                }
+                progress(p);
+            }
+            if failed.is_some() {
+                break;
+            }
+        }
+        // Let a reader blocked on a full window end.
+        drop(tickets_tx);
+        drop(made_rx);
+        let read = reader.join().map_err(|_| ExportError::Worker("the reader panicked".into()))?;
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        read
+    })?;
+    done.record = writer.finish()?;
+    Ok(done)
+}
+
+/// The reader: every frame of the shard's episodes, in order, as jobs.
+fn read_shard(
+    data_dir: &Path,
+    plan: &Plan,
+    shard: &PlannedShard,
+    jobs: SyncSender<Job>,
+    tickets: Receiver<()>,
+) -> Result<(), ExportError> {
+    let mut seq = 0u64;
+    for i in &shard.episodes {
+        let (episode, split) = &plan.episodes[*i];
+        let path: PathBuf = data_dir.join(&episode.file_path);
+        let mut frames = stream_frames(&path)?;
+        let mut ctx: Option<Arc<EpisodeContext>> = None;
+        while let Some(frame) = frames.next() {
+            let frame = frame?;
+            let ctx = match &ctx {
+                Some(c) => Arc::clone(c),
+                None => {
+                    let camera = frames.camera().cloned().ok_or_else(|| ExportError::Episode {
+                        episode: episode.id.clone(),
+                        reason: "no camera description before its first frame".into(),
+                    })?;
+                    let made =
+                        EpisodeContext::new(episode.clone(), *split, camera).ok_or_else(|| {
+                            ExportError::Episode {
+                                episode: episode.id.clone(),
+                                reason: "its camera cannot be modelled".into(),
+                            }
+                        })?;
+                    Arc::clone(ctx.insert(Arc::new(made)))
+                }
+            };
+            // The writer has stopped: nothing more to read.
+            if tickets.recv().is_err() || jobs.send(Job { seq, ctx, frame }).is_err() {
+                return Ok(());
+            }
+            seq += 1;
+        }
+    }
+    Ok(())
+}
+
+/// A sample worker.
+fn work(jobs: &Mutex<Receiver<Job>>, made: &SyncSender<Made>, options: &ExportOptions) {
+    loop {
+        let job = match jobs.lock() {
+            Ok(rx) => rx.recv(),
+            Err(_) => return,
+        };
+        let Ok(job) = job else { return };
+        let result =
+            make_sample(&job.ctx, &job.frame, options.crop_px, options.points, options.seed);
+        if made.send((job.seq, job.ctx, result)).is_err() {
+            return;
+        }
+    }
+}
+
+fn manifest(plan: &Plan, options: &ExportOptions, dones: &[ShardDone]) -> Manifest {
+    let mut samples_of: BTreeMap<&str, (u64, &str)> = BTreeMap::new();
+    let mut skipped: BTreeMap<String, u64> = BTreeMap::new();
+    for d in dones {
+        for (id, n) in &d.samples {
+            samples_of.insert(id.as_str(), (*n, d.record.name.as_str()));
+        }
+        for (why, n) in &d.skipped {
+            *skipped.entry(why.clone()).or_default() += n;
+        }
+    }
+    let mut splits: BTreeMap<Split, SplitCounts> = BTreeMap::new();
+    let mut objects: BTreeMap<Split, Vec<String>> = BTreeMap::new();
+    let mut classes: BTreeMap<String, u64> = BTreeMap::new();
+    let mut episodes = Vec::new();
+    for (e, split) in &plan.episodes {
+        let (samples, shard) = samples_of.get(e.id.as_str()).copied().unwrap_or((0, ""));
+        let c = splits.entry(*split).or_default();
+        c.episodes += 1;
+        c.samples += samples;
+        let objs = objects.entry(*split).or_default();
+        if !objs.contains(&e.object_id) {
+            objs.push(e.object_id.clone());
+        }
+        *classes.entry(e.part_class.clone()).or_default() += samples;
+        episodes.push(ManifestEpisode {
+            id: e.id.clone(),
+            object_id: e.object_id.clone(),
+            part_class: e.part_class.clone(),
+            split: *split,
+            file: e.file_path.clone(),
+            sha256: e.sha256.clone(),
+            frames: e.frames,
+            samples,
+            shard: shard.to_owned(),
+        });
+    }
+    for (split, objs) in objects.iter_mut() {
+        objs.sort();
+        splits.entry(*split).or_default().objects = objs.len();
+    }
+    Manifest {
+        format_version: 1,
+        vrgps_version: env!("CARGO_PKG_VERSION").to_owned(),
+        fingerprint: plan.fingerprint.clone(),
+        options: ExportOptions { threads: 0, ..options.clone() },
+        samples: episodes.iter().map(|e| e.samples).sum(),
+        skipped,
+        splits,
+        classes,
+        objects,
+        episodes,
+        shards: dones.iter().map(|d| (d.split.unwrap_or(Split::Train), d.record.clone())).collect(),
+    }
+}
+
+/// Removes what an interrupted run left half-written (`*.part`) in `out`.
+pub fn clean_partial(out: &Path) -> Result<(), ExportError> {
+    let Ok(entries) = std::fs::read_dir(out) else { return Ok(()) };
+    for e in entries.filter_map(Result::ok) {
+        if e.file_name().to_string_lossy().ends_with(".part") {
+            remove_any(&e.path())?;
+        }
+    }
+    Ok(())
+}

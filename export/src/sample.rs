@@ -1,0 +1,678 @@
+//! One training sample from one stored frame (sans-IO): the square crop around the
+//! object's mask (colour, depth, mask, resized to the export's size, with the crop's
+//! intrinsics), the object's points sampled to a fixed count, and the GPS labels in the
+//! camera frame and in the paper's unit-cube normalisation.
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use vrgps_geometry::RayTable;
+use vrgps_protocol::{CameraInfo, DistortionModel, PartClass};
+use vrgps_storage::StoredFrame;
+
+use crate::files::{npy, png_gray8, png_rgb8};
+use crate::plan::SourceEpisode;
+use crate::split::Split;
+
+/// Why a frame gives no sample.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Skip {
+    /// In a trimmed frame range.
+    Trimmed,
+    /// No labels, or no q1, q2 or p.
+    NoLabel,
+    /// No mask, or an empty one.
+    NoMask,
+    /// The mask has no pixel with depth.
+    NoPoints,
+    /// The images cannot be read.
+    BadImage,
+}
+
+impl Skip {
+    /// Its name in the manifest.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Skip::Trimmed => "trimmed",
+            Skip::NoLabel => "no_label",
+            Skip::NoMask => "no_mask",
+            Skip::NoPoints => "no_points",
+            Skip::BadImage => "bad_image",
+        }
+    }
+}
+
+/// Revolute or prismatic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Joint {
+    /// About the axis q1–q2.
+    Revolute,
+    /// Along it.
+    Prismatic,
+}
+
+/// What every sample of one episode shares.
+#[derive(Debug, Clone)]
+pub struct EpisodeContext {
+    /// The episode.
+    pub episode: SourceEpisode,
+    /// Its split.
+    pub split: Split,
+    /// Its joint.
+    pub joint: Joint,
+    /// Its camera.
+    pub camera: CameraInfo,
+    /// The colour camera's rays.
+    pub rays: RayTable,
+}
+
+impl EpisodeContext {
+    /// The context of `episode`, seen by `camera`; `None` when the camera cannot be modelled.
+    pub fn new(episode: SourceEpisode, split: Split, camera: CameraInfo) -> Option<EpisodeContext> {
+        let model = vrgps_geometry::CameraModel::from_intrinsics(&camera.colour).ok()?;
+        let joint = match PartClass::ALL.iter().find(|c| c.name() == episode.part_class) {
+            Some(c) if c.is_prismatic() => Joint::Prismatic,
+            _ => Joint::Revolute,
+        };
+        Some(EpisodeContext { episode, split, joint, camera, rays: RayTable::new(&model) })
+    }
+}
+
+/// A sample's files, `(field, bytes)`, in the order they are stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// `<episode>_<frame index, 6 digits>`: the WebDataset key.
+    pub key: String,
+    /// `colour.png`, `depth.npy`, `mask.png`, `xyz.npy`, `rgb.npy`, `json`.
+    pub files: Vec<(&'static str, Vec<u8>)>,
+}
+
+/// The fields of a `/gps/labels` message an export uses.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default)]
+struct LabelView {
+    frame_number: u64,
+    q1: Option<[f64; 3]>,
+    q2: Option<[f64; 3]>,
+    p: Option<[f64; 3]>,
+    m: Option<[f64; 3]>,
+    pose: Option<String>,
+    hand: Option<String>,
+    pose_degraded: bool,
+    hand_confidence: f32,
+    p_in_image: Option<bool>,
+    axis_centre: Option<String>,
+    object_box: Option<BoxView>,
+}
+
+/// The fields of a `/segment/info` message an export uses.
+#[derive(Debug, Default, Deserialize)]
+#[serde(default)]
+struct SegmentView {
+    width: u32,
+    height: u32,
+    confidence: f32,
+    flags: Vec<String>,
+    mask_runs: Vec<u32>,
+}
+
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize)]
+struct BoxView {
+    min: [f64; 3],
+    max: [f64; 3],
+}
+
+/// Where the crop lies in the source image: a square of `side` pixels at `(x0, y0)`
+/// (either may be negative, or the square larger than the image: padded with zeros).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Crop {
+    /// Left edge, source pixels.
+    pub x0: i64,
+    /// Top edge.
+    pub y0: i64,
+    /// Side, source pixels.
+    pub side: u32,
+    /// Side of the stored crop, pixels.
+    pub size: u32,
+}
+
+impl Crop {
+    /// The crop around the box `[bx0, bx1) × [by0, by1)` of an image `width × height`: the
+    /// box's larger side plus 10 % each way, at least `size` (so an object that fits is
+    /// cropped at its own resolution) or the image's larger side if smaller, centred on the
+    /// box and moved inside the image where it fits.
+    pub fn around(bbox: [u32; 4], width: u32, height: u32, size: u32) -> Crop {
+        let [bx0, by0, bx1, by1] = bbox.map(i64::from);
+        let longest = (bx1 - bx0).max(by1 - by0) as f64;
+        let floor = size.min(width.max(height));
+        let side = ((longest * 1.2).ceil() as u32).max(floor).max(1);
+        let place = |lo: i64, hi: i64, extent: u32| -> i64 {
+            let (s, e) = (i64::from(side), i64::from(extent));
+            let start = (lo + hi - s).div_euclid(2);
+            if s <= e { start.clamp(0, e - s) } else { (e - s).div_euclid(2) }
+        };
+        Crop { x0: place(bx0, bx1, width), y0: place(by0, by1, height), side, size }
+    }
+
+    /// Stored pixels per source pixel.
+    pub fn scale(&self) -> f64 {
+        f64::from(self.size) / f64::from(self.side)
+    }
+
+    /// The source coordinate of a stored pixel's centre (pixel centres at integers).
+    fn source(&self, origin: i64, out: u32) -> f64 {
+        origin as f64 + (f64::from(out) + 0.5) / self.scale() - 0.5
+    }
+}
+
+/// The crop's pinhole: the source intrinsics shifted and scaled (distortion coefficients
+/// act on normalised coordinates and carry over unchanged).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CropIntrinsics {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Focal length x, pixels.
+    pub fx: f64,
+    /// Focal length y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels.
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// Distortion model.
+    pub model: DistortionModel,
+    /// Its coefficients `[k1, k2, p1, p2, k3]`.
+    pub coeffs: [f32; 5],
+}
+
+/// The intrinsics of `crop` of an image with `camera`'s colour intrinsics.
+pub fn crop_intrinsics(camera: &CameraInfo, crop: &Crop) -> CropIntrinsics {
+    let c = &camera.colour;
+    let s = crop.scale();
+    CropIntrinsics {
+        width: crop.size,
+        height: crop.size,
+        fx: f64::from(c.fx) * s,
+        fy: f64::from(c.fy) * s,
+        cx: (f64::from(c.cx) - crop.x0 as f64 + 0.5) * s - 0.5,
+        cy: (f64::from(c.cy) - crop.y0 as f64 + 0.5) * s - 0.5,
+        model: c.model,
+        coeffs: c.coeffs,
+    }
+}
+
+/// One output pixel's two source pixels along an axis and their weights (a tap outside
+/// the image has weight 0: zeros are blended in at the edges).
+#[derive(Clone, Copy)]
+struct Tap {
+    i0: usize,
+    i1: usize,
+    w0: f32,
+    w1: f32,
+}
+
+fn taps(crop: &Crop, origin: i64, extent: u32) -> Vec<Tap> {
+    (0..crop.size)
+        .map(|o| {
+            let s = crop.source(origin, o);
+            let f = s.floor();
+            let w = (s - f) as f32;
+            let inside = |i: f64| i >= 0.0 && i < f64::from(extent);
+            let (a, b) = (inside(f), inside(f + 1.0));
+            Tap {
+                i0: if a { f as usize } else { 0 },
+                i1: if b { (f + 1.0) as usize } else { 0 },
+                w0: if a { 1.0 - w } else { 0.0 },
+                w1: if b { w } else { 0.0 },
+            }
+        })
+        .collect()
+}
+
+/// The bilinear resampling of `crop` of an RGB image (zeros outside it).
+pub fn crop_rgb(rgb: &[u8], width: u32, height: u32, crop: &Crop) -> Vec<u8> {
+    let (xs, ys) = (taps(crop, crop.x0, width), taps(crop, crop.y0, height));
+    let (n, stride) = (crop.size as usize, width as usize * 3);
+    let mut out = vec![0u8; n * n * 3];
+    for (ty, row_out) in ys.iter().zip(out.chunks_exact_mut(n * 3)) {
+        if ty.w0 == 0.0 && ty.w1 == 0.0 {
+            continue;
+        }
+        let (r0, r1) = (&rgb[ty.i0 * stride..][..stride], &rgb[ty.i1 * stride..][..stride]);
+        for (tx, px) in xs.iter().zip(row_out.chunks_exact_mut(3)) {
+            let (a, b) = (tx.i0 * 3, tx.i1 * 3);
+            for c in 0..3 {
+                let top = f32::from(r0[a + c]) * tx.w0 + f32::from(r0[b + c]) * tx.w1;
+                let bottom = f32::from(r1[a + c]) * tx.w0 + f32::from(r1[b + c]) * tx.w1;
+                px[c] = (top * ty.w0 + bottom * ty.w1 + 0.5) as u8;
+            }
+        }
+    }
+    out
+}
+
+/// The nearest-neighbour resampling of `crop` of a one-channel image (zeros outside it):
+/// depth values are never mixed.
+pub fn crop_nearest<T: Copy + Default>(
+    image: &[T],
+    width: u32,
+    height: u32,
+    crop: &Crop,
+) -> Vec<T> {
+    let index = |origin: i64, extent: u32| -> Vec<Option<usize>> {
+        (0..crop.size)
+            .map(|o| {
+                let s = crop.source(origin, o).round();
+                (s >= 0.0 && s < f64::from(extent)).then_some(s as usize)
+            })
+            .collect()
+    };
+    let (xs, ys) = (index(crop.x0, width), index(crop.y0, height));
+    let n = crop.size as usize;
+    let mut out = vec![T::default(); n * n];
+    for (oy, y) in ys.iter().enumerate() {
+        let Some(y) = y else { continue };
+        let src = &image[y * width as usize..(y + 1) * width as usize];
+        for (o, x) in out[oy * n..(oy + 1) * n].iter_mut().zip(&xs) {
+            if let Some(x) = x {
+                *o = src[*x];
+            }
+        }
+    }
+    out
+}
+
+/// A small deterministic generator (SplitMix64) for the point sampling.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `0..n` (n > 0), by Lemire's multiply-shift.
+    fn below(&mut self, n: usize) -> usize {
+        ((u128::from(self.next()) * n as u128) >> 64) as usize
+    }
+}
+
+/// `count` indexes into `0..n` (n > 0): distinct when `n ≥ count` (a partial Fisher–Yates
+/// shuffle), else every index once and the rest drawn again at random.
+pub fn sample_indexes(n: usize, count: usize, seed: u64) -> Vec<usize> {
+    let mut rng = SplitMix(seed);
+    let mut all: Vec<usize> = (0..n).collect();
+    if n >= count {
+        for i in 0..count {
+            let j = i + rng.below(n - i);
+            all.swap(i, j);
+        }
+        all.truncate(count);
+        all
+    } else {
+        let extra: Vec<usize> = (n..count).map(|_| rng.below(n)).collect();
+        all.extend(extra);
+        all
+    }
+}
+
+/// The seed of one frame's point sampling.
+fn frame_seed(seed: u64, episode: &str, index: u64) -> u64 {
+    let mut h = Sha256::new();
+    h.update(b"vrgps-points\0");
+    h.update(seed.to_le_bytes());
+    h.update(episode.as_bytes());
+    h.update(index.to_le_bytes());
+    let mut top = [0u8; 8];
+    top.copy_from_slice(&h.finalize()[..8]);
+    u64::from_le_bytes(top)
+}
+
+/// The paper's unit-cube normalisation: the object box's centre to 0, its largest
+/// half-extent to 1.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Normalisation {
+    /// The box's centre, camera frame, metres.
+    pub centre: [f64; 3],
+    /// Its largest half-extent, metres.
+    pub scale: f64,
+    /// The box's smallest corner.
+    pub box_min: [f64; 3],
+    /// Its largest corner.
+    pub box_max: [f64; 3],
+}
+
+impl Normalisation {
+    fn of(b: BoxView) -> Option<Normalisation> {
+        let centre = [0, 1, 2].map(|i| (b.min[i] + b.max[i]) / 2.0);
+        let scale = (0..3).map(|i| (b.max[i] - b.min[i]) / 2.0).fold(0.0, f64::max);
+        (scale > 0.0 && scale.is_finite()).then_some(Normalisation {
+            centre,
+            scale,
+            box_min: b.min,
+            box_max: b.max,
+        })
+    }
+
+    /// `p` in the cube.
+    pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
+        [0, 1, 2].map(|i| (p[i] - self.centre[i]) / self.scale)
+    }
+}
+
+#[derive(Serialize)]
+struct Points4<T> {
+    q1: T,
+    q2: T,
+    p: T,
+    m: Option<T>,
+}
+
+/// The sample's JSON (`docs/dataset.md` lists every field).
+#[derive(Serialize)]
+struct SampleJson<'a> {
+    key: &'a str,
+    episode_id: &'a str,
+    frame_index: u64,
+    frame_number: u64,
+    host_ns: i64,
+    object_id: &'a str,
+    part_class: &'a str,
+    joint_type: Joint,
+    split: Split,
+    annotator: &'a str,
+    gps: Points4<[f64; 3]>,
+    gps_normalised: Points4<[f64; 3]>,
+    normalisation: Normalisation,
+    intrinsics: CropIntrinsics,
+    crop: Crop,
+    depth_scale_m: f32,
+    points: PointsJson,
+    segment_confidence: f32,
+    axis_centre: Option<String>,
+    hand_confidence: f32,
+    qa_flags: &'a [String],
+    qa_score: Option<f64>,
+    frame_flags: Vec<String>,
+}
+
+#[derive(Serialize)]
+struct PointsJson {
+    count: usize,
+    distinct: usize,
+}
+
+/// A frame decoded: its labels, images, mask and the object's pixels with depth.
+pub struct DecodedFrame {
+    label: LabelView,
+    seg: SegmentView,
+    /// q1, q2 and p, camera frame, metres.
+    pub gps: [[f64; 3]; 3],
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// The object mask, 0/1, row-major.
+    pub mask: Vec<u8>,
+    /// Depth, depth units, row-major.
+    pub depth: Vec<u16>,
+    /// Colour, packed RGB.
+    pub rgb: Vec<u8>,
+    /// The mask's box `[x0, y0, x1, y1)`.
+    pub bbox: [u32; 4],
+    /// The mask's pixels with depth (row-major indexes).
+    pub inside: Vec<u32>,
+}
+
+impl DecodedFrame {
+    /// The object's points at `picks` (indexes into `inside`): camera frame, metres, and
+    /// their colours.
+    pub fn points(
+        &self,
+        ctx: &EpisodeContext,
+        picks: &[usize],
+    ) -> Result<(Vec<f32>, Vec<u8>), Skip> {
+        let scale_m = f64::from(ctx.camera.depth_scale_m);
+        let mut xyz = Vec::with_capacity(picks.len() * 3);
+        let mut colours = Vec::with_capacity(picks.len() * 3);
+        for k in picks {
+            let i = self.inside[*k] as usize;
+            let (u, v) = ((i as u32) % self.width, (i as u32) / self.width);
+            let Some(q) = ctx.rays.deproject(u, v, f64::from(self.depth[i]) * scale_m) else {
+                return Err(Skip::BadImage);
+            };
+            xyz.extend([q.x as f32, q.y as f32, q.z as f32]);
+            colours.extend_from_slice(&self.rgb[i * 3..i * 3 + 3]);
+        }
+        Ok((xyz, colours))
+    }
+}
+
+/// Decodes `frame` of the episode of `ctx`, or says why it gives no sample.
+pub fn decode_frame(ctx: &EpisodeContext, frame: &StoredFrame) -> Result<DecodedFrame, Skip> {
+    if ctx.episode.trimmed(frame.index) {
+        return Err(Skip::Trimmed);
+    }
+    let label: LabelView =
+        frame.label.as_ref().and_then(|b| serde_json::from_slice(b).ok()).ok_or(Skip::NoLabel)?;
+    let (Some(q1), Some(q2), Some(p)) = (label.q1, label.q2, label.p) else {
+        return Err(Skip::NoLabel);
+    };
+    let seg: SegmentView =
+        frame.segment.as_ref().and_then(|b| serde_json::from_slice(b).ok()).ok_or(Skip::NoMask)?;
+    let (width, height) =
+        (u32::from(frame.frame.colour.width), u32::from(frame.frame.colour.height));
+    let n = (width * height) as usize;
+    if seg.width != width
+        || seg.height != height
+        || seg.mask_runs.iter().map(|r| *r as usize).sum::<usize>() != n
+    {
+        return Err(Skip::NoMask);
+    }
+    let mask = vrgps_segment::mask_from_runs(&seg.mask_runs);
+    let depth = vrgps_segment::depth_of(&frame.frame).map_err(|_| Skip::BadImage)?;
+    let rgb = vrgps_segment::rgb_of(&frame.frame.colour).map_err(|_| Skip::BadImage)?;
+    if ctx.rays.width != width || ctx.rays.height != height {
+        return Err(Skip::BadImage);
+    }
+    // The mask's box and the object's pixels with depth.
+    let mut bbox = [u32::MAX, u32::MAX, 0, 0];
+    let mut inside: Vec<u32> = Vec::new();
+    for (i, m) in mask.iter().enumerate() {
+        if *m == 0 {
+            continue;
+        }
+        let (x, y) = ((i as u32) % width, (i as u32) / width);
+        bbox = [bbox[0].min(x), bbox[1].min(y), bbox[2].max(x + 1), bbox[3].max(y + 1)];
+        if depth[i] > 0 {
+            inside.push(i as u32);
+        }
+    }
+    if bbox[0] == u32::MAX {
+        return Err(Skip::NoMask);
+    }
+    if inside.is_empty() {
+        return Err(Skip::NoPoints);
+    }
+    Ok(DecodedFrame { label, seg, gps: [q1, q2, p], width, height, mask, depth, rgb, bbox, inside })
+}
+
+/// The sample of `frame`, or why there is none.
+pub fn make_sample(
+    ctx: &EpisodeContext,
+    frame: &StoredFrame,
+    crop_px: u32,
+    points: usize,
+    seed: u64,
+) -> Result<Sample, Skip> {
+    let e = &ctx.episode;
+    let d = decode_frame(ctx, frame)?;
+    let DecodedFrame { ref label, ref seg, gps: [q1, q2, p], width, height, .. } = d;
+    let (mask, depth, rgb, bbox) = (&d.mask, &d.depth, &d.rgb, d.bbox);
+    // Points: sampled pixels deprojected, with their colour.
+    let picks = sample_indexes(d.inside.len(), points, frame_seed(seed, &e.id, frame.index));
+    let (xyz, colours) = d.points(ctx, &picks)?;
+    let inside = &d.inside;
+    let distinct = inside.len().min(points);
+
+    let norm = label
+        .object_box
+        .and_then(Normalisation::of)
+        .or_else(|| {
+            let mut b = BoxView { min: [f64::INFINITY; 3], max: [f64::NEG_INFINITY; 3] };
+            for c in xyz.chunks_exact(3) {
+                for (k, v) in c.iter().enumerate() {
+                    b.min[k] = b.min[k].min(f64::from(*v));
+                    b.max[k] = b.max[k].max(f64::from(*v));
+                }
+            }
+            Normalisation::of(b)
+        })
+        .ok_or(Skip::NoPoints)?;
+
+    let crop = Crop::around(bbox, width, height, crop_px);
+    let colour_crop = crop_rgb(rgb, width, height, &crop);
+    let depth_crop = crop_nearest(depth, width, height, &crop);
+    let mask_crop: Vec<u8> =
+        crop_nearest(mask, width, height, &crop).iter().map(|m| m * 255).collect();
+
+    let key = format!("{}_{:06}", e.id, frame.index);
+    let mut frame_flags: Vec<String> = seg.flags.iter().map(|f| format!("segment:{f}")).collect();
+    for (what, fill) in [("pose", &label.pose), ("hand", &label.hand)] {
+        if let Some(fill) = fill.as_deref().filter(|f| *f != "interpolated") {
+            frame_flags.push(format!("{what}:{fill}"));
+        }
+    }
+    if label.pose_degraded {
+        frame_flags.push("pose:degraded".into());
+    }
+    if label.p_in_image == Some(false) {
+        frame_flags.push("p_outside_image".into());
+    }
+    let json = SampleJson {
+        key: &key,
+        episode_id: &e.id,
+        frame_index: frame.index,
+        frame_number: label.frame_number,
+        host_ns: frame.host_ns,
+        object_id: &e.object_id,
+        part_class: &e.part_class,
+        joint_type: ctx.joint,
+        split: ctx.split,
+        annotator: &e.annotator,
+        gps: Points4 { q1, q2, p, m: label.m },
+        gps_normalised: Points4 {
+            q1: norm.apply(q1),
+            q2: norm.apply(q2),
+            p: norm.apply(p),
+            m: label.m.map(|m| norm.apply(m)),
+        },
+        normalisation: norm,
+        intrinsics: crop_intrinsics(&ctx.camera, &crop),
+        crop,
+        depth_scale_m: ctx.camera.depth_scale_m,
+        points: PointsJson { count: points, distinct },
+        segment_confidence: seg.confidence,
+        axis_centre: label.axis_centre.clone(),
+        hand_confidence: label.hand_confidence,
+        qa_flags: &e.qa_flags,
+        qa_score: e.qa_score,
+        frame_flags,
+    };
+    let side = crop.size as usize;
+    let files = vec![
+        ("colour.png", png_rgb8(&colour_crop, crop.size, crop.size)),
+        ("depth.npy", npy::<u16>(&depth_crop, &[side, side])),
+        ("mask.png", png_gray8(&mask_crop, crop.size, crop.size)),
+        ("xyz.npy", npy::<f32>(&xyz, &[points, 3])),
+        ("rgb.npy", npy::<u8>(&colours, &[points, 3])),
+        ("json", serde_json::to_vec(&json).unwrap_or_default()),
+    ];
+    Ok(Sample { key, files })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_crop_fits_the_object_and_its_intrinsics_project_alike() {
+        // A 100×60 box in an 848×480 image: the crop is 640 px, at full resolution, inside
+        // the image across, padded down.
+        let crop = Crop::around([400, 200, 500, 260], 848, 480, 640);
+        assert_eq!(crop.side, 640);
+        assert_eq!((crop.x0, crop.y0), (130, -80));
+        // A box bigger than the crop: scaled down, centred on it.
+        let big = Crop::around([0, 0, 800, 400], 848, 480, 640);
+        assert_eq!(big.side, 960);
+        assert!(big.scale() < 1.0);
+        // A small image: the crop is the image's longer side, scaled up.
+        let small = Crop::around([100, 100, 140, 130], 424, 240, 640);
+        assert_eq!(small.side, 424);
+        assert_eq!(small.x0, 0);
+
+        let camera = vrgps_protocol::samples::camera_info(848, 480);
+        let c = &camera.colour;
+        for crop in [crop, big, small] {
+            let k = crop_intrinsics(&camera, &crop);
+            // A point that projects to source pixel (u, v) projects in the crop to where
+            // the resampling puts that pixel.
+            for (x, y, z) in [(0.1, -0.05, 0.8), (-0.2, 0.1, 1.5)] {
+                let (u, v) = (
+                    f64::from(c.fx) * x / z + f64::from(c.cx),
+                    f64::from(c.fy) * y / z + f64::from(c.cy),
+                );
+                let (cu, cv) = (k.fx * x / z + k.cx, k.fy * y / z + k.cy);
+                // Inverse of `Crop::source`.
+                let back = |o: f64, origin: i64| origin as f64 + (o + 0.5) / crop.scale() - 0.5;
+                assert!((back(cu, crop.x0) - u).abs() < 1e-9, "{crop:?}");
+                assert!((back(cv, crop.y0) - v).abs() < 1e-9, "{crop:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn resampling_keeps_values_and_pads_with_zeros() {
+        // A 4×2 image cropped at its own scale, shifted by one pixel left.
+        let image: Vec<u16> = (1..=8).collect();
+        let crop = Crop { x0: -1, y0: 0, side: 4, size: 4 };
+        let out = crop_nearest(&image, 4, 2, &crop);
+        assert_eq!(&out[..4], &[0, 1, 2, 3]);
+        assert_eq!(&out[4..8], &[0, 5, 6, 7]);
+        assert!(out[8..].iter().all(|v| *v == 0));
+        // Bilinear at twice the size: a flat colour stays flat inside, zeros outside.
+        let rgb = vec![200u8; 4 * 2 * 3];
+        let up = crop_rgb(&rgb, 4, 2, &Crop { x0: 0, y0: 0, side: 4, size: 8 });
+        assert_eq!(&up[3 * 8 + 3..3 * 8 + 6], &[200, 200, 200]);
+        assert_eq!(&up[7 * 8 * 3..7 * 8 * 3 + 3], &[0, 0, 0], "rows below the image");
+    }
+
+    #[test]
+    fn point_sampling_is_deterministic_distinct_when_it_can_be() {
+        let a = sample_indexes(1000, 300, 5);
+        assert_eq!(a, sample_indexes(1000, 300, 5));
+        assert_ne!(a, sample_indexes(1000, 300, 6));
+        let distinct: std::collections::BTreeSet<_> = a.iter().collect();
+        assert_eq!(distinct.len(), 300);
+        assert!(a.iter().all(|i| *i < 1000));
+        let b = sample_indexes(10, 25, 1);
+        assert_eq!(b.len(), 25);
+        assert_eq!(&b[..10], &(0..10).collect::<Vec<_>>()[..], "every point once first");
+        assert!(b.iter().all(|i| *i < 10));
+    }
+
+    #[test]
+    fn the_unit_cube_puts_the_box_in_minus_one_to_one() {
+        let n = Normalisation::of(BoxView { min: [0.0, -1.0, 2.0], max: [0.4, 1.0, 3.0] })
+            .expect("a box");
+        assert_eq!(n.scale, 1.0);
+        assert_eq!(n.apply([0.2, 1.0, 2.5]), [0.0, 1.0, 0.0]);
+        assert!(Normalisation::of(BoxView::default()).is_none(), "a point has no cube");
+    }
+}

@@ -1,0 +1,148 @@
+//! The headset client's C# core end to end: built by `unity-client/build.sh` (Mono),
+//! `HeadlessHeadset.exe` plays an annotator against a real `vrgps serve` with a simulated
+//! camera (`vrgps simulate --camera-only`): clock sync, object, view, q1 and q2, poses and
+//! hands, a pinch of the other hand to start and one to stop. Then the server is restarted
+//! under it; a control message sent while it is down must be acknowledged by the new
+//! server after the client reconnects on its own, and a second take recorded with it.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use common::RunningServer;
+
+fn headless() -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("unity-client/build/HeadlessHeadset.exe");
+    assert!(p.exists(), "run scripts/test.sh: it builds the C# core with unity-client/build.sh");
+    p
+}
+
+/// The simulated camera of rig-1 into the server's zenoh endpoint, in real time.
+fn camera(server: &RunningServer) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .args(["simulate", "--camera-only", "--takes", "4", "--width", "424", "--height", "240"])
+        .arg("--server")
+        .arg(server.http.to_string())
+        .arg("--zenoh-connect")
+        .arg(format!("tcp/127.0.0.1:{}", server.zenoh_port))
+        .env("VRGPS_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("vrgps simulate --camera-only")
+}
+
+/// Waits for a line of the client containing `needle`; every line so far on failure.
+fn expect(
+    lines: &mpsc::Receiver<String>,
+    seen: &mut Vec<String>,
+    needle: &str,
+    timeout: Duration,
+) -> String {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        match lines.recv_timeout(left) {
+            Ok(line) => {
+                seen.push(line.clone());
+                if line.starts_with("failed") {
+                    panic!("the headless headset failed:\n{}", seen.join("\n"));
+                }
+                if line.contains(needle) {
+                    return line;
+                }
+            }
+            Err(_) => panic!("no line with {needle:?} within {timeout:?}:\n{}", seen.join("\n")),
+        }
+    }
+}
+
+#[test]
+fn the_csharp_core_records_takes_and_survives_a_server_restart() {
+    let exe = headless();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("data");
+    let (http_port, zenoh_port) = (common::free_port(), common::free_port());
+    let server = RunningServer::start_at(
+        tempfile::tempdir().expect("tempdir"),
+        &data,
+        http_port,
+        zenoh_port,
+    );
+    let mut cam = camera(&server);
+
+    let url = format!("ws://127.0.0.1:{http_port}/v1/rigs/rig-1/headset");
+    let mut client = Command::new("mono")
+        .arg(&exe)
+        .args([url.as_str(), "rig-1-dev-token", "door-0501", "door-0502", "3"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("mono: .ci/run installs mono-runtime");
+    let (tx, lines) = mpsc::channel();
+    let stdout = client.stdout.take().expect("stdout");
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut seen = Vec::new();
+    let clock = expect(&lines, &mut seen, "clock offset_ns=", Duration::from_secs(30));
+    let delay_ms: f64 = clock
+        .rsplit("delay_ns=")
+        .next()
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .map(|ns| ns / 1e6)
+        .expect("delay");
+    assert!(delay_ms < 20.0, "a loopback clock exchange takes {delay_ms} ms");
+    expect(&lines, &mut seen, "take1 started", Duration::from_secs(30));
+    let first = expect(&lines, &mut seen, "take1 stopped", Duration::from_secs(30));
+    expect(&lines, &mut seen, "ready-for-restart", Duration::from_secs(5));
+
+    // The server goes away under the client (and with it the camera's zenoh peer).
+    let (status, _) = server.terminate();
+    assert!(status.success());
+    let _ = cam.kill();
+    let _ = cam.wait();
+    expect(&lines, &mut seen, "queued select_object", Duration::from_secs(30));
+    std::thread::sleep(Duration::from_secs(1));
+    let server = RunningServer::start_at(
+        tempfile::tempdir().expect("tempdir"),
+        &data,
+        http_port,
+        zenoh_port,
+    );
+    let mut cam = camera(&server);
+    let acked = expect(&lines, &mut seen, "acked-after-reconnect", Duration::from_secs(60));
+    let second = expect(&lines, &mut seen, "take2 stopped", Duration::from_secs(60));
+    expect(&lines, &mut seen, "done", Duration::from_secs(10));
+    assert!(client.wait().expect("wait").success(), "{}", seen.join("\n"));
+    let _ = cam.kill();
+    let _ = cam.wait();
+    assert!(seen.iter().any(|l| l == "dropped_stream_messages=0"), "{}", seen.join("\n"));
+    let (status, _) = server.terminate();
+    assert!(status.success());
+
+    // Two episodes, each with the object the client had selected for it.
+    let episode = |line: &str| line.rsplit("episode=").next().unwrap_or_default().to_owned();
+    let (a, b) = (episode(&first), episode(&second));
+    let conn = rusqlite::Connection::open(data.join("catalog.sqlite")).expect("catalog");
+    let row = |id: &str| -> (String, String, u64) {
+        conn.query_row("SELECT object_id, state, frames FROM episodes WHERE id = ?1", [id], |r| {
+            Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+        })
+        .unwrap_or_else(|e| panic!("episode {id}: {e}\n{}", seen.join("\n")))
+    };
+    let (object_a, state_a, frames_a) = row(&a);
+    let (object_b, state_b, frames_b) = row(&b);
+    assert_eq!((object_a.as_str(), state_a.as_str()), ("door-0501", "complete"), "{acked}");
+    assert_eq!((object_b.as_str(), state_b.as_str()), ("door-0502", "complete"), "{acked}");
+    // Three seconds at 30 fps, and more: the pre-roll.
+    assert!(frames_a >= 80 && frames_b >= 80, "{frames_a} and {frames_b} frames");
+}

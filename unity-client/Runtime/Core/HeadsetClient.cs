@@ -1,0 +1,339 @@
+// The headset's connection to the server's WebSocket (/v1/rigs/<rig>/headset, with the
+// rig's token): reconnects with backoff, sends Hello and the session's context first on
+// every connection, syncs the clock, retries controls until answered, and sends the rest
+// from a bounded queue. Thread-safe: the app calls it from its main thread; the network
+// runs on a task of its own.
+using System;
+using System.IO;
+using System.Net.WebSockets;
+using System.Threading;
+using System.Threading.Tasks;
+
+namespace Vrgps.Core
+{
+    /// <summary>The headset's monotonic clock, nanoseconds (any epoch).</summary>
+    public interface IHeadsetClock
+    {
+        long NowNs();
+    }
+
+    /// <summary>A Stopwatch-based monotonic clock.</summary>
+    public sealed class MonotonicClock : IHeadsetClock
+    {
+        readonly System.Diagnostics.Stopwatch watch = System.Diagnostics.Stopwatch.StartNew();
+
+        public long NowNs()
+        {
+            return (long)(watch.ElapsedTicks * (1e9 / System.Diagnostics.Stopwatch.Frequency));
+        }
+    }
+
+    public enum ConnectionState { Connecting, Connected, Disconnected, Stopped }
+
+    public sealed class HeadsetClient : IDisposable
+    {
+        readonly Uri url;
+        readonly string token;
+        readonly Hello hello;
+        readonly IHeadsetClock clock;
+        readonly object gate = new object();
+        CancellationTokenSource stop = new CancellationTokenSource();
+        Task loop;
+        uint poseSeq, handsSeq;
+        volatile bool recording;
+
+        /// <summary>The session: controls until answered, and the context.</summary>
+        public readonly Session Session = new Session();
+        /// <summary>The clock exchange.</summary>
+        public readonly ClockSync Clock = new ClockSync();
+        /// <summary>Everything but controls, bounded.</summary>
+        public readonly SendQueue Queue;
+
+        /// <summary>Backoff after a failed connection: first delay and ceiling, ms.</summary>
+        public int BackoffFirstMs = 250, BackoffMaxMs = 5000;
+
+        public ConnectionState State { get; private set; }
+        /// <summary>Connections made so far.</summary>
+        public int Connections { get; private set; }
+        /// <summary>The server's last RecordingState, or null.</summary>
+        public RecordingState LastRecordingState { get; private set; }
+        /// <summary>The last Reject, or null.</summary>
+        public Reject LastReject { get; private set; }
+
+        public event Action<ConnectionState> ConnectionChanged;
+        public event Action<RecordingState> RecordingStateChanged;
+        public event Action<uint> Acked;
+        public event Action<Reject> Rejected;
+        /// <summary>Diagnostics, one line each.</summary>
+        public event Action<string> Log;
+
+        /// <summary>A client for <paramref name="url"/> (ws://host:port/v1/rigs/RIG/headset).</summary>
+        public HeadsetClient(Uri url, string token, Hello hello, IHeadsetClock clock, int streamCapacity = 512)
+        {
+            this.url = url;
+            this.token = token;
+            this.hello = hello;
+            this.clock = clock;
+            Queue = new SendQueue(streamCapacity, 4096);
+            State = ConnectionState.Disconnected;
+        }
+
+        /// <summary>What the headset believes: a take is recording. Repeated in every pose.</summary>
+        public bool Recording { get { return recording; } set { recording = value; } }
+
+        public long NowNs() { return clock.NowNs(); }
+
+        public void Start()
+        {
+            lock (gate)
+            {
+                if (loop != null) return;
+                loop = Task.Run(() => Run(stop.Token));
+            }
+        }
+
+        public void Stop()
+        {
+            stop.Cancel();
+            var l = loop;
+            if (l != null)
+            {
+                try { l.Wait(3000); } catch (AggregateException) { }
+            }
+            SetState(ConnectionState.Stopped);
+        }
+
+        public void Dispose() { Stop(); }
+
+        // ---- What the app sends ----
+
+        public void SendPose(Vec3 position, Quat rotation, TrackingState tracking, long headsetNs)
+        {
+            Queue.Enqueue(new HeadsetPose
+            {
+                HeadsetNs = headsetNs,
+                Seq = ++poseSeq,
+                Position = position,
+                Rotation = rotation,
+                Tracking = tracking,
+                Recording = recording,
+            });
+        }
+
+        public void SendHands(Hand left, Hand right, long headsetNs)
+        {
+            Queue.Enqueue(new Hands { HeadsetNs = headsetNs, Seq = ++handsSeq, Left = left, Right = right });
+        }
+
+        public void SendStatus(float battery, bool charging, bool trackingLost, uint recentres)
+        {
+            Queue.Enqueue(new Status { HeadsetNs = NowNs(), BatteryLevel = battery, Charging = charging, TrackingLost = trackingLost, RecentreCount = recentres });
+        }
+
+        public void PlacePoint(AxisPoint point, PointAction action, Vec3 position)
+        {
+            if (!Queue.Enqueue(Session.Point(point, action, position, NowNs())))
+                Say("send queue full of control messages: the point is kept in the session and replayed on reconnect");
+        }
+
+        public uint SelectObject(string objectId, PartClass partClass)
+        {
+            lock (gate) return Session.SelectObject(objectId, partClass, NowNs()).RequestId;
+        }
+
+        public uint SetView(ushort view) { lock (gate) return Session.SetView(view, NowNs()).RequestId; }
+
+        public uint StartRecording() { lock (gate) return Session.Control(Command.StartRecording, NowNs()).RequestId; }
+
+        public uint StopRecording() { lock (gate) return Session.Control(Command.StopRecording, NowNs()).RequestId; }
+
+        public uint DiscardLastTake() { lock (gate) return Session.Control(Command.DiscardLastTake, NowNs()).RequestId; }
+
+        // ---- The network task ----
+
+        void SetState(ConnectionState s)
+        {
+            if (State == s) return;
+            State = s;
+            var h = ConnectionChanged;
+            if (h != null) h(s);
+        }
+
+        void Say(string line)
+        {
+            var h = Log;
+            if (h != null) h(line);
+        }
+
+        async Task Run(CancellationToken cancel)
+        {
+            int backoff = BackoffFirstMs;
+            var rng = new Random();
+            while (!cancel.IsCancellationRequested)
+            {
+                SetState(ConnectionState.Connecting);
+                var started = DateTime.UtcNow;
+                using (var ws = new ClientWebSocket())
+                {
+                    try
+                    {
+                        ws.Options.SetRequestHeader("Authorization", "Bearer " + token);
+                        await ws.ConnectAsync(url, cancel).ConfigureAwait(false);
+                        Connections++;
+                        SetState(ConnectionState.Connected);
+                        Say("connected to " + url);
+                        await Connected(ws, cancel).ConfigureAwait(false);
+                    }
+                    catch (OperationCanceledException)
+                    {
+                        break;
+                    }
+                    catch (Exception e)
+                    {
+                        Say("connection: " + e.GetType().Name + ": " + e.Message);
+                    }
+                }
+                if (cancel.IsCancellationRequested) break;
+                SetState(ConnectionState.Disconnected);
+                // A connection that lasted resets the backoff.
+                if ((DateTime.UtcNow - started).TotalMilliseconds > 5000) backoff = BackoffFirstMs;
+                int wait = backoff + rng.Next(backoff / 4 + 1);
+                backoff = Math.Min(backoff * 2, BackoffMaxMs);
+                try { await Task.Delay(wait, cancel).ConfigureAwait(false); }
+                catch (OperationCanceledException) { break; }
+            }
+        }
+
+        async Task Connected(ClientWebSocket ws, CancellationToken cancel)
+        {
+            Clock.Reset();
+            // Old pings, pongs and points are replaced by this connection's.
+            Queue.RemoveWhere(m => m.Type == MessageType.ClockPing || m.Type == MessageType.ClockPong
+                || m.Type == MessageType.VirtualPoint || m.Type == MessageType.Hello);
+            await Send(ws, hello, cancel).ConfigureAwait(false);
+            System.Collections.Generic.List<Message> replay;
+            lock (gate) replay = Session.Replay(NowNs());
+            foreach (var m in replay) await Send(ws, m, cancel).ConfigureAwait(false);
+            using (var linked = CancellationTokenSource.CreateLinkedTokenSource(cancel))
+            {
+                var receiving = Receive(ws, linked.Token);
+                try
+                {
+                    while (!cancel.IsCancellationRequested && ws.State == WebSocketState.Open && !receiving.IsCompleted)
+                    {
+                        long now = NowNs();
+                        var ping = Clock.MaybePing(now);
+                        if (ping != null) await Send(ws, ping, cancel).ConfigureAwait(false);
+                        System.Collections.Generic.List<SessionControl> due;
+                        lock (gate) due = Session.Due(now);
+                        foreach (var c in due) await Send(ws, c, cancel).ConfigureAwait(false);
+                        bool sent = false;
+                        for (int i = 0; i < 64; i++)
+                        {
+                            var m = Queue.TryDequeue();
+                            if (m == null) break;
+                            try
+                            {
+                                await Send(ws, m, cancel).ConfigureAwait(false);
+                            }
+                            catch
+                            {
+                                // Not sent: it goes out on the next connection (controls
+                                // are never lost; a pose may be dropped there for newer ones).
+                                Queue.PushFront(m);
+                                throw;
+                            }
+                            sent = true;
+                        }
+                        if (!sent) await Task.Delay(5, cancel).ConfigureAwait(false);
+                    }
+                    if (receiving.IsCompleted) await receiving.ConfigureAwait(false);
+                }
+                finally
+                {
+                    linked.Cancel();
+                }
+            }
+        }
+
+        async Task Send(ClientWebSocket ws, Message m, CancellationToken cancel)
+        {
+            var frame = Codec.Encode(m);
+            await ws.SendAsync(new ArraySegment<byte>(frame), WebSocketMessageType.Binary, true, cancel).ConfigureAwait(false);
+        }
+
+        async Task Receive(ClientWebSocket ws, CancellationToken cancel)
+        {
+            var buffer = new byte[64 * 1024];
+            var message = new MemoryStream();
+            while (!cancel.IsCancellationRequested && ws.State == WebSocketState.Open)
+            {
+                var r = await ws.ReceiveAsync(new ArraySegment<byte>(buffer), cancel).ConfigureAwait(false);
+                if (r.MessageType == WebSocketMessageType.Close)
+                {
+                    Say("server closed the connection: " + r.CloseStatusDescription);
+                    return;
+                }
+                message.Write(buffer, 0, r.Count);
+                if (!r.EndOfMessage) continue;
+                var frame = message.ToArray();
+                message.SetLength(0);
+                if (r.MessageType != WebSocketMessageType.Binary) continue;
+                Message m;
+                try
+                {
+                    m = Codec.Decode(frame);
+                }
+                catch (DecodeException e)
+                {
+                    Say("undecodable frame from the server (" + e.Code + "): " + e.Message);
+                    continue;
+                }
+                Handle(m);
+            }
+        }
+
+        void Handle(Message m)
+        {
+            switch (m.Type)
+            {
+                case MessageType.ClockPong:
+                {
+                    var done = Clock.Complete((ClockPong)m, NowNs());
+                    if (done != null) Queue.Enqueue(done);
+                    break;
+                }
+                case MessageType.Ack:
+                {
+                    var id = ((Ack)m).RequestId;
+                    bool was;
+                    lock (gate) was = Session.Answered(id);
+                    var h = Acked;
+                    if (was && h != null) h(id);
+                    break;
+                }
+                case MessageType.Reject:
+                {
+                    var r = (Reject)m;
+                    LastReject = r;
+                    if (r.RequestId != 0) lock (gate) Session.Answered(r.RequestId);
+                    Say("rejected (" + r.Code + "): " + r.Reason);
+                    var h = Rejected;
+                    if (h != null) h(r);
+                    break;
+                }
+                case MessageType.RecordingState:
+                {
+                    var s = (RecordingState)m;
+                    var before = LastRecordingState;
+                    LastRecordingState = s;
+                    recording = s.State == RecState.Recording;
+                    var h = RecordingStateChanged;
+                    if (h != null && (before == null || before.State != s.State || before.TakeCount != s.TakeCount))
+                        h(s);
+                    break;
+                }
+            }
+        }
+    }
+}
