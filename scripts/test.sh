@@ -16,4 +16,5 @@ fi
 # The headset client's C# core under Mono: its tests (every golden fixture) and the
 # headless headset that tests/unity_client.rs drives.
 bash unity-client/build.sh test
-cargo test --workspace --locked
+# With Rerun (`--format rerun`), which the default build leaves out.
+cargo test --workspace --locked --features rerun

@@ -15,6 +15,16 @@ use std::time::Duration;
 
 use common::RunningServer;
 
+/// A child process killed when the test ends, passed or not.
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 fn headless() -> PathBuf {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("unity-client/build/HeadlessHeadset.exe");
     assert!(p.exists(), "run scripts/test.sh: it builds the C# core with unity-client/build.sh");
@@ -22,8 +32,8 @@ fn headless() -> PathBuf {
 }
 
 /// The simulated camera of rig-1 into the server's zenoh endpoint, in real time.
-fn camera(server: &RunningServer) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_vrgps"))
+fn camera(server: &RunningServer) -> Killed {
+    let child = Command::new(env!("CARGO_BIN_EXE_vrgps"))
         .args(["simulate", "--camera-only", "--takes", "4", "--width", "424", "--height", "240"])
         .arg("--server")
         .arg(server.http.to_string())
@@ -33,7 +43,8 @@ fn camera(server: &RunningServer) -> Child {
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
-        .expect("vrgps simulate --camera-only")
+        .expect("vrgps simulate --camera-only");
+    Killed(child)
 }
 
 /// Waits for a line of the client containing `needle`; every line so far on failure.
@@ -73,18 +84,19 @@ fn the_csharp_core_records_takes_and_survives_a_server_restart() {
         http_port,
         zenoh_port,
     );
-    let mut cam = camera(&server);
+    let cam = camera(&server);
 
     let url = format!("ws://127.0.0.1:{http_port}/v1/rigs/rig-1/headset");
-    let mut client = Command::new("mono")
+    let client = Command::new("mono")
         .arg(&exe)
         .args([url.as_str(), "rig-1-dev-token", "door-0501", "door-0502", "3"])
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
         .expect("mono: .ci/run installs mono-runtime");
+    let mut client = Killed(client);
     let (tx, lines) = mpsc::channel();
-    let stdout = client.stdout.take().expect("stdout");
+    let stdout = client.0.stdout.take().expect("stdout");
     std::thread::spawn(move || {
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
             if tx.send(line).is_err() {
@@ -108,8 +120,7 @@ fn the_csharp_core_records_takes_and_survives_a_server_restart() {
     // The server goes away under the client (and with it the camera's zenoh peer).
     let (status, _) = server.terminate();
     assert!(status.success());
-    let _ = cam.kill();
-    let _ = cam.wait();
+    drop(cam);
     expect(&lines, &mut seen, "queued select_object", Duration::from_secs(30));
     std::thread::sleep(Duration::from_secs(1));
     let server = RunningServer::start_at(
@@ -118,13 +129,12 @@ fn the_csharp_core_records_takes_and_survives_a_server_restart() {
         http_port,
         zenoh_port,
     );
-    let mut cam = camera(&server);
+    let cam = camera(&server);
     let acked = expect(&lines, &mut seen, "acked-after-reconnect", Duration::from_secs(60));
     let second = expect(&lines, &mut seen, "take2 stopped", Duration::from_secs(60));
     expect(&lines, &mut seen, "done", Duration::from_secs(10));
-    assert!(client.wait().expect("wait").success(), "{}", seen.join("\n"));
-    let _ = cam.kill();
-    let _ = cam.wait();
+    assert!(client.0.wait().expect("wait").success(), "{}", seen.join("\n"));
+    drop(cam);
     assert!(seen.iter().any(|l| l == "dropped_stream_messages=0"), "{}", seen.join("\n"));
     let (status, _) = server.terminate();
     assert!(status.success());

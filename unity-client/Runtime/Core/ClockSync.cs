@@ -1,5 +1,6 @@
-// The headset side of the NTP-style clock exchange: a ClockPing at connection start and
-// every few seconds, each ClockPong completed with T4 and sent back so the server's clock
+// The headset side of the NTP-style clock exchange: a burst of ClockPings at connection
+// start (a good estimate at once, whatever the first exchange cost) and then one every few
+// seconds, each ClockPong completed with T4 and sent back so the server's clock
 // model sees every exchange. The offset kept here (lowest-delay exchange of the last few)
 // is for display only: the server fits the real model.
 using System.Collections.Generic;
@@ -12,6 +13,10 @@ namespace Vrgps.Core
         public long IntervalNs = 2000000000L;
         /// <summary>Exchanges the display estimate looks back over.</summary>
         public int Window = 16;
+        /// <summary>Pings of the burst at connection start, and the time between them, ns.</summary>
+        public int Burst = 4;
+        public long BurstIntervalNs = 100000000L;
+        int burstLeft;
 
         uint seq;
         long nextPingNs = long.MinValue;
@@ -33,6 +38,7 @@ namespace Vrgps.Core
         public void Reset()
         {
             nextPingNs = long.MinValue;
+            burstLeft = Burst;
             outstanding.Clear();
         }
 
@@ -40,7 +46,8 @@ namespace Vrgps.Core
         public ClockPing MaybePing(long nowHeadsetNs)
         {
             if (nowHeadsetNs < nextPingNs) return null;
-            nextPingNs = nowHeadsetNs + IntervalNs;
+            if (burstLeft > 0) burstLeft--;
+            nextPingNs = nowHeadsetNs + (burstLeft > 0 ? BurstIntervalNs : IntervalNs);
             seq++;
             outstanding[seq] = nowHeadsetNs;
             // Pings never answered (a lost connection) are forgotten.

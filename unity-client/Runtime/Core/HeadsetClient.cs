@@ -76,6 +76,10 @@ namespace Vrgps.Core
             this.clock = clock;
             Queue = new SendQueue(streamCapacity, 4096);
             State = ConnectionState.Disconnected;
+            // Small frames (pings, controls) must not wait behind Nagle's algorithm: their
+            // latency is the clock fit's uncertainty. Mono's ClientWebSocket connects through
+            // the ServicePoint machinery, which reads this.
+            System.Net.ServicePointManager.UseNagleAlgorithm = false;
         }
 
         /// <summary>What the headset believes: a take is recording. Repeated in every pose.</summary>

@@ -56,6 +56,7 @@ namespace Vrgps.Tests
             Run("session retries controls until answered", SessionRetries);
             Run("session replays its context on reconnect", SessionReplay);
             Run("clock sync completes pongs and keeps the lowest delay", ClockCompletes);
+            Run("clock sync starts each connection with a burst", ClockBurst);
             Run("pinch needs closing, holding and opening", PinchHysteresis);
             Run("XR Hands joint ids map to the OpenXR order both ways", JointOrderRoundTrip);
             Run("the axis editor places, moves and removes points", AxisEditing);
@@ -158,7 +159,7 @@ namespace Vrgps.Tests
 
         static void ClockCompletes()
         {
-            var c = new ClockSync { IntervalNs = 100 };
+            var c = new ClockSync { IntervalNs = 100, Burst = 0 };
             var p1 = c.MaybePing(1000);
             Check(p1 != null && c.MaybePing(1050) == null, "one ping per interval");
             var p2 = c.MaybePing(1100);
@@ -169,6 +170,16 @@ namespace Vrgps.Tests
             Check(done2 != null && c.DelayNs == 20 && c.OffsetNs == 5000, "offset " + c.OffsetNs + " delay " + c.DelayNs);
             Check(c.Complete(new ClockPong { Seq = p2.Seq, T1HeadsetNs = 1100 }, 1200) == null, "a pong answers one ping");
             Check(c.Complete(new ClockPong { Seq = 99, T1HeadsetNs = 5 }, 1200) == null, "unknown pongs are ignored");
+        }
+
+        static void ClockBurst()
+        {
+            var c = new ClockSync { IntervalNs = 1000, BurstIntervalNs = 10, Burst = 3 };
+            c.Reset();
+            var times = new List<long>();
+            for (long t = 0; t < 3000; t++)
+                if (c.MaybePing(t) != null) times.Add(t);
+            Check(string.Join(",", times.Select(x => x.ToString()).ToArray()) == "0,10,20,1020,2020", string.Join(",", times.Select(x => x.ToString()).ToArray()));
         }
 
         static Hand Pinch(float gapM, float strength)

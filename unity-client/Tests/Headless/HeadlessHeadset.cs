@@ -117,7 +117,7 @@ public static class HeadlessHeadset
         try
         {
             client.Start();
-            WaitFor(() => client.State == ConnectionState.Connected && client.Clock.HasEstimate, 15, "the first clock exchange");
+            WaitFor(() => client.State == ConnectionState.Connected && client.Clock.Exchanges >= 4, 15, "the connection's burst of clock exchanges");
             Say("clock offset_ns=" + client.Clock.OffsetNs + " delay_ns=" + client.Clock.DelayNs);
             var streamer = new Thread(() => Stream(client)) { IsBackground = true };
             streamer.Start();
@@ -137,7 +137,7 @@ public static class HeadlessHeadset
             WaitFor(() => client.State == ConnectionState.Connected && client.Connections > connections, 60, "the reconnection");
             WaitFor(() => client.Session.PendingCount == 0, 15, "the ack of select " + second);
             Say("acked-after-reconnect " + second);
-            WaitFor(() => client.Clock.Exchanges >= 2, 10, "a clock exchange on the new connection");
+            WaitFor(() => client.Clock.Exchanges >= 8, 10, "the new connection's burst of clock exchanges");
             // The camera comes back with the server: give it a moment, as an annotator would.
             Thread.Sleep(2000);
             Take(client, "take2", takeS);
