@@ -1,7 +1,7 @@
 //! Export speed and memory (`cargo bench --bench export`): a simulated 848×480 dataset
 //! recorded, labelled and segmented by the real `vrgps demo`, its episodes catalogued again
 //! under other ids and objects to make a larger dataset, then exported twice in this
-//! process: a small dataset, then one four times larger. Prints samples per second and the
+//! process: a small dataset (8 takes), then one three times larger. Prints samples per second and the
 //! process's peak resident memory (VmHWM) after each; equal peaks mean memory does not
 //! grow with the dataset.
 
@@ -9,15 +9,14 @@
 #![allow(clippy::print_stdout)]
 
 use std::path::Path;
-use std::process::Command;
 use std::time::Instant;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+/// What the `vrgps` binary allocates with.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn peak_rss_mib() -> f64 {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
@@ -60,6 +59,12 @@ fn replicate(data: &Path, total: usize) {
     while n < total {
         for id in &ids {
             if n < total {
+                conn.execute(
+                    "INSERT INTO objects (id, name, part_class) SELECT o.id || '-' || ?1, o.name, \
+                     o.part_class FROM objects o JOIN episodes e ON e.object_id = o.id WHERE e.id = ?2",
+                    rusqlite::params![n, id],
+                )
+                .expect("copy the object");
                 conn.execute(&sql, rusqlite::params![n, id]).expect("copy");
                 n += 1;
             }
@@ -93,33 +98,16 @@ fn main() {
     }
     let dir = tempfile::tempdir().expect("tempdir");
     let data = dir.path().join("data");
-    let config = dir.path().join("demo.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[http]\nlisten = \"127.0.0.1:{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{}\"]\n",
-            free_port(),
-            free_port()
-        ),
-    )
-    .expect("config");
     let started = Instant::now();
-    let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
-        .args(["demo", "--exit", "--takes", "2", "--class", "door"])
-        .arg("--config")
-        .arg(&config)
-        .arg("--data-dir")
-        .arg(&data)
-        .env("VRGPS_LOG", "warn")
-        .output()
-        .expect("vrgps demo");
-    assert!(out.status.success(), "demo: {}", String::from_utf8_lossy(&out.stderr));
+    common::demo(&data, &["--takes", "2", "--class", "door"]);
     println!(
         "dataset: 2 takes at 848×480 recorded, labelled and segmented in {:.1} s",
         started.elapsed().as_secs_f64()
     );
-    replicate(&data, 4);
+    replicate(&data, 8);
     run(&data, &dir.path().join("small"), "small");
-    replicate(&data, 16);
+    // Free the small export's disk space before the large one.
+    let _ = std::fs::remove_dir_all(dir.path().join("small"));
+    replicate(&data, 24);
     run(&data, &dir.path().join("large"), "large");
 }

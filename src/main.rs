@@ -1,6 +1,12 @@
 //! `vrgps`: the command-line entry point. Each subcommand parses its flags and hands over
 //! to a library crate; nothing else lives here.
 
+/// mimalloc: the export's and the recorder's multi-megabyte frame buffers are reused
+/// instead of being mapped, zeroed by page faults and unmapped each time (glibc's malloc
+/// maps allocations that large), which cost a quarter of an export's time.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
@@ -191,7 +197,7 @@ struct ExportArgs {
     #[arg(long, default_value_t = 24_576)]
     points: usize,
     /// Frames per shard, about (shards end at episode boundaries).
-    #[arg(long, default_value_t = 2_000)]
+    #[arg(long, default_value_t = 500)]
     shard_frames: u64,
     /// Threads making samples.
     #[arg(long, default_value_t = 2)]

@@ -64,27 +64,9 @@ fn export(data: &Path, out: &Path, extra: &[&str]) -> String {
 /// one of them with frames 40–59 trimmed; the trimmed episode's id.
 fn three_accepted_takes(dir: &Path) -> (PathBuf, String) {
     let data = dir.join("data");
-    let config = dir.join("demo.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[http]\nlisten = \"127.0.0.1:{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{}\"]\n",
-            common::free_port(),
-            common::free_port()
-        ),
-    )
-    .expect("config");
     for (class, seed) in [("lid", "11"), ("door", "12"), ("drawer", "13")] {
-        let o = vrgps()
-            .args(["demo", "--exit", "--takes", "1", "--width", "424", "--height", "240"])
-            .args(["--class", class, "--seed", seed])
-            .arg("--config")
-            .arg(&config)
-            .arg("--data-dir")
-            .arg(&data)
-            .output()
-            .expect("vrgps demo");
-        assert!(o.status.success(), "demo: {}", String::from_utf8_lossy(&o.stderr));
+        let size = ["--takes", "1", "--width", "424", "--height", "240"];
+        common::demo(&data, &[&size[..], &["--class", class, "--seed", seed]].concat());
     }
     let o = vrgps()
         .args(["user", "add", "rob", "--role", "reviewer", "--data-dir"])

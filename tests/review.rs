@@ -19,27 +19,7 @@ fn json(body: &[u8]) -> serde_json::Value {
 fn one_take_and_a_reviewer() -> (tempfile::TempDir, std::path::PathBuf, String) {
     let dir = tempfile::tempdir().expect("tempdir");
     let data = dir.path().join("data");
-    // Ports of its own: the tests of this file run at the same time.
-    let config = dir.path().join("demo.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[http]\nlisten = \"127.0.0.1:{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{}\"]\n",
-            common::free_port(),
-            common::free_port()
-        ),
-    )
-    .expect("config");
-    let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
-        .args(["demo", "--exit", "--takes", "1", "--width", "424", "--height", "240"])
-        .arg("--config")
-        .arg(&config)
-        .arg("--data-dir")
-        .arg(&data)
-        .env("VRGPS_LOG", "info,zenoh=warn")
-        .output()
-        .expect("run vrgps demo");
-    assert!(out.status.success(), "demo: {}", String::from_utf8_lossy(&out.stderr));
+    common::demo(&data, &["--takes", "1", "--width", "424", "--height", "240"]);
     let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
         .args(["user", "add", "rob", "--role", "reviewer"])
         .arg("--data-dir")

@@ -47,6 +47,15 @@ fn camera(server: &RunningServer) -> Killed {
     Killed(child)
 }
 
+/// The server on `data` at fixed ports (so the client can reconnect to a restarted one),
+/// with its simulated camera.
+fn start(data: &Path, http_port: u16, zenoh_port: u16) -> (RunningServer, Killed) {
+    let server =
+        RunningServer::start_at(tempfile::tempdir().expect("tempdir"), data, http_port, zenoh_port);
+    let cam = camera(&server);
+    (server, cam)
+}
+
 /// Waits for a line of the client containing `needle`; every line so far on failure.
 fn expect(
     lines: &mpsc::Receiver<String>,
@@ -78,13 +87,7 @@ fn the_csharp_core_records_takes_and_survives_a_server_restart() {
     let dir = tempfile::tempdir().expect("tempdir");
     let data = dir.path().join("data");
     let (http_port, zenoh_port) = (common::free_port(), common::free_port());
-    let server = RunningServer::start_at(
-        tempfile::tempdir().expect("tempdir"),
-        &data,
-        http_port,
-        zenoh_port,
-    );
-    let cam = camera(&server);
+    let (server, cam) = start(&data, http_port, zenoh_port);
 
     let url = format!("ws://127.0.0.1:{http_port}/v1/rigs/rig-1/headset");
     let client = Command::new("mono")
@@ -123,13 +126,7 @@ fn the_csharp_core_records_takes_and_survives_a_server_restart() {
     drop(cam);
     expect(&lines, &mut seen, "queued select_object", Duration::from_secs(30));
     std::thread::sleep(Duration::from_secs(1));
-    let server = RunningServer::start_at(
-        tempfile::tempdir().expect("tempdir"),
-        &data,
-        http_port,
-        zenoh_port,
-    );
-    let cam = camera(&server);
+    let (server, cam) = start(&data, http_port, zenoh_port);
     let acked = expect(&lines, &mut seen, "acked-after-reconnect", Duration::from_secs(60));
     let second = expect(&lines, &mut seen, "take2 stopped", Duration::from_secs(60));
     expect(&lines, &mut seen, "done", Duration::from_secs(10));

@@ -5,38 +5,40 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use sha2::{Digest, Sha256};
-
 use crate::ExportError;
-use crate::plan::hex;
 use crate::sample::Sample;
 
 /// An element type NumPy knows.
 pub trait NpyType: Copy {
     /// Its `descr`.
     const DESCR: &'static str;
-    /// Appends its little-endian bytes.
-    fn put(self, out: &mut Vec<u8>);
+    /// Bytes per element.
+    const SIZE: usize;
+    /// Its little-endian bytes into `out` (`SIZE` long).
+    fn put(self, out: &mut [u8]);
 }
 
 impl NpyType for u8 {
     const DESCR: &'static str = "|u1";
-    fn put(self, out: &mut Vec<u8>) {
-        out.push(self);
+    const SIZE: usize = 1;
+    fn put(self, out: &mut [u8]) {
+        out[0] = self;
     }
 }
 
 impl NpyType for u16 {
     const DESCR: &'static str = "<u2";
-    fn put(self, out: &mut Vec<u8>) {
-        out.extend_from_slice(&self.to_le_bytes());
+    const SIZE: usize = 2;
+    fn put(self, out: &mut [u8]) {
+        out.copy_from_slice(&self.to_le_bytes());
     }
 }
 
 impl NpyType for f32 {
     const DESCR: &'static str = "<f4";
-    fn put(self, out: &mut Vec<u8>) {
-        out.extend_from_slice(&self.to_le_bytes());
+    const SIZE: usize = 4;
+    fn put(self, out: &mut [u8]) {
+        out.copy_from_slice(&self.to_le_bytes());
     }
 }
 
@@ -51,22 +53,31 @@ pub fn npy<T: NpyType>(values: &[T], shape: &[usize]) -> Vec<u8> {
     let total = (10 + header.len() + 1).div_ceil(64) * 64;
     header.push_str(&" ".repeat(total - 10 - header.len() - 1));
     header.push('\n');
-    let mut out = Vec::with_capacity(total + values.len() * 4);
+    let mut out = Vec::with_capacity(total + values.len() * T::SIZE);
     out.extend_from_slice(b"\x93NUMPY\x01\x00");
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
-    for v in values {
-        v.put(&mut out);
+    out.resize(total + values.len() * T::SIZE, 0);
+    for (dst, v) in out[total..].chunks_exact_mut(T::SIZE).zip(values) {
+        v.put(dst);
     }
     out
 }
 
-fn png(pixels: &[u8], width: u32, height: u32, colour: png::ColorType) -> Vec<u8> {
+fn png(
+    pixels: &[u8],
+    width: u32,
+    height: u32,
+    colour: png::ColorType,
+    depth: png::BitDepth,
+) -> Vec<u8> {
     let mut out = Vec::new();
     let mut encoder = png::Encoder::new(&mut out, width, height);
     encoder.set_color(colour);
-    encoder.set_depth(png::BitDepth::Eight);
-    encoder.set_compression(png::Compression::Fast);
+    encoder.set_depth(depth);
+    // fdeflate's fastest mode with the Up filter: a 640×640 colour crop in about a
+    // millisecond (the adaptive filter of `Fast` costs as much again for a few % of size).
+    encoder.set_compression(png::Compression::Fastest);
     // An encoder over a Vec of the right size cannot fail.
     if let Ok(mut w) = encoder.write_header() {
         let _ = w.write_image_data(pixels);
@@ -76,12 +87,21 @@ fn png(pixels: &[u8], width: u32, height: u32, colour: png::ColorType) -> Vec<u8
 
 /// An 8-bit RGB PNG.
 pub fn png_rgb8(pixels: &[u8], width: u32, height: u32) -> Vec<u8> {
-    png(pixels, width, height, png::ColorType::Rgb)
+    png(pixels, width, height, png::ColorType::Rgb, png::BitDepth::Eight)
 }
 
-/// An 8-bit grayscale PNG.
-pub fn png_gray8(pixels: &[u8], width: u32, height: u32) -> Vec<u8> {
-    png(pixels, width, height, png::ColorType::Grayscale)
+/// A 1-bit grayscale PNG of a 0/1 mask (one byte per pixel in): white where set.
+pub fn png_mask(mask: &[u8], width: u32, height: u32) -> Vec<u8> {
+    let row_bytes = (width as usize).div_ceil(8);
+    let mut packed = vec![0u8; row_bytes * height as usize];
+    for (row, bits) in mask.chunks_exact(width as usize).zip(packed.chunks_exact_mut(row_bytes)) {
+        for (x, m) in row.iter().enumerate() {
+            if *m != 0 {
+                bits[x / 8] |= 0x80 >> (x % 8);
+            }
+        }
+    }
+    png(&packed, width, height, png::ColorType::Grayscale, png::BitDepth::One)
 }
 
 /// What a finished shard holds.
@@ -95,8 +115,9 @@ pub struct ShardRecord {
     pub samples: u64,
     /// Bytes of its files.
     pub bytes: u64,
-    /// SHA-256 of the tar file; of a directory, of its files' names and bytes in order.
-    pub sha256: String,
+    /// BLAKE3 of the tar file (`b3sum` checks it); of a directory, of its files' names,
+    /// lengths and bytes in order.
+    pub blake3: String,
 }
 
 /// A shard being written: samples go in one by one, and `finish` makes it visible at its
@@ -106,18 +127,18 @@ pub(crate) struct ShardWriter {
     final_path: PathBuf,
     part_path: PathBuf,
     record: ShardRecord,
-    hash: Sha256,
+    hash: blake3::Hasher,
 }
 
 enum Kind {
-    Tar(tar::Builder<BufWriter<HashingFile>>),
+    Tar(BufWriter<HashingFile>),
     Folder,
 }
 
 /// A file that hashes what is written to it.
 struct HashingFile {
     file: File,
-    hash: Sha256,
+    hash: blake3::Hasher,
     bytes: u64,
 }
 
@@ -134,6 +155,21 @@ impl Write for HashingFile {
     }
 }
 
+/// The ustar header of a regular file `name` of `size` bytes, with everything else fixed
+/// (mode 0644, owner 0, time 0), so equal files give equal bytes.
+fn tar_header(name: &str, size: u64) -> std::io::Result<tar::Header> {
+    let mut header = tar::Header::new_ustar();
+    header.set_path(name)?;
+    header.set_size(size);
+    header.set_mode(0o644);
+    header.set_mtime(0);
+    header.set_uid(0);
+    header.set_gid(0);
+    header.set_entry_type(tar::EntryType::Regular);
+    header.set_cksum();
+    Ok(header)
+}
+
 impl ShardWriter {
     /// Starts shard `name` in `dir` (`<name>.tar.part`, or the directory `<name>.part`).
     pub(crate) fn create(dir: &Path, name: &str, folder: bool) -> Result<ShardWriter, ExportError> {
@@ -148,10 +184,9 @@ impl ShardWriter {
             Kind::Folder
         } else {
             let file = File::create(&part_path).map_err(ExportError::io(&part_path))?;
-            let file = HashingFile { file, hash: Sha256::new(), bytes: 0 };
-            let mut builder = tar::Builder::new(BufWriter::with_capacity(1 << 20, file));
-            builder.mode(tar::HeaderMode::Deterministic);
-            Kind::Tar(builder)
+            let file = HashingFile { file, hash: blake3::Hasher::new(), bytes: 0 };
+            // Small records (headers, JSON) are buffered; images pass straight through.
+            Kind::Tar(BufWriter::with_capacity(64 << 10, file))
         };
         let path =
             final_path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -160,7 +195,7 @@ impl ShardWriter {
             final_path,
             part_path,
             record: ShardRecord { name: name.into(), path, ..Default::default() },
-            hash: Sha256::new(),
+            hash: blake3::Hasher::new(),
         })
     }
 
@@ -169,23 +204,19 @@ impl ShardWriter {
         for (field, bytes) in &sample.files {
             let name = format!("{}.{field}", sample.key);
             match &mut self.kind {
-                Kind::Tar(builder) => {
-                    let mut header = tar::Header::new_ustar();
-                    header.set_size(bytes.len() as u64);
-                    header.set_mode(0o644);
-                    header.set_mtime(0);
-                    header.set_uid(0);
-                    header.set_gid(0);
-                    header.set_entry_type(tar::EntryType::Regular);
-                    builder
-                        .append_data(&mut header, &name, bytes.as_slice())
+                Kind::Tar(w) => {
+                    let pad = (512 - bytes.len() % 512) % 512;
+                    tar_header(&name, bytes.len() as u64)
+                        .and_then(|h| w.write_all(h.as_bytes()))
+                        .and_then(|()| w.write_all(bytes))
+                        .and_then(|()| w.write_all(&[0u8; 512][..pad]))
                         .map_err(ExportError::io(&self.part_path))?;
                 }
                 Kind::Folder => {
                     let path = self.part_path.join(&name);
                     std::fs::write(&path, bytes).map_err(ExportError::io(&path))?;
                     self.hash.update(name.as_bytes());
-                    self.hash.update((bytes.len() as u64).to_le_bytes());
+                    self.hash.update(&(bytes.len() as u64).to_le_bytes());
                     self.hash.update(bytes);
                     self.record.bytes += bytes.len() as u64;
                 }
@@ -195,21 +226,51 @@ impl ShardWriter {
         Ok(())
     }
 
-    /// Syncs the shard, renames it to its final name and returns its record.
-    pub(crate) fn finish(self) -> Result<ShardRecord, ExportError> {
+    /// Ends the shard's writing; [`Unsynced::commit`] then makes it durable and visible.
+    pub(crate) fn finish(self) -> Result<Unsynced, ExportError> {
         let ShardWriter { kind, final_path, part_path, mut record, hash } = self;
-        match kind {
-            Kind::Tar(builder) => {
-                let file = builder
-                    .into_inner()
-                    .and_then(|w| w.into_inner().map_err(std::io::IntoInnerError::into_error))
+        let file = match kind {
+            Kind::Tar(mut w) => {
+                // The end of the archive: two zero blocks.
+                let file = w
+                    .write_all(&[0u8; 1024])
+                    .and_then(|()| w.into_inner().map_err(std::io::IntoInnerError::into_error))
                     .map_err(ExportError::io(&part_path))?;
-                file.file.sync_all().map_err(ExportError::io(&part_path))?;
                 record.bytes = file.bytes;
-                record.sha256 = hex(&file.hash.finalize());
+                record.blake3 = file.hash.finalize().to_hex().to_string();
+                Some(file.file)
             }
             Kind::Folder => {
-                record.sha256 = hex(&hash.finalize());
+                record.blake3 = hash.finalize().to_hex().to_string();
+                None
+            }
+        };
+        Ok(Unsynced { file, final_path, part_path, record })
+    }
+}
+
+/// A shard written but not yet on the disk for sure, still under its `.part` name.
+pub(crate) struct Unsynced {
+    file: Option<File>,
+    final_path: PathBuf,
+    part_path: PathBuf,
+    record: ShardRecord,
+}
+
+impl Unsynced {
+    /// Syncs the shard's bytes to the disk, renames it to its final name and returns its
+    /// record (the caller records it as done only then). Slow for a large shard: callers
+    /// run it beside the next shard's making.
+    pub(crate) fn commit(self) -> Result<ShardRecord, ExportError> {
+        let Unsynced { file, final_path, part_path, record } = self;
+        let sync = |f: &File| f.sync_all().map_err(ExportError::io(&part_path));
+        match file {
+            Some(f) => sync(&f)?,
+            None => {
+                let entries = std::fs::read_dir(&part_path).map_err(ExportError::io(&part_path))?;
+                for e in entries.filter_map(Result::ok) {
+                    sync(&File::open(e.path()).map_err(ExportError::io(&e.path()))?)?;
+                }
             }
         }
         remove_any(&final_path)?;
@@ -268,11 +329,12 @@ mod tests {
         for name in ["a", "b"] {
             let mut w = ShardWriter::create(dir.path(), name, false).expect("create");
             w.add(&sample).expect("add");
-            records.push(w.finish().expect("finish"));
+            records.push(w.finish().and_then(Unsynced::commit).expect("finish"));
         }
         let a = std::fs::read(dir.path().join("a.tar")).expect("a");
         assert_eq!(a, std::fs::read(dir.path().join("b.tar")).expect("b"));
-        assert_eq!(records[0].sha256, records[1].sha256);
+        assert_eq!(records[0].blake3, records[1].blake3);
+        assert_eq!(records[0].blake3, blake3::hash(&a).to_hex().to_string());
         assert_eq!(records[0].bytes, a.len() as u64);
         assert!(!dir.path().join("a.tar.part").exists());
         let mut archive = tar::Archive::new(a.as_slice());

@@ -50,7 +50,7 @@ pub struct ExportOptions {
     /// Points per sample.
     pub points: usize,
     /// Samples per shard, about: shards end at episode boundaries once they hold this many
-    /// frames.
+    /// frames (500 frames at 640 px are about 800 MB, in WebDataset's usual range).
     pub shard_frames: u64,
     /// Worker threads that make samples (the reader and writer threads come on top).
     pub threads: usize,
@@ -65,7 +65,7 @@ impl Default for ExportOptions {
             split: SplitShares::default(),
             crop_px: 640,
             points: 24_576,
-            shard_frames: 2_000,
+            shard_frames: 500,
             threads: 2,
         }
     }

@@ -74,12 +74,13 @@ fn write(
                 )
                 .with_principal_point([c.cx, c.cy]),
             ))?;
-            ctx = Some(EpisodeContext::new(episode.clone(), Split::Train, camera).ok_or_else(
-                || ExportError::Episode {
-                    episode: episode.id.clone(),
-                    reason: "its camera cannot be modelled".into(),
-                },
-            )?);
+            ctx =
+                Some(EpisodeContext::new(episode.clone(), Split::Train, camera, None).ok_or_else(
+                    || ExportError::Episode {
+                        episode: episode.id.clone(),
+                        reason: "its camera cannot be modelled".into(),
+                    },
+                )?);
         }
         let Some(ctx) = ctx.as_ref() else { continue };
         rec.set_timestamp_nanos_since_epoch("host", frame.host_ns);

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use vrgps_storage::{Catalog, EpisodeSort, catalog_path, stream_frames};
 
 use crate::ExportError;
-use crate::files::{ShardRecord, ShardWriter, remove_any, write_atomic};
+use crate::files::{ShardRecord, ShardWriter, Unsynced, remove_any, write_atomic};
 use crate::options::{ExportOptions, Format};
 use crate::plan::{Plan, PlannedShard, SourceEpisode};
 use crate::sample::{EpisodeContext, Sample, Skip, make_sample};
@@ -171,7 +171,7 @@ pub fn export(
     data_dir: &Path,
     out: &Path,
     options: &ExportOptions,
-    progress: &mut dyn FnMut(&Progress),
+    progress: &mut (dyn FnMut(&Progress) + Send),
 ) -> Result<ExportReport, ExportError> {
     options.check()?;
     let plan = Plan::new(source_episodes(data_dir, options)?, options);
@@ -221,16 +221,70 @@ pub fn export(
     p.frames_total =
         plan.shards.iter().zip(&dones).filter(|(_, d)| d.is_none()).map(|(s, _)| s.frames).sum();
     progress(&p);
-    for (shard, done) in plan.shards.iter().zip(dones.iter_mut()) {
-        if done.is_some() {
-            continue;
+    // Shards to make, shared by up to two pipelines (one reader each: reading an episode
+    // file is serial, so two shards at once keep both cores busy).
+    let todo: Vec<usize> = (0..plan.shards.len()).filter(|i| dones[*i].is_none()).collect();
+    // Each pipeline has all the workers: when one shard is small, the other keeps them busy
+    // (a worker waiting on an empty queue costs nothing).
+    let pipelines = todo.len().clamp(1, 2);
+    let workers = options.threads;
+    let reporter = Reporter { state: Mutex::new((p, progress)) };
+    let rays = RayCache::default();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let made: Mutex<Vec<(usize, ShardDone)>> = Mutex::new(Vec::new());
+    let failure: Mutex<Option<ExportError>> = Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..pipelines {
+            scope.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let stop = failure.lock().map_or(true, |f| f.is_some());
+                    let Some(&i) = todo.get(k).filter(|_| !stop) else { return };
+                    let shard = &plan.shards[i];
+                    let result = make_shard(
+                        data_dir, out, folder, &plan, shard, options, workers, &reporter, &rays,
+                    );
+                    let fail = |e: ExportError| {
+                        if let Ok(mut f) = failure.lock() {
+                            f.get_or_insert(e);
+                        }
+                    };
+                    let (mut done, unsynced) = match result {
+                        Ok(made) => made,
+                        Err(e) => return fail(e),
+                    };
+                    // Synced and recorded beside the next shard's making; recorded as
+                    // done only once on the disk.
+                    let (made, reporter, done_path) = (&made, &reporter, &done_path);
+                    scope.spawn(move || {
+                        let committed = unsynced.commit().and_then(|record| {
+                            done.record = record;
+                            write_atomic(
+                                &done_path(shard),
+                                &serde_json::to_vec(&done).unwrap_or_default(),
+                            )
+                        });
+                        match committed {
+                            Ok(()) => {
+                                if let Ok(mut m) = made.lock() {
+                                    m.push((i, done));
+                                }
+                                reporter.add(0, 0, 1);
+                            }
+                            Err(e) => fail(e),
+                        }
+                    });
+                }
+            });
         }
-        let made = make_shard(data_dir, out, folder, &plan, shard, options, &mut p, progress)?;
-        write_atomic(&done_path(shard), &serde_json::to_vec(&made).unwrap_or_default())?;
-        *done = Some(made);
-        p.shards_done += 1;
-        progress(&p);
+    });
+    if let Some(e) = failure.into_inner().unwrap_or(None) {
+        return Err(e);
     }
+    for (i, done) in made.into_inner().unwrap_or_default() {
+        dones[i] = Some(done);
+    }
+    let p = reporter.state.into_inner().map(|(p, _)| p).unwrap_or_default();
     let dones: Vec<ShardDone> = dones.into_iter().flatten().collect();
     let manifest = manifest(&plan, options, &dones);
     let mut bytes = serde_json::to_vec_pretty(&manifest).unwrap_or_default();
@@ -241,6 +295,43 @@ pub fn export(
         written: p.shards_done - p.shards_resumed,
         resumed: p.shards_resumed,
     })
+}
+
+/// Ray tables by camera, shared by every episode and shard of an export (a table takes
+/// about 100 ms to compute; a rig's episodes share one camera).
+#[derive(Default)]
+struct RayCache(Mutex<Vec<(vrgps_protocol::Intrinsics, Arc<vrgps_geometry::RayTable>)>>);
+
+impl RayCache {
+    fn rays_for(
+        &self,
+        camera: &vrgps_protocol::CameraInfo,
+    ) -> Option<Arc<vrgps_geometry::RayTable>> {
+        let mut cache = self.0.lock().ok()?;
+        if let Some((_, rays)) = cache.iter().find(|(c, _)| *c == camera.colour) {
+            return Some(Arc::clone(rays));
+        }
+        let rays = Arc::new(crate::sample::rays_of(camera)?);
+        cache.push((camera.colour.clone(), Arc::clone(&rays)));
+        Some(rays)
+    }
+}
+
+/// The progress of shards made at once, and the caller's callback.
+struct Reporter<'a> {
+    state: Mutex<(Progress, &'a mut (dyn FnMut(&Progress) + Send))>,
+}
+
+impl Reporter<'_> {
+    fn add(&self, frames: u64, samples: u64, shards: usize) {
+        if let Ok(mut guard) = self.state.lock() {
+            let (p, callback) = &mut *guard;
+            p.frames_done += frames;
+            p.samples += samples;
+            p.shards_done += shards;
+            callback(p);
+        }
+    }
 }
 
 /// A frame to make a sample of.
@@ -260,9 +351,10 @@ fn make_shard(
     plan: &Plan,
     shard: &PlannedShard,
     options: &ExportOptions,
-    p: &mut Progress,
-    progress: &mut dyn FnMut(&Progress),
-) -> Result<ShardDone, ExportError> {
+    workers: usize,
+    progress: &Reporter<'_>,
+    rays: &RayCache,
+) -> Result<(ShardDone, Unsynced), ExportError> {
     let mut writer = ShardWriter::create(out, &shard.name, folder)?;
     let mut done = ShardDone { split: Some(shard.split), ..Default::default() };
     for i in &shard.episodes {
@@ -276,8 +368,8 @@ fn make_shard(
     }
     let jobs_rx = Arc::new(Mutex::new(jobs_rx));
     std::thread::scope(|scope| -> Result<(), ExportError> {
-        let reader = scope.spawn(|| read_shard(data_dir, plan, shard, jobs_tx, tickets_rx));
-        for _ in 0..options.threads {
+        let reader = scope.spawn(|| read_shard(data_dir, plan, shard, rays, jobs_tx, tickets_rx));
+        for _ in 0..workers {
             let (rx, tx) = (Arc::clone(&jobs_rx), made_tx.clone());
             scope.spawn(move || work(&rx, &tx, options));
         }
@@ -291,7 +383,7 @@ fn make_shard(
             while let Some((ctx, result)) = waiting.remove(&next) {
                 next += 1;
                 let _ = tickets_tx.send(());
-                p.frames_done += 1;
+                let mut wrote = 0;
                 match result {
                     Ok(sample) if failed.is_none() => {
                         if let Err(e) = writer.add(&sample) {
@@ -299,12 +391,12 @@ fn make_shard(
                             continue;
                         }
                         *done.samples.entry(ctx.episode.id.clone()).or_default() += 1;
-                        p.samples += 1;
+                        wrote = 1;
                     }
                     Ok(_) => {}
                     Err(skip) => *done.skipped.entry(skip.name().to_owned()).or_default() += 1,
                 }
-                progress(p);
+                progress.add(1, wrote, 0);
             }
             if failed.is_some() {
                 break;
@@ -319,8 +411,7 @@ fn make_shard(
         }
         read
     })?;
-    done.record = writer.finish()?;
-    Ok(done)
+    Ok((done, writer.finish()?))
 }
 
 /// The reader: every frame of the shard's episodes, in order, as jobs.
@@ -328,6 +419,7 @@ fn read_shard(
     data_dir: &Path,
     plan: &Plan,
     shard: &PlannedShard,
+    rays: &RayCache,
     jobs: SyncSender<Job>,
     tickets: Receiver<()>,
 ) -> Result<(), ExportError> {
@@ -346,13 +438,16 @@ fn read_shard(
                         episode: episode.id.clone(),
                         reason: "no camera description before its first frame".into(),
                     })?;
-                    let made =
-                        EpisodeContext::new(episode.clone(), *split, camera).ok_or_else(|| {
-                            ExportError::Episode {
-                                episode: episode.id.clone(),
-                                reason: "its camera cannot be modelled".into(),
-                            }
-                        })?;
+                    let made = EpisodeContext::new(
+                        episode.clone(),
+                        *split,
+                        camera.clone(),
+                        rays.rays_for(&camera),
+                    )
+                    .ok_or_else(|| ExportError::Episode {
+                        episode: episode.id.clone(),
+                        reason: "its camera cannot be modelled".into(),
+                    })?;
                     Arc::clone(ctx.insert(Arc::new(made)))
                 }
             };

@@ -9,7 +9,7 @@ use vrgps_geometry::RayTable;
 use vrgps_protocol::{CameraInfo, DistortionModel, PartClass};
 use vrgps_storage::StoredFrame;
 
-use crate::files::{npy, png_gray8, png_rgb8};
+use crate::files::{npy, png_mask, png_rgb8};
 use crate::plan::SourceEpisode;
 use crate::split::Split;
 
@@ -64,19 +64,34 @@ pub struct EpisodeContext {
     /// Its camera.
     pub camera: CameraInfo,
     /// The colour camera's rays.
-    pub rays: RayTable,
+    pub rays: std::sync::Arc<RayTable>,
 }
 
 impl EpisodeContext {
-    /// The context of `episode`, seen by `camera`; `None` when the camera cannot be modelled.
-    pub fn new(episode: SourceEpisode, split: Split, camera: CameraInfo) -> Option<EpisodeContext> {
-        let model = vrgps_geometry::CameraModel::from_intrinsics(&camera.colour).ok()?;
+    /// The context of `episode`, seen by `camera` (whose colour rays `rays` are, if
+    /// known); `None` when the camera cannot be modelled.
+    pub fn new(
+        episode: SourceEpisode,
+        split: Split,
+        camera: CameraInfo,
+        rays: Option<std::sync::Arc<RayTable>>,
+    ) -> Option<EpisodeContext> {
+        let rays = match rays {
+            Some(r) => r,
+            None => std::sync::Arc::new(rays_of(&camera)?),
+        };
         let joint = match PartClass::ALL.iter().find(|c| c.name() == episode.part_class) {
             Some(c) if c.is_prismatic() => Joint::Prismatic,
             _ => Joint::Revolute,
         };
-        Some(EpisodeContext { episode, split, joint, camera, rays: RayTable::new(&model) })
+        Some(EpisodeContext { episode, split, joint, camera, rays })
     }
+}
+
+/// The rays of `camera`'s colour stream; `None` when it cannot be modelled.
+pub fn rays_of(camera: &CameraInfo) -> Option<RayTable> {
+    let model = vrgps_geometry::CameraModel::from_intrinsics(&camera.colour).ok()?;
+    Some(RayTable::new(&model))
 }
 
 /// A sample's files, `(field, bytes)`, in the order they are stored.
@@ -204,14 +219,14 @@ pub fn crop_intrinsics(camera: &CameraInfo, crop: &Crop) -> CropIntrinsics {
     }
 }
 
-/// One output pixel's two source pixels along an axis and their weights (a tap outside
-/// the image has weight 0: zeros are blended in at the edges).
+/// One output pixel's two source pixels along an axis and their weights in 1/256 (a tap
+/// outside the image has weight 0: zeros are blended in at the edges).
 #[derive(Clone, Copy)]
 struct Tap {
     i0: usize,
     i1: usize,
-    w0: f32,
-    w1: f32,
+    w0: u32,
+    w1: u32,
 }
 
 fn taps(crop: &Crop, origin: i64, extent: u32) -> Vec<Tap> {
@@ -219,35 +234,62 @@ fn taps(crop: &Crop, origin: i64, extent: u32) -> Vec<Tap> {
         .map(|o| {
             let s = crop.source(origin, o);
             let f = s.floor();
-            let w = (s - f) as f32;
+            let w = ((s - f) * 256.0).round() as u32;
             let inside = |i: f64| i >= 0.0 && i < f64::from(extent);
             let (a, b) = (inside(f), inside(f + 1.0));
             Tap {
                 i0: if a { f as usize } else { 0 },
                 i1: if b { (f + 1.0) as usize } else { 0 },
-                w0: if a { 1.0 - w } else { 0.0 },
-                w1: if b { w } else { 0.0 },
+                w0: if a { 256 - w } else { 0 },
+                w1: if b { w } else { 0 },
             }
         })
         .collect()
 }
 
-/// The bilinear resampling of `crop` of an RGB image (zeros outside it).
+impl Crop {
+    /// Whether the crop is the image's own pixels, shifted (no resampling).
+    fn is_copy(&self) -> bool {
+        self.side == self.size
+    }
+
+    /// For a copy: the output columns `[from, to)` that fall inside an image `width` wide,
+    /// and the source column of `from`.
+    fn copied_columns(&self, width: u32) -> (usize, usize, usize) {
+        let from = (-self.x0).clamp(0, i64::from(self.size)) as usize;
+        let to = (i64::from(width) - self.x0).clamp(0, i64::from(self.size)) as usize;
+        (from, to.max(from), (self.x0 + from as i64).max(0) as usize)
+    }
+}
+
+/// The bilinear resampling of `crop` of an RGB image (zeros outside it; a crop at the
+/// image's own scale is a copy).
 pub fn crop_rgb(rgb: &[u8], width: u32, height: u32, crop: &Crop) -> Vec<u8> {
-    let (xs, ys) = (taps(crop, crop.x0, width), taps(crop, crop.y0, height));
     let (n, stride) = (crop.size as usize, width as usize * 3);
     let mut out = vec![0u8; n * n * 3];
+    if crop.is_copy() {
+        let (from, to, src_x) = crop.copied_columns(width);
+        for (oy, row) in out.chunks_exact_mut(n * 3).enumerate() {
+            let y = crop.y0 + oy as i64;
+            if (0..i64::from(height)).contains(&y) && to > from {
+                let src = &rgb[y as usize * stride + src_x * 3..][..(to - from) * 3];
+                row[from * 3..to * 3].copy_from_slice(src);
+            }
+        }
+        return out;
+    }
+    let (xs, ys) = (taps(crop, crop.x0, width), taps(crop, crop.y0, height));
     for (ty, row_out) in ys.iter().zip(out.chunks_exact_mut(n * 3)) {
-        if ty.w0 == 0.0 && ty.w1 == 0.0 {
+        if ty.w0 == 0 && ty.w1 == 0 {
             continue;
         }
         let (r0, r1) = (&rgb[ty.i0 * stride..][..stride], &rgb[ty.i1 * stride..][..stride]);
         for (tx, px) in xs.iter().zip(row_out.chunks_exact_mut(3)) {
             let (a, b) = (tx.i0 * 3, tx.i1 * 3);
             for c in 0..3 {
-                let top = f32::from(r0[a + c]) * tx.w0 + f32::from(r0[b + c]) * tx.w1;
-                let bottom = f32::from(r1[a + c]) * tx.w0 + f32::from(r1[b + c]) * tx.w1;
-                px[c] = (top * ty.w0 + bottom * ty.w1 + 0.5) as u8;
+                let top = u32::from(r0[a + c]) * tx.w0 + u32::from(r0[b + c]) * tx.w1;
+                let bottom = u32::from(r1[a + c]) * tx.w0 + u32::from(r1[b + c]) * tx.w1;
+                px[c] = ((top * ty.w0 + bottom * ty.w1 + (1 << 15)) >> 16) as u8;
             }
         }
     }
@@ -262,6 +304,19 @@ pub fn crop_nearest<T: Copy + Default>(
     height: u32,
     crop: &Crop,
 ) -> Vec<T> {
+    let n = crop.size as usize;
+    let mut out = vec![T::default(); n * n];
+    if crop.is_copy() {
+        let (from, to, src_x) = crop.copied_columns(width);
+        for (oy, row) in out.chunks_exact_mut(n).enumerate() {
+            let y = crop.y0 + oy as i64;
+            if (0..i64::from(height)).contains(&y) && to > from {
+                let src = &image[y as usize * width as usize + src_x..][..to - from];
+                row[from..to].copy_from_slice(src);
+            }
+        }
+        return out;
+    }
     let index = |origin: i64, extent: u32| -> Vec<Option<usize>> {
         (0..crop.size)
             .map(|o| {
@@ -271,8 +326,6 @@ pub fn crop_nearest<T: Copy + Default>(
             .collect()
     };
     let (xs, ys) = (index(crop.x0, width), index(crop.y0, height));
-    let n = crop.size as usize;
-    let mut out = vec![T::default(); n * n];
     for (oy, y) in ys.iter().enumerate() {
         let Some(y) = y else { continue };
         let src = &image[y * width as usize..(y + 1) * width as usize];
@@ -539,8 +592,7 @@ pub fn make_sample(
     let crop = Crop::around(bbox, width, height, crop_px);
     let colour_crop = crop_rgb(rgb, width, height, &crop);
     let depth_crop = crop_nearest(depth, width, height, &crop);
-    let mask_crop: Vec<u8> =
-        crop_nearest(mask, width, height, &crop).iter().map(|m| m * 255).collect();
+    let mask_crop = crop_nearest(mask, width, height, &crop);
 
     let key = format!("{}_{:06}", e.id, frame.index);
     let mut frame_flags: Vec<String> = seg.flags.iter().map(|f| format!("segment:{f}")).collect();
@@ -589,7 +641,7 @@ pub fn make_sample(
     let files = vec![
         ("colour.png", png_rgb8(&colour_crop, crop.size, crop.size)),
         ("depth.npy", npy::<u16>(&depth_crop, &[side, side])),
-        ("mask.png", png_gray8(&mask_crop, crop.size, crop.size)),
+        ("mask.png", png_mask(&mask_crop, crop.size, crop.size)),
         ("xyz.npy", npy::<f32>(&xyz, &[points, 3])),
         ("rgb.npy", npy::<u8>(&colours, &[points, 3])),
         ("json", serde_json::to_vec(&json).unwrap_or_default()),
@@ -651,6 +703,37 @@ mod tests {
         let up = crop_rgb(&rgb, 4, 2, &Crop { x0: 0, y0: 0, side: 4, size: 8 });
         assert_eq!(&up[3 * 8 + 3..3 * 8 + 6], &[200, 200, 200]);
         assert_eq!(&up[7 * 8 * 3..7 * 8 * 3 + 3], &[0, 0, 0], "rows below the image");
+    }
+
+    #[test]
+    fn a_crop_at_its_own_scale_is_the_same_as_resampling_it() {
+        let (w, h) = (37u32, 23u32);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
+        let depth: Vec<u16> = (0..w * h).map(|i| (i * 13 % 4000) as u16).collect();
+        for (x0, y0) in [(-5, -3), (0, 0), (10, 4), (30, 20), (-40, 0)] {
+            let crop = Crop { x0, y0, side: 16, size: 16 };
+            assert!(crop.is_copy());
+            // The resampling path of the same crop, by a scale of exactly 1.
+            let mut sampled = vec![0u8; 16 * 16 * 3];
+            let (xs, ys) = (taps(&crop, x0, w), taps(&crop, y0, h));
+            for (oy, ty) in ys.iter().enumerate() {
+                for (ox, tx) in xs.iter().enumerate() {
+                    if ty.w0 > 0 && tx.w0 > 0 {
+                        let i = (ty.i0 * w as usize + tx.i0) * 3;
+                        sampled[(oy * 16 + ox) * 3..][..3].copy_from_slice(&rgb[i..i + 3]);
+                    }
+                }
+            }
+            assert_eq!(crop_rgb(&rgb, w, h, &crop), sampled, "{crop:?}");
+            let near = crop_nearest(&depth, w, h, &crop);
+            for (oy, ty) in ys.iter().enumerate() {
+                for (ox, tx) in xs.iter().enumerate() {
+                    let want =
+                        if ty.w0 > 0 && tx.w0 > 0 { depth[ty.i0 * w as usize + tx.i0] } else { 0 };
+                    assert_eq!(near[oy * 16 + ox], want, "{crop:?} at {ox}, {oy}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -100,24 +100,28 @@ impl FrameStream {
     }
 
     fn take(&mut self, m: mcap::Message<'static>) -> Result<(), StorageError> {
-        let (topic, at) = (m.channel.topic.as_str(), m.log_time);
+        let channel = std::sync::Arc::clone(&m.channel);
+        let (topic, at) = (channel.topic.as_str(), m.log_time);
         let bad = |e: &dyn std::fmt::Display| format!("{topic} at {at}: {e}");
+        // The message's own buffer: decoding from `Bytes` slices the image out of it
+        // instead of copying (a frame is megabytes).
+        let data = Bytes::from(m.data.into_owned());
         let image = |compressed: bool| -> Result<Bytes, String> {
             if compressed {
-                CompressedImage::decode(&*m.data).map(|i| i.data).map_err(|e| bad(&e))
+                CompressedImage::decode(data.clone()).map(|i| i.data).map_err(|e| bad(&e))
             } else {
-                RawImage::decode(&*m.data).map(|i| i.data).map_err(|e| bad(&e))
+                RawImage::decode(data.clone()).map(|i| i.data).map_err(|e| bad(&e))
             }
         };
         let raw = topic.strip_prefix(RAW_PREFIX);
         let result = match (topic, raw) {
             (_, Some(name)) if name == MessageType::RgbdFrame.name() => {
-                serde_json::from_slice(&m.data)
+                serde_json::from_slice(&data)
                     .map(|index| self.pending.entry(at).or_default().parts.index = Some(index))
                     .map_err(|e| bad(&e))
             }
             (_, Some(name)) if name == MessageType::CameraInfo.name() => {
-                match decode(Bytes::copy_from_slice(&m.data)) {
+                match decode(data.clone()) {
                     Ok(Message::CameraInfo(c)) => {
                         self.camera = Some(c);
                         Ok(())
@@ -136,12 +140,11 @@ impl FrameStream {
                 self.pending.entry(at).or_default().parts.depth = Some(d);
             }),
             (topics::GPS_LABELS, _) => {
-                self.pending.entry(at).or_default().label = Some(Bytes::from(m.data.into_owned()));
+                self.pending.entry(at).or_default().label = Some(data.clone());
                 Ok(())
             }
             (topics::SEGMENT_INFO, _) => {
-                self.pending.entry(at).or_default().segment =
-                    Some(Bytes::from(m.data.into_owned()));
+                self.pending.entry(at).or_default().segment = Some(data.clone());
                 Ok(())
             }
             _ => Ok(()),

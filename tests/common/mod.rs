@@ -16,6 +16,32 @@ pub fn free_port() -> u16 {
     listener.local_addr().expect("addr").port()
 }
 
+/// Runs `vrgps demo --exit ARGS` into `data` on ports of its own (tests of one file run at
+/// the same time), and asserts it succeeded.
+pub fn demo(data: &Path, args: &[&str]) {
+    let config = data.with_extension("demo.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[http]\nlisten = \"127.0.0.1:{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{}\"]\n",
+            free_port(),
+            free_port()
+        ),
+    )
+    .expect("config");
+    let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .args(["demo", "--exit"])
+        .args(args)
+        .arg("--config")
+        .arg(&config)
+        .arg("--data-dir")
+        .arg(data)
+        .env("VRGPS_LOG", "warn")
+        .output()
+        .expect("run vrgps demo");
+    assert!(out.status.success(), "demo: {}", String::from_utf8_lossy(&out.stderr));
+}
+
 /// A running `vrgps serve` with its own data directory and ports.
 pub struct RunningServer {
     child: Child,
