@@ -230,25 +230,34 @@ fn an_export_killed_half_way_finishes_the_same_when_run_again() {
     let deadline = Instant::now() + Duration::from_secs(120);
     let finished = |out: &Path| {
         std::fs::read_dir(out.join(".progress"))
-            .map(|d| d.filter(|e| e.as_ref().is_ok_and(|e| e.file_name() != "plan.json")).count())
+            .map(|d| {
+                d.filter_map(Result::ok)
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.ends_with(".json") && n != "plan.json")
+                    .count()
+            })
             .unwrap_or(0)
     };
-    while finished(&out) < 2 && Instant::now() < deadline {
+    while finished(&out) < 1 && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(20));
     }
     child.kill().expect("kill");
     child.wait().expect("wait");
-    assert!(finished(&out) >= 2, "two shards finished before the kill");
+    // Shards are made two at a time: at the first one recorded, the third has barely begun.
+    assert!(finished(&out) >= 1, "a shard finished before the kill");
     assert!(!out.join("manifest.json").exists(), "killed before the end");
 
     let said = export(&data, &out, &options);
     let resumed: usize = said
+        .lines()
+        .next()
+        .unwrap_or_default()
         .rsplit(", ")
         .next()
         .and_then(|s| s.split_whitespace().next())
         .and_then(|n| n.parse().ok())
         .expect("resumed count");
-    assert!(resumed >= 2, "{said}");
+    assert!(resumed >= 1, "{said}");
     assert!(files(&out) == files(&reference), "the resumed export differs from one never stopped");
     assert!(
         !std::fs::read_dir(&out).expect("dir").any(|e| e

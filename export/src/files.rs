@@ -131,7 +131,7 @@ pub(crate) struct ShardWriter {
 }
 
 enum Kind {
-    Tar(BufWriter<HashingFile>),
+    Tar(Box<BufWriter<HashingFile>>),
     Folder,
 }
 
@@ -186,7 +186,7 @@ impl ShardWriter {
             let file = File::create(&part_path).map_err(ExportError::io(&part_path))?;
             let file = HashingFile { file, hash: blake3::Hasher::new(), bytes: 0 };
             // Small records (headers, JSON) are buffered; images pass straight through.
-            Kind::Tar(BufWriter::with_capacity(64 << 10, file))
+            Kind::Tar(Box::new(BufWriter::with_capacity(64 << 10, file)))
         };
         let path =
             final_path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -234,7 +234,7 @@ impl ShardWriter {
                 // The end of the archive: two zero blocks.
                 let file = w
                     .write_all(&[0u8; 1024])
-                    .and_then(|()| w.into_inner().map_err(std::io::IntoInnerError::into_error))
+                    .and_then(|()| (*w).into_inner().map_err(std::io::IntoInnerError::into_error))
                     .map_err(ExportError::io(&part_path))?;
                 record.bytes = file.bytes;
                 record.blake3 = file.hash.finalize().to_hex().to_string();

@@ -317,9 +317,12 @@ impl RayCache {
     }
 }
 
+/// The caller's progress callback.
+type ProgressFn<'a> = &'a mut (dyn FnMut(&Progress) + Send);
+
 /// The progress of shards made at once, and the caller's callback.
 struct Reporter<'a> {
-    state: Mutex<(Progress, &'a mut (dyn FnMut(&Progress) + Send))>,
+    state: Mutex<(Progress, ProgressFn<'a>)>,
 }
 
 impl Reporter<'_> {
