@@ -75,9 +75,11 @@ fn png(
     let mut encoder = png::Encoder::new(&mut out, width, height);
     encoder.set_color(colour);
     encoder.set_depth(depth);
-    // fdeflate's fastest mode with the Up filter: a 640×640 colour crop in about a
-    // millisecond (the adaptive filter of `Fast` costs as much again for a few % of size).
+    // fdeflate's fastest mode with the Sub filter: a 640×640 colour crop in 1.8 ms and
+    // 448 KB, where png's `Fast` (adaptive filter) takes 2.3 ms for 437 KB, `Fastest` (Up)
+    // 2.4 ms for 458 KB, and no compression 1.6 ms for 1200 KB (measured on a crop).
     encoder.set_compression(png::Compression::Fastest);
+    encoder.set_filter(png::Filter::Sub);
     // An encoder over a Vec of the right size cannot fail.
     if let Ok(mut w) = encoder.write_header() {
         let _ = w.write_image_data(pixels);
