@@ -44,7 +44,8 @@ namespace Vrgps.Core
 
         /// <summary>The session: controls until answered, and the context.</summary>
         public readonly Session Session = new Session();
-        /// <summary>The clock exchange.</summary>
+        /// <summary>The clock exchange (its state changes on the network task: read its
+        /// numbers, do not call it).</summary>
         public readonly ClockSync Clock = new ClockSync();
         /// <summary>Everything but controls, bounded.</summary>
         public readonly SendQueue Queue;
@@ -136,7 +137,9 @@ namespace Vrgps.Core
 
         public void PlacePoint(AxisPoint point, PointAction action, Vec3 position)
         {
-            if (!Queue.Enqueue(Session.Point(point, action, position, NowNs())))
+            VirtualPoint v;
+            lock (gate) v = Session.Point(point, action, position, NowNs());
+            if (!Queue.Enqueue(v))
                 Say("send queue full of control messages: the point is kept in the session and replayed on reconnect");
         }
 
@@ -210,7 +213,7 @@ namespace Vrgps.Core
 
         async Task Connected(ClientWebSocket ws, CancellationToken cancel)
         {
-            Clock.Reset();
+            lock (gate) Clock.Reset();
             // Old pings, pongs and points are replaced by this connection's.
             Queue.RemoveWhere(m => m.Type == MessageType.ClockPing || m.Type == MessageType.ClockPong
                 || m.Type == MessageType.VirtualPoint || m.Type == MessageType.Hello);
@@ -226,7 +229,9 @@ namespace Vrgps.Core
                     while (!cancel.IsCancellationRequested && ws.State == WebSocketState.Open && !receiving.IsCompleted)
                     {
                         long now = NowNs();
-                        var ping = Clock.MaybePing(now);
+                        ClockPing ping;
+                        // The receiving task completes pongs: the clock's state is shared.
+                        lock (gate) ping = Clock.MaybePing(now);
                         if (ping != null) await Send(ws, ping, cancel).ConfigureAwait(false);
                         System.Collections.Generic.List<SessionControl> due;
                         lock (gate) due = Session.Due(now);
@@ -303,7 +308,8 @@ namespace Vrgps.Core
             {
                 case MessageType.ClockPong:
                 {
-                    var done = Clock.Complete((ClockPong)m, NowNs());
+                    ClockPong done;
+                    lock (gate) done = Clock.Complete((ClockPong)m, NowNs());
                     if (done != null) Queue.Enqueue(done);
                     break;
                 }
