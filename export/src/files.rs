@@ -64,17 +64,12 @@ pub fn npy<T: NpyType>(values: &[T], shape: &[usize]) -> Vec<u8> {
     out
 }
 
-fn png(
-    pixels: &[u8],
-    width: u32,
-    height: u32,
-    colour: png::ColorType,
-    depth: png::BitDepth,
-) -> Vec<u8> {
+/// An 8-bit RGB PNG.
+pub fn png_rgb8(pixels: &[u8], width: u32, height: u32) -> Vec<u8> {
     let mut out = Vec::new();
     let mut encoder = png::Encoder::new(&mut out, width, height);
-    encoder.set_color(colour);
-    encoder.set_depth(depth);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
     // fdeflate's fastest mode with the Sub filter: a 640×640 colour crop in 1.8 ms and
     // 448 KB, where png's `Fast` (adaptive filter) takes 2.3 ms for 437 KB, `Fastest` (Up)
     // 2.4 ms for 458 KB, and no compression 1.6 ms for 1200 KB (measured on a crop).
@@ -85,25 +80,6 @@ fn png(
         let _ = w.write_image_data(pixels);
     }
     out
-}
-
-/// An 8-bit RGB PNG.
-pub fn png_rgb8(pixels: &[u8], width: u32, height: u32) -> Vec<u8> {
-    png(pixels, width, height, png::ColorType::Rgb, png::BitDepth::Eight)
-}
-
-/// A 1-bit grayscale PNG of a 0/1 mask (one byte per pixel in): white where set.
-pub fn png_mask(mask: &[u8], width: u32, height: u32) -> Vec<u8> {
-    let row_bytes = (width as usize).div_ceil(8);
-    let mut packed = vec![0u8; row_bytes * height as usize];
-    for (row, bits) in mask.chunks_exact(width as usize).zip(packed.chunks_exact_mut(row_bytes)) {
-        for (x, m) in row.iter().enumerate() {
-            if *m != 0 {
-                bits[x / 8] |= 0x80 >> (x % 8);
-            }
-        }
-    }
-    png(&packed, width, height, png::ColorType::Grayscale, png::BitDepth::One)
 }
 
 /// What a finished shard holds.

@@ -9,7 +9,7 @@ use vrgps_geometry::RayTable;
 use vrgps_protocol::{CameraInfo, DistortionModel, PartClass};
 use vrgps_storage::StoredFrame;
 
-use crate::files::{npy, png_mask, png_rgb8};
+use crate::files::{npy, png_rgb8};
 use crate::plan::SourceEpisode;
 use crate::split::Split;
 
@@ -641,7 +641,12 @@ pub fn make_sample(
     let files = vec![
         ("colour.png", png_rgb8(&colour_crop, crop.size, crop.size)),
         ("depth.npy", npy::<u16>(&depth_crop, &[side, side])),
-        ("mask.png", png_mask(&mask_crop, crop.size, crop.size)),
+        // The episode's own 1-bit mask PNG (an empty crop, which cannot happen, gives none).
+        (
+            "mask.png",
+            vrgps_storage::mask_png(crop.size, crop.size, &vrgps_segment::mask_runs(&mask_crop))
+                .unwrap_or_default(),
+        ),
         ("xyz.npy", npy::<f32>(&xyz, &[points, 3])),
         ("rgb.npy", npy::<u8>(&colours, &[points, 3])),
         ("json", serde_json::to_vec(&json).unwrap_or_default()),
