@@ -11,8 +11,11 @@
 //! 2. An initial solution from OpenCV: `calibrateRobotWorldHandEye` (Shah, Li) and
 //!    `calibrateHandEye` (Tsai, Park, Horaud, Andreff, Daniilidis) are all run; the one
 //!    with the lowest reprojection error starts the refinement.
-//! 3. Refinement: X and Z by Levenberg–Marquardt on the reprojection error of every corner
-//!    of the training views.
+//! 3. Refinement: a bundle adjustment of X, Z and a small correction of each view's head
+//!    pose, by Levenberg–Marquardt, on the reprojection error of every corner of the
+//!    training views and each correction against its pose's uncertainty. It is run again
+//!    with each view's corner accuracy as the last run measured it, until that settles,
+//!    so a view whose corners are poorer (a grazing board, say) weighs less.
 //! 4. A quarter of the views is held out and reprojected with the result; rotation and
 //!    translation residuals (the spread of `world_from_board` as each view alone implies
 //!    it) are reported too, and a calibration over the limits is rejected with the reason.
@@ -444,9 +447,9 @@ fn to_params(camera_from_headset: &Iso3, world_from_board: &Iso3) -> DVector<f64
     x
 }
 
-/// Levenberg–Marquardt on the reprojection error over X and Z (12 parameters).
 /// The corner detector's accuracy assumed at first, pixels; the refinement then measures
-/// it (the RMS of its own image residuals) and runs again with that.
+/// it in each view (the RMS of that view's image residuals) and runs again with those
+/// (`calibrate`).
 const CORNER_SD_PX: f64 = 0.1;
 
 fn iso_at(x: &DVector<f64>, o: usize) -> Iso3 {
@@ -455,16 +458,16 @@ fn iso_at(x: &DVector<f64>, o: usize) -> Iso3 {
 
 /// The refinement (module docs, step 3) as a bundle adjustment: X, Z and a small
 /// correction of every view's headset pose, minimising the corners' reprojection error
-/// (in units of the detector's accuracy) plus each correction measured against that
-/// pose's own uncertainty (from its still stretch). Without the corrections, the head
+/// (in units of the detector's accuracy in that view, `corner_sd_px`) plus each
+/// correction measured against that pose's own uncertainty (from its still stretch). Without the corrections, the head
 /// poses' noise, which is larger than the image's, would be pushed into X.
 fn refine(
     observations: &[Observation],
     start: (Iso3, Iso3),
     spec: &BoardSpec,
     camera: &CameraModel,
-    corner_sd_px: f64,
-) -> (Iso3, Iso3) {
+    corner_sd_px: &[f64],
+) -> Refined {
     let n = 12 + 6 * observations.len();
     let mut x = DVector::zeros(n);
     x.rows_mut(0, 12).copy_from(&to_params(&start.0, &start.1));
@@ -473,15 +476,14 @@ fn refine(
         out.clear();
         let (camera_from_headset, world_from_board) = (iso_at(x, 0), iso_at(x, 6));
         for (k, o) in observations.iter().enumerate() {
+            let sd = corner_sd_px[k];
             let correction = iso_at(x, 12 + 6 * k);
             let world_from_headset = o.world_from_headset * correction;
             let camera_from_board =
                 camera_from_headset * world_from_headset.inverse() * world_from_board;
             for (p, seen) in object.iter().zip(&o.corners_px) {
                 match camera.project(&(camera_from_board * p)) {
-                    Some([u, v]) => {
-                        out.extend([(u - seen[0]) / corner_sd_px, (v - seen[1]) / corner_sd_px])
-                    }
+                    Some([u, v]) => out.extend([(u - seen[0]) / sd, (v - seen[1]) / sd]),
                     None => out.extend([1e4, 1e4]),
                 }
             }
@@ -529,7 +531,7 @@ fn refine(
                 lambda = (lambda / 10.0).max(1e-12);
                 improved = true;
                 if done {
-                    return (iso_at(&x, 0), iso_at(&x, 6));
+                    return Refined::at(&x, &r, corner_sd_px);
                 }
                 break;
             }
@@ -539,7 +541,32 @@ fn refine(
             break;
         }
     }
-    (iso_at(&x, 0), iso_at(&x, 6))
+    Refined::at(&x, &r, corner_sd_px)
+}
+
+/// What a refinement found: X, Z, and each view's RMS image residual per coordinate
+/// (pixels): the detector's accuracy in that view, as measured.
+struct Refined {
+    camera_from_headset: Iso3,
+    world_from_board: Iso3,
+    image_sd_px: Vec<f64>,
+}
+
+impl Refined {
+    /// From the parameters and the weighted residuals (per view: the corners' u, v, then
+    /// the six pose terms).
+    fn at(x: &DVector<f64>, r: &[f64], corner_sd_px: &[f64]) -> Refined {
+        let per_view = r.len() / corner_sd_px.len().max(1);
+        let image_sd_px = r
+            .chunks(per_view.max(1))
+            .zip(corner_sd_px)
+            .map(|(v, sd)| {
+                let image = &v[..v.len().saturating_sub(6)];
+                sd * (image.iter().map(|e| e * e).sum::<f64>() / image.len().max(1) as f64).sqrt()
+            })
+            .collect();
+        Refined { camera_from_headset: iso_at(x, 0), world_from_board: iso_at(x, 6), image_sd_px }
+    }
 }
 
 /// The RMS spread (rotation degrees, translation mm) of the board's pose across views.
@@ -598,7 +625,23 @@ pub fn calibrate(
         .min_by(|a, b| a.2.total_cmp(&b.2))
         .ok_or_else(|| SegmentError::OpenCv("no hand-eye method gave a solution".into()))?;
     let z0 = mean_world_from_board(&training, &x0);
-    let (x, z) = refine(&training, (x0, z0), spec, camera, CORNER_SD_PX);
+    // The corners' weight against the head poses' is only right with the detector's real
+    // accuracy, which differs from view to view (a board seen at a grazing angle gives
+    // poorer corners). So the refinement runs again with each view's accuracy as it
+    // measured it, until every one settles (within 5 %); 0.02 px is the floor.
+    let mut corner_sd_px = vec![CORNER_SD_PX; training.len()];
+    let mut refined = refine(&training, (x0, z0), spec, camera, &corner_sd_px);
+    for _ in 0..4 {
+        let measured: Vec<f64> = refined.image_sd_px.iter().map(|s| s.max(0.02)).collect();
+        let settled = measured.iter().zip(&corner_sd_px).all(|(m, s)| (m - s).abs() <= 0.05 * s);
+        if settled {
+            break;
+        }
+        corner_sd_px = measured;
+        let start = (refined.camera_from_headset, refined.world_from_board);
+        refined = refine(&training, start, spec, camera, &corner_sd_px);
+    }
+    let (x, z) = (refined.camera_from_headset, refined.world_from_board);
     let training_px = reprojection_rms(&training, &x, &z, spec, camera);
     let validation_px = reprojection_rms(&validation, &x, &z, spec, camera);
     let (rotation_residual_deg, translation_residual_mm) = spread(&training, &x, &z);

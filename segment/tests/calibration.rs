@@ -21,8 +21,11 @@ fn errors(estimate: &Iso3, truth: &Iso3) -> (f64, f64) {
     )
 }
 
-/// Errors of every method on one session: (name, rotation °, translation mm).
-fn session_errors(seed: u64) -> Vec<(String, f64, f64)> {
+/// Every method's errors on one session: (name, rotation °, translation mm).
+type SessionErrors = Vec<(String, f64, f64)>;
+
+/// Errors of every method on one session.
+fn session_errors(seed: u64) -> SessionErrors {
     let config = SimConfig { seed, ..SimConfig::default() };
     let truth = config.camera_from_headset();
     let messages = session_messages(&config);
@@ -43,7 +46,7 @@ fn session_errors(seed: u64) -> Vec<(String, f64, f64)> {
         c.rotation_residual_deg,
         c.translation_residual_mm
     );
-    let mut out: Vec<(String, f64, f64)> = c
+    let mut out: SessionErrors = c
         .methods
         .iter()
         .map(|(m, x, _)| {
@@ -56,33 +59,59 @@ fn session_errors(seed: u64) -> Vec<(String, f64, f64)> {
     out
 }
 
-/// Two simulated sessions with the simulator's realistic noise. Asserted: within 1 mm and
-/// 0.1° of the true bracket in each, and a translation error, on average, no worse than
-/// the best OpenCV method's. Rotation is printed beside OpenCV's, not asserted: it is
-/// about 0.01° worse on average (README).
+/// The sessions: twenty seeds, so that the comparison of means is not decided by the
+/// luck of one or two sessions (one session's errors vary by 3× between seeds).
+const SEEDS: std::ops::RangeInclusive<u64> = 11..=30;
+
+/// Twenty simulated sessions with the simulator's realistic noise, every method on the
+/// same views. Asserted: ours within 1 mm and 0.1° of the true bracket in every session,
+/// and our mean rotation and mean translation errors no worse than those of each of
+/// OpenCV's methods. Means, because the best of seven methods picked per session, after
+/// the fact, is not an estimator anyone can run.
 #[test]
 fn simulated_sessions_calibrate_within_a_millimetre_and_a_tenth_of_a_degree() {
-    let seeds = [11u64, 12];
-    let runs: Vec<Vec<(String, f64, f64)>> = seeds.iter().map(|s| session_errors(*s)).collect();
-    eprintln!("| method | rotation error ° (per session) | translation error mm (per session) |");
+    let seeds: Vec<u64> = SEEDS.collect();
+    // Both cores: each thread takes every other session.
+    let runs: Vec<SessionErrors> = std::thread::scope(|scope| {
+        let halves: Vec<_> = (0..2)
+            .map(|half| {
+                let seeds = &seeds;
+                scope.spawn(move || {
+                    seeds
+                        .iter()
+                        .skip(half)
+                        .step_by(2)
+                        .map(|s| (*s, session_errors(*s)))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        let mut all: Vec<(u64, SessionErrors)> =
+            halves.into_iter().flat_map(|h| h.join().expect("session thread")).collect();
+        all.sort_by_key(|(s, _)| *s);
+        all.into_iter().map(|(_, r)| r).collect()
+    });
+    let n = runs.len() as f64;
+    eprintln!("| method | rotation error °: mean / max | translation error mm: mean / max |");
     eprintln!("|---|---|---|");
     let mut means = Vec::new();
     for (k, (name, ..)) in runs[0].iter().enumerate() {
         let rot: Vec<f64> = runs.iter().map(|r| r[k].1).collect();
         let tr: Vec<f64> = runs.iter().map(|r| r[k].2).collect();
-        let fmt = |v: &[f64], d: usize| {
-            v.iter().map(|x| format!("{x:.d$}")).collect::<Vec<_>>().join(", ")
-        };
-        eprintln!("| {name} | {} | {} |", fmt(&rot, 4), fmt(&tr, 3));
-        means.push((name.clone(), rot.iter().sum::<f64>() / 2.0, tr.iter().sum::<f64>() / 2.0));
+        let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+        let (rot_mean, tr_mean) = (rot.iter().sum::<f64>() / n, tr.iter().sum::<f64>() / n);
+        eprintln!("| {name} | {rot_mean:.4} / {:.4} | {tr_mean:.3} / {:.3} |", max(&rot), max(&tr));
+        means.push((name.clone(), rot_mean, tr_mean));
     }
-    for run in &runs {
+    for (seed, run) in seeds.iter().zip(&runs) {
         let (_, rot, tr) = run.last().expect("ours");
-        assert!(*rot < 0.1 && *tr < 1.0, "{rot}° {tr} mm");
+        assert!(*rot < 0.1 && *tr < 1.0, "seed {seed}: {rot}° {tr} mm");
     }
-    let ours = means.last().expect("ours").2;
-    let best = means[..means.len() - 1].iter().map(|m| m.2).fold(f64::MAX, f64::min);
-    assert!(ours <= best, "mean translation error {ours} mm vs OpenCV's best {best} mm");
+    let (_, rot, tr) = means.last().expect("ours").clone();
+    for (name, opencv_rot, opencv_tr) in &means[..means.len() - 1] {
+        assert!(rot <= *opencv_rot, "mean rotation error {rot}° vs {name}'s {opencv_rot}°");
+        assert!(tr <= *opencv_tr, "mean translation error {tr} mm vs {name}'s {opencv_tr} mm");
+    }
 }
 
 #[test]
