@@ -33,9 +33,16 @@ pub(crate) fn noise_free(part_class: PartClass, seed: u64) -> SimConfig {
     }
 }
 
-/// The simulator's defaults (realistic noise), one take, a small image.
+/// The simulator's defaults (realistic noise), one take, a small image. The environment
+/// variable `VRGPS_HEAD_SWAY_DEG` sets the head's turning instead of the default (the
+/// README's sensitivity figures).
 pub(crate) fn realistic(part_class: PartClass, seed: u64) -> SimConfig {
-    SimConfig { seed, part_class, takes: 1, width: 212, height: 120, ..SimConfig::default() }
+    let defaults = SimConfig::default();
+    let head_sway_deg = std::env::var("VRGPS_HEAD_SWAY_DEG")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(defaults.head_sway_deg);
+    SimConfig { seed, part_class, takes: 1, width: 212, height: 120, head_sway_deg, ..defaults }
 }
 
 /// Per-frame errors against the truth.
