@@ -15,13 +15,23 @@ pub struct Capsule {
 }
 
 impl Capsule {
-    /// Distance from `q` to the capsule's segment (not its surface), metres.
-    pub fn segment_distance(&self, q: &Point3) -> Real {
+    /// The point of the capsule's segment nearest `q`.
+    pub fn closest_point(&self, q: &Point3) -> Point3 {
         let ab = self.b - self.a;
         let len2 = ab.norm_squared();
         // A degenerate segment is a sphere about `a`.
         let s = if len2 > 0.0 { ((q - self.a).dot(&ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
-        (q - (self.a + ab * s)).norm()
+        self.a + ab * s
+    }
+
+    /// Distance from `q` to the capsule's segment (not its surface), metres.
+    pub fn segment_distance(&self, q: &Point3) -> Real {
+        (q - self.closest_point(q)).norm()
+    }
+
+    /// The capsule moved by `by`.
+    pub fn translated(&self, by: &Vec3) -> Capsule {
+        Capsule { a: self.a + by, b: self.b + by, radius_m: self.radius_m }
     }
 
     /// Whether `q` lies inside the capsule grown by `margin_m`.

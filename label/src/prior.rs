@@ -64,8 +64,8 @@ pub struct FramePrior {
     pub seeds: Vec<Point3>,
     /// The part point, when known.
     pub p: Option<Point3>,
-    /// Both hands' bones, where tracked (the joints' own radii).
-    pub hands: Vec<Capsule>,
+    /// Each tracked hand's bones (`HAND_BONES`, the joints' own radii), one list per hand.
+    pub hands: Vec<Vec<Capsule>>,
     /// Against gravity (the headset world's up), unit.
     pub up: Option<Vec3>,
     /// Prismatic parts: the direction of motion (q1 → q2), unit.
@@ -165,11 +165,16 @@ impl Labeller {
                         if joints.len() != JOINT_COUNT {
                             continue;
                         }
-                        hands.extend(HAND_BONES.iter().map(|&(a, b)| Capsule {
-                            a: c * joints[a],
-                            b: c * joints[b],
-                            radius_m: radii[a].max(radii[b]),
-                        }));
+                        hands.push(
+                            HAND_BONES
+                                .iter()
+                                .map(|&(a, b)| Capsule {
+                                    a: c * joints[a],
+                                    b: c * joints[b],
+                                    radius_m: radii[a].max(radii[b]),
+                                })
+                                .collect(),
+                        );
                     }
                 }
                 let axis = f.q_placed.map(|q| q.map(Point3::from));

@@ -6,8 +6,10 @@
 //!    headset world's up and which lies below the seeds) and removed with everything below
 //!    it; plane points whose own surface normal is not the plane's stay (the object's
 //!    faces where it meets the table);
-//! 3. both hands removed: every point within its bone's radius plus a margin, and every
-//!    pixel without depth whose ray passes that close;
+//! 3. both hands removed: each first fitted to the depth by a translation
+//!    (`GeometricSegmenter::register_hand`; the tracker's error is mostly a shift of the
+//!    whole hand), then every point within its bone's radius plus a margin (smaller for a
+//!    fitted hand), and every pixel without depth whose ray passes that close;
 //! 4. region growing from the seeds and from the previous frame's mask (eroded), across
 //!    neighbours whose depths differ by less than a step that grows with depth;
 //! 5. clean-up: holes without depth enclosed by the mask, and gaps a closing bridges, are
@@ -17,7 +19,7 @@
 //!    (the centroid of its face across the motion), a confidence.
 
 use serde::{Deserialize, Serialize};
-use vrgps_geometry::{Point3, Vec3};
+use vrgps_geometry::{Capsule, Point3, Vec3};
 use vrgps_label::metrics::BoundingBox;
 
 use crate::segmenter::{FrameInput, SegmentFlag, Segmentation, Segmenter};
@@ -46,6 +48,11 @@ pub struct SegmentConfig {
     pub plane_max_tilt_deg: f32,
     /// Margin added to every hand bone's radius, metres (covers hand-tracking error).
     pub hand_margin_m: f32,
+    /// Fit each hand's bones to the depth by a translation before removing them.
+    pub register_hands: bool,
+    /// Margin added to a fitted hand's bones, metres (what is left of the tracking error
+    /// after the fit, and the depth's noise).
+    pub registered_hand_margin_m: f32,
     /// Points within this distance of a seed start the region, metres.
     pub seed_radius_m: f32,
     /// Largest depth step between neighbouring pixels of one surface: this much...
@@ -84,6 +91,8 @@ impl Default for SegmentConfig {
             plane_iterations: 120,
             plane_max_tilt_deg: 20.0,
             hand_margin_m: 0.012,
+            register_hands: true,
+            registered_hand_margin_m: 0.007,
             seed_radius_m: 0.04,
             step_m: 0.01,
             step_per_m: 0.02,
@@ -100,6 +109,19 @@ impl Default for SegmentConfig {
 
 /// What a pixel of the region of interest is.
 pub(crate) const INVALID: u8 = 0;
+/// Hand registration (`GeometricSegmenter::register_hand`): how far from the tracked
+/// bones points are sought, metres; the robust scale at the last iteration, metres; the
+/// iterations; the most points used; the least cosine between a point's direction from its
+/// bone and the direction to the camera; the prior's weight, in points; the fewest points
+/// within the last scale for the fit to count.
+const REGISTER_SEARCH_M: f64 = 0.025;
+const REGISTER_SCALE_M: f64 = 0.006;
+const REGISTER_ITERATIONS: usize = 8;
+const REGISTER_POINTS: usize = 1500;
+const REGISTER_FACING: f64 = 0.2;
+const REGISTER_PRIOR_POINTS: f64 = 3.0;
+const REGISTER_MIN_INLIERS: usize = 40;
+
 const FREE: u8 = 1;
 const REMOVED: u8 = 2;
 const HAND: u8 = 3;
@@ -586,13 +608,131 @@ impl GeometricSegmenter {
         (r - l).cross(&(d - u)).try_normalize(1e-12)
     }
 
+    /// The translation that fits one hand's bones to the depth: Gauss–Newton on the
+    /// distance of the depth points from the bones' surfaces, with a robust weight whose
+    /// scale shrinks from `REGISTER_SEARCH_M` to `REGISTER_SCALE_M`. Only points on a
+    /// bone's camera-facing side count (what the camera can see of a hand); the surface a
+    /// finger rests on lies on its far side. `None` when too few points fit.
+    fn register_hand(&self, frame: &FrameInput<'_>, roi: Rect, bones: &[Capsule]) -> Option<Vec3> {
+        let camera = frame.camera;
+        let w = camera.width as usize;
+        let search = REGISTER_SEARCH_M;
+        // The hand's pixel box, grown by the search radius.
+        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for bone in bones {
+            let r = bone.radius_m + search;
+            let near = bone.a.z.min(bone.b.z) - r;
+            if near < f64::from(self.config.min_depth_m) * 0.5 {
+                return None;
+            }
+            let (Some(pa), Some(pb)) = (camera.project(&bone.a), camera.project(&bone.b)) else {
+                return None;
+            };
+            let pad = camera.fx.max(camera.fy) * r / near + 1.0;
+            x0 = x0.min(pa[0].min(pb[0]) - pad);
+            x1 = x1.max(pa[0].max(pb[0]) + pad + 1.0);
+            y0 = y0.min(pa[1].min(pb[1]) - pad);
+            y1 = y1.max(pa[1].max(pb[1]) + pad + 1.0);
+        }
+        let clamp_x = |v: f64| (v.max(roi.x0 as f64) as usize).min(roi.x1);
+        let clamp_y = |v: f64| (v.max(roi.y0 as f64) as usize).min(roi.y1);
+        let (x0, x1, y0, y1) = (clamp_x(x0), clamp_x(x1), clamp_y(y0), clamp_y(y1));
+        if x1 <= x0 || y1 <= y0 {
+            return None;
+        }
+        // At most about REGISTER_POINTS points near the bones, evenly spaced.
+        let area = (x1 - x0) * (y1 - y0);
+        let stride = ((area as f64 / REGISTER_POINTS as f64).sqrt().ceil() as usize).max(1);
+        let mut points = Vec::new();
+        for y in (y0..y1).step_by(stride) {
+            for x in (x0..x1).step_by(stride) {
+                let i = y * w + x;
+                if self.z[i] <= 0.0 {
+                    continue;
+                }
+                let q = point(frame.rays.rays[i], self.z[i]);
+                let near = bones.iter().any(|b| b.segment_distance(&q) <= b.radius_m + search);
+                if near {
+                    points.push(q);
+                }
+            }
+        }
+        let mut offset = Vec3::zeros();
+        let mut inliers = 0usize;
+        for k in 0..REGISTER_ITERATIONS {
+            let t = k as f64 / (REGISTER_ITERATIONS - 1) as f64;
+            let scale = search * (REGISTER_SCALE_M / search).powf(t);
+            let (mut a, mut b) = (nalgebra::Matrix3::<f64>::zeros(), Vec3::zeros());
+            inliers = 0;
+            for q in &points {
+                let moved = q - offset;
+                let Some((c, r)) = bones
+                    .iter()
+                    .map(|bone| (bone.closest_point(&moved), bone.radius_m))
+                    .min_by(|x, y| {
+                        ((moved - x.0).norm() - x.1).total_cmp(&((moved - y.0).norm() - y.1))
+                    })
+                else {
+                    continue;
+                };
+                let v = moved - c;
+                let d = v.norm();
+                if d < 1e-6 {
+                    continue;
+                }
+                let n = v / d;
+                // The camera is at the origin: the side of the bone facing it.
+                let towards_camera = -(c.coords + offset) / (c.coords + offset).norm();
+                if n.dot(&towards_camera) < REGISTER_FACING {
+                    continue;
+                }
+                let e = d - r;
+                if e.abs() >= scale {
+                    continue;
+                }
+                let u = e / scale;
+                let weight = (1.0 - u * u).powi(2);
+                a += weight * n * n.transpose();
+                b += weight * n * e;
+                inliers += usize::from(e.abs() < REGISTER_SCALE_M);
+            }
+            // A weak pull towards the tracked position, so directions the points do not
+            // constrain stay where tracking put them.
+            let prior = REGISTER_PRIOR_POINTS;
+            a += nalgebra::Matrix3::identity() * prior;
+            b -= offset * prior;
+            let step = a.lu().solve(&b)?;
+            offset += step;
+            if offset.norm() > 2.0 * search {
+                return None;
+            }
+        }
+        (inliers >= REGISTER_MIN_INLIERS).then_some(offset)
+    }
+
     /// Marks the hands' pixels; returns how many.
     fn remove_hands(&mut self, frame: &FrameInput<'_>, roi: Rect) -> usize {
         let camera = frame.camera;
         let w = camera.width as usize;
-        let margin = f64::from(self.config.hand_margin_m);
         let mut count = 0;
-        for bone in &frame.prior.hands {
+        let mut moved = Vec::with_capacity(frame.prior.hands.len());
+        // Each hand fitted to the depth where it can be, with the smaller margin then.
+        for hand in &frame.prior.hands {
+            let fitted = if self.config.register_hands {
+                self.register_hand(frame, roi, hand)
+            } else {
+                None
+            };
+            match fitted {
+                Some(offset) => moved.extend(
+                    hand.iter()
+                        .map(|b| (b.translated(&offset), self.config.registered_hand_margin_m)),
+                ),
+                None => moved.extend(hand.iter().map(|b| (*b, self.config.hand_margin_m))),
+            }
+        }
+        for (bone, margin) in &moved {
+            let margin = f64::from(*margin);
             let r = bone.radius_m + margin;
             // The bone's pixel box: its ends projected, grown by its radius at the nearer end.
             let near = bone.a.z.min(bone.b.z) - r;

@@ -214,23 +214,7 @@ fn dump(
 
 #[test]
 fn masks_match_the_true_object_with_the_hand_taken_out() {
-    check_classes(&[
-        PartClass::Lid,
-        PartClass::LidBook,
-        PartClass::Handle,
-        PartClass::Door,
-        PartClass::Drawer,
-    ]);
-}
-
-/// The thin lid (a 3.5 cm wide lid on a strip 12 mm high) is the one class below the
-/// bound: about 0.87. The hand's margin takes most of what is missing (the hand covers a
-/// large share of so small an object), and the strip is within the depth noise of the
-/// table. Issue 7 stays open on it; the bound stays.
-#[test]
-#[ignore = "median IoU 0.87 < 0.9: the open part of issue 7"]
-fn thin_lid_masks_match_the_true_object() {
-    check_classes(&[PartClass::LidThin]);
+    check_classes(&PartClass::ALL);
 }
 
 fn check_classes(classes: &[PartClass]) {
@@ -307,7 +291,7 @@ fn bad_frames_give_an_empty_mask_a_low_confidence_and_a_flag() {
     // A hand covering the object: one big capsule through every seed.
     let mut covered = prior.clone();
     let (a, b) = (prior.seeds[0], prior.seeds[prior.seeds.len() - 1]);
-    covered.hands = vec![Capsule { a, b, radius_m: 0.5 }];
+    covered.hands = vec![vec![Capsule { a, b, radius_m: 0.5 }]];
     s.reset();
     let seg = segment_frame(&mut s, &camera, &frame, &covered, false);
     assert!(seg.mask.is_empty() && seg.confidence == 0.0);
