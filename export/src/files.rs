@@ -2,7 +2,7 @@
 //! with fixed headers (so equal samples give equal bytes) or a directory.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::ExportError;
@@ -109,28 +109,108 @@ pub(crate) struct ShardWriter {
 }
 
 enum Kind {
-    Tar(Box<BufWriter<HashingFile>>),
+    Tar(Box<BlockWriter>),
     Folder,
 }
 
-/// A file that hashes what is written to it.
-struct HashingFile {
+/// Alignment and size of the blocks a tar shard is written in.
+const ALIGN: usize = 4096;
+const BLOCK: usize = 4 << 20;
+
+/// A tar shard's file, written in whole blocks with `O_DIRECT` where the file system takes
+/// it: the disk reads the blocks from this buffer, and nothing is copied into the page
+/// cache (that copy cost as much CPU here as encoding the colour PNG). Elsewhere it
+/// writes through the page cache. The file ends padded with zeros to a whole 4 KiB (a tar
+/// may end with any number of zero blocks). What is written is hashed as it goes.
+struct BlockWriter {
     file: File,
+    path: PathBuf,
+    direct: bool,
+    /// `BLOCK + ALIGN` bytes; the aligned block starts at `start`.
+    storage: Vec<u8>,
+    start: usize,
+    len: usize,
     hash: blake3::Hasher,
     bytes: u64,
 }
 
-impl Write for HashingFile {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.file.write(buf)?;
-        self.hash.update(&buf[..n]);
-        self.bytes += n as u64;
-        Ok(n)
+impl BlockWriter {
+    fn create(path: &Path) -> std::io::Result<BlockWriter> {
+        let (file, direct) = match open_direct(path) {
+            Ok(file) => (file, true),
+            Err(_) => (File::create(path)?, false),
+        };
+        let storage = vec![0u8; BLOCK + ALIGN];
+        let start = storage.as_ptr().align_offset(ALIGN);
+        Ok(BlockWriter {
+            file,
+            path: path.to_owned(),
+            direct,
+            storage,
+            start,
+            len: 0,
+            hash: blake3::Hasher::new(),
+            bytes: 0,
+        })
     }
 
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.file.flush()
+    fn put(&mut self, mut data: &[u8]) -> std::io::Result<()> {
+        while !data.is_empty() {
+            let n = (BLOCK - self.len).min(data.len());
+            let at = self.start + self.len;
+            self.storage[at..at + n].copy_from_slice(&data[..n]);
+            self.len += n;
+            data = &data[n..];
+            if self.len == BLOCK {
+                self.write_block()?;
+            }
+        }
+        Ok(())
     }
+
+    fn write_block(&mut self) -> std::io::Result<()> {
+        let block = &self.storage[self.start..self.start + self.len];
+        self.hash.update(block);
+        match self.file.write_all(block) {
+            // A file system that opened with O_DIRECT but will not write with it: the
+            // rest goes through the page cache.
+            Err(e) if self.direct && e.kind() == std::io::ErrorKind::InvalidInput => {
+                use std::io::{Seek, SeekFrom};
+                let mut file = File::options().write(true).open(&self.path)?;
+                file.seek(SeekFrom::Start(self.bytes))?;
+                file.write_all(block)?;
+                (self.file, self.direct) = (file, false);
+            }
+            other => other?,
+        }
+        self.bytes += self.len as u64;
+        self.len = 0;
+        Ok(())
+    }
+
+    /// Pads to a whole 4 KiB, writes what is left, and gives the file, its length and
+    /// hash.
+    fn finish(mut self) -> std::io::Result<(File, u64, blake3::Hash)> {
+        let padded = self.len.div_ceil(ALIGN) * ALIGN;
+        self.storage[self.start + self.len..self.start + padded].fill(0);
+        self.len = padded;
+        if self.len > 0 {
+            self.write_block()?;
+        }
+        Ok((self.file, self.bytes, self.hash.finalize()))
+    }
+}
+
+/// Creates `path` for writing with `O_DIRECT` (Linux).
+#[cfg(target_os = "linux")]
+fn open_direct(path: &Path) -> std::io::Result<File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    File::options().write(true).create(true).truncate(true).custom_flags(libc::O_DIRECT).open(path)
+}
+
+#[cfg(not(target_os = "linux"))]
+fn open_direct(_: &Path) -> std::io::Result<File> {
+    Err(std::io::ErrorKind::Unsupported.into())
 }
 
 /// The ustar header of a regular file `name` of `size` bytes, with everything else fixed
@@ -161,10 +241,9 @@ impl ShardWriter {
             std::fs::create_dir_all(&part_path).map_err(ExportError::io(&part_path))?;
             Kind::Folder
         } else {
-            let file = File::create(&part_path).map_err(ExportError::io(&part_path))?;
-            let file = HashingFile { file, hash: blake3::Hasher::new(), bytes: 0 };
-            // Small records (headers, JSON) are buffered; images pass straight through.
-            Kind::Tar(Box::new(BufWriter::with_capacity(64 << 10, file)))
+            Kind::Tar(Box::new(
+                BlockWriter::create(&part_path).map_err(ExportError::io(&part_path))?,
+            ))
         };
         let path =
             final_path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -185,9 +264,9 @@ impl ShardWriter {
                 Kind::Tar(w) => {
                     let pad = (512 - bytes.len() % 512) % 512;
                     tar_header(&name, bytes.len() as u64)
-                        .and_then(|h| w.write_all(h.as_bytes()))
-                        .and_then(|()| w.write_all(bytes))
-                        .and_then(|()| w.write_all(&[0u8; 512][..pad]))
+                        .and_then(|h| w.put(h.as_bytes()))
+                        .and_then(|()| w.put(bytes))
+                        .and_then(|()| w.put(&[0u8; 512][..pad]))
                         .map_err(ExportError::io(&self.part_path))?;
                 }
                 Kind::Folder => {
@@ -210,13 +289,13 @@ impl ShardWriter {
         let file = match kind {
             Kind::Tar(mut w) => {
                 // The end of the archive: two zero blocks.
-                let file = w
-                    .write_all(&[0u8; 1024])
-                    .and_then(|()| (*w).into_inner().map_err(std::io::IntoInnerError::into_error))
+                let (file, bytes, blake3) = w
+                    .put(&[0u8; 1024])
+                    .and_then(|()| w.finish())
                     .map_err(ExportError::io(&part_path))?;
-                record.bytes = file.bytes;
-                record.blake3 = file.hash.finalize().to_hex().to_string();
-                Some(file.file)
+                record.bytes = bytes;
+                record.blake3 = blake3.to_hex().to_string();
+                Some(file)
             }
             Kind::Folder => {
                 record.blake3 = hash.finalize().to_hex().to_string();
@@ -322,5 +401,44 @@ mod tests {
             .map(|e| e.expect("entry").path().expect("path").display().to_string())
             .collect();
         assert_eq!(names, ["e_000001.json", "e_000001.xyz.npy"]);
+    }
+
+    #[test]
+    fn a_shard_of_several_blocks_reads_back_whole() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        // Two samples of 5 MB and one odd size: the blocks fill, split files and end padded.
+        let big: Vec<u8> = (0..5_000_000u32).map(|i| (i % 251) as u8).collect();
+        let samples: Vec<Sample> = (0..3)
+            .map(|k| Sample {
+                key: format!("e_{k:06}"),
+                files: vec![("bin", if k == 2 { big[..12_345].to_vec() } else { big.clone() })],
+            })
+            .collect();
+        let mut w = ShardWriter::create(dir.path(), "s", false).expect("create");
+        for sample in &samples {
+            w.add(sample).expect("add");
+        }
+        let record = w.finish().and_then(Unsynced::commit).expect("finish");
+        let bytes = std::fs::read(dir.path().join("s.tar")).expect("read");
+        assert_eq!(record.bytes, bytes.len() as u64);
+        assert_eq!(bytes.len() % 4096, 0, "padded to whole 4 KiB");
+        assert_eq!(record.blake3, blake3::hash(&bytes).to_hex().to_string());
+        let mut archive = tar::Archive::new(bytes.as_slice());
+        let read: Vec<(String, Vec<u8>)> = archive
+            .entries()
+            .expect("entries")
+            .map(|e| {
+                let mut e = e.expect("entry");
+                let name = e.path().expect("path").display().to_string();
+                let mut data = Vec::new();
+                std::io::Read::read_to_end(&mut e, &mut data).expect("data");
+                (name, data)
+            })
+            .collect();
+        assert_eq!(read.len(), 3);
+        for (sample, (name, data)) in samples.iter().zip(&read) {
+            assert_eq!(name, &format!("{}.bin", sample.key));
+            assert_eq!(data, &sample.files[0].1);
+        }
     }
 }
