@@ -44,7 +44,18 @@ impl NpyType for f32 {
 
 /// An NPY file (format 1.0, C order) of `values` with `shape`.
 pub fn npy<T: NpyType>(values: &[T], shape: &[usize]) -> Vec<u8> {
+    npy_filled::<T>(shape, |data| {
+        for (dst, v) in data.chunks_exact_mut(T::SIZE).zip(values) {
+            v.put(dst);
+        }
+    })
+}
+
+/// An NPY file (format 1.0, C order) of elements `T` with `shape`, whose data bytes
+/// (zeroed, little-endian) `fill` writes in place.
+pub fn npy_filled<T: NpyType>(shape: &[usize], fill: impl FnOnce(&mut [u8])) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
+    let count: usize = shape.iter().product();
     let shape =
         if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
     let mut header =
@@ -53,20 +64,19 @@ pub fn npy<T: NpyType>(values: &[T], shape: &[usize]) -> Vec<u8> {
     let total = (10 + header.len() + 1).div_ceil(64) * 64;
     header.push_str(&" ".repeat(total - 10 - header.len() - 1));
     header.push('\n');
-    let mut out = Vec::with_capacity(total + values.len() * T::SIZE);
+    let mut out = Vec::with_capacity(total + count * T::SIZE);
     out.extend_from_slice(b"\x93NUMPY\x01\x00");
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
-    out.resize(total + values.len() * T::SIZE, 0);
-    for (dst, v) in out[total..].chunks_exact_mut(T::SIZE).zip(values) {
-        v.put(dst);
-    }
+    out.resize(total + count * T::SIZE, 0);
+    fill(&mut out[total..]);
     out
 }
 
 /// An 8-bit RGB PNG.
 pub fn png_rgb8(pixels: &[u8], width: u32, height: u32) -> Vec<u8> {
-    let mut out = Vec::new();
+    // Room for the whole image uncompressed: the output never grows by copying.
+    let mut out = Vec::with_capacity(pixels.len() + height as usize + 1024);
     let mut encoder = png::Encoder::new(&mut out, width, height);
     encoder.set_color(png::ColorType::Rgb);
     encoder.set_depth(png::BitDepth::Eight);

@@ -3,13 +3,15 @@
 //! intrinsics), the object's points sampled to a fixed count, and the GPS labels in the
 //! camera frame and in the paper's unit-cube normalisation.
 
+use std::borrow::Cow;
+
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use vrgps_geometry::RayTable;
 use vrgps_protocol::{CameraInfo, DistortionModel, PartClass};
 use vrgps_storage::StoredFrame;
 
-use crate::files::{npy, png_rgb8};
+use crate::files::{npy, npy_filled, png_rgb8};
 use crate::plan::SourceEpisode;
 use crate::split::Split;
 
@@ -306,6 +308,19 @@ pub fn crop_nearest<T: Copy + Default>(
 ) -> Vec<T> {
     let n = crop.size as usize;
     let mut out = vec![T::default(); n * n];
+    crop_nearest_into(image, width, height, crop, &mut out);
+    out
+}
+
+/// [`crop_nearest`] into `out` (`crop.size²` elements, already zero where nothing falls).
+pub fn crop_nearest_into<T: Copy>(
+    image: &[T],
+    width: u32,
+    height: u32,
+    crop: &Crop,
+    out: &mut [T],
+) {
+    let n = crop.size as usize;
     if crop.is_copy() {
         let (from, to, src_x) = crop.copied_columns(width);
         for (oy, row) in out.chunks_exact_mut(n).enumerate() {
@@ -315,7 +330,7 @@ pub fn crop_nearest<T: Copy + Default>(
                 row[from..to].copy_from_slice(src);
             }
         }
-        return out;
+        return;
     }
     let index = |origin: i64, extent: u32| -> Vec<Option<usize>> {
         (0..crop.size)
@@ -335,7 +350,6 @@ pub fn crop_nearest<T: Copy + Default>(
             }
         }
     }
-    out
 }
 
 /// A small deterministic generator (SplitMix64) for the point sampling.
@@ -461,8 +475,9 @@ struct PointsJson {
     distinct: usize,
 }
 
-/// A frame decoded: its labels, images, mask and the object's pixels with depth.
-pub struct DecodedFrame {
+/// A frame decoded: its labels, images, mask and the object's pixels with depth. The
+/// images are the stored frame's own bytes where they can be (rgb8 colour, z16 depth).
+pub struct DecodedFrame<'a> {
     label: LabelView,
     seg: SegmentView,
     /// q1, q2 and p, camera frame, metres.
@@ -473,17 +488,22 @@ pub struct DecodedFrame {
     pub height: u32,
     /// The object mask, 0/1, row-major.
     pub mask: Vec<u8>,
-    /// Depth, depth units, row-major.
-    pub depth: Vec<u16>,
+    /// Depth, depth units, row-major, as little-endian pairs of bytes.
+    pub depth: &'a [[u8; 2]],
     /// Colour, packed RGB.
-    pub rgb: Vec<u8>,
+    pub rgb: Cow<'a, [u8]>,
     /// The mask's box `[x0, y0, x1, y1)`.
     pub bbox: [u32; 4],
     /// The mask's pixels with depth (row-major indexes).
     pub inside: Vec<u32>,
 }
 
-impl DecodedFrame {
+impl DecodedFrame<'_> {
+    /// Depth at pixel `i`, depth units.
+    pub fn depth_at(&self, i: usize) -> u16 {
+        u16::from_le_bytes(self.depth[i])
+    }
+
     /// The object's points at `picks` (indexes into `inside`): camera frame, metres, and
     /// their colours.
     pub fn points(
@@ -497,7 +517,7 @@ impl DecodedFrame {
         for k in picks {
             let i = self.inside[*k] as usize;
             let (u, v) = ((i as u32) % self.width, (i as u32) / self.width);
-            let Some(q) = ctx.rays.deproject(u, v, f64::from(self.depth[i]) * scale_m) else {
+            let Some(q) = ctx.rays.deproject(u, v, f64::from(self.depth_at(i)) * scale_m) else {
                 return Err(Skip::BadImage);
             };
             xyz.extend([q.x as f32, q.y as f32, q.z as f32]);
@@ -508,7 +528,10 @@ impl DecodedFrame {
 }
 
 /// Decodes `frame` of the episode of `ctx`, or says why it gives no sample.
-pub fn decode_frame(ctx: &EpisodeContext, frame: &StoredFrame) -> Result<DecodedFrame, Skip> {
+pub fn decode_frame<'a>(
+    ctx: &EpisodeContext,
+    frame: &'a StoredFrame,
+) -> Result<DecodedFrame<'a>, Skip> {
     if ctx.episode.trimmed(frame.index) {
         return Err(Skip::Trimmed);
     }
@@ -529,23 +552,31 @@ pub fn decode_frame(ctx: &EpisodeContext, frame: &StoredFrame) -> Result<Decoded
         return Err(Skip::NoMask);
     }
     let mask = vrgps_segment::mask_from_runs(&seg.mask_runs);
-    let depth = vrgps_segment::depth_of(&frame.frame).map_err(|_| Skip::BadImage)?;
-    let rgb = vrgps_segment::rgb_of(&frame.frame.colour).map_err(|_| Skip::BadImage)?;
-    if ctx.rays.width != width || ctx.rays.height != height {
+    let depth = vrgps_segment::depth_bytes(&frame.frame).map_err(|_| Skip::BadImage)?;
+    let (depth, _) = depth.as_chunks::<2>();
+    let rgb = vrgps_segment::rgb_pixels(&frame.frame.colour).map_err(|_| Skip::BadImage)?;
+    if ctx.rays.width != width || ctx.rays.height != height || depth.len() != n {
         return Err(Skip::BadImage);
     }
-    // The mask's box and the object's pixels with depth.
+    // The mask's box and the object's pixels with depth, run by run (odd runs are the
+    // object's).
     let mut bbox = [u32::MAX, u32::MAX, 0, 0];
     let mut inside: Vec<u32> = Vec::new();
-    for (i, m) in mask.iter().enumerate() {
-        if *m == 0 {
+    let mut at = 0usize;
+    for (k, run) in seg.mask_runs.iter().enumerate() {
+        let (start, end) = (at, at + *run as usize);
+        at = end;
+        if k % 2 == 0 || start == end {
             continue;
         }
-        let (x, y) = ((i as u32) % width, (i as u32) / width);
-        bbox = [bbox[0].min(x), bbox[1].min(y), bbox[2].max(x + 1), bbox[3].max(y + 1)];
-        if depth[i] > 0 {
-            inside.push(i as u32);
-        }
+        let (y0, y1) = ((start as u32) / width, ((end - 1) as u32) / width);
+        let (x0, x1) = if y0 == y1 {
+            ((start as u32) % width, ((end - 1) as u32) % width + 1)
+        } else {
+            (0, width)
+        };
+        bbox = [bbox[0].min(x0), bbox[1].min(y0), bbox[2].max(x1), bbox[3].max(y1 + 1)];
+        inside.extend((start..end).filter(|i| depth[*i] != [0, 0]).map(|i| i as u32));
     }
     if bbox[0] == u32::MAX {
         return Err(Skip::NoMask);
@@ -591,7 +622,6 @@ pub fn make_sample(
 
     let crop = Crop::around(bbox, width, height, crop_px);
     let colour_crop = crop_rgb(rgb, width, height, &crop);
-    let depth_crop = crop_nearest(depth, width, height, &crop);
     let mask_crop = crop_nearest(mask, width, height, &crop);
 
     let key = format!("{}_{:06}", e.id, frame.index);
@@ -640,7 +670,13 @@ pub fn make_sample(
     let side = crop.size as usize;
     let files = vec![
         ("colour.png", png_rgb8(&colour_crop, crop.size, crop.size)),
-        ("depth.npy", npy::<u16>(&depth_crop, &[side, side])),
+        // Cropped straight from the frame's little-endian bytes into the file.
+        (
+            "depth.npy",
+            npy_filled::<u16>(&[side, side], |data| {
+                crop_nearest_into(depth, width, height, &crop, data.as_chunks_mut::<2>().0);
+            }),
+        ),
         // The episode's own 1-bit mask PNG (an empty crop, which cannot happen, gives none).
         (
             "mask.png",

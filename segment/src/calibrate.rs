@@ -204,13 +204,16 @@ fn camera_matrix(camera: &CameraModel) -> Result<(Mat, Mat), SegmentError> {
 /// A colour image as 8-bit gray (rgb8 by luma; JPEG decoded by OpenCV).
 pub fn gray_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
     crate::take::pixels_of(colour, opencv::imgcodecs::IMREAD_GRAYSCALE, |rgb| {
-        rgb.chunks_exact(3)
-            .map(|p| {
-                ((299 * u32::from(p[0]) + 587 * u32::from(p[1]) + 114 * u32::from(p[2])) / 1000)
-                    as u8
-            })
-            .collect()
+        std::borrow::Cow::Owned(
+            rgb.chunks_exact(3)
+                .map(|p| {
+                    ((299 * u32::from(p[0]) + 587 * u32::from(p[1]) + 114 * u32::from(p[2])) / 1000)
+                        as u8
+                })
+                .collect(),
+        )
     })
+    .map(std::borrow::Cow::into_owned)
 }
 
 /// The board's inner corners in an 8-bit gray image (sub-pixel), or `None` when not found.

@@ -2,6 +2,8 @@
 //! threads (each half in time order, so each keeps its previous-frame prior), results in
 //! frame order.
 
+use std::borrow::Cow;
+
 use opencv::core::Vector;
 use opencv::imgcodecs;
 use opencv::prelude::*;
@@ -14,6 +16,11 @@ use crate::segmenter::{FrameInput, SegmentFlag, Segmentation, Segmenter};
 
 /// A frame's depth as `u16`s (z16, aligned to colour), or why it cannot be used.
 pub fn depth_of(frame: &RgbdFrame) -> Result<Vec<u16>, SegmentError> {
+    Ok(depth_bytes(frame)?.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect())
+}
+
+/// A frame's depth as sent (z16, little-endian, aligned to colour), its size checked.
+pub fn depth_bytes(frame: &RgbdFrame) -> Result<&[u8], SegmentError> {
     let d = &frame.depth;
     let (width, height) = (u32::from(d.width), u32::from(d.height));
     if d.encoding != DepthEncoding::Z16
@@ -22,17 +29,17 @@ pub fn depth_of(frame: &RgbdFrame) -> Result<Vec<u16>, SegmentError> {
     {
         return Err(SegmentError::BadImage { len: d.data.len(), width, height });
     }
-    Ok(d.data.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect())
+    Ok(&d.data)
 }
 
 /// The pixels of `colour`: rgb8 as sent (its length checked), JPEG decoded by OpenCV with
 /// `jpeg_flag` (`IMREAD_COLOR` gives BGR, `IMREAD_GRAYSCALE` gray) and checked against the
 /// size the message states. `rgb8` turns rgb8 bytes into the caller's form.
-pub(crate) fn pixels_of(
-    colour: &ColourImage,
+pub(crate) fn pixels_of<'a>(
+    colour: &'a ColourImage,
     jpeg_flag: i32,
-    rgb8: impl FnOnce(&[u8]) -> Vec<u8>,
-) -> Result<Vec<u8>, SegmentError> {
+    rgb8: impl FnOnce(&'a [u8]) -> Cow<'a, [u8]>,
+) -> Result<Cow<'a, [u8]>, SegmentError> {
     let (width, height) = (u32::from(colour.width), u32::from(colour.height));
     let bad = || SegmentError::BadImage { len: colour.data.len(), width, height };
     match colour.encoding {
@@ -48,7 +55,7 @@ pub(crate) fn pixels_of(
             if m.cols() != width as i32 || m.rows() != height as i32 {
                 return Err(bad());
             }
-            Ok(m.data_bytes()?.to_vec())
+            Ok(Cow::Owned(m.data_bytes()?.to_vec()))
         }
     }
 }
@@ -56,15 +63,20 @@ pub(crate) fn pixels_of(
 /// A frame's colour as packed 8-bit pixels (RGB as sent, BGR when decoded from JPEG: only
 /// colour statistics use it).
 pub fn colour_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
-    pixels_of(colour, imgcodecs::IMREAD_COLOR, <[u8]>::to_vec)
+    pixels_of(colour, imgcodecs::IMREAD_COLOR, Cow::Borrowed).map(Cow::into_owned)
 }
 
 /// A frame's colour as packed RGB pixels: rgb8 as sent, JPEG decoded and turned from
 /// OpenCV's BGR (exports use it).
 pub fn rgb_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
-    let mut pixels = pixels_of(colour, imgcodecs::IMREAD_COLOR, <[u8]>::to_vec)?;
+    rgb_pixels(colour).map(Cow::into_owned)
+}
+
+/// [`rgb_of`] without a copy of rgb8 pixels.
+pub fn rgb_pixels(colour: &ColourImage) -> Result<Cow<'_, [u8]>, SegmentError> {
+    let mut pixels = pixels_of(colour, imgcodecs::IMREAD_COLOR, Cow::Borrowed)?;
     if colour.encoding == ColourEncoding::Jpeg {
-        for p in pixels.chunks_exact_mut(3) {
+        for p in pixels.to_mut().chunks_exact_mut(3) {
             p.swap(0, 2);
         }
     }
