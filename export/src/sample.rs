@@ -352,6 +352,78 @@ pub fn crop_nearest_into<T: Copy>(
     }
 }
 
+/// The runs (`vrgps_segment::mask_runs`: zeros first, then alternating) of the
+/// nearest-neighbour crop of the mask whose runs are `runs`. A copy crop is made from the
+/// runs without the mask's pixels; a resampled one through them.
+pub fn crop_runs(runs: &[u32], width: u32, height: u32, crop: &Crop) -> Vec<u32> {
+    if !crop.is_copy() {
+        let mask = vrgps_segment::mask_from_runs(runs);
+        return vrgps_segment::mask_runs(&crop_nearest(&mask, width, height, crop));
+    }
+    let (w, h, n) = (width as usize, height as usize, crop.size as usize);
+    // Each image row's object columns `[x0, x1)`.
+    let mut rows: Vec<Vec<(usize, usize)>> = vec![Vec::new(); h];
+    let mut at = 0usize;
+    for (k, run) in runs.iter().enumerate() {
+        let (mut start, end) = (at, (at + *run as usize).min(w * h));
+        at += *run as usize;
+        while k % 2 == 1 && start < end {
+            let y = start / w;
+            let stop = end.min((y + 1) * w);
+            rows[y].push((start - y * w, stop - y * w));
+            start = stop;
+        }
+    }
+    let mut out = RunBuilder::default();
+    let (from, to, src_x) = crop.copied_columns(width);
+    for oy in 0..n {
+        let y = crop.y0 + oy as i64;
+        let mut x = 0usize;
+        if (0..h as i64).contains(&y) && to > from {
+            for &(a, b) in &rows[y as usize] {
+                // Image columns to crop columns, clipped to the copied ones.
+                let a = (a as i64 - src_x as i64 + from as i64).clamp(from as i64, to as i64);
+                let b = (b as i64 - src_x as i64 + from as i64).clamp(from as i64, to as i64);
+                let (a, b) = (a as usize, b as usize);
+                if b > a {
+                    out.push(0, a - x);
+                    out.push(1, b - a);
+                    x = b;
+                }
+            }
+        }
+        out.push(0, n - x);
+    }
+    out.finish()
+}
+
+/// Runs built from stretches of equal values.
+#[derive(Default)]
+struct RunBuilder {
+    runs: Vec<u32>,
+    value: u8,
+    count: u32,
+}
+
+impl RunBuilder {
+    fn push(&mut self, value: u8, len: usize) {
+        if len == 0 {
+            return;
+        }
+        if value == self.value {
+            self.count += len as u32;
+        } else {
+            self.runs.push(self.count);
+            (self.value, self.count) = (value, len as u32);
+        }
+    }
+
+    fn finish(mut self) -> Vec<u32> {
+        self.runs.push(self.count);
+        self.runs
+    }
+}
+
 /// A small deterministic generator (SplitMix64) for the point sampling.
 struct SplitMix(u64);
 
@@ -486,8 +558,6 @@ pub struct DecodedFrame<'a> {
     pub width: u32,
     /// Image height, pixels.
     pub height: u32,
-    /// The object mask, 0/1, row-major.
-    pub mask: Vec<u8>,
     /// Depth, depth units, row-major, as little-endian pairs of bytes.
     pub depth: &'a [[u8; 2]],
     /// Colour, packed RGB.
@@ -551,7 +621,6 @@ pub fn decode_frame<'a>(
     {
         return Err(Skip::NoMask);
     }
-    let mask = vrgps_segment::mask_from_runs(&seg.mask_runs);
     let depth = vrgps_segment::depth_bytes(&frame.frame).map_err(|_| Skip::BadImage)?;
     let (depth, _) = depth.as_chunks::<2>();
     let rgb = vrgps_segment::rgb_pixels(&frame.frame.colour).map_err(|_| Skip::BadImage)?;
@@ -584,7 +653,7 @@ pub fn decode_frame<'a>(
     if inside.is_empty() {
         return Err(Skip::NoPoints);
     }
-    Ok(DecodedFrame { label, seg, gps: [q1, q2, p], width, height, mask, depth, rgb, bbox, inside })
+    Ok(DecodedFrame { label, seg, gps: [q1, q2, p], width, height, depth, rgb, bbox, inside })
 }
 
 /// The sample of `frame`, or why there is none.
@@ -598,7 +667,7 @@ pub fn make_sample(
     let e = &ctx.episode;
     let d = decode_frame(ctx, frame)?;
     let DecodedFrame { ref label, ref seg, gps: [q1, q2, p], width, height, .. } = d;
-    let (mask, depth, rgb, bbox) = (&d.mask, &d.depth, &d.rgb, d.bbox);
+    let (depth, rgb, bbox) = (&d.depth, &d.rgb, d.bbox);
     // Points: sampled pixels deprojected, with their colour.
     let picks = sample_indexes(d.inside.len(), points, frame_seed(seed, &e.id, frame.index));
     let (xyz, colours) = d.points(ctx, &picks)?;
@@ -622,7 +691,7 @@ pub fn make_sample(
 
     let crop = Crop::around(bbox, width, height, crop_px);
     let colour_crop = crop_rgb(rgb, width, height, &crop);
-    let mask_crop = crop_nearest(mask, width, height, &crop);
+    let mask_crop = crop_runs(&seg.mask_runs, width, height, &crop);
 
     let key = format!("{}_{:06}", e.id, frame.index);
     let mut frame_flags: Vec<String> = seg.flags.iter().map(|f| format!("segment:{f}")).collect();
@@ -678,11 +747,7 @@ pub fn make_sample(
             }),
         ),
         // The episode's own 1-bit mask PNG (an empty crop, which cannot happen, gives none).
-        (
-            "mask.png",
-            vrgps_storage::mask_png(crop.size, crop.size, &vrgps_segment::mask_runs(&mask_crop))
-                .unwrap_or_default(),
-        ),
+        ("mask.png", vrgps_storage::mask_png(crop.size, crop.size, &mask_crop).unwrap_or_default()),
         ("xyz.npy", npy::<f32>(&xyz, &[points, 3])),
         ("rgb.npy", npy::<u8>(&colours, &[points, 3])),
         ("json", serde_json::to_vec(&json).unwrap_or_default()),
@@ -727,6 +792,31 @@ mod tests {
                 assert!((back(cu, crop.x0) - u).abs() < 1e-9, "{crop:?}");
                 assert!((back(cv, crop.y0) - v).abs() < 1e-9, "{crop:?}");
             }
+        }
+    }
+
+    #[test]
+    fn cropped_runs_are_the_runs_of_the_cropped_mask() {
+        let (w, h) = (37u32, 23u32);
+        let mut rng = SplitMix(7);
+        for case in 0..200 {
+            // Blobs and stripes, so runs cross rows.
+            let mask: Vec<u8> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w, i / w);
+                    u8::from((x + 2 * y + case) % 11 < 4 || rng.below(9) == 0)
+                })
+                .collect();
+            let runs = vrgps_segment::mask_runs(&mask);
+            let size = [20, 37, 41, 60][case as usize % 4];
+            let side = [size, size + 9][case as usize % 2];
+            let (x0, y0) = (rng.below(70) as i64 - 30, rng.below(50) as i64 - 25);
+            let crop = Crop { x0, y0, side, size };
+            assert_eq!(
+                crop_runs(&runs, w, h, &crop),
+                vrgps_segment::mask_runs(&crop_nearest(&mask, w, h, &crop)),
+                "case {case}: {crop:?}"
+            );
         }
     }
 
