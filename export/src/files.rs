@@ -4,6 +4,7 @@
 use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
 use crate::ExportError;
 use crate::sample::Sample;
@@ -123,25 +124,46 @@ enum Kind {
     Folder,
 }
 
-/// Alignment and size of the blocks a tar shard is written in.
+/// Alignment and size of the blocks a tar shard is written in, and how many full blocks
+/// may wait for the disk (a stall of the disk then holds up no worker for 16 MiB).
 const ALIGN: usize = 4096;
 const BLOCK: usize = 4 << 20;
+const BLOCKS_IN_FLIGHT: usize = 4;
 
-/// A tar shard's file, written in whole blocks with `O_DIRECT` where the file system takes
-/// it: the disk reads the blocks from this buffer, and nothing is copied into the page
-/// cache (that copy cost as much CPU here as encoding the colour PNG). Elsewhere it
-/// writes through the page cache. The file ends padded with zeros to a whole 4 KiB (a tar
-/// may end with any number of zero blocks). What is written is hashed as it goes.
-struct BlockWriter {
-    file: File,
-    path: PathBuf,
-    direct: bool,
+/// A block's bytes, aligned to `ALIGN` for `O_DIRECT`.
+struct Block {
     /// `BLOCK + ALIGN` bytes; the aligned block starts at `start`.
     storage: Vec<u8>,
     start: usize,
     len: usize,
-    hash: blake3::Hasher,
-    bytes: u64,
+}
+
+impl Block {
+    fn new() -> Block {
+        let storage = vec![0u8; BLOCK + ALIGN];
+        let start = storage.as_ptr().align_offset(ALIGN);
+        Block { storage, start, len: 0 }
+    }
+
+    fn bytes(&self) -> &[u8] {
+        &self.storage[self.start..self.start + self.len]
+    }
+}
+
+/// What the disk thread gives back: the file, its length and its hash.
+type Written = (File, u64, blake3::Hash);
+
+/// A tar shard's file, written in whole blocks with `O_DIRECT` where the file system takes
+/// it: the disk reads the blocks from these buffers, and nothing is copied into the page
+/// cache (that copy cost as much CPU here as encoding the colour PNG). Elsewhere it
+/// writes through the page cache. A thread of its own writes and hashes the full blocks,
+/// so the shard's writer only copies. The file ends padded with zeros to a whole 4 KiB (a
+/// tar may end with any number of zero blocks).
+struct BlockWriter {
+    current: Block,
+    full: Option<SyncSender<Block>>,
+    empty: Receiver<Block>,
+    disk: Option<std::thread::JoinHandle<std::io::Result<Written>>>,
 }
 
 impl BlockWriter {
@@ -150,65 +172,107 @@ impl BlockWriter {
             Ok(file) => (file, true),
             Err(_) => (File::create(path)?, false),
         };
-        let storage = vec![0u8; BLOCK + ALIGN];
-        let start = storage.as_ptr().align_offset(ALIGN);
+        let (full_tx, full_rx) = sync_channel::<Block>(BLOCKS_IN_FLIGHT);
+        let (empty_tx, empty_rx) = sync_channel::<Block>(BLOCKS_IN_FLIGHT + 1);
+        for _ in 0..BLOCKS_IN_FLIGHT {
+            let _ = empty_tx.send(Block::new());
+        }
+        let path = path.to_owned();
+        let disk = std::thread::Builder::new()
+            .name("export-disk".into())
+            .spawn(move || write_blocks(file, direct, &path, &full_rx, &empty_tx))?;
         Ok(BlockWriter {
-            file,
-            path: path.to_owned(),
-            direct,
-            storage,
-            start,
-            len: 0,
-            hash: blake3::Hasher::new(),
-            bytes: 0,
+            current: Block::new(),
+            full: Some(full_tx),
+            empty: empty_rx,
+            disk: Some(disk),
         })
     }
 
     fn put(&mut self, mut data: &[u8]) -> std::io::Result<()> {
         while !data.is_empty() {
-            let n = (BLOCK - self.len).min(data.len());
-            let at = self.start + self.len;
-            self.storage[at..at + n].copy_from_slice(&data[..n]);
-            self.len += n;
+            let b = &mut self.current;
+            let n = (BLOCK - b.len).min(data.len());
+            let at = b.start + b.len;
+            b.storage[at..at + n].copy_from_slice(&data[..n]);
+            b.len += n;
             data = &data[n..];
-            if self.len == BLOCK {
-                self.write_block()?;
+            if b.len == BLOCK {
+                self.hand_over()?;
             }
         }
         Ok(())
     }
 
-    fn write_block(&mut self) -> std::io::Result<()> {
-        let block = &self.storage[self.start..self.start + self.len];
-        self.hash.update(block);
-        match self.file.write_all(block) {
-            // A file system that opened with O_DIRECT but will not write with it: the
-            // rest goes through the page cache.
-            Err(e) if self.direct && e.kind() == std::io::ErrorKind::InvalidInput => {
-                use std::io::{Seek, SeekFrom};
-                let mut file = File::options().write(true).open(&self.path)?;
-                file.seek(SeekFrom::Start(self.bytes))?;
-                file.write_all(block)?;
-                (self.file, self.direct) = (file, false);
+    /// Gives the current block to the disk thread and takes an empty one.
+    fn hand_over(&mut self) -> std::io::Result<()> {
+        let next = match self.empty.recv() {
+            Ok(mut block) => {
+                block.len = 0;
+                block
             }
-            other => other?,
+            Err(_) => return Err(self.failure()),
+        };
+        let full = std::mem::replace(&mut self.current, next);
+        let sent = self.full.as_ref().is_some_and(|tx| tx.send(full).is_ok());
+        if sent { Ok(()) } else { Err(self.failure()) }
+    }
+
+    /// The disk thread's error, once it has stopped.
+    fn failure(&mut self) -> std::io::Error {
+        self.full = None;
+        match self.disk.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(Err(e))) => e,
+            _ => std::io::Error::other("the shard's disk thread stopped"),
         }
-        self.bytes += self.len as u64;
-        self.len = 0;
-        Ok(())
     }
 
     /// Pads to a whole 4 KiB, writes what is left, and gives the file, its length and
     /// hash.
-    fn finish(mut self) -> std::io::Result<(File, u64, blake3::Hash)> {
-        let padded = self.len.div_ceil(ALIGN) * ALIGN;
-        self.storage[self.start + self.len..self.start + padded].fill(0);
-        self.len = padded;
-        if self.len > 0 {
-            self.write_block()?;
+    fn finish(mut self) -> std::io::Result<Written> {
+        let b = &mut self.current;
+        let padded = b.len.div_ceil(ALIGN) * ALIGN;
+        b.storage[b.start + b.len..b.start + padded].fill(0);
+        b.len = padded;
+        if b.len > 0 {
+            self.hand_over()?;
         }
-        Ok((self.file, self.bytes, self.hash.finalize()))
+        self.full = None;
+        match self.disk.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(written)) => written,
+            _ => Err(std::io::Error::other("the shard's disk thread panicked")),
+        }
     }
+}
+
+/// The disk thread: writes and hashes the full blocks in order, and hands them back.
+fn write_blocks(
+    mut file: File,
+    mut direct: bool,
+    path: &Path,
+    full: &Receiver<Block>,
+    empty: &SyncSender<Block>,
+) -> std::io::Result<Written> {
+    let (mut hash, mut bytes) = (blake3::Hasher::new(), 0u64);
+    for block in full {
+        let data = block.bytes();
+        hash.update(data);
+        match file.write_all(data) {
+            // A file system that opened with O_DIRECT but will not write with it: the
+            // rest goes through the page cache.
+            Err(e) if direct && e.kind() == std::io::ErrorKind::InvalidInput => {
+                use std::io::{Seek, SeekFrom};
+                file = File::options().write(true).open(path)?;
+                file.seek(SeekFrom::Start(bytes))?;
+                file.write_all(data)?;
+                direct = false;
+            }
+            other => other?,
+        }
+        bytes += data.len() as u64;
+        let _ = empty.send(block);
+    }
+    Ok((file, bytes, hash.finalize()))
 }
 
 /// Creates `path` for writing with `O_DIRECT` (Linux).
