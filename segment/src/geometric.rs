@@ -7,7 +7,7 @@
 //!    it; plane points whose own surface normal is not the plane's stay (the object's
 //!    faces where it meets the table);
 //! 3. both hands removed: each first fitted to the depth by a translation
-//!    (`GeometricSegmenter::register_hand`; the tracker's error is mostly a shift of the
+//!    (`GeometricSegmenter::register_hand`; the simulated tracker's error is a shift of the
 //!    whole hand), then every point within its bone's radius plus a margin (smaller for a
 //!    fitted hand), and every pixel without depth whose ray passes that close;
 //! 4. region growing from the seeds and from the previous frame's mask (eroded), across
