@@ -226,8 +226,7 @@ pub fn export(
     let todo: Vec<usize> = (0..plan.shards.len()).filter(|i| dones[*i].is_none()).collect();
     // Each pipeline has all the workers: when one shard is small, the other keeps them busy
     // (a worker waiting on an empty queue costs nothing).
-    let pipelines =
-        todo.len().clamp(1, std::env::var("PIPES").ok().and_then(|v| v.parse().ok()).unwrap_or(2));
+    let pipelines = todo.len().clamp(1, 2);
     let workers = options.threads;
     let reporter = Reporter { state: Mutex::new((p, progress)) };
     let rays = RayCache::default();
