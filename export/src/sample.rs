@@ -270,14 +270,8 @@ pub fn crop_rgb(rgb: &[u8], width: u32, height: u32, crop: &Crop) -> Vec<u8> {
     let (n, stride) = (crop.size as usize, width as usize * 3);
     let mut out = vec![0u8; n * n * 3];
     if crop.is_copy() {
-        let (from, to, src_x) = crop.copied_columns(width);
-        for (oy, row) in out.chunks_exact_mut(n * 3).enumerate() {
-            let y = crop.y0 + oy as i64;
-            if (0..i64::from(height)).contains(&y) && to > from {
-                let src = &rgb[y as usize * stride + src_x * 3..][..(to - from) * 3];
-                row[from * 3..to * 3].copy_from_slice(src);
-            }
-        }
+        // A copy moves whole pixels: the one-channel copy over three-byte pixels.
+        crop_nearest_into(rgb.as_chunks::<3>().0, width, height, crop, out.as_chunks_mut::<3>().0);
         return out;
     }
     let (xs, ys) = (taps(crop, crop.x0, width), taps(crop, crop.y0, height));
@@ -547,7 +541,7 @@ struct PointsJson {
     distinct: usize,
 }
 
-/// A frame decoded: its labels, images, mask and the object's pixels with depth. The
+/// A frame decoded: its labels, images, the mask's box and the object's pixels with depth. The
 /// images are the stored frame's own bytes where they can be (rgb8 colour, z16 depth).
 pub struct DecodedFrame<'a> {
     label: LabelView,
