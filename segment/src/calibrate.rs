@@ -462,8 +462,9 @@ fn iso_at(x: &DVector<f64>, o: usize) -> Iso3 {
 /// The refinement (module docs, step 3) as a bundle adjustment: X, Z and a small
 /// correction of every view's headset pose, minimising the corners' reprojection error
 /// (in units of the detector's accuracy in that view, `corner_sd_px`) plus each
-/// correction measured against that pose's own uncertainty (from its still stretch). Without the corrections, the head
-/// poses' noise, which is larger than the image's, would be pushed into X.
+/// correction measured against that pose's own uncertainty (from its still stretch).
+/// Without the corrections, the head poses' noise, which is larger than the image's, would
+/// be pushed into X.
 fn refine(
     observations: &[Observation],
     start: (Iso3, Iso3),

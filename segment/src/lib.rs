@@ -24,7 +24,7 @@ pub use overlay::{Overlay, preview_jpeg, strip_jpeg};
 pub use segmenter::{FrameInput, SegmentFlag, Segmentation, Segmenter};
 pub use still::{Still, StillLimits, session_views, still_stretches};
 pub use take::{
-    TakeCamera, colour_of, depth_bytes, depth_of, mask_from_runs, mask_runs, rgb_of, rgb_pixels,
+    TakeCamera, colour_of, depth_bytes, depth_of, mask_from_runs, mask_runs, rgb_pixels,
     segment_frame, segment_take,
 };
 

@@ -66,13 +66,8 @@ pub fn colour_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
     pixels_of(colour, imgcodecs::IMREAD_COLOR, Cow::Borrowed).map(Cow::into_owned)
 }
 
-/// A frame's colour as packed RGB pixels: rgb8 as sent, JPEG decoded and turned from
-/// OpenCV's BGR (exports use it).
-pub fn rgb_of(colour: &ColourImage) -> Result<Vec<u8>, SegmentError> {
-    rgb_pixels(colour).map(Cow::into_owned)
-}
-
-/// [`rgb_of`] without a copy of rgb8 pixels.
+/// A frame's colour as packed RGB pixels: rgb8 as sent (borrowed, not copied), JPEG
+/// decoded and turned from OpenCV's BGR (exports use it).
 pub fn rgb_pixels(colour: &ColourImage) -> Result<Cow<'_, [u8]>, SegmentError> {
     let mut pixels = pixels_of(colour, imgcodecs::IMREAD_COLOR, Cow::Borrowed)?;
     if colour.encoding == ColourEncoding::Jpeg {
