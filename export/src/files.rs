@@ -116,14 +116,13 @@ pub(crate) struct ShardWriter {
     final_path: PathBuf,
     part_path: PathBuf,
     record: ShardRecord,
-    hash: blake3::Hasher,
 }
 
 enum Kind {
     Tar(Box<BlockWriter>),
-    Folder,
+    /// Each file's name, length and BLAKE3.
+    Folder(Vec<(String, u64, blake3::Hash)>),
 }
-
 /// Alignment and size of the blocks a tar shard is written in, and how many full blocks
 /// may wait for the disk (a stall of the disk then holds up no worker for 16 MiB).
 const ALIGN: usize = 4096;
@@ -150,8 +149,8 @@ impl Block {
     }
 }
 
-/// What the disk thread gives back: the file, its length and its hash.
-type Written = (File, u64, blake3::Hash);
+/// What the disk thread gives back: the file's length and its hash.
+type Written = (u64, blake3::Hash);
 
 /// A tar shard's file, written in whole blocks with `O_DIRECT` where the file system takes
 /// it: the disk reads the blocks from these buffers, and nothing is copied into the page
@@ -227,8 +226,7 @@ impl BlockWriter {
         }
     }
 
-    /// Pads to a whole 4 KiB, writes what is left, and gives the file, its length and
-    /// hash.
+    /// Pads to a whole 4 KiB, writes what is left, and gives the file's length and hash.
     fn finish(mut self) -> std::io::Result<Written> {
         let b = &mut self.current;
         let padded = b.len.div_ceil(ALIGN) * ALIGN;
@@ -272,7 +270,7 @@ fn write_blocks(
         bytes += data.len() as u64;
         let _ = empty.send(block);
     }
-    Ok((file, bytes, hash.finalize()))
+    Ok((bytes, hash.finalize()))
 }
 
 /// Creates `path` for writing with `O_DIRECT` (Linux).
@@ -313,7 +311,7 @@ impl ShardWriter {
         remove_any(&part_path)?;
         let kind = if folder {
             std::fs::create_dir_all(&part_path).map_err(ExportError::io(&part_path))?;
-            Kind::Folder
+            Kind::Folder(Vec::new())
         } else {
             Kind::Tar(Box::new(
                 BlockWriter::create(&part_path).map_err(ExportError::io(&part_path))?,
@@ -326,7 +324,6 @@ impl ShardWriter {
             final_path,
             part_path,
             record: ShardRecord { name: name.into(), path, ..Default::default() },
-            hash: blake3::Hasher::new(),
         })
     }
 
@@ -343,12 +340,10 @@ impl ShardWriter {
                         .and_then(|()| w.put(&[0u8; 512][..pad]))
                         .map_err(ExportError::io(&self.part_path))?;
                 }
-                Kind::Folder => {
+                Kind::Folder(files) => {
                     let path = self.part_path.join(&name);
                     std::fs::write(&path, bytes).map_err(ExportError::io(&path))?;
-                    self.hash.update(name.as_bytes());
-                    self.hash.update(&(bytes.len() as u64).to_le_bytes());
-                    self.hash.update(bytes);
+                    files.push((name, bytes.len() as u64, blake3::hash(bytes)));
                     self.record.bytes += bytes.len() as u64;
                 }
             }
@@ -357,57 +352,98 @@ impl ShardWriter {
         Ok(())
     }
 
-    /// Ends the shard's writing; [`Unsynced::commit`] then makes it durable and visible.
-    pub(crate) fn finish(self) -> Result<Unsynced, ExportError> {
-        let ShardWriter { kind, final_path, part_path, mut record, hash } = self;
-        let file = match kind {
+    /// Ends the shard: the rest of its bytes written, and renamed to its final name. It is
+    /// not yet synced to the disk: [`sync_shard`] does that, once for all shards at the
+    /// end of an export, and [`verify_shard`] tells whether one survived an interruption.
+    pub(crate) fn finish(self) -> Result<ShardRecord, ExportError> {
+        let ShardWriter { kind, final_path, part_path, mut record } = self;
+        match kind {
             Kind::Tar(mut w) => {
                 // The end of the archive: two zero blocks.
-                let (file, bytes, blake3) = w
+                let (bytes, blake3) = w
                     .put(&[0u8; 1024])
                     .and_then(|()| w.finish())
                     .map_err(ExportError::io(&part_path))?;
                 record.bytes = bytes;
                 record.blake3 = blake3.to_hex().to_string();
-                Some(file)
             }
-            Kind::Folder => {
-                record.blake3 = hash.finalize().to_hex().to_string();
-                None
-            }
-        };
-        Ok(Unsynced { file, final_path, part_path, record })
-    }
-}
-
-/// A shard written but not yet on the disk for sure, still under its `.part` name.
-pub(crate) struct Unsynced {
-    file: Option<File>,
-    final_path: PathBuf,
-    part_path: PathBuf,
-    record: ShardRecord,
-}
-
-impl Unsynced {
-    /// Syncs the shard's bytes to the disk, renames it to its final name and returns its
-    /// record (the caller records it as done only then). Slow for a large shard: callers
-    /// run it beside the next shard's making.
-    pub(crate) fn commit(self) -> Result<ShardRecord, ExportError> {
-        let Unsynced { file, final_path, part_path, record } = self;
-        let sync = |f: &File| f.sync_all().map_err(ExportError::io(&part_path));
-        match file {
-            Some(f) => sync(&f)?,
-            None => {
-                let entries = std::fs::read_dir(&part_path).map_err(ExportError::io(&part_path))?;
-                for e in entries.filter_map(Result::ok) {
-                    sync(&File::open(e.path()).map_err(ExportError::io(&e.path()))?)?;
-                }
+            Kind::Folder(mut files) => {
+                files.sort_by(|a, b| a.0.cmp(&b.0));
+                record.blake3 = folder_digest(&files).to_hex().to_string();
             }
         }
         remove_any(&final_path)?;
         std::fs::rename(&part_path, &final_path).map_err(ExportError::io(&final_path))?;
         Ok(record)
     }
+}
+
+/// The digest of a folder shard: BLAKE3 over each file's name, length and BLAKE3, in name
+/// order.
+fn folder_digest(files: &[(String, u64, blake3::Hash)]) -> blake3::Hash {
+    let mut hash = blake3::Hasher::new();
+    for (name, len, file_hash) in files {
+        hash.update(&(name.len() as u64).to_le_bytes());
+        hash.update(name.as_bytes());
+        hash.update(&len.to_le_bytes());
+        hash.update(file_hash.as_bytes());
+    }
+    hash.finalize()
+}
+
+/// The length and BLAKE3 of a file, read through.
+fn hash_file(path: &Path) -> std::io::Result<(u64, blake3::Hash)> {
+    let mut hash = blake3::Hasher::new();
+    let mut file = File::open(path)?;
+    let mut buf = vec![0u8; 1 << 20];
+    let mut len = 0u64;
+    loop {
+        let n = std::io::Read::read(&mut file, &mut buf)?;
+        if n == 0 {
+            return Ok((len, hash.finalize()));
+        }
+        hash.update(&buf[..n]);
+        len += n as u64;
+    }
+}
+
+/// Whether the shard `record` describes is in `dir` whole: its bytes read back give its
+/// length and digest. An interrupted export trusts a finished shard only then (a shard is
+/// not synced until the export's end, so a crash of the machine may have lost it).
+pub(crate) fn verify_shard(dir: &Path, record: &ShardRecord) -> bool {
+    let path = dir.join(&record.path);
+    let digest = if path.is_dir() {
+        let Ok(entries) = std::fs::read_dir(&path) else { return false };
+        let mut files = Vec::new();
+        let mut bytes = 0u64;
+        for e in entries {
+            let Ok(e) = e else { return false };
+            let Ok((len, hash)) = hash_file(&e.path()) else { return false };
+            bytes += len;
+            files.push((e.file_name().to_string_lossy().into_owned(), len, hash));
+        }
+        files.sort_by(|a, b| a.0.cmp(&b.0));
+        (bytes, folder_digest(&files))
+    } else {
+        match hash_file(&path) {
+            Ok(d) => d,
+            Err(_) => return false,
+        }
+    };
+    digest.0 == record.bytes && digest.1.to_hex().as_str() == record.blake3
+}
+
+/// Syncs the shard `record` describes in `dir` to the disk (a tar file, or a folder's
+/// files and the folder).
+pub(crate) fn sync_shard(dir: &Path, record: &ShardRecord) -> Result<(), ExportError> {
+    let path = dir.join(&record.path);
+    let sync = |p: &Path| File::open(p).and_then(|f| f.sync_all()).map_err(ExportError::io(p));
+    if path.is_dir() {
+        for e in std::fs::read_dir(&path).map_err(ExportError::io(&path))?.filter_map(Result::ok) {
+            sync(&e.path())?;
+        }
+    }
+    sync(&path)
 }
 
 /// Removes a file or a directory tree, if there.
@@ -420,11 +456,14 @@ pub(crate) fn remove_any(path: &Path) -> Result<(), ExportError> {
     result.map_err(ExportError::io(path))
 }
 
-/// Writes `bytes` to `path` atomically (a temporary file renamed over it).
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
+/// Writes `bytes` to `path` atomically (a temporary file renamed over it), synced to the
+/// disk first when `durable`.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8], durable: bool) -> Result<(), ExportError> {
     let tmp = path.with_extension("tmp");
     let mut f = File::create(&tmp).map_err(ExportError::io(&tmp))?;
-    f.write_all(bytes).and_then(|()| f.sync_all()).map_err(ExportError::io(&tmp))?;
+    f.write_all(bytes)
+        .and_then(|()| if durable { f.sync_all() } else { Ok(()) })
+        .map_err(ExportError::io(&tmp))?;
     std::fs::rename(&tmp, path).map_err(ExportError::io(path))
 }
 
@@ -460,7 +499,7 @@ mod tests {
         for name in ["a", "b"] {
             let mut w = ShardWriter::create(dir.path(), name, false).expect("create");
             w.add(&sample).expect("add");
-            records.push(w.finish().and_then(Unsynced::commit).expect("finish"));
+            records.push(w.finish().expect("finish"));
         }
         let a = std::fs::read(dir.path().join("a.tar")).expect("a");
         assert_eq!(a, std::fs::read(dir.path().join("b.tar")).expect("b"));
@@ -492,7 +531,8 @@ mod tests {
         for sample in &samples {
             w.add(sample).expect("add");
         }
-        let record = w.finish().and_then(Unsynced::commit).expect("finish");
+        let record = w.finish().expect("finish");
+        assert!(verify_shard(dir.path(), &record));
         let bytes = std::fs::read(dir.path().join("s.tar")).expect("read");
         assert_eq!(record.bytes, bytes.len() as u64);
         assert_eq!(bytes.len() % 4096, 0, "padded to whole 4 KiB");

@@ -2,7 +2,8 @@
 //! reader thread (episode files streamed frame by frame), `threads` sample workers and the
 //! writer (this thread), with at most `WINDOW` frames in flight, so memory does not grow
 //! with the dataset. Finished shards are recorded in `.progress/`; a rerun with the same
-//! plan skips them.
+//! plan skips those whose bytes read back whole. Shards are synced to the disk once, at
+//! the end, before the manifest: a sync per shard stalled the other shard's writes.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -13,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use vrgps_storage::{Catalog, EpisodeSort, catalog_path, stream_frames};
 
 use crate::ExportError;
-use crate::files::{ShardRecord, ShardWriter, Unsynced, remove_any, write_atomic};
+use crate::files::{ShardRecord, ShardWriter, remove_any, sync_shard, verify_shard, write_atomic};
 use crate::options::{ExportOptions, Format};
 use crate::plan::{Plan, PlannedShard, SourceEpisode};
 use crate::sample::{EpisodeContext, Sample, Skip, make_sample};
@@ -199,17 +200,18 @@ pub fn export(
                     wanted: plan.fingerprint.clone(),
                 });
             }
-            write_atomic(&plan_file, plan.fingerprint.as_bytes())?;
+            write_atomic(&plan_file, plan.fingerprint.as_bytes(), true)?;
         }
     }
 
     clean_partial(out)?;
     let folder = options.format == Format::Folder;
     let done_path = |s: &PlannedShard| state.join(format!("{}.json", s.name));
+    // A recorded shard counts only if its bytes read back whole: it was not yet synced when
+    // it was recorded.
     let finished = |s: &PlannedShard| -> Option<ShardDone> {
         let done: ShardDone = serde_json::from_slice(&std::fs::read(done_path(s)).ok()?).ok()?;
-        let path = out.join(&done.record.path);
-        path.exists().then_some(done)
+        verify_shard(out, &done.record).then_some(done)
     };
     let mut dones: Vec<Option<ShardDone>> = plan.shards.iter().map(finished).collect();
     let mut p = Progress {
@@ -249,31 +251,18 @@ pub fn export(
                             f.get_or_insert(e);
                         }
                     };
-                    let (mut done, unsynced) = match result {
+                    let done = match result {
                         Ok(made) => made,
                         Err(e) => return fail(e),
                     };
-                    // Synced and recorded beside the next shard's making; recorded as
-                    // done only once on the disk.
-                    let (made, reporter, done_path) = (&made, &reporter, &done_path);
-                    scope.spawn(move || {
-                        let committed = unsynced.commit().and_then(|record| {
-                            done.record = record;
-                            write_atomic(
-                                &done_path(shard),
-                                &serde_json::to_vec(&done).unwrap_or_default(),
-                            )
-                        });
-                        match committed {
-                            Ok(()) => {
-                                if let Ok(mut m) = made.lock() {
-                                    m.push((i, done));
-                                }
-                                reporter.add(0, 0, 1);
-                            }
-                            Err(e) => fail(e),
-                        }
-                    });
+                    let record = serde_json::to_vec(&done).unwrap_or_default();
+                    if let Err(e) = write_atomic(&done_path(shard), &record, false) {
+                        return fail(e);
+                    }
+                    if let Ok(mut m) = made.lock() {
+                        m.push((i, done));
+                    }
+                    reporter.add(0, 0, 1);
                 }
             });
         }
@@ -286,10 +275,16 @@ pub fn export(
     }
     let p = reporter.state.into_inner().map(|(p, _)| p).unwrap_or_default();
     let dones: Vec<ShardDone> = dones.into_iter().flatten().collect();
+    // Every shard on the disk, and their names in the directory, before the manifest says
+    // the export is whole.
+    for d in &dones {
+        sync_shard(out, &d.record)?;
+    }
+    std::fs::File::open(out).and_then(|d| d.sync_all()).map_err(ExportError::io(out))?;
     let manifest = manifest(&plan, options, &dones);
     let mut bytes = serde_json::to_vec_pretty(&manifest).unwrap_or_default();
     bytes.push(b'\n');
-    write_atomic(&out.join("manifest.json"), &bytes)?;
+    write_atomic(&out.join("manifest.json"), &bytes, true)?;
     Ok(ExportReport {
         manifest,
         written: p.shards_done - p.shards_resumed,
@@ -357,7 +352,7 @@ fn make_shard(
     workers: usize,
     progress: &Reporter<'_>,
     rays: &RayCache,
-) -> Result<(ShardDone, Unsynced), ExportError> {
+) -> Result<ShardDone, ExportError> {
     let mut writer = ShardWriter::create(out, &shard.name, folder)?;
     let mut done = ShardDone { split: Some(shard.split), ..Default::default() };
     for i in &shard.episodes {
@@ -414,7 +409,8 @@ fn make_shard(
         }
         read
     })?;
-    Ok((done, writer.finish()?))
+    done.record = writer.finish()?;
+    Ok(done)
 }
 
 /// The reader: every frame of the shard's episodes, in order, as jobs.
