@@ -14,7 +14,7 @@ use vrgps_storage::stream_frames;
 
 use crate::ExportError;
 use crate::plan::SourceEpisode;
-use crate::sample::{EpisodeContext, decode_frame, sample_indexes};
+use crate::sample::{EpisodeContext, decode_frame, sample_picks};
 use crate::split::Split;
 
 /// Points logged per frame.
@@ -103,7 +103,7 @@ fn write(
         log(rec.log("camera/image/depth", &depth))?;
         report.frames += 1;
         let Ok(d) = decode_frame(ctx, &frame) else { continue };
-        let picks = sample_indexes(d.inside.len(), POINTS.min(d.inside.len()), frame.index);
+        let picks = sample_picks(d.inside.len(), POINTS.min(d.inside.len()), frame.index);
         let Ok((xyz, rgb)) = d.points(ctx, &picks) else { continue };
         let points: Vec<[f32; 3]> = xyz.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         let colours: Vec<Color> =

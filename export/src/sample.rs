@@ -436,23 +436,49 @@ impl SplitMix {
     }
 }
 
-/// `count` indexes into `0..n` (n > 0): distinct when `n ≥ count` (a partial Fisher–Yates
-/// shuffle), else every index once and the rest drawn again at random.
-pub fn sample_indexes(n: usize, count: usize, seed: u64) -> Vec<usize> {
+/// `count` picks among `n` candidates (n > 0), as `(candidate, slot)` pairs in increasing
+/// candidate order, so the candidates' data is read front to back. The candidates are a
+/// uniformly random subset when `n ≥ count`, else every candidate once and the rest drawn
+/// again at random; the slots (where each pick is stored) are a uniformly random
+/// permutation of `0..count`, so the stored order is random too.
+pub fn sample_picks(n: usize, count: usize, seed: u64) -> Vec<(u32, u32)> {
     let mut rng = SplitMix(seed);
-    let mut all: Vec<usize> = (0..n).collect();
-    if n >= count {
-        for i in 0..count {
-            let j = i + rng.below(n - i);
-            all.swap(i, j);
+    let candidates: Vec<u32> = if n >= count {
+        // Marks for the fewer of the picked and the left out, drawn until distinct (at most
+        // half are marked, so about 1.4 draws a mark), then read in order.
+        let marked = count.min(n - count);
+        let keep_marked = marked == count;
+        let mut bits = vec![0u64; n.div_ceil(64)];
+        let mut drawn = 0;
+        while drawn < marked {
+            let r = rng.below(n);
+            let (word, bit) = (r / 64, 1u64 << (r % 64));
+            if bits[word] & bit == 0 {
+                bits[word] |= bit;
+                drawn += 1;
+            }
         }
-        all.truncate(count);
-        all
+        let mut out = Vec::with_capacity(count);
+        for (w, word) in bits.iter().enumerate() {
+            let valid = if (w + 1) * 64 <= n { u64::MAX } else { (1u64 << (n % 64)) - 1 };
+            let mut picked = if keep_marked { *word } else { !*word & valid };
+            while picked != 0 {
+                out.push((w * 64) as u32 + picked.trailing_zeros());
+                picked &= picked - 1;
+            }
+        }
+        out
     } else {
-        let extra: Vec<usize> = (n..count).map(|_| rng.below(n)).collect();
-        all.extend(extra);
-        all
+        let mut out: Vec<u32> = (0..n as u32).collect();
+        out.extend((n..count).map(|_| rng.below(n) as u32));
+        out.sort_unstable();
+        out
+    };
+    let mut slots: Vec<u32> = (0..count as u32).collect();
+    for i in (1..count).rev() {
+        slots.swap(i, rng.below(i + 1));
     }
+    candidates.into_iter().zip(slots).collect()
 }
 
 /// The seed of one frame's point sampling.
@@ -568,24 +594,25 @@ impl DecodedFrame<'_> {
         u16::from_le_bytes(self.depth[i])
     }
 
-    /// The object's points at `picks` (indexes into `inside`): camera frame, metres, and
-    /// their colours.
+    /// The object's points at `picks` (`(index into inside, slot)`, as
+    /// [`sample_picks`] gives them), each at its slot: camera frame, metres, and their
+    /// colours.
     pub fn points(
         &self,
         ctx: &EpisodeContext,
-        picks: &[usize],
+        picks: &[(u32, u32)],
     ) -> Result<(Vec<f32>, Vec<u8>), Skip> {
         let scale_m = f64::from(ctx.camera.depth_scale_m);
-        let mut xyz = Vec::with_capacity(picks.len() * 3);
-        let mut colours = Vec::with_capacity(picks.len() * 3);
-        for k in picks {
-            let i = self.inside[*k] as usize;
+        let mut xyz = vec![0f32; picks.len() * 3];
+        let mut colours = vec![0u8; picks.len() * 3];
+        for &(k, slot) in picks {
+            let (i, slot) = (self.inside[k as usize] as usize, slot as usize * 3);
             let (u, v) = ((i as u32) % self.width, (i as u32) / self.width);
             let Some(q) = ctx.rays.deproject(u, v, f64::from(self.depth_at(i)) * scale_m) else {
                 return Err(Skip::BadImage);
             };
-            xyz.extend([q.x as f32, q.y as f32, q.z as f32]);
-            colours.extend_from_slice(&self.rgb[i * 3..i * 3 + 3]);
+            xyz[slot..slot + 3].copy_from_slice(&[q.x as f32, q.y as f32, q.z as f32]);
+            colours[slot..slot + 3].copy_from_slice(&self.rgb[i * 3..i * 3 + 3]);
         }
         Ok((xyz, colours))
     }
@@ -624,7 +651,8 @@ pub fn decode_frame<'a>(
     // The mask's box and the object's pixels with depth, run by run (odd runs are the
     // object's).
     let mut bbox = [u32::MAX, u32::MAX, 0, 0];
-    let mut inside: Vec<u32> = Vec::new();
+    let object: usize = seg.mask_runs.iter().skip(1).step_by(2).map(|r| *r as usize).sum();
+    let mut inside: Vec<u32> = Vec::with_capacity(object);
     let mut at = 0usize;
     for (k, run) in seg.mask_runs.iter().enumerate() {
         let (start, end) = (at, at + *run as usize);
@@ -663,7 +691,7 @@ pub fn make_sample(
     let DecodedFrame { ref label, ref seg, gps: [q1, q2, p], width, height, .. } = d;
     let (depth, rgb, bbox) = (&d.depth, &d.rgb, d.bbox);
     // Points: sampled pixels deprojected, with their colour.
-    let picks = sample_indexes(d.inside.len(), points, frame_seed(seed, &e.id, frame.index));
+    let picks = sample_picks(d.inside.len(), points, frame_seed(seed, &e.id, frame.index));
     let (xyz, colours) = d.points(ctx, &picks)?;
     let inside = &d.inside;
     let distinct = inside.len().min(points);
@@ -863,16 +891,55 @@ mod tests {
 
     #[test]
     fn point_sampling_is_deterministic_distinct_when_it_can_be() {
-        let a = sample_indexes(1000, 300, 5);
-        assert_eq!(a, sample_indexes(1000, 300, 5));
-        assert_ne!(a, sample_indexes(1000, 300, 6));
-        let distinct: std::collections::BTreeSet<_> = a.iter().collect();
-        assert_eq!(distinct.len(), 300);
-        assert!(a.iter().all(|i| *i < 1000));
-        let b = sample_indexes(10, 25, 1);
+        let is_permutation = |picks: &[(u32, u32)]| {
+            let mut slots: Vec<u32> = picks.iter().map(|p| p.1).collect();
+            slots.sort_unstable();
+            slots == (0..picks.len() as u32).collect::<Vec<_>>()
+        };
+        // Fewer picked than left out, more, all, and every size of the last bit word.
+        for (n, count) in [(1000, 300), (1000, 700), (64, 64), (65, 3), (130, 129), (1, 1)] {
+            let a = sample_picks(n, count, 5);
+            assert_eq!(a, sample_picks(n, count, 5));
+            assert_eq!(a.len(), count);
+            assert!(a.windows(2).all(|w| w[0].0 < w[1].0), "distinct, in order: {n} {count}");
+            assert!(a.iter().all(|p| (p.0 as usize) < n));
+            assert!(is_permutation(&a), "{n} {count}");
+        }
+        assert_ne!(sample_picks(1000, 300, 5), sample_picks(1000, 300, 6));
+        let b = sample_picks(10, 25, 1);
         assert_eq!(b.len(), 25);
-        assert_eq!(&b[..10], &(0..10).collect::<Vec<_>>()[..], "every point once first");
-        assert!(b.iter().all(|i| *i < 10));
+        assert!(b.windows(2).all(|w| w[0].0 <= w[1].0));
+        let seen: std::collections::BTreeSet<u32> = b.iter().map(|p| p.0).collect();
+        assert_eq!(seen.len(), 10, "every point at least once");
+        assert!(is_permutation(&b));
+    }
+
+    #[test]
+    fn point_sampling_is_uniform() {
+        // Over 20,000 seeds, every candidate is picked count/n of the time and the first
+        // candidate lands in every slot alike, within seven binomial standard deviations.
+        for (n, count) in [(50usize, 10usize), (50, 40)] {
+            let mut picked = vec![0u32; n];
+            let mut first_slot = vec![0u32; count];
+            let trials = 20_000u32;
+            for seed in 0..trials {
+                let picks = sample_picks(n, count, u64::from(seed));
+                for p in &picks {
+                    picked[p.0 as usize] += 1;
+                }
+                first_slot[picks[0].1 as usize] += 1;
+            }
+            let want = f64::from(trials) * count as f64 / n as f64;
+            let sd = (want * (1.0 - count as f64 / n as f64)).sqrt();
+            for (c, got) in picked.iter().enumerate() {
+                assert!((f64::from(*got) - want).abs() < 7.0 * sd, "{n} {count}: {c} {got}");
+            }
+            let want = f64::from(trials) / count as f64;
+            let sd = (want * (1.0 - 1.0 / count as f64)).sqrt();
+            for (slot, got) in first_slot.iter().enumerate() {
+                assert!((f64::from(*got) - want).abs() < 7.0 * sd, "{n} {count}: {slot} {got}");
+            }
+        }
     }
 
     #[test]
