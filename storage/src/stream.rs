@@ -1,11 +1,18 @@
 //! An episode's frames streamed from its file: each RGB-D frame with its labels and its
 //! segmentation, in time order, holding only a few seconds of the file at once (the file
-//! is read record by record, never whole), for exports of any size.
+//! is read chunk by chunk, never whole), for exports of any size.
+//!
+//! Each chunk is decompressed whole, in one call, into a buffer of its own, and every
+//! message (an image is megabytes) is a slice of that buffer, never a copy.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::BufReader;
+use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use mcap::records::{Record, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use bytes::Bytes;
 use foxglove::schemas::{CompressedImage, RawImage};
@@ -43,10 +50,17 @@ struct Pending {
     segment: Option<Bytes>,
 }
 
+/// The largest chunk this reader decompresses (the recorder closes chunks at 4 MB).
+const MAX_CHUNK: u64 = 1 << 30;
+
 /// The frames of an episode file, in time order ([`stream_frames`]).
 pub struct FrameStream {
     path: PathBuf,
-    reader: mcap::io::MessageReader<BufReader<File>>,
+    file: File,
+    reader: LinearReader,
+    zstd: zstd::bulk::Decompressor<'static>,
+    /// Topic by channel id.
+    channels: HashMap<u16, Arc<str>>,
     pending: BTreeMap<u64, Pending>,
     ready: std::collections::VecDeque<StoredFrame>,
     camera: Option<CameraInfo>,
@@ -57,9 +71,15 @@ pub struct FrameStream {
 /// Streams the frames of the episode at `path`.
 pub fn stream_frames(path: &Path) -> Result<FrameStream, StorageError> {
     let file = File::open(path).map_err(StorageError::io(path))?;
+    let zstd = zstd::bulk::Decompressor::new().map_err(StorageError::io(path))?;
     Ok(FrameStream {
         path: path.to_owned(),
-        reader: mcap::io::MessageReader::new(BufReader::with_capacity(1 << 20, file)),
+        file,
+        reader: LinearReader::new_with_options(
+            LinearReaderOptions::default().with_emit_chunks(true),
+        ),
+        zstd,
+        channels: HashMap::new(),
         pending: BTreeMap::new(),
         ready: Default::default(),
         camera: None,
@@ -99,13 +119,126 @@ impl FrameStream {
         }
     }
 
-    fn take(&mut self, m: mcap::Message<'static>) -> Result<(), StorageError> {
-        let channel = std::sync::Arc::clone(&m.channel);
-        let (topic, at) = (channel.topic.as_str(), m.log_time);
+    /// Reads on to the next chunk, channel or message record and takes it in; `false` at
+    /// the end of the file.
+    fn advance(&mut self) -> Result<bool, StorageError> {
+        let unreadable = |path: &Path, reason: String| StorageError::Unreadable {
+            path: path.display().to_string(),
+            reason,
+        };
+        loop {
+            let event = match self.reader.next_event() {
+                None => return Ok(false),
+                Some(e) => e.map_err(|e| unreadable(&self.path, e.to_string()))?,
+            };
+            let (opcode, body) = match event {
+                LinearReadEvent::ReadRequest(need) => {
+                    let buf = self.reader.insert(need);
+                    let read = loop {
+                        match self.file.read(buf) {
+                            Ok(n) => break n,
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                            Err(e) => return Err(StorageError::io(&self.path)(e)),
+                        }
+                    };
+                    self.reader.notify_read(read);
+                    continue;
+                }
+                LinearReadEvent::Record { opcode: op::CHUNK, data } => {
+                    let Ok(Record::Chunk { header, data }) = mcap::parse_record(op::CHUNK, data)
+                    else {
+                        return Err(unreadable(&self.path, "a malformed chunk".into()));
+                    };
+                    if header.uncompressed_size > MAX_CHUNK {
+                        return Err(unreadable(
+                            &self.path,
+                            format!("a chunk of {} bytes", header.uncompressed_size),
+                        ));
+                    }
+                    let size = header.uncompressed_size as usize;
+                    let chunk = match header.compression.as_str() {
+                        "" => Bytes::copy_from_slice(&data),
+                        "zstd" => {
+                            let mut out = Vec::with_capacity(size);
+                            self.zstd
+                                .decompress_to_buffer(&data, &mut out)
+                                .map_err(|e| unreadable(&self.path, format!("a chunk: {e}")))?;
+                            Bytes::from(out)
+                        }
+                        other => {
+                            return Err(unreadable(
+                                &self.path,
+                                format!("chunks compressed with {other:?}"),
+                            ));
+                        }
+                    };
+                    if chunk.len() != size {
+                        return Err(unreadable(
+                            &self.path,
+                            format!("a chunk of {} bytes, not {size}", chunk.len()),
+                        ));
+                    }
+                    (op::CHUNK, chunk)
+                }
+                LinearReadEvent::Record { opcode, data } => match opcode {
+                    op::CHANNEL | op::MESSAGE => (opcode, Bytes::copy_from_slice(data)),
+                    _ => continue,
+                },
+            };
+            if opcode == op::CHUNK {
+                self.take_chunk(&body)?;
+            } else {
+                self.take_record(opcode, body)?;
+            }
+            return Ok(true);
+        }
+    }
+
+    /// Takes in the records of a decompressed chunk.
+    fn take_chunk(&mut self, chunk: &Bytes) -> Result<(), StorageError> {
+        let mut at = 0usize;
+        while at < chunk.len() {
+            let len = chunk
+                .get(at + 1..at + 9)
+                .map(|b| u64::from_le_bytes(b.try_into().unwrap_or_default()))
+                .and_then(|len| usize::try_from(len).ok());
+            let end = len.and_then(|len| (at + 9).checked_add(len)).filter(|e| *e <= chunk.len());
+            let Some(end) = end else {
+                return Err(self.unreadable(format!("a record cut short at {at} in a chunk")));
+            };
+            self.take_record(chunk[at], chunk.slice(at + 9..end))?;
+            at = end;
+        }
+        Ok(())
+    }
+
+    /// Takes in a channel (its topic) or a message (its part of a frame).
+    fn take_record(&mut self, opcode: u8, body: Bytes) -> Result<(), StorageError> {
+        match opcode {
+            op::CHANNEL => match mcap::parse_record(opcode, &body) {
+                Ok(Record::Channel(c)) => {
+                    self.channels.insert(c.id, c.topic.into());
+                    Ok(())
+                }
+                _ => Err(self.unreadable("a malformed channel".into())),
+            },
+            // A message: channel (2 bytes), sequence (4), log time (8), publish time (8),
+            // then its data.
+            op::MESSAGE if body.len() >= 22 => {
+                let channel = u16::from_le_bytes([body[0], body[1]]);
+                let at = u64::from_le_bytes(body[6..14].try_into().unwrap_or_default());
+                let Some(topic) = self.channels.get(&channel).cloned() else {
+                    return Err(self.unreadable(format!("a message on unknown channel {channel}")));
+                };
+                self.take(&topic, at, body.slice(22..))
+            }
+            op::MESSAGE => Err(self.unreadable("a message cut short".into())),
+            _ => Ok(()),
+        }
+    }
+
+    fn take(&mut self, topic: &str, at: u64, data: Bytes) -> Result<(), StorageError> {
         let bad = |e: &dyn std::fmt::Display| format!("{topic} at {at}: {e}");
-        // The message's own buffer: decoding from `Bytes` slices the image out of it
-        // instead of copying (a frame is megabytes).
-        let data = Bytes::from(m.data.into_owned());
         let image = |compressed: bool| -> Result<Bytes, String> {
             if compressed {
                 CompressedImage::decode(data.clone()).map(|i| i.data).map_err(|e| bad(&e))
@@ -166,20 +299,15 @@ impl Iterator for FrameStream {
             if self.done {
                 return None;
             }
-            match self.reader.next() {
-                Some(Ok(m)) => {
-                    if let Err(e) = self.take(m) {
-                        self.done = true;
-                        return Some(Err(e));
-                    }
-                }
-                Some(Err(e)) => {
-                    self.done = true;
-                    return Some(Err(self.unreadable(e.to_string())));
-                }
-                None => {
+            match self.advance() {
+                Ok(true) => {}
+                Ok(false) => {
                     self.done = true;
                     self.release(None);
+                }
+                Err(e) => {
+                    self.done = true;
+                    return Some(Err(e));
                 }
             }
         }
