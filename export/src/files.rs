@@ -74,25 +74,6 @@ pub fn npy_filled<T: NpyType>(shape: &[usize], fill: impl FnOnce(&mut [u8])) -> 
     out
 }
 
-/// An 8-bit RGB PNG.
-pub fn png_rgb8(pixels: &[u8], width: u32, height: u32) -> Vec<u8> {
-    // Room for the whole image uncompressed: the output never grows by copying.
-    let mut out = Vec::with_capacity(pixels.len() + height as usize + 1024);
-    let mut encoder = png::Encoder::new(&mut out, width, height);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    // fdeflate's fastest mode with the Sub filter: a 640×640 colour crop in 1.8 ms and
-    // 448 KB, where png's `Fast` (adaptive filter) takes 2.3 ms for 437 KB, `Fastest` (Up)
-    // 2.4 ms for 458 KB, and no compression 1.6 ms for 1200 KB (measured on a crop).
-    encoder.set_compression(png::Compression::Fastest);
-    encoder.set_filter(png::Filter::Sub);
-    // An encoder over a Vec of the right size cannot fail.
-    if let Ok(mut w) = encoder.write_header() {
-        let _ = w.write_image_data(pixels);
-    }
-    out
-}
-
 /// What a finished shard holds.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ShardRecord {

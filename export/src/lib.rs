@@ -14,6 +14,7 @@ mod error;
 pub mod files;
 pub mod options;
 pub mod plan;
+pub mod png;
 #[cfg(feature = "rerun")]
 pub mod rerun_export;
 mod run;

@@ -11,7 +11,7 @@ use vrgps_geometry::RayTable;
 use vrgps_protocol::{CameraInfo, DistortionModel, PartClass};
 use vrgps_storage::StoredFrame;
 
-use crate::files::{npy, npy_filled, png_rgb8};
+use crate::files::{npy, npy_filled};
 use crate::plan::SourceEpisode;
 use crate::split::Split;
 
@@ -262,6 +262,27 @@ impl Crop {
         let to = (i64::from(width) - self.x0).clamp(0, i64::from(self.size)) as usize;
         (from, to.max(from), (self.x0 + from as i64).max(0) as usize)
     }
+}
+
+/// The PNG of `crop` of an RGB image: a copy's rows go from the image straight into the
+/// encoder; a resampled crop is made first ([`crop_rgb`]).
+pub fn crop_rgb_png(rgb: &[u8], width: u32, height: u32, crop: &Crop) -> Vec<u8> {
+    if !crop.is_copy() {
+        return crate::png::rgb8(&crop_rgb(rgb, width, height, crop), crop.size, crop.size);
+    }
+    let (from, to, src_x) = crop.copied_columns(width);
+    let stride = width as usize * 3;
+    crate::png::rgb8_rows(crop.size, crop.size, |oy, row| {
+        let y = crop.y0 + i64::from(oy);
+        if (0..i64::from(height)).contains(&y) && to > from {
+            row[..from * 3].fill(0);
+            row[from * 3..to * 3]
+                .copy_from_slice(&rgb[y as usize * stride + src_x * 3..][..(to - from) * 3]);
+            row[to * 3..].fill(0);
+        } else {
+            row.fill(0);
+        }
+    })
 }
 
 /// The bilinear resampling of `crop` of an RGB image (zeros outside it; a crop at the
@@ -712,7 +733,7 @@ pub fn make_sample(
         .ok_or(Skip::NoPoints)?;
 
     let crop = Crop::around(bbox, width, height, crop_px);
-    let colour_crop = crop_rgb(rgb, width, height, &crop);
+    let colour_png = crop_rgb_png(rgb, width, height, &crop);
     let mask_crop = crop_runs(&seg.mask_runs, width, height, &crop);
 
     let key = format!("{}_{:06}", e.id, frame.index);
@@ -760,7 +781,7 @@ pub fn make_sample(
     };
     let side = crop.size as usize;
     let files = vec![
-        ("colour.png", png_rgb8(&colour_crop, crop.size, crop.size)),
+        ("colour.png", colour_png),
         // Cropped straight from the frame's little-endian bytes into the file.
         (
             "depth.npy",
@@ -878,6 +899,13 @@ mod tests {
                 }
             }
             assert_eq!(crop_rgb(&rgb, w, h, &crop), sampled, "{crop:?}");
+            // The PNG made from the image's rows holds the same pixels.
+            let png_bytes = crop_rgb_png(&rgb, w, h, &crop);
+            let mut reader =
+                png::Decoder::new(std::io::Cursor::new(png_bytes)).read_info().expect("png");
+            let mut decoded = vec![0; reader.output_buffer_size().expect("size")];
+            reader.next_frame(&mut decoded).expect("frame");
+            assert_eq!(decoded, sampled, "{crop:?}");
             let near = crop_nearest(&depth, w, h, &crop);
             for (oy, ty) in ys.iter().enumerate() {
                 for (ox, tx) in xs.iter().enumerate() {
