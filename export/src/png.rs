@@ -56,7 +56,6 @@ pub fn rgb8_rows(width: u32, height: u32, mut row: impl FnMut(u32, &mut [u8])) -
     let mut adler = simd_adler32::Adler32::new();
     adler.write(&filtered);
 
-    // Room for the longest coding (12 bits a byte) and the header.
     let mut out = Vec::new();
     out.extend_from_slice(b"\x89PNG\r\n\x1a\n");
     let mut ihdr = [0u8; 13];
@@ -71,7 +70,8 @@ pub fn rgb8_rows(width: u32, height: u32, mut row: impl FnMut(u32, &mut [u8])) -
     out.extend_from_slice(b"IDAT");
     // zlib: deflate with a 32 KiB window, fastest (FCHECK makes it a multiple of 31).
     out.extend_from_slice(&[0x78, 0x01]);
-    let mut bits = BitWriter::new(out, filtered.len() * 3 / 2 + 1024);
+    // Room for a third of the bytes: a crop codes to about that (more is made when needed).
+    let mut bits = BitWriter::new(out, filtered.len() / 3 + 1024);
     deflate(&filtered, &mut bits);
     let mut out = bits.finish();
     out.extend_from_slice(&adler.finish().to_be_bytes());
@@ -93,8 +93,8 @@ fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
     out.extend_from_slice(&crc.to_be_bytes());
 }
 
-/// Bits into bytes, least significant first, as deflate packs them, into an output sized
-/// beforehand (each flush stores eight bytes and keeps the whole ones).
+/// Bits into bytes, least significant first, as deflate packs them (each flush stores
+/// eight bytes and keeps the whole ones).
 struct BitWriter {
     out: Vec<u8>,
     pos: usize,
@@ -103,11 +103,17 @@ struct BitWriter {
 }
 
 impl BitWriter {
-    /// A writer appending to `out`, with room for `bytes` more.
+    /// A writer appending to `out`, with room for about `bytes` more to begin with.
     fn new(mut out: Vec<u8>, bytes: usize) -> BitWriter {
         let pos = out.len();
         out.resize(pos + bytes + 8, 0);
         BitWriter { out, pos, acc: 0, n: 0 }
+    }
+
+    /// Half as much room again.
+    #[cold]
+    fn grow(&mut self) {
+        self.out.resize(self.out.len() * 3 / 2 + 64, 0);
     }
 
     /// Adds `len` bits; the caller flushes before 57 bits are pending.
@@ -121,6 +127,9 @@ impl BitWriter {
     #[inline(always)]
     fn flush(&mut self) {
         let bytes = self.n / 8;
+        if self.out.len() < self.pos + 8 {
+            self.grow();
+        }
         self.out[self.pos..self.pos + 8].copy_from_slice(&self.acc.to_le_bytes());
         self.pos += bytes as usize;
         // At most 7 bytes: the shift is below 64.
