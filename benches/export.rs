@@ -73,7 +73,21 @@ fn replicate(data: &Path, total: usize) {
     conn.execute("UPDATE episodes SET review_state = 'accepted'", []).expect("accept");
 }
 
+/// Syncs every file under `dir` to the disk, so an export is not timed against the
+/// write-back of the recording that made its input.
+fn sync_tree(dir: &Path) {
+    for e in std::fs::read_dir(dir).expect("dir").filter_map(Result::ok) {
+        let path = e.path();
+        if path.is_dir() {
+            sync_tree(&path);
+        } else if let Ok(f) = std::fs::File::open(&path) {
+            let _ = f.sync_all();
+        }
+    }
+}
+
 fn run(data: &Path, out: &Path, label: &str) {
+    sync_tree(data);
     let options = vrgps_export::ExportOptions::default();
     let started = Instant::now();
     let report = vrgps_export::export(data, out, &options, &mut |_| {}).expect("export");

@@ -6,6 +6,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
+use xxhash_rust::xxh3::{Xxh3, xxh3_128};
+
 use crate::ExportError;
 use crate::sample::Sample;
 
@@ -85,9 +87,9 @@ pub struct ShardRecord {
     pub samples: u64,
     /// Bytes of its files.
     pub bytes: u64,
-    /// BLAKE3 of the tar file (`b3sum` checks it); of a directory, of its files' names,
+    /// XXH3-128 of the tar file, in hex (`xxhsum -H2` checks it); of a directory, of its files' names,
     /// lengths and bytes in order.
-    pub blake3: String,
+    pub xxh3_128: String,
 }
 
 /// A shard being written: samples go in one by one, and `finish` makes it visible at its
@@ -101,8 +103,8 @@ pub(crate) struct ShardWriter {
 
 enum Kind {
     Tar(Box<BlockWriter>),
-    /// Each file's name, length and BLAKE3.
-    Folder(Vec<(String, u64, blake3::Hash)>),
+    /// Each file's name, length and XXH3-128.
+    Folder(Vec<(String, u64, u128)>),
 }
 /// Alignment and size of the blocks a tar shard is written in, and how many full blocks
 /// may wait for the disk (a stall of the disk then holds up no worker for 16 MiB).
@@ -131,7 +133,7 @@ impl Block {
 }
 
 /// What the disk thread gives back: the file's length and its hash.
-type Written = (u64, blake3::Hash);
+type Written = (u64, u128);
 
 /// A tar shard's file, written in whole blocks with `O_DIRECT` where the file system takes
 /// it: the disk reads the blocks from these buffers, and nothing is copied into the page
@@ -232,7 +234,7 @@ fn write_blocks(
     full: &Receiver<Block>,
     empty: &SyncSender<Block>,
 ) -> std::io::Result<Written> {
-    let (mut hash, mut bytes) = (blake3::Hasher::new(), 0u64);
+    let (mut hash, mut bytes) = (Xxh3::new(), 0u64);
     for block in full {
         let data = block.bytes();
         hash.update(data);
@@ -251,7 +253,7 @@ fn write_blocks(
         bytes += data.len() as u64;
         let _ = empty.send(block);
     }
-    Ok((bytes, hash.finalize()))
+    Ok((bytes, hash.digest128()))
 }
 
 /// Creates `path` for writing with `O_DIRECT` (Linux).
@@ -324,7 +326,7 @@ impl ShardWriter {
                 Kind::Folder(files) => {
                     let path = self.part_path.join(&name);
                     std::fs::write(&path, bytes).map_err(ExportError::io(&path))?;
-                    files.push((name, bytes.len() as u64, blake3::hash(bytes)));
+                    files.push((name, bytes.len() as u64, xxh3_128(bytes)));
                     self.record.bytes += bytes.len() as u64;
                 }
             }
@@ -341,16 +343,16 @@ impl ShardWriter {
         match kind {
             Kind::Tar(mut w) => {
                 // The end of the archive: two zero blocks.
-                let (bytes, blake3) = w
+                let (bytes, digest) = w
                     .put(&[0u8; 1024])
                     .and_then(|()| w.finish())
                     .map_err(ExportError::io(&part_path))?;
                 record.bytes = bytes;
-                record.blake3 = blake3.to_hex().to_string();
+                record.xxh3_128 = hex(digest);
             }
             Kind::Folder(mut files) => {
                 files.sort_by(|a, b| a.0.cmp(&b.0));
-                record.blake3 = folder_digest(&files).to_hex().to_string();
+                record.xxh3_128 = hex(folder_digest(&files));
             }
         }
         remove_any(&final_path)?;
@@ -359,29 +361,34 @@ impl ShardWriter {
     }
 }
 
-/// The digest of a folder shard: BLAKE3 over each file's name, length and BLAKE3, in name
-/// order.
-fn folder_digest(files: &[(String, u64, blake3::Hash)]) -> blake3::Hash {
-    let mut hash = blake3::Hasher::new();
+/// A digest as `xxhsum -H2` prints it.
+fn hex(digest: u128) -> String {
+    format!("{digest:032x}")
+}
+
+/// The digest of a folder shard: XXH3-128 over each file's name, length and XXH3-128, in
+/// name order.
+fn folder_digest(files: &[(String, u64, u128)]) -> u128 {
+    let mut hash = Xxh3::new();
     for (name, len, file_hash) in files {
         hash.update(&(name.len() as u64).to_le_bytes());
         hash.update(name.as_bytes());
         hash.update(&len.to_le_bytes());
-        hash.update(file_hash.as_bytes());
+        hash.update(&file_hash.to_le_bytes());
     }
-    hash.finalize()
+    hash.digest128()
 }
 
-/// The length and BLAKE3 of a file, read through.
-fn hash_file(path: &Path) -> std::io::Result<(u64, blake3::Hash)> {
-    let mut hash = blake3::Hasher::new();
+/// The length and XXH3-128 of a file, read through.
+fn hash_file(path: &Path) -> std::io::Result<(u64, u128)> {
+    let mut hash = Xxh3::new();
     let mut file = File::open(path)?;
     let mut buf = vec![0u8; 1 << 20];
     let mut len = 0u64;
     loop {
         let n = std::io::Read::read(&mut file, &mut buf)?;
         if n == 0 {
-            return Ok((len, hash.finalize()));
+            return Ok((len, hash.digest128()));
         }
         hash.update(&buf[..n]);
         len += n as u64;
@@ -411,7 +418,7 @@ pub(crate) fn verify_shard(dir: &Path, record: &ShardRecord) -> bool {
             Err(_) => return false,
         }
     };
-    digest.0 == record.bytes && digest.1.to_hex().as_str() == record.blake3
+    digest.0 == record.bytes && hex(digest.1) == record.xxh3_128
 }
 
 /// Syncs the shard `record` describes in `dir` to the disk (a tar file, or a folder's
@@ -484,8 +491,8 @@ mod tests {
         }
         let a = std::fs::read(dir.path().join("a.tar")).expect("a");
         assert_eq!(a, std::fs::read(dir.path().join("b.tar")).expect("b"));
-        assert_eq!(records[0].blake3, records[1].blake3);
-        assert_eq!(records[0].blake3, blake3::hash(&a).to_hex().to_string());
+        assert_eq!(records[0].xxh3_128, records[1].xxh3_128);
+        assert_eq!(records[0].xxh3_128, hex(xxh3_128(&a)));
         assert_eq!(records[0].bytes, a.len() as u64);
         assert!(!dir.path().join("a.tar.part").exists());
         let mut archive = tar::Archive::new(a.as_slice());
@@ -517,7 +524,7 @@ mod tests {
         let bytes = std::fs::read(dir.path().join("s.tar")).expect("read");
         assert_eq!(record.bytes, bytes.len() as u64);
         assert_eq!(bytes.len() % 4096, 0, "padded to whole 4 KiB");
-        assert_eq!(record.blake3, blake3::hash(&bytes).to_hex().to_string());
+        assert_eq!(record.xxh3_128, hex(xxh3_128(&bytes)));
         let mut archive = tar::Archive::new(bytes.as_slice());
         let read: Vec<(String, Vec<u8>)> = archive
             .entries()

@@ -97,7 +97,6 @@ fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
 /// eight bytes and keeps the whole ones).
 struct BitWriter {
     out: Vec<u8>,
-    pos: usize,
     acc: u64,
     n: u32,
 }
@@ -105,15 +104,8 @@ struct BitWriter {
 impl BitWriter {
     /// A writer appending to `out`, with room for about `bytes` more to begin with.
     fn new(mut out: Vec<u8>, bytes: usize) -> BitWriter {
-        let pos = out.len();
-        out.resize(pos + bytes + 8, 0);
-        BitWriter { out, pos, acc: 0, n: 0 }
-    }
-
-    /// Half as much room again.
-    #[cold]
-    fn grow(&mut self) {
-        self.out.resize(self.out.len() * 3 / 2 + 64, 0);
+        out.reserve(bytes + 8);
+        BitWriter { out, acc: 0, n: 0 }
     }
 
     /// Adds `len` bits; the caller flushes before 57 bits are pending.
@@ -127,11 +119,9 @@ impl BitWriter {
     #[inline(always)]
     fn flush(&mut self) {
         let bytes = self.n / 8;
-        if self.out.len() < self.pos + 8 {
-            self.grow();
-        }
-        self.out[self.pos..self.pos + 8].copy_from_slice(&self.acc.to_le_bytes());
-        self.pos += bytes as usize;
+        let keep = self.out.len() + bytes as usize;
+        self.out.extend_from_slice(&self.acc.to_le_bytes());
+        self.out.truncate(keep);
         // At most 7 bytes: the shift is below 64.
         self.acc >>= bytes * 8;
         self.n -= bytes * 8;
@@ -141,7 +131,6 @@ impl BitWriter {
     fn finish(mut self) -> Vec<u8> {
         self.n = self.n.div_ceil(8) * 8;
         self.flush();
-        self.out.truncate(self.pos);
         self.out
     }
 }
@@ -249,13 +238,12 @@ fn deflate(data: &[u8], bits: &mut BitWriter) {
     // Each literal's code in the low 24 bits and its length above, and the same for every
     // pair of bytes (the first byte's code first).
     let lit: Vec<u32> = (0..256).map(|s| codes[s] | (u32::from(lengths[s]) << 24)).collect();
-    let mut pair = vec![0u32; 1 << 16];
-    for (second, &b) in lit.iter().enumerate() {
-        for (first, &a) in lit.iter().enumerate() {
+    let mut pair: Vec<u32> = Vec::with_capacity(1 << 16);
+    for &b in &lit {
+        pair.extend(lit.iter().map(|&a| {
             let la = a >> 24;
-            let code = (a & 0xFF_FFFF) | ((b & 0xFF_FFFF) << la);
-            pair[first | (second << 8)] = code | ((la + (b >> 24)) << 24);
-        }
+            ((a & 0xFF_FFFF) | ((b & 0xFF_FFFF) << la)) | ((la + (b >> 24)) << 24)
+        }));
     }
     let put = |bits: &mut BitWriter, e: u32| bits.put(e & 0xFF_FFFF, e >> 24);
     let literals = |bits: &mut BitWriter, seg: &[u8]| {

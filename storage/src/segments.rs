@@ -60,17 +60,28 @@ pub fn mask_png(width: u32, height: u32, runs: &[u32]) -> Option<Vec<u8>> {
     if runs.iter().map(|r| *r as usize).sum::<usize>() != n || n == 0 {
         return None;
     }
-    let row_bytes = (width as usize).div_ceil(8);
+    let (w, row_bytes) = (width as usize, (width as usize).div_ceil(8));
     let mut packed = vec![0u8; row_bytes * height as usize];
     let mut i = 0usize;
     for (k, r) in runs.iter().enumerate() {
-        if k % 2 == 1 {
-            for j in i..i + *r as usize {
-                let (y, x) = (j / width as usize, j % width as usize);
-                packed[y * row_bytes + x / 8] |= 0x80 >> (x % 8);
+        let end = i + *r as usize;
+        // An object run, row by row: its columns [x0, x1) set, whole bytes at once.
+        while k % 2 == 1 && i < end {
+            let y = i / w;
+            let (x0, x1) = (i - y * w, end.min((y + 1) * w) - y * w);
+            let row = &mut packed[y * row_bytes..(y + 1) * row_bytes];
+            let (b0, b1) = (x0 / 8, (x1 - 1) / 8);
+            let (first, last) = (0xFFu8 >> (x0 % 8), 0xFFu8 << (7 - (x1 - 1) % 8));
+            if b0 == b1 {
+                row[b0] |= first & last;
+            } else {
+                row[b0] |= first;
+                row[b0 + 1..b1].fill(0xFF);
+                row[b1] |= last;
             }
+            i = (y + 1) * w;
         }
-        i += *r as usize;
+        i = end;
     }
     let mut out = Vec::new();
     let mut encoder = png::Encoder::new(&mut out, width, height);
@@ -184,6 +195,44 @@ pub fn segment_channels(segments: &[SegmentFrame]) -> Vec<ExtraChannel> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mask_png_holds_every_pixel_of_random_masks() {
+        let mut state = 11u64;
+        let mut next = move |n: u32| {
+            state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            ((state >> 33) % u64::from(n)) as u32
+        };
+        for (w, h) in [(1u32, 1u32), (7, 5), (8, 3), (9, 4), (37, 23), (64, 2)] {
+            for _ in 0..20 {
+                // Runs of 0 to 2.5 rows, so they start, end and cross rows anywhere.
+                let mut runs = Vec::new();
+                let mut left = w * h;
+                while left > 0 {
+                    let r = (next(w * 5 / 2 + 1)).min(left);
+                    runs.push(r);
+                    left -= r;
+                }
+                let png = mask_png(w, h, &runs).expect("png");
+                let mut reader =
+                    png::Decoder::new(std::io::Cursor::new(png)).read_info().expect("png");
+                let mut buf = vec![0u8; reader.output_buffer_size().expect("size")];
+                let info = reader.next_frame(&mut buf).expect("frame");
+                let mut want = Vec::new();
+                for (k, r) in runs.iter().enumerate() {
+                    want.extend(std::iter::repeat_n((k % 2) as u8, *r as usize));
+                }
+                for (j, v) in want.iter().enumerate() {
+                    let (x, y) = (j % w as usize, j / w as usize);
+                    assert_eq!(
+                        buf[y * info.line_size + x / 8] >> (7 - x % 8) & 1,
+                        *v,
+                        "{w}x{h} {runs:?} at {x},{y}"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn mask_png_decodes_to_the_mask() {

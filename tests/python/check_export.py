@@ -13,6 +13,7 @@ import sqlite3
 import sys
 
 import numpy as np
+import xxhash
 import webdataset as wds
 from mcap.reader import make_reader
 
@@ -40,6 +41,11 @@ def main():
         object_id, part_class, file_path, sha256, review = catalog[e["id"]]
         assert (e["object_id"], e["part_class"], e["file"], e["sha256"]) == (object_id, part_class, file_path, sha256), e
         assert review == "accepted", (e["id"], review)
+    # Every shard's length and digest as the manifest gives them (XXH3-128, as `xxhsum -H2`).
+    for _, shard in manifest["shards"]:
+        blob = open(os.path.join(out, shard["path"]), "rb").read()
+        assert len(blob) == shard["bytes"], shard
+        assert xxhash.xxh3_128_hexdigest(blob) == shard["xxh3_128"], shard
     exported = {e["id"] for e in manifest["episodes"]}
     accepted = {k for k, v in catalog.items() if v[4] == "accepted"}
     assert exported == accepted, (exported, accepted)
