@@ -505,6 +505,38 @@ mod tests {
     }
 
     #[test]
+    fn a_damaged_or_missing_shard_fails_its_check() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let sample = Sample {
+            key: "e_000001".into(),
+            files: vec![("json", b"{}".to_vec()), ("xyz.npy", vec![7; 3000])],
+        };
+        for folder in [false, true] {
+            let name = if folder { "f" } else { "t" };
+            let mut w = ShardWriter::create(dir.path(), name, folder).expect("create");
+            w.add(&sample).expect("add");
+            let record = w.finish().expect("finish");
+            assert!(verify_shard(dir.path(), &record), "{name}: whole");
+            sync_shard(dir.path(), &record).expect("sync");
+            // One byte changed, then the file (or a file of the folder) cut short.
+            let file = if folder {
+                dir.path().join(name).join("e_000001.xyz.npy")
+            } else {
+                dir.path().join(&record.path)
+            };
+            let mut bytes = std::fs::read(&file).expect("read");
+            bytes[1000] ^= 1;
+            std::fs::write(&file, &bytes).expect("write");
+            assert!(!verify_shard(dir.path(), &record), "{name}: a byte changed");
+            bytes[1000] ^= 1;
+            std::fs::write(&file, &bytes[..bytes.len() - 1]).expect("write");
+            assert!(!verify_shard(dir.path(), &record), "{name}: cut short");
+            remove_any(&dir.path().join(&record.path)).expect("remove");
+            assert!(!verify_shard(dir.path(), &record), "{name}: gone");
+        }
+    }
+
+    #[test]
     fn a_shard_of_several_blocks_reads_back_whole() {
         let dir = tempfile::tempdir().expect("tempdir");
         // Two samples of 5 MB and one odd size: the blocks fill, split files and end padded.
