@@ -7,7 +7,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::Read;
+use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -56,7 +56,9 @@ const MAX_CHUNK: u64 = 1 << 30;
 /// The frames of an episode file, in time order ([`stream_frames`]).
 pub struct FrameStream {
     path: PathBuf,
-    file: File,
+    /// Buffered for the small records between chunks (message indexes); a chunk, larger
+    /// than the buffer, is read straight into the reader.
+    file: BufReader<File>,
     reader: LinearReader,
     zstd: zstd::bulk::Decompressor<'static>,
     /// Topic by channel id.
@@ -74,7 +76,7 @@ pub fn stream_frames(path: &Path) -> Result<FrameStream, StorageError> {
     let zstd = zstd::bulk::Decompressor::new().map_err(StorageError::io(path))?;
     Ok(FrameStream {
         path: path.to_owned(),
-        file,
+        file: BufReader::with_capacity(256 << 10, file),
         reader: LinearReader::new_with_options(
             LinearReaderOptions::default().with_emit_chunks(true),
         ),
