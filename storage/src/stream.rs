@@ -7,7 +7,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::{BufReader, Read};
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -56,9 +56,7 @@ const MAX_CHUNK: u64 = 1 << 30;
 /// The frames of an episode file, in time order ([`stream_frames`]).
 pub struct FrameStream {
     path: PathBuf,
-    /// Buffered for the small records between chunks (message indexes); a chunk, larger
-    /// than the buffer, is read straight into the reader.
-    file: BufReader<File>,
+    file: File,
     reader: LinearReader,
     zstd: zstd::bulk::Decompressor<'static>,
     /// Topic by channel id.
@@ -76,7 +74,7 @@ pub fn stream_frames(path: &Path) -> Result<FrameStream, StorageError> {
     let zstd = zstd::bulk::Decompressor::new().map_err(StorageError::io(path))?;
     Ok(FrameStream {
         path: path.to_owned(),
-        file: BufReader::with_capacity(256 << 10, file),
+        file,
         reader: LinearReader::new_with_options(
             LinearReaderOptions::default().with_emit_chunks(true),
         ),
