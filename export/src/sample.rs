@@ -255,6 +255,28 @@ impl Crop {
         self.side == self.size
     }
 
+    /// Row `oy` of a copy crop of `image` (`width × height` elements) into `row` (`size`
+    /// elements): the image's pixels where they fall, zeros elsewhere.
+    fn copy_row<T: Copy + Default>(
+        &self,
+        image: &[T],
+        width: u32,
+        height: u32,
+        oy: u32,
+        row: &mut [T],
+    ) {
+        let (from, to, src_x) = self.copied_columns(width);
+        let y = self.y0 + i64::from(oy);
+        if (0..i64::from(height)).contains(&y) && to > from {
+            row[..from].fill(T::default());
+            let src = &image[y as usize * width as usize + src_x..][..to - from];
+            row[from..to].copy_from_slice(src);
+            row[to..].fill(T::default());
+        } else {
+            row.fill(T::default());
+        }
+    }
+
     /// For a copy: the output columns `[from, to)` that fall inside an image `width` wide,
     /// and the source column of `from`.
     fn copied_columns(&self, width: u32) -> (usize, usize, usize) {
@@ -270,18 +292,9 @@ pub fn crop_rgb_png(rgb: &[u8], width: u32, height: u32, crop: &Crop) -> Vec<u8>
     if !crop.is_copy() {
         return crate::png::rgb8(&crop_rgb(rgb, width, height, crop), crop.size, crop.size);
     }
-    let (from, to, src_x) = crop.copied_columns(width);
-    let stride = width as usize * 3;
+    let pixels = rgb.as_chunks::<3>().0;
     crate::png::rgb8_rows(crop.size, crop.size, |oy, row| {
-        let y = crop.y0 + i64::from(oy);
-        if (0..i64::from(height)).contains(&y) && to > from {
-            row[..from * 3].fill(0);
-            row[from * 3..to * 3]
-                .copy_from_slice(&rgb[y as usize * stride + src_x * 3..][..(to - from) * 3]);
-            row[to * 3..].fill(0);
-        } else {
-            row.fill(0);
-        }
+        crop.copy_row(pixels, width, height, oy, row.as_chunks_mut::<3>().0);
     })
 }
 
@@ -328,7 +341,7 @@ pub fn crop_nearest<T: Copy + Default>(
 }
 
 /// [`crop_nearest`] into `out` (`crop.size²` elements, already zero where nothing falls).
-pub fn crop_nearest_into<T: Copy>(
+pub fn crop_nearest_into<T: Copy + Default>(
     image: &[T],
     width: u32,
     height: u32,
@@ -337,13 +350,8 @@ pub fn crop_nearest_into<T: Copy>(
 ) {
     let n = crop.size as usize;
     if crop.is_copy() {
-        let (from, to, src_x) = crop.copied_columns(width);
         for (oy, row) in out.chunks_exact_mut(n).enumerate() {
-            let y = crop.y0 + oy as i64;
-            if (0..i64::from(height)).contains(&y) && to > from {
-                let src = &image[y as usize * width as usize + src_x..][..to - from];
-                row[from..to].copy_from_slice(src);
-            }
+            crop.copy_row(image, width, height, oy as u32, row);
         }
         return;
     }
