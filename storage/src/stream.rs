@@ -96,7 +96,7 @@ impl FrameStream {
     }
 
     fn unreadable(&self, reason: String) -> StorageError {
-        StorageError::Unreadable { path: self.path.display().to_string(), reason }
+        unreadable(&self.path, reason)
     }
 
     /// Moves the frames older than `before` (all when `None`) to `ready`.
@@ -122,10 +122,6 @@ impl FrameStream {
     /// Reads on to the next chunk, channel or message record and takes it in; `false` at
     /// the end of the file.
     fn advance(&mut self) -> Result<bool, StorageError> {
-        let unreadable = |path: &Path, reason: String| StorageError::Unreadable {
-            path: path.display().to_string(),
-            reason,
-        };
         loop {
             let event = match self.reader.next_event() {
                 None => return Ok(false),
@@ -145,39 +141,8 @@ impl FrameStream {
                     continue;
                 }
                 LinearReadEvent::Record { opcode: op::CHUNK, data } => {
-                    let Ok(Record::Chunk { header, data }) = mcap::parse_record(op::CHUNK, data)
-                    else {
-                        return Err(unreadable(&self.path, "a malformed chunk".into()));
-                    };
-                    if header.uncompressed_size > MAX_CHUNK {
-                        return Err(unreadable(
-                            &self.path,
-                            format!("a chunk of {} bytes", header.uncompressed_size),
-                        ));
-                    }
-                    let size = header.uncompressed_size as usize;
-                    let chunk = match header.compression.as_str() {
-                        "" => Bytes::copy_from_slice(&data),
-                        "zstd" => {
-                            let mut out = Vec::with_capacity(size);
-                            self.zstd
-                                .decompress_to_buffer(&data, &mut out)
-                                .map_err(|e| unreadable(&self.path, format!("a chunk: {e}")))?;
-                            Bytes::from(out)
-                        }
-                        other => {
-                            return Err(unreadable(
-                                &self.path,
-                                format!("chunks compressed with {other:?}"),
-                            ));
-                        }
-                    };
-                    if chunk.len() != size {
-                        return Err(unreadable(
-                            &self.path,
-                            format!("a chunk of {} bytes, not {size}", chunk.len()),
-                        ));
-                    }
+                    let chunk = decompress_chunk(&mut self.zstd, data)
+                        .map_err(|reason| unreadable(&self.path, reason))?;
                     (op::CHUNK, chunk)
                 }
                 LinearReadEvent::Record { opcode, data } => match opcode {
@@ -286,6 +251,37 @@ impl FrameStream {
         self.release(at.checked_sub(HOLD_NS));
         Ok(())
     }
+}
+
+fn unreadable(path: &Path, reason: String) -> StorageError {
+    StorageError::Unreadable { path: path.display().to_string(), reason }
+}
+
+/// A chunk record's records, decompressed whole into a buffer of their own.
+fn decompress_chunk(
+    zstd: &mut zstd::bulk::Decompressor<'static>,
+    record: &[u8],
+) -> Result<Bytes, String> {
+    let Ok(Record::Chunk { header, data }) = mcap::parse_record(op::CHUNK, record) else {
+        return Err("a malformed chunk".into());
+    };
+    if header.uncompressed_size > MAX_CHUNK {
+        return Err(format!("a chunk of {} bytes", header.uncompressed_size));
+    }
+    let size = header.uncompressed_size as usize;
+    let chunk = match header.compression.as_str() {
+        "" => Bytes::copy_from_slice(&data),
+        "zstd" => {
+            let mut out = Vec::with_capacity(size);
+            zstd.decompress_to_buffer(&data, &mut out).map_err(|e| format!("a chunk: {e}"))?;
+            Bytes::from(out)
+        }
+        other => return Err(format!("chunks compressed with {other:?}")),
+    };
+    if chunk.len() != size {
+        return Err(format!("a chunk of {} bytes, not {size}", chunk.len()));
+    }
+    Ok(chunk)
 }
 
 impl Iterator for FrameStream {
