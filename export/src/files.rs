@@ -87,8 +87,8 @@ pub struct ShardRecord {
     pub samples: u64,
     /// Bytes of its files.
     pub bytes: u64,
-    /// XXH3-128 of the tar file, in hex (`xxhsum -H2` checks it); of a directory, of its files' names,
-    /// lengths and bytes in order.
+    /// XXH3-128 of the tar file, in hex (`xxhsum -H2` checks it); of a directory, over
+    /// each file's name, length and XXH3-128, in name order (`folder_digest`).
     pub xxh3_128: String,
 }
 
