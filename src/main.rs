@@ -34,20 +34,29 @@ enum Command {
     /// Publish a librealsense .db3 recording (RealSense Viewer, librealsense 2.59) to a
     /// running server, as the camera node would: CameraInfo, then every RgbdFrame.
     ImportRealsense(ImportArgs),
-    /// Check an episode file: structure, CRCs, indexes, required channels, time order.
-    /// Exit 0 if good, 1 if not.
+    /// Check an episode file: every record's length against the bytes that remain, every
+    /// CRC (chunks, data section, summary, attachments), the magic at both ends, indexes,
+    /// required channels, time order. Exit 0 if good, 1 if not.
     Verify {
         /// The `.mcap` file.
         file: PathBuf,
+        /// The largest decompressed chunk to accept, MiB (nothing larger is allocated).
+        #[arg(long, default_value_t = 256)]
+        max_chunk_mib: u64,
     },
-    /// Rebuild a torn episode (`.mcap.part`) from what can be read, and verify the result.
-    /// Exit 0 if nothing was lost, 3 if something was, 1 if nothing was readable.
+    /// Rebuild an episode from what can be proven whole of it (a torn `.mcap.part`, or a
+    /// damaged file): every chunk whose CRC verifies is kept, one that fails is dropped
+    /// and counted, never rewritten under a new CRC. Exit 0 if nothing was lost, 3 if
+    /// something was (the report says what), 1 if nothing usable was readable.
     Recover {
         /// The torn file.
         file: PathBuf,
         /// Where to write (default: the input without `.part`, or with `.recovered.mcap`).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// The largest decompressed chunk to accept, MiB (nothing larger is allocated).
+        #[arg(long, default_value_t = 256)]
+        max_chunk_mib: u64,
     },
     /// Record every headset and camera message of a rig, as zenoh carries them (the server
     /// republishes its headsets' streams), into an episode-format file: a calibration
@@ -396,8 +405,10 @@ fn main() -> anyhow::Result<()> {
         Command::Simulate(args) => runtime.block_on(simulate(args)),
         Command::Demo(args) => runtime.block_on(demo(args)),
         Command::ImportRealsense(args) => runtime.block_on(import_realsense(args)),
-        Command::Verify { file } => verify(&file),
-        Command::Recover { file, out } => recover(&file, out),
+        Command::Verify { file, max_chunk_mib } => verify(&file, &limits(max_chunk_mib)),
+        Command::Recover { file, out, max_chunk_mib } => {
+            recover(&file, out, &limits(max_chunk_mib))
+        }
         Command::Relabel { episode, config, data_dir, latest_calibration } => {
             relabel(&episode, config, data_dir, latest_calibration)
         }
@@ -546,12 +557,7 @@ async fn record_session(
         started_host_ns: now,
         calibration_id: String::new(),
     };
-    let options = vrgps_storage::WriterOptions {
-        flush_every: std::time::Duration::from_secs(1),
-        interacting_right: true,
-        zstd: true,
-        camera_from_headset: None,
-    };
+    let options = vrgps_storage::WriterOptions::new(std::time::Duration::from_secs(1), true, true);
     let mut writer = vrgps_storage::EpisodeWriter::create(dir, &facts, "", None, &options)?;
     tracing::info!(key, file = %out.display(), "recording session");
     let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs_f64(seconds);
@@ -879,8 +885,12 @@ fn relabel(
     }))
 }
 
-fn verify(file: &std::path::Path) -> anyhow::Result<()> {
-    let report = vrgps_storage::verify(file)?;
+fn limits(max_chunk_mib: u64) -> vrgps_storage::Limits {
+    vrgps_storage::Limits { max_chunk_bytes: max_chunk_mib.saturating_mul(1 << 20) }
+}
+
+fn verify(file: &std::path::Path, limits: &vrgps_storage::Limits) -> anyhow::Result<()> {
+    let report = vrgps_storage::verify_with(file, limits)?;
     println_json(&report)?;
     if !report.problems.is_empty() {
         anyhow::bail!("{} fails verification: {}", file.display(), report.problems.join("; "));
@@ -888,7 +898,11 @@ fn verify(file: &std::path::Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn recover(file: &std::path::Path, out: Option<PathBuf>) -> anyhow::Result<()> {
+fn recover(
+    file: &std::path::Path,
+    out: Option<PathBuf>,
+    limits: &vrgps_storage::Limits,
+) -> anyhow::Result<()> {
     let out = out.unwrap_or_else(|| {
         let name = file.to_string_lossy();
         match name.strip_suffix(".part") {
@@ -896,24 +910,33 @@ fn recover(file: &std::path::Path, out: Option<PathBuf>) -> anyhow::Result<()> {
             None => PathBuf::from(format!("{name}.recovered.mcap")),
         }
     });
-    let report = match vrgps_storage::recover(file, &out) {
+    let report = match vrgps_storage::recover_with(file, &out, limits) {
         Ok(r) => r,
         Err(e) => {
             eprintln!("vrgps recover: {e}");
             std::process::exit(1);
         }
     };
-    let verified = vrgps_storage::verify(&out)?;
+    let verified = vrgps_storage::verify_with(&out, limits)?;
     println_json(&serde_json::json!({ "out": out, "recovered": report, "verified": verified }))?;
     if !verified.problems.is_empty() {
-        anyhow::bail!("the recovered file fails verification: {}", verified.problems.join("; "));
-    }
-    if report.lost_tail {
+        // What was kept is whole but not an episode (a take torn before its first frame).
+        let _ = std::fs::remove_file(&out);
         eprintln!(
-            "vrgps recover: {} recovered with loss ({} frames kept; stopped: {})",
+            "vrgps recover: {}: nothing usable: what verifies is not an episode: {}",
+            file.display(),
+            verified.problems.join("; ")
+        );
+        std::process::exit(1);
+    }
+    if report.lost {
+        eprintln!(
+            "vrgps recover: {} recovered with loss ({} frames kept, {} chunks kept, {} dropped; {})",
             out.display(),
             report.stats.frames,
-            report.stopped_because.as_deref().unwrap_or("no end record")
+            report.chunks_kept,
+            report.chunks_dropped,
+            report.stopped_because.as_deref().unwrap_or("records left out")
         );
         std::process::exit(3);
     }

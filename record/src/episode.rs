@@ -61,6 +61,10 @@ pub enum Input {
     PoseFlag(bool),
     /// The non-interacting hand pinched.
     Pinch,
+    /// The headset began a session (its `Hello`, on every connection): its clock may have
+    /// started again (a restarted app), so evidence after this is never merged with
+    /// evidence before it.
+    HeadsetSession,
     /// The headset was heard from.
     HeadsetAlive,
     /// The camera was heard from.
@@ -235,6 +239,11 @@ impl EpisodeMachine {
                     self.start(now_ns, Trigger::Pinch)
                 }
             }
+            Input::HeadsetSession => {
+                // The last transition's time is on the old session's clock.
+                self.last_transition_ns = None;
+                None
+            }
             Input::HeadsetAlive => {
                 self.headset_seen_ns = Some(now_ns);
                 None
@@ -307,6 +316,20 @@ mod tests {
         assert_eq!(m.apply(8 * S + S / 10, Input::Command(ControlCommand::StopRecording)), None);
         assert_eq!(m.apply(8 * S + S / 5, Input::PoseFlag(false)), None);
         assert_eq!(m.state(), RecState::Armed);
+    }
+
+    #[test]
+    fn a_restarted_headset_clock_starts_the_next_take() {
+        let mut m = armed();
+        assert!(matches!(m.apply(20 * S, Input::Pinch), Some(Action::Start { take: 1, .. })));
+        assert!(matches!(m.apply(30 * S, Input::Pinch), Some(Action::Stop { take: 1, .. })));
+        // Without a new session, evidence at an earlier headset time is the same gesture.
+        assert_eq!(m.clone().apply(2 * S, Input::Pinch), None);
+        // The app restarts: its clock starts again from zero.
+        m.apply(0, Input::HeadsetSession);
+        assert!(matches!(m.apply(2 * S, Input::Pinch), Some(Action::Start { take: 2, .. })));
+        assert_eq!(m.apply(2 * S + S / 10, Input::PoseFlag(true)), None, "one gesture still");
+        assert!(matches!(m.apply(9 * S, Input::Pinch), Some(Action::Stop { take: 2, .. })));
     }
 
     #[test]

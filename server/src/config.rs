@@ -55,6 +55,8 @@ pub struct RecordingConfig {
     pub writer_capacity: usize,
     /// Compress episode chunks with zstd.
     pub zstd: bool,
+    /// The largest decompressed chunk that reading a torn file back accepts, MiB.
+    pub max_chunk_mib: u64,
 }
 
 /// `[http]`.

@@ -25,10 +25,32 @@ const LABEL_QUEUE: usize = 64;
 /// What the writer thread is asked to do.
 #[derive(Debug)]
 enum WriterCommand {
-    Open { facts: EpisodeFacts, interacting_right: bool },
-    Write { rig: String, host_ns: i64, message: Box<Message> },
-    Close { rig: String, state: &'static str, reason: String },
-    Discard { rig: String, take: u32 },
+    Open {
+        facts: EpisodeFacts,
+        interacting_right: bool,
+    },
+    Write {
+        rig: String,
+        host_ns: i64,
+        message: Box<Message>,
+    },
+    /// A message from before the take, logged at `log_ns` (the take's timeline start),
+    /// received at `host_ns`.
+    Context {
+        rig: String,
+        log_ns: i64,
+        host_ns: i64,
+        message: Box<Message>,
+    },
+    Close {
+        rig: String,
+        state: &'static str,
+        reason: String,
+    },
+    Discard {
+        rig: String,
+        take: u32,
+    },
 }
 
 /// One rig's recording state.
@@ -113,7 +135,10 @@ impl Recorder {
     ) -> Result<(Recorder, std::thread::JoinHandle<()>), StorageError> {
         let data_dir = config.data_dir.clone();
         let mut catalog = Catalog::open(&vrgps_storage::catalog_path(&data_dir))?;
-        recover_torn(&data_dir, &mut catalog, config.recording.flush_interval_ms);
+        let limits = vrgps_storage::Limits {
+            max_chunk_bytes: config.recording.max_chunk_mib.saturating_mul(1 << 20),
+        };
+        recover_torn(&data_dir, &mut catalog, config.recording.flush_interval_ms, &limits);
         let (tx, rx) = mpsc::channel(config.recording.writer_capacity.max(1));
         let config_json = effective_config_json(config);
         let flush = Duration::from_millis(config.recording.flush_interval_ms.max(1));
@@ -180,6 +205,11 @@ impl Recorder {
             Message::Hello(h) => {
                 rig.interacting = h.interacting_hand;
                 rig.headset_device = h.device_id.clone();
+                // A new headset session: its clock may start again (a restarted app), so
+                // neither the pinch detector nor the state machine compares it with the
+                // last session's times.
+                rig.pinch = PinchDetector::new(PinchConfig::default());
+                inputs.push((Input::HeadsetSession, now));
             }
             Message::CameraInfo(info) => rig.camera_serial = info.serial.clone(),
             Message::HeadsetPose(p) => inputs.push((Input::PoseFlag(p.recording), p.headset_ns)),
@@ -294,12 +324,36 @@ impl Recorder {
                     ?trigger,
                     "take started"
                 );
-                let mut buffered: Vec<(i64, Message)> = rig.context.before(pre_roll_from_ns);
-                buffered.extend(rig.pre_roll.drain(..).filter(|(t, _)| *t >= pre_roll_from_ns));
+                let context: Vec<(i64, Message)> = rig.context.before(pre_roll_from_ns);
+                let pre_roll: Vec<(i64, Message)> =
+                    rig.pre_roll.drain(..).filter(|(t, _)| *t >= pre_roll_from_ns).collect();
+                // The take's timeline starts at its pre-roll: the context from before it is
+                // logged just before the pre-roll's first record (a frame logs its
+                // mid-exposure time, earlier than its arrival), with its arrival time kept
+                // as the publish time.
+                let timeline_ns = pre_roll
+                    .iter()
+                    .map(|(t, m)| match m {
+                        Message::RgbdFrame(f) => f.host_ns.min(*t),
+                        _ => *t,
+                    })
+                    .fold(pre_roll_from_ns, i64::min)
+                    - 1;
                 let interacting_right = rig.interacting == Handedness::Right;
                 rig.episode_id = facts.episode_id.clone();
                 let _ = self.tx.send(WriterCommand::Open { facts, interacting_right }).await;
-                for (host_ns, message) in buffered {
+                for (host_ns, message) in context {
+                    let _ = self
+                        .tx
+                        .send(WriterCommand::Context {
+                            rig: rig_id.to_owned(),
+                            log_ns: timeline_ns,
+                            host_ns,
+                            message: Box::new(message),
+                        })
+                        .await;
+                }
+                for (host_ns, message) in pre_roll {
                     let _ = self
                         .tx
                         .send(WriterCommand::Write {
@@ -455,10 +509,8 @@ fn writer_thread(
                 let rig = facts.rig.clone();
                 failed.remove(&rig);
                 let options = WriterOptions {
-                    flush_every: flush,
-                    interacting_right,
-                    zstd,
                     camera_from_headset: Some(calibration.0),
+                    ..WriterOptions::new(flush, interacting_right, zstd)
                 };
                 let result = catalog.begin(&facts, &rel_path).and_then(|()| {
                     EpisodeWriter::create(
@@ -481,9 +533,22 @@ fn writer_thread(
                     }
                 }
             }
-            WriterCommand::Write { rig, host_ns, message } => {
+            WriterCommand::Write { .. } | WriterCommand::Context { .. } => {
+                let (rig, written) = match command {
+                    WriterCommand::Write { rig, host_ns, message } => {
+                        let Some(o) = open.get_mut(&rig) else { continue };
+                        let written = o.writer.write(host_ns, &message);
+                        (rig, written)
+                    }
+                    WriterCommand::Context { rig, log_ns, host_ns, message } => {
+                        let Some(o) = open.get_mut(&rig) else { continue };
+                        let written = o.writer.write_context(log_ns, host_ns, &message);
+                        (rig, written)
+                    }
+                    _ => continue,
+                };
                 let Some(o) = open.get_mut(&rig) else { continue };
-                if let Err(e) = o.writer.write(host_ns, &message) {
+                if let Err(e) = written {
                     tracing::error!(rig, episode = o.id, "recording stopped: {e}");
                     tell(&rig, format!("recording stopped: {e}"));
                     let _ = catalog.set_state(&o.id, "failed", &e.to_string());
@@ -543,9 +608,16 @@ fn writer_thread(
 }
 
 /// At start-up: every episode the catalog still has as `recording` was torn by a crash.
-/// Its `.part` file is rebuilt into a valid `.mcap` and verified; the catalog says
-/// `recovered` (with the most that can have been lost) or `failed`.
-fn recover_torn(data_dir: &Path, catalog: &mut Catalog, flush_interval_ms: u64) {
+/// Its `.part` file is rebuilt from what verifies into a valid `.mcap`, and verified; the
+/// catalog says `recovered` (with the most that can have been lost). A file with nothing
+/// usable (damaged, or torn before its first frame) is moved to `quarantine/<rig>/` and
+/// the catalog says `failed`, with the reason: no file can stop the server starting.
+fn recover_torn(
+    data_dir: &Path,
+    catalog: &mut Catalog,
+    flush_interval_ms: u64,
+    limits: &vrgps_storage::Limits,
+) {
     let torn = match catalog.recording() {
         Ok(t) => t,
         Err(e) => {
@@ -557,44 +629,28 @@ fn recover_torn(data_dir: &Path, catalog: &mut Catalog, flush_interval_ms: u64) 
         let final_path = data_dir.join(&episode.file_path);
         let part = PathBuf::from(format!("{}.part", final_path.display()));
         let tmp = PathBuf::from(format!("{}.recovering", final_path.display()));
-        let result = vrgps_storage::recover(&part, &tmp).and_then(|report| {
-            let verified = vrgps_storage::verify(&tmp)?;
-            std::fs::rename(&tmp, &final_path).map_err(|source| StorageError::Io {
-                path: final_path.display().to_string(),
-                source,
-            })?;
-            let _ = std::fs::remove_file(&part);
-            let (size_bytes, sha256) = vrgps_storage::hash_file(&final_path)?;
-            Ok((report, verified, size_bytes, sha256))
+        if !part.exists() {
+            tracing::error!(episode = episode.id, "torn episode has no file");
+            let _ = catalog.set_state(&episode.id, "failed", "crash, no file left");
+            continue;
+        }
+        let recovered = vrgps_storage::recover_with(&part, &tmp, limits).and_then(|report| {
+            let verified = vrgps_storage::verify_with(&tmp, limits)?;
+            Ok((report, verified))
         });
-        match result {
-            Ok((report, verified, size_bytes, sha256)) => {
-                let finished = vrgps_storage::Finished {
-                    path: final_path.clone(),
-                    size_bytes,
-                    sha256,
-                    stats: report.stats.clone(),
-                };
-                let loss = flush_interval_ms as f64 / 1000.0;
-                let reason = format!(
-                    "recovered after a crash: {} frames kept; problems: {:?}",
-                    report.stats.frames, verified.problems
-                );
-                tracing::warn!(
-                    episode = episode.id,
-                    frames = report.stats.frames,
-                    "torn episode recovered"
-                );
-                if let Err(e) = catalog.finish(
-                    &episode.id,
-                    "recovered",
-                    &reason,
-                    &episode.file_path,
-                    &finished,
-                    Some(loss),
-                ) {
-                    tracing::error!(episode = episode.id, "catalog: {e}");
-                }
+        let (report, verified) = match recovered {
+            Ok((report, verified)) if verified.problems.is_empty() => (report, verified),
+            Ok((_, verified)) => {
+                let _ = std::fs::remove_file(&tmp);
+                let reason =
+                    format!("what verifies is not an episode: {}", verified.problems.join("; "));
+                quarantine(data_dir, catalog, &episode, &part, &reason);
+                continue;
+            }
+            Err(e @ StorageError::Unreadable { .. }) => {
+                let _ = std::fs::remove_file(&tmp);
+                quarantine(data_dir, catalog, &episode, &part, &e.to_string());
+                continue;
             }
             Err(e) => {
                 let _ = std::fs::remove_file(&tmp);
@@ -604,7 +660,81 @@ fn recover_torn(data_dir: &Path, catalog: &mut Catalog, flush_interval_ms: u64) 
                     "failed",
                     &format!("crash, not recoverable: {e}"),
                 );
+                continue;
             }
+        };
+        let placed = std::fs::rename(&tmp, &final_path)
+            .map_err(|source| StorageError::Io { path: final_path.display().to_string(), source })
+            .and_then(|()| {
+                let _ = std::fs::remove_file(&part);
+                vrgps_storage::hash_file(&final_path)
+            });
+        let (size_bytes, sha256) = match placed {
+            Ok(h) => h,
+            Err(e) => {
+                tracing::error!(episode = episode.id, "placing the recovered episode: {e}");
+                let _ = catalog.set_state(&episode.id, "failed", &format!("recovery: {e}"));
+                continue;
+            }
+        };
+        let finished = vrgps_storage::Finished {
+            path: final_path.clone(),
+            size_bytes,
+            sha256,
+            stats: report.stats.clone(),
+        };
+        let loss = flush_interval_ms as f64 / 1000.0;
+        let reason = format!(
+            "recovered after a crash: {} frames kept, {} chunks dropped{}",
+            report.stats.frames,
+            report.chunks_dropped,
+            report.stopped_because.map(|s| format!("; {s}")).unwrap_or_default()
+        );
+        tracing::warn!(
+            episode = episode.id,
+            frames = report.stats.frames,
+            chunks_dropped = report.chunks_dropped,
+            problems = ?verified.problems,
+            "torn episode recovered"
+        );
+        if let Err(e) = catalog.finish(
+            &episode.id,
+            "recovered",
+            &reason,
+            &episode.file_path,
+            &finished,
+            Some(loss),
+        ) {
+            tracing::error!(episode = episode.id, "catalog: {e}");
         }
+    }
+}
+
+/// Moves a torn file that cannot be recovered to `quarantine/<rig>/` and marks its
+/// episode `failed` with the reason.
+fn quarantine(
+    data_dir: &Path,
+    catalog: &mut Catalog,
+    episode: &vrgps_storage::EpisodeRow,
+    part: &Path,
+    reason: &str,
+) {
+    let name = part.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let rel = format!("quarantine/{}/{name}", episode.rig);
+    let dest = data_dir.join(&rel);
+    let moved = dest
+        .parent()
+        .map_or(Ok(()), std::fs::create_dir_all)
+        .and_then(|()| std::fs::rename(part, &dest));
+    let (rel, why) = match moved {
+        Ok(()) => (rel, format!("quarantined: {reason}")),
+        Err(e) => (
+            format!("{}.part", episode.file_path),
+            format!("not recoverable ({reason}); moving it to quarantine failed: {e}"),
+        ),
+    };
+    tracing::error!(episode = episode.id, file = rel, "torn episode quarantined: {reason}");
+    if let Err(e) = catalog.quarantine(&episode.id, &rel, &why) {
+        tracing::error!(episode = episode.id, "catalog: {e}");
     }
 }

@@ -134,12 +134,7 @@ fn record(c: &mut Criterion) {
         ("jpeg_colour_no_zstd", true, false),
     ] {
         let messages = take(&frames(jpeg));
-        let options = vrgps_storage::WriterOptions {
-            flush_every: Duration::from_secs(1),
-            interacting_right: true,
-            zstd,
-            camera_from_headset: None,
-        };
+        let options = vrgps_storage::WriterOptions::new(Duration::from_secs(1), true, zstd);
         let mut size = 0;
         group.throughput(Throughput::Elements(SECONDS as u64));
         group.bench_function(format!("episode/848x480/{name}/4s_of_one_rig"), |b| {

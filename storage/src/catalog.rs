@@ -388,6 +388,21 @@ impl Catalog {
         Ok(())
     }
 
+    /// Marks an episode whose torn file could not be recovered `failed`, with the reason,
+    /// and records where its file was moved (`rel_path`, its quarantine).
+    pub fn quarantine(
+        &mut self,
+        id: &str,
+        rel_path: &str,
+        reason: &str,
+    ) -> Result<(), StorageError> {
+        self.conn.execute(
+            "UPDATE episodes SET state = 'failed', stop_reason = ?2, file_path = ?3 WHERE id = ?1",
+            params![id, reason, rel_path],
+        )?;
+        Ok(())
+    }
+
     /// The id of a rig's take, if catalogued.
     pub fn episode_of_take(&self, rig: &str, take: u32) -> Result<Option<String>, StorageError> {
         Ok(self

@@ -218,6 +218,22 @@ pub struct WriterOptions {
     /// The calibration, when known: each `/tf` message then also holds headset → camera,
     /// so the frame tree reaches the images.
     pub camera_from_headset: Option<vrgps_geometry::Iso3>,
+    /// Close a chunk before it would grow past this many bytes (a larger message gets a
+    /// chunk of its own); [`CHUNK_BYTES`] unless a test wants many small chunks.
+    pub chunk_bytes: usize,
+}
+
+impl WriterOptions {
+    /// Chunks of at most [`CHUNK_BYTES`], closed at least every `flush_every`.
+    pub fn new(flush_every: Duration, interacting_right: bool, zstd: bool) -> Self {
+        WriterOptions {
+            flush_every,
+            interacting_right,
+            zstd,
+            camera_from_headset: None,
+            chunk_bytes: CHUNK_BYTES,
+        }
+    }
 }
 
 /// An open episode.
@@ -230,6 +246,8 @@ pub struct EpisodeWriter {
     last_flush: Instant,
     /// Bytes (about) in the open chunk.
     chunk_bytes: usize,
+    /// The chunk limit.
+    chunk_limit: usize,
     flush_every: Duration,
     stats: EpisodeStats,
     q1: Option<[f32; 3]>,
@@ -242,6 +260,9 @@ pub struct EpisodeWriter {
     sync: File,
     /// The camera's pose in the headset frame, for `/tf`.
     headset_from_camera: Option<vrgps_geometry::Iso3>,
+    /// The publish time of the records being written, when it is not their log time
+    /// ([`write_context`](Self::write_context)).
+    publish_ns: Option<i64>,
 }
 
 /// q1 and q2 (red, joined by the axis line) and p (green) in `frame_id`, metres.
@@ -334,7 +355,13 @@ impl EpisodeWriter {
         calibration_json: Option<&str>,
         options: &WriterOptions,
     ) -> Result<Self, StorageError> {
-        let WriterOptions { flush_every, interacting_right, zstd, camera_from_headset } = *options;
+        let WriterOptions {
+            flush_every,
+            interacting_right,
+            zstd,
+            camera_from_headset,
+            chunk_bytes,
+        } = *options;
         std::fs::create_dir_all(dir).map_err(StorageError::io(dir))?;
         let final_path = dir.join(format!("{}.mcap", facts.episode_id));
         let part_path = dir.join(format!("{}.mcap.part", facts.episode_id));
@@ -423,6 +450,7 @@ impl EpisodeWriter {
             sequence: 0,
             last_flush: Instant::now(),
             chunk_bytes: 0,
+            chunk_limit: chunk_bytes.min(CHUNK_BYTES),
             flush_every,
             stats: EpisodeStats::default(),
             q1: None,
@@ -432,6 +460,7 @@ impl EpisodeWriter {
             hash,
             sync,
             headset_from_camera: camera_from_headset.map(|c| c.inverse()),
+            publish_ns: None,
         })
     }
 
@@ -447,7 +476,7 @@ impl EpisodeWriter {
             channel_id,
             sequence: self.sequence,
             log_time: t,
-            publish_time: t,
+            publish_time: self.publish_ns.map_or(t, |p| p.max(0) as u64),
         };
         self.writer
             .write_to_known_channel(&header, data)
@@ -496,7 +525,7 @@ impl EpisodeWriter {
             Message::RgbdFrame(f) => f.colour.data.len() + f.depth.data.len() + 1024,
             _ => frame.len() * 3 + 512,
         };
-        if self.chunk_bytes > 0 && self.chunk_bytes + size > CHUNK_BYTES {
+        if self.chunk_bytes > 0 && self.chunk_bytes + size > self.chunk_limit {
             self.close_chunk()?;
         }
         self.chunk_bytes += size;
@@ -516,6 +545,22 @@ impl EpisodeWriter {
             self.flush()?;
         }
         Ok(())
+    }
+
+    /// Writes a message from before the take that the take needs (an axis placement, the
+    /// `Hello`, the `CameraInfo`, clock exchanges) at `log_ns`, the start of the take's
+    /// timeline, with the time it was received, `received_ns`, as its records' publish
+    /// time. Its payload keeps every time of its own.
+    pub fn write_context(
+        &mut self,
+        log_ns: i64,
+        received_ns: i64,
+        message: &Message,
+    ) -> Result<(), StorageError> {
+        self.publish_ns = Some(received_ns);
+        let result = self.write(log_ns, message);
+        self.publish_ns = None;
+        result
     }
 
     /// Closes the current chunk and syncs the file to the disk: everything so far survives a

@@ -13,6 +13,7 @@
 //! check and repair files.
 
 mod catalog;
+mod check;
 mod episode;
 mod error;
 mod hash;
@@ -25,6 +26,7 @@ mod segments;
 mod stream;
 
 pub use catalog::{Catalog, EpisodeRow, LabelRecord, StoredCalibration};
+pub use check::Limits;
 pub use episode::{
     EpisodeFacts, EpisodeStats, EpisodeWriter, FRAME_INDEX_SCHEMA, Finished, RAW_ENCODING,
     RAW_PREFIX, RAW_SCHEMA, WriterOptions, frames, topics,
@@ -35,7 +37,8 @@ pub use labels::{GPS_LABEL_SCHEMA, label_channels};
 pub use preview::{Preview, PreviewFrame, read_preview};
 pub use read::{TakeFile, read_take};
 pub use recover::{
-    ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, verify,
+    ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, recover_with,
+    verify, verify_with,
 };
 pub use review::{
     AnnotatorDay, AuditEntry, ClassStateCount, Cursor, Decision, EpisodeExtras, EpisodeFilter,

@@ -12,7 +12,10 @@ use vrgps_protocol::{
     ColourEncoding, ColourImage, DepthEncoding, DepthImage, Message, MessageType, RgbdFrame, decode,
 };
 
+use mcap::records::{Record, op};
+
 use crate::StorageError;
+use crate::check::{ChunkRecords, Event, Limits, Walker};
 use crate::episode::{RAW_PREFIX, topics};
 
 /// What an episode file holds, decoded.
@@ -40,61 +43,89 @@ pub fn read_take(path: &Path) -> Result<TakeFile, StorageError> {
     parse_take(path, &bytes)
 }
 
-/// [`read_take`] of a file already in memory (`path` names it in errors).
+/// [`read_take`] of a file already in memory (`path` names it in errors). The file must
+/// verify whole (every CRC, every length; [`crate::verify`]): a damaged file is
+/// [`StorageError::Unreadable`] with the damage, never read in part.
 pub(crate) fn parse_take(path: &Path, bytes: &[u8]) -> Result<TakeFile, StorageError> {
     let unreadable =
         |reason: String| StorageError::Unreadable { path: path.display().to_string(), reason };
-    let mut take = TakeFile::default();
-    if let Ok(Some(summary)) = mcap::Summary::read(bytes) {
-        for index in &summary.metadata_indexes {
-            if index.name == "vrgps.episode"
-                && let Ok(m) = mcap::read::metadata(bytes, index)
-            {
-                take.facts = m.metadata;
-            }
-        }
-        for index in &summary.attachment_indexes {
-            if let Ok(a) = mcap::read::attachment(bytes, index) {
-                take.attachments.insert(a.name, a.data.into_owned());
-            }
-        }
-    }
     let raw_kind: BTreeMap<String, MessageType> =
         MessageType::ALL.iter().map(|k| (format!("{RAW_PREFIX}{}", k.name()), *k)).collect();
+    let mut take = TakeFile::default();
     let mut frames: BTreeMap<u64, FrameParts> = BTreeMap::new();
-    let stream = mcap::MessageStream::new(bytes).map_err(|e| unreadable(e.to_string()))?;
-    for message in stream {
-        let m = message.map_err(|e| unreadable(e.to_string()))?;
-        let topic = m.channel.topic.as_str();
-        let at = m.log_time;
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+    let mut record = |opcode: u8, body: &[u8]| -> Result<(), String> {
+        let parsed = match opcode {
+            op::CHANNEL | op::MESSAGE | op::METADATA | op::ATTACHMENT => {
+                mcap::parse_record(opcode, body).map_err(|e| e.to_string())?
+            }
+            _ => return Ok(()),
+        };
+        let (channel_id, at, data) = match parsed {
+            Record::Channel(c) => {
+                topics.insert(c.id, c.topic);
+                return Ok(());
+            }
+            Record::Metadata(m) if m.name == "vrgps.episode" => {
+                take.facts = m.metadata;
+                return Ok(());
+            }
+            Record::Attachment { header, data, .. } => {
+                take.attachments.insert(header.name, data.into_owned());
+                return Ok(());
+            }
+            Record::Message { header, data } => (header.channel_id, header.log_time, data),
+            _ => return Ok(()),
+        };
+        let topic =
+            topics.get(&channel_id).ok_or(format!("a message on unknown channel {channel_id}"))?;
         match raw_kind.get(topic) {
             Some(MessageType::RgbdFrame) => {
-                let index = serde_json::from_slice(&m.data)
-                    .map_err(|e| unreadable(format!("frame index at {at}: {e}")))?;
+                let index = serde_json::from_slice(&data)
+                    .map_err(|e| format!("frame index at {at}: {e}"))?;
                 frames.entry(at).or_default().index = Some(index);
             }
             Some(_) => {
-                let decoded = decode(Bytes::copy_from_slice(&m.data))
-                    .map_err(|e| unreadable(format!("{topic} at {at}: {e}")))?;
+                let decoded = decode(Bytes::copy_from_slice(&data))
+                    .map_err(|e| format!("{topic} at {at}: {e}"))?;
                 take.messages.push((at as i64, decoded));
             }
             None => {
-                let image = |data: &[u8]| -> Result<Bytes, StorageError> {
-                    match topic {
-                        topics::COLOUR => CompressedImage::decode(data).map(|i| i.data),
-                        _ => RawImage::decode(data).map(|i| i.data),
-                    }
-                    .map_err(|e| unreadable(format!("{topic} at {at}: {e}")))
-                };
-                match topic {
-                    topics::COLOUR | topics::COLOUR_RAW => {
-                        frames.entry(at).or_default().colour = Some(image(&m.data)?)
-                    }
-                    topics::DEPTH => frames.entry(at).or_default().depth = Some(image(&m.data)?),
-                    _ => {}
+                let image = match topic.as_str() {
+                    topics::COLOUR => CompressedImage::decode(&*data).map(|i| i.data),
+                    topics::COLOUR_RAW | topics::DEPTH => RawImage::decode(&*data).map(|i| i.data),
+                    _ => return Ok(()),
+                }
+                .map_err(|e| format!("{topic} at {at}: {e}"))?;
+                let parts = frames.entry(at).or_default();
+                if topic == topics::DEPTH {
+                    parts.depth = Some(image);
+                } else {
+                    parts.colour = Some(image);
                 }
             }
         }
+        Ok(())
+    };
+    let walk = Walker::new(Limits::default()).walk::<String>(bytes, &mut |event| match event {
+        Event::Chunk { records } => {
+            for item in ChunkRecords(records, 0) {
+                let (opcode, body) = item?;
+                record(opcode, body)?;
+            }
+            Ok(())
+        }
+        Event::Record { opcode, body, in_summary: false } => record(opcode, body),
+        Event::Record { .. } => Ok(()),
+    });
+    let walk = walk.map_err(unreadable)?;
+    if !walk.is_clean() {
+        let mut damage: Vec<String> =
+            walk.damage.iter().map(|d| format!("at {}: {}", d.offset, d.what)).collect();
+        if let Some(at) = walk.torn_at {
+            damage.push(format!("at {at}: the file ends before its footer"));
+        }
+        return Err(unreadable(damage.join("; ")));
     }
     for (at, parts) in frames {
         if let Some(frame) = rebuild(parts) {

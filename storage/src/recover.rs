@@ -1,14 +1,17 @@
 //! `verify` and `recover`: what a reader can trust in an episode file, and a valid file
 //! rebuilt from what can be read of a torn one.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
 use serde::Serialize;
 
+use mcap::records::{MessageHeader, Record, op};
+
 use crate::StorageError;
+use crate::check::{ChunkRecords, Event, Limits, Walker};
 use crate::episode::EpisodeStats;
 use crate::read::TakeFile;
 
@@ -19,7 +22,7 @@ pub const REQUIRED_TOPICS: &[&str] =
 /// What `verify` found.
 #[derive(Debug, Clone, Serialize)]
 pub struct VerifyReport {
-    /// Counts.
+    /// Counts (of what verified).
     pub stats: EpisodeStats,
     /// Channels by topic with their message counts.
     pub channels: BTreeMap<String, u64>,
@@ -27,64 +30,111 @@ pub struct VerifyReport {
     pub problems: Vec<String>,
 }
 
-/// Checks a finished file: it reads to the end (CRCs, chunk and message structure), has a
-/// summary with indexes, the required channels, and time order within every channel.
+/// [`verify_with`] with the default [`Limits`].
 pub fn verify(path: &Path) -> Result<VerifyReport, StorageError> {
+    verify_with(path, &Limits::default())
+}
+
+/// Checks a finished file: every record's length against the bytes that remain, every CRC
+/// it carries (chunks, data section, summary, attachments), the magic at both ends, a
+/// summary with chunk indexes, the required channels, and time order within every
+/// channel.
+pub fn verify_with(path: &Path, limits: &Limits) -> Result<VerifyReport, StorageError> {
     let bytes = std::fs::read(path).map_err(StorageError::io(path))?;
-    let mut problems = Vec::new();
-    match mcap::Summary::read(&bytes) {
-        Ok(Some(summary)) => {
-            if summary.chunk_indexes.is_empty() {
-                problems.push("no chunk indexes".to_owned());
-            }
-        }
-        Ok(None) => problems.push("no summary section (a torn file?)".to_owned()),
-        Err(e) => problems.push(format!("summary: {e}")),
-    }
+    Ok(verify_bytes(&bytes, limits))
+}
+
+/// [`verify_with`] of a file already in memory.
+pub(crate) fn verify_bytes(bytes: &[u8], limits: &Limits) -> VerifyReport {
     let mut channels: BTreeMap<String, u64> = BTreeMap::new();
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
     let mut last: BTreeMap<u16, u64> = BTreeMap::new();
     let mut stats = EpisodeStats::default();
-    let stream = match mcap::MessageStream::new(&bytes) {
-        Ok(s) => Some(s),
-        Err(e) => {
-            problems.push(format!("not an MCAP file: {e}"));
-            None
-        }
-    };
-    for message in stream.into_iter().flatten() {
-        let m = match message {
-            Ok(m) => m,
-            Err(e) => {
-                problems.push(format!("unreadable after {} messages: {e}", stats.messages));
-                break;
+    let mut problems = Vec::new();
+    let mut take = |opcode: u8, body: &[u8], problems: &mut Vec<String>| match opcode {
+        op::CHANNEL => match mcap::parse_record(op::CHANNEL, body) {
+            Ok(Record::Channel(c)) => {
+                topics.insert(c.id, c.topic);
             }
-        };
-        *channels.entry(m.channel.topic.clone()).or_default() += 1;
-        if last.insert(m.channel.id, m.log_time).is_some_and(|prev| m.log_time < prev) {
-            problems.push(format!("{} goes back in time at {}", m.channel.topic, m.log_time));
+            _ => problems.push("a malformed channel record".to_owned()),
+        },
+        op::MESSAGE => match mcap::parse_record(op::MESSAGE, body) {
+            Ok(Record::Message { header, .. }) => {
+                let Some(topic) = topics.get(&header.channel_id) else {
+                    problems.push(format!("a message on unknown channel {}", header.channel_id));
+                    return;
+                };
+                *channels.entry(topic.clone()).or_default() += 1;
+                if last
+                    .insert(header.channel_id, header.log_time)
+                    .is_some_and(|prev| header.log_time < prev)
+                {
+                    problems.push(format!("{topic} goes back in time at {}", header.log_time));
+                }
+                stats.count(topic, header.log_time as i64);
+            }
+            _ => problems.push("a malformed message record".to_owned()),
+        },
+        _ => {}
+    };
+    let walk = Walker::new(*limits).walk::<std::convert::Infallible>(bytes, &mut |event| {
+        match event {
+            Event::Chunk { records } => {
+                for (opcode, body) in ChunkRecords(records, 0).flatten() {
+                    take(opcode, body, &mut problems);
+                }
+            }
+            Event::Record { opcode, body, in_summary: false } => take(opcode, body, &mut problems),
+            Event::Record { .. } => {}
         }
-        stats.count(&m.channel.topic, m.log_time as i64);
+        Ok(())
+    });
+    let walk = match walk {
+        Ok(w) => w,
+        Err(never) => match never {},
+    };
+    let mut found: Vec<String> = walk.damage.iter().map(|d| d.what.clone()).collect();
+    if let Some(at) = walk.torn_at {
+        found.push(format!("the file ends at {at} before its footer and end magic (a torn file?)"));
     }
+    if walk.torn_at.is_none() && !walk.has_summary {
+        found.push("no summary section".to_owned());
+    } else if walk.torn_at.is_none() && walk.chunk_indexes == 0 {
+        found.push("no chunk indexes".to_owned());
+    }
+    found.append(&mut problems);
     for topic in REQUIRED_TOPICS {
         if !channels.contains_key(*topic) && *topic != "/camera/colour" {
-            problems.push(format!("no messages on {topic}"));
+            found.push(format!("no messages on {topic}"));
         }
     }
     if !channels.contains_key("/camera/colour") && !channels.contains_key("/camera/colour_raw") {
-        problems.push("no colour images".to_owned());
+        found.push("no colour images".to_owned());
     }
-    problems.dedup();
-    Ok(VerifyReport { stats, channels, problems })
+    found.dedup();
+    VerifyReport { stats, channels, problems: found }
 }
 
 /// What `recover` did.
 #[derive(Debug, Clone, Serialize)]
 pub struct RecoverReport {
-    /// What was rescued.
+    /// What was kept.
     pub stats: EpisodeStats,
-    /// Whether the input ended before its end (something was lost).
+    /// The input ended before its footer (a torn file: its tail is lost).
     pub lost_tail: bool,
-    /// Why reading stopped, if it stopped early.
+    /// Something of the input was lost or could not be trusted: torn, a chunk dropped, a
+    /// CRC that failed. False only for an input that verifies whole.
+    pub lost: bool,
+    /// Chunks kept, each proven whole by its CRC.
+    pub chunks_kept: u64,
+    /// Chunks dropped (damaged, cut short, or unprovable).
+    pub chunks_dropped: u64,
+    /// Records outside chunks (metadata, attachments) left out because nothing proves
+    /// them whole.
+    pub records_dropped: u64,
+    /// Every damage found, with its byte offset.
+    pub damage: Vec<String>,
+    /// Why reading stopped early, if it did (the first damage, or the torn end).
     pub stopped_because: Option<String>,
 }
 
@@ -105,20 +155,32 @@ pub struct ExtraChannel {
     pub messages: Vec<(u64, Vec<u8>)>,
 }
 
-/// Rewrites every record that can be read from `input` (schemas, channels, messages,
-/// metadata, attachments; stopping at the first torn or corrupt record) into a new,
-/// complete file at `output`.
+/// [`recover_with`] with the default [`Limits`].
 pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, StorageError> {
+    recover_with(input, output, &Limits::default())
+}
+
+/// Writes what can be proven whole of `input` into a new, complete file at `output`: the
+/// messages, schemas and channels of every chunk whose CRC verifies (a chunk that fails
+/// is dropped, never rewritten under a new CRC), attachments whose CRCs verify, and the
+/// metadata when the data section's CRC verifies (or the file is torn before it, where
+/// nothing records one). What was lost is in the report; an input with nothing to keep is
+/// [`StorageError::Unreadable`].
+pub fn recover_with(
+    input: &Path,
+    output: &Path,
+    limits: &Limits,
+) -> Result<RecoverReport, StorageError> {
     let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
-    rewrite(input, &bytes, output, &[], true)
+    rewrite(input, &bytes, output, &[], true, limits)
 }
 
 /// Reads the episode at `input` once, asks `channels` which channels to add from what it
 /// holds, and writes it with them merged in by log time (and any earlier channel of the
 /// same topic left out, so labelling twice replaces the labels) to `<input>.amend`, then
 /// renames that over `input`: a crash leaves either the old file or the new one. `input`
-/// must be a complete file. Returns the new size, its SHA-256 and what `channels` returned
-/// beside the channels.
+/// must be a complete file that verifies whole. Returns the new size, its SHA-256 and what
+/// `channels` returned beside the channels.
 pub fn amend_take<T>(
     input: &Path,
     channels: impl FnOnce(&TakeFile) -> Result<(Vec<ExtraChannel>, T), StorageError>,
@@ -126,13 +188,9 @@ pub fn amend_take<T>(
     let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
     let (extra, out) = channels(&crate::read::parse_take(input, &bytes)?)?;
     let output = input.with_extension("mcap.amend");
-    let report = rewrite(input, &bytes, &output, &extra, false)?;
-    if report.lost_tail {
+    if let Err(e) = rewrite(input, &bytes, &output, &extra, false, &Limits::default()) {
         let _ = std::fs::remove_file(&output);
-        return Err(StorageError::Unreadable {
-            path: input.display().to_string(),
-            reason: report.stopped_because.unwrap_or_else(|| "no footer".into()),
-        });
+        return Err(e);
     }
     std::fs::rename(&output, input).map_err(StorageError::io(input))?;
     let (size, sha256) = crate::hash_file(input)?;
@@ -142,143 +200,301 @@ pub fn amend_take<T>(
 /// Channel and schema ids of added channels start here (episode writers use far fewer).
 const EXTRA_IDS: u16 = 1000;
 
-fn rewrite(
-    input: &Path,
-    bytes: &[u8],
-    output: &Path,
-    extra: &[ExtraChannel],
-    tolerate_torn: bool,
-) -> Result<RecoverReport, StorageError> {
-    let unreadable =
-        |reason: String| StorageError::Unreadable { path: input.display().to_string(), reason };
-    let options = if tolerate_torn {
-        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic)
-    } else {
-        enumset::EnumSet::empty()
-    };
-    let records = mcap::read::ChunkFlattener::new_with_options(bytes, options)
-        .map_err(|e| unreadable(e.to_string()))?;
-    let file = File::create(output).map_err(StorageError::io(output))?;
-    let mut writer = crate::episode::mcap_options(true)
-        .create(BufWriter::new(file))
-        .map_err(StorageError::mcap(output))?;
-    let mut stats = EpisodeStats::default();
-    let mut stopped_because = None;
-    let mut saw_footer = false;
-    let mut channel_topics: BTreeMap<u16, String> = BTreeMap::new();
-    let replaced: Vec<&str> = extra.iter().map(|c| c.topic.as_str()).collect();
-    // The added channels' messages, merged in as the file's messages pass their times.
-    let mut pending: Vec<(u64, u16, &[u8])> = Vec::new();
-    for (k, c) in extra.iter().enumerate() {
-        let id = EXTRA_IDS + k as u16;
-        writer
-            .add_schema_with_id(id, &c.schema_name, &c.schema_encoding, &c.schema_data)
-            .and_then(|_| {
-                writer.add_channel_with_id(id, id, &c.topic, &c.message_encoding, &BTreeMap::new())
-            })
-            .map_err(StorageError::mcap(output))?;
-        pending.extend(c.messages.iter().map(|(t, m)| (*t, id, m.as_slice())));
+/// Bytes a message adds to a chunk beside its data: its record's opcode, length and
+/// header, and its entry in the chunk's message index.
+const MESSAGE_OVERHEAD: usize = 9 + 22 + 16;
+
+/// The file being written by a rewrite: messages go out a group at a time (the messages
+/// of one log time, which is one frame's records, and the added channels' messages up to
+/// it), each group inside one chunk, and a chunk closed before a group would take it past
+/// [`CHUNK_BYTES`](crate::episode::CHUNK_BYTES), as the episode writer does.
+struct Output<'x> {
+    path: &'x Path,
+    writer: mcap::Writer<BufWriter<File>>,
+    replaced: Vec<&'x str>,
+    /// Added channels' messages, in time order, not yet written.
+    pending: std::iter::Peekable<std::vec::IntoIter<(u64, u16, &'x [u8])>>,
+    /// Topic by channel id, of the channels written.
+    topics: BTreeMap<u16, String>,
+    schemas: BTreeSet<u16>,
+    /// The group being gathered: its log time and messages.
+    group: Vec<(MessageHeader, Vec<u8>)>,
+    chunk_bytes: usize,
+    sequence: u32,
+    stats: EpisodeStats,
+    /// Messages left out because their channel was not (provably) defined.
+    orphans: u64,
+    /// The rewrite replaces added channels (`amend_take`): old schemas of added channels
+    /// are left out.
+    amending: bool,
+}
+
+impl<'x> Output<'x> {
+    fn create(path: &'x Path, extra: &'x [ExtraChannel]) -> Result<Self, StorageError> {
+        let file = File::create(path).map_err(StorageError::io(path))?;
+        let mut writer = crate::episode::mcap_options(true)
+            .create(BufWriter::new(file))
+            .map_err(StorageError::mcap(path))?;
+        let mut pending = Vec::new();
+        let mut topics = BTreeMap::new();
+        let mut schemas = BTreeSet::new();
+        for (k, c) in extra.iter().enumerate() {
+            let id = EXTRA_IDS + k as u16;
+            writer
+                .add_schema_with_id(id, &c.schema_name, &c.schema_encoding, &c.schema_data)
+                .and_then(|_| {
+                    writer.add_channel_with_id(
+                        id,
+                        id,
+                        &c.topic,
+                        &c.message_encoding,
+                        &BTreeMap::new(),
+                    )
+                })
+                .map_err(StorageError::mcap(path))?;
+            schemas.insert(id);
+            topics.insert(id, c.topic.clone());
+            pending.extend(c.messages.iter().map(|(t, m)| (*t, id, m.as_slice())));
+        }
+        pending.sort_by_key(|(t, id, _)| (*t, *id));
+        Ok(Output {
+            path,
+            writer,
+            replaced: extra.iter().map(|c| c.topic.as_str()).collect(),
+            pending: pending.into_iter().peekable(),
+            topics,
+            schemas,
+            group: Vec::new(),
+            chunk_bytes: 0,
+            sequence: 0,
+            stats: EpisodeStats::default(),
+            orphans: 0,
+            amending: !extra.is_empty(),
+        })
     }
-    pending.sort_by_key(|(t, id, _)| (*t, *id));
-    let mut pending = pending.into_iter().peekable();
-    let mut sequence = 0u32;
-    let mut chunk_bytes = 0usize;
-    let mut put_extra =
-        |w: &mut mcap::Writer<BufWriter<File>>, upto: u64| -> mcap::McapResult<()> {
-            while let Some((t, id, data)) = pending.next_if(|(t, ..)| *t <= upto) {
-                sequence += 1;
-                let header = mcap::records::MessageHeader {
-                    channel_id: id,
-                    sequence,
-                    log_time: t,
-                    publish_time: t,
-                };
-                w.write_to_known_channel(&header, data)?;
-            }
-            Ok(())
-        };
-    use mcap::records::Record;
-    for record in records {
-        let record = match record {
+
+    /// A schema, channel or message record of the input (from a chunk that verified, or
+    /// otherwise proven whole).
+    fn record(&mut self, opcode: u8, body: &[u8]) -> Result<(), StorageError> {
+        let record = match mcap::parse_record(opcode, body) {
             Ok(r) => r,
-            Err(e) => {
-                stopped_because = Some(e.to_string());
-                break;
+            // A record in a chunk that verified is as its writer wrote it; one it wrote
+            // malformed is left out like any unreadable record.
+            Err(_) => {
+                self.orphans += u64::from(opcode == op::MESSAGE);
+                return Ok(());
             }
         };
-        let w = &mut writer;
-        let result = match record {
-            // Schemas of channels added by an earlier `amend_take` are replaced with the new ones.
-            Record::Schema { header, .. } if !extra.is_empty() && header.id >= EXTRA_IDS => Ok(()),
+        let path = self.path;
+        match record {
+            // Schemas of channels added by an earlier `amend_take` are replaced.
+            Record::Schema { header, .. } if self.amending && header.id >= EXTRA_IDS => Ok(()),
             Record::Schema { header, data } => {
-                w.add_schema_with_id(header.id, &header.name, &header.encoding, &data).map(|_| ())
+                if self.schemas.insert(header.id) {
+                    self.chunk_bytes += body.len() + 9;
+                    self.writer
+                        .add_schema_with_id(header.id, &header.name, &header.encoding, &data)
+                        .map_err(StorageError::mcap(path))?;
+                }
+                Ok(())
             }
             Record::Channel(c) => {
-                if replaced.contains(&c.topic.as_str()) {
-                    Ok(())
-                } else {
-                    channel_topics.insert(c.id, c.topic.clone());
-                    w.add_channel_with_id(
+                if self.replaced.contains(&c.topic.as_str()) || self.topics.contains_key(&c.id) {
+                    return Ok(());
+                }
+                if c.schema_id != 0 && !self.schemas.contains(&c.schema_id) {
+                    return Ok(()); // its schema was lost: its messages will be too
+                }
+                self.chunk_bytes += body.len() + 9;
+                self.writer
+                    .add_channel_with_id(
                         c.id,
                         c.schema_id,
                         &c.topic,
                         &c.message_encoding,
                         &c.metadata,
                     )
-                    .map(|_| ())
-                }
+                    .map_err(StorageError::mcap(path))?;
+                self.topics.insert(c.id, c.topic);
+                Ok(())
             }
-            Record::Message { header, data } => match channel_topics.get(&header.channel_id) {
-                Some(topic) => {
-                    stats.count(topic, header.log_time as i64);
-                    chunk_bytes += data.len();
-                    put_extra(w, header.log_time).and_then(|()| {
-                        w.write_to_known_channel(&header, &data)?;
-                        // Chunks of about the writer's size, which Foxglove reads well.
-                        if chunk_bytes > crate::episode::CHUNK_BYTES {
-                            chunk_bytes = 0;
-                            w.flush()?;
-                        }
-                        Ok(())
-                    })
+            Record::Message { header, data } => {
+                let Some(topic) = self.topics.get(&header.channel_id).cloned() else {
+                    // A replaced channel's message, or one whose channel was lost.
+                    // (An amend's input verified whole: only replaced channels are missing.)
+                    self.orphans += u64::from(!self.amending);
+                    return Ok(());
+                };
+                if self.group.first().is_some_and(|(h, _)| h.log_time != header.log_time) {
+                    self.write_group()?;
                 }
-                // A replaced channel, or a message before its channel.
-                None => Ok(()),
-            },
-            Record::Metadata(m) => w.write_metadata(&m),
-            Record::Attachment { header, data, .. } => w.attach(&mcap::Attachment {
-                log_time: header.log_time,
-                create_time: header.create_time,
-                name: header.name,
-                media_type: header.media_type,
-                data,
-            }),
-            Record::Footer(_) | Record::DataEnd(_) => {
-                saw_footer = true;
+                self.stats.count(&topic, header.log_time as i64);
+                self.group.push((header, data.into_owned()));
                 Ok(())
             }
             _ => Ok(()),
-        };
-        if let Err(e) = result {
-            stopped_because = Some(e.to_string());
-            break;
         }
     }
-    if stats.messages == 0 && channel_topics.is_empty() {
-        drop(writer);
-        let _ = std::fs::remove_file(output);
-        return Err(unreadable(stopped_because.unwrap_or_else(|| "no records".into())));
+
+    /// Writes the gathered group, after the added messages up to its time, in one chunk.
+    fn write_group(&mut self) -> Result<(), StorageError> {
+        let upto = self.group.first().map_or(u64::MAX, |(h, _)| h.log_time);
+        let mut extras = Vec::new();
+        while let Some(item) = self.pending.next_if(|(t, ..)| *t <= upto) {
+            extras.push(item);
+        }
+        let size: usize = extras.iter().map(|(.., d)| d.len() + MESSAGE_OVERHEAD).sum::<usize>()
+            + self.group.iter().map(|(_, d)| d.len() + MESSAGE_OVERHEAD).sum::<usize>();
+        let path = self.path;
+        if self.chunk_bytes > 0 && self.chunk_bytes + size > crate::episode::CHUNK_BYTES {
+            self.writer.flush().map_err(StorageError::mcap(path))?;
+            self.chunk_bytes = 0;
+        }
+        self.chunk_bytes += size;
+        for (t, id, data) in extras {
+            self.sequence += 1;
+            let header = MessageHeader {
+                channel_id: id,
+                sequence: self.sequence,
+                log_time: t,
+                publish_time: t,
+            };
+            self.writer.write_to_known_channel(&header, data).map_err(StorageError::mcap(path))?;
+        }
+        for (header, data) in self.group.drain(..) {
+            self.writer.write_to_known_channel(&header, &data).map_err(StorageError::mcap(path))?;
+        }
+        Ok(())
     }
-    put_extra(&mut writer, u64::MAX).map_err(StorageError::mcap(output))?;
-    writer.finish().map_err(StorageError::mcap(output))?;
-    let file = writer.into_inner().into_inner().map_err(|e| StorageError::Io {
-        path: output.display().to_string(),
-        source: e.into_error(),
-    })?;
-    file.sync_all().map_err(StorageError::io(output))?;
+
+    fn finish(mut self) -> Result<EpisodeStats, StorageError> {
+        self.write_group()?;
+        while self.pending.peek().is_some() {
+            self.write_group()?;
+        }
+        let path = self.path;
+        self.writer.finish().map_err(StorageError::mcap(path))?;
+        let file = self.writer.into_inner().into_inner().map_err(|e| StorageError::Io {
+            path: path.display().to_string(),
+            source: e.into_error(),
+        })?;
+        file.sync_all().map_err(StorageError::io(path))?;
+        Ok(self.stats)
+    }
+}
+
+fn rewrite(
+    input: &Path,
+    bytes: &[u8],
+    output: &Path,
+    extra: &[ExtraChannel],
+    tolerate_damage: bool,
+    limits: &Limits,
+) -> Result<RecoverReport, StorageError> {
+    let unreadable =
+        |reason: String| StorageError::Unreadable { path: input.display().to_string(), reason };
+    let mut walker = Walker::new(*limits);
+    // First the findings, and the summary's schemas and channels (trusted only if the
+    // summary's CRC verifies): a chunk lost early need not take its channels with it.
+    let mut summary_defs: Vec<(u8, Vec<u8>)> = Vec::new();
+    let first = walker.walk::<std::convert::Infallible>(bytes, &mut |event| {
+        if let Event::Record {
+            opcode: opcode @ (op::SCHEMA | op::CHANNEL),
+            body,
+            in_summary: true,
+        } = event
+        {
+            summary_defs.push((opcode, body.to_vec()));
+        }
+        Ok(())
+    });
+    let first = match first {
+        Ok(w) => w,
+        Err(never) => match never {},
+    };
+    let mut damage: Vec<String> =
+        first.damage.iter().map(|d| format!("at {}: {}", d.offset, d.what)).collect();
+    if let Some(at) = first.torn_at {
+        damage.push(format!("at {at}: the file ends before its footer"));
+    }
+    if !tolerate_damage && !first.is_clean() {
+        return Err(unreadable(damage.join("; ")));
+    }
+    // Records outside chunks with no CRC of their own (metadata) are proven only by the
+    // data section's CRC; a torn file records none, and its records are taken as read.
+    let trust_data = first.data_section_verified || !first.data_end_found;
+    let mut out = Output::create(output, extra)?;
+    if first.summary_verified {
+        // Schemas first: channels refer to them.
+        summary_defs.sort_by_key(|(opcode, _)| *opcode);
+        for (opcode, body) in &summary_defs {
+            out.record(*opcode, body)?;
+        }
+    }
+    let mut records_dropped = 0u64;
+    let second = walker.walk::<StorageError>(bytes, &mut |event| {
+        match event {
+            Event::Chunk { records } => {
+                for (opcode, body) in ChunkRecords(records, 0).flatten() {
+                    out.record(opcode, body)?;
+                }
+            }
+            Event::Record { opcode, body, in_summary: false } => match opcode {
+                op::SCHEMA | op::CHANNEL | op::MESSAGE if trust_data => out.record(opcode, body)?,
+                op::METADATA if trust_data => {
+                    if let Ok(Record::Metadata(m)) = mcap::parse_record(opcode, body) {
+                        out.writer.write_metadata(&m).map_err(StorageError::mcap(output))?;
+                    }
+                }
+                op::ATTACHMENT => match mcap::parse_record(opcode, body) {
+                    Ok(Record::Attachment { header, data, crc }) if crc != 0 || trust_data => {
+                        out.writer
+                            .attach(&mcap::Attachment {
+                                log_time: header.log_time,
+                                create_time: header.create_time,
+                                name: header.name,
+                                media_type: header.media_type,
+                                data,
+                            })
+                            .map_err(StorageError::mcap(output))?;
+                    }
+                    _ => records_dropped += 1,
+                },
+                op::SCHEMA | op::CHANNEL | op::MESSAGE | op::METADATA => records_dropped += 1,
+                _ => {}
+            },
+            Event::Record { .. } => {}
+        }
+        Ok(())
+    });
+    let second = match second {
+        Ok(w) => w,
+        Err(e) => {
+            drop(out);
+            let _ = std::fs::remove_file(output);
+            return Err(e);
+        }
+    };
+    debug_assert_eq!(second.damage, first.damage);
+    let orphans = out.orphans;
+    if out.stats.messages == 0 {
+        drop(out);
+        let _ = std::fs::remove_file(output);
+        let reason = damage.first().cloned().unwrap_or_else(|| "no messages".into());
+        return Err(unreadable(reason));
+    }
+    let stats = out.finish()?;
+    if orphans > 0 {
+        damage.push(format!("{orphans} messages whose channel was lost"));
+    }
     Ok(RecoverReport {
         stats,
-        lost_tail: !saw_footer || stopped_because.is_some(),
-        stopped_because,
+        lost_tail: first.torn_at.is_some(),
+        lost: !first.is_clean() || records_dropped > 0 || orphans > 0,
+        chunks_kept: first.chunks_ok,
+        chunks_dropped: first.chunks_dropped,
+        records_dropped,
+        stopped_because: damage.first().cloned(),
+        damage,
     })
 }
