@@ -99,6 +99,39 @@ fn three_simulated_takes_are_three_episodes_the_python_reader_opens() {
     assert_eq!(code, Some(3), "recovered with loss: {stderr}");
     let recovered = dir.path().join("torn.mcap");
     assert_eq!(vrgps(&["verify".as_ref(), recovered.as_os_str()]).0, Some(0));
+    // A flipped bit inside the file: verify finds it (a chunk CRC, or the data section's),
+    // and recover keeps what verifies, says so, and never re-signs the damage.
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 3] ^= 0x10;
+    let damaged = dir.path().join("flipped.mcap");
+    std::fs::write(&damaged, &flipped).expect("write");
+    let (code, stderr) = vrgps(&["verify".as_ref(), damaged.as_os_str()]);
+    assert_eq!(code, Some(1), "a flipped bit fails verify: {stderr}");
+    let mended = dir.path().join("mended.mcap");
+    let (code, stderr) =
+        vrgps(&["recover".as_ref(), damaged.as_os_str(), "--out".as_ref(), mended.as_os_str()]);
+    assert_eq!(code, Some(3), "recovered with loss: {stderr}");
+    assert_eq!(vrgps(&["verify".as_ref(), mended.as_os_str()]).0, Some(0));
+
+    // Each take's timeline starts at its pre-roll, not at the context carried from before
+    // it (placements, Hello, CameraInfo, clock exchanges), which keeps its arrival time as
+    // the publish time.
+    for name in &files {
+        let bytes = std::fs::read(data.join("episodes/rig-1").join(name)).expect("read");
+        let summary = mcap::Summary::read(&bytes).expect("summary").expect("a summary");
+        let start = summary.stats.as_ref().expect("statistics").message_start_time;
+        let first_image = mcap::MessageStream::new(&bytes)
+            .expect("stream")
+            .map(|m| m.expect("message"))
+            .filter(|m| m.channel.topic == "/camera/colour_raw")
+            .map(|m| m.log_time)
+            .min()
+            .expect("images");
+        assert!(start <= first_image, "{name}");
+        let lead_ms = (first_image - start) as f64 / 1e6;
+        assert!(lead_ms < 100.0, "{name}: the timeline starts {lead_ms} ms before the first image");
+    }
+
     let junk = dir.path().join("junk.mcap.part");
     std::fs::write(&junk, b"not an episode").expect("write");
     let (code, stderr) = vrgps(&["recover".as_ref(), junk.as_os_str()]);
@@ -154,6 +187,125 @@ fn a_sigkill_mid_take_loses_at_most_the_last_second() {
     let expected = (1.0 + recorded_s) * 30.0;
     assert!(frames >= expected - 30.0 - 6.0, "{frames} frames of about {expected}: {e}");
     assert!(frames <= expected + 6.0, "{frames} frames of about {expected}: {e}");
+}
+
+/// `bytes` (a torn episode) with its first chunk's first record claiming an enormous
+/// length, the chunk recompressed and its CRC left as it was: the file that made every
+/// start-up abort on an allocation.
+fn poison_first_chunk(bytes: &[u8]) -> Vec<u8> {
+    let mut at = 8;
+    loop {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().expect("len")) as usize;
+        if bytes[at] == 0x06 {
+            break;
+        }
+        at += 9 + len;
+    }
+    let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().expect("len")) as usize;
+    let body = &bytes[at + 9..at + 9 + len];
+    let Ok(mcap::records::Record::Chunk { header, data }) = mcap::parse_record(0x06, body) else {
+        panic!("a chunk at {at}")
+    };
+    let mut records =
+        zstd::bulk::decompress(&data, header.uncompressed_size as usize).expect("zstd");
+    records[1..9].copy_from_slice(&0x0a00_0000_0000_0013u64.to_le_bytes());
+    let compressed = zstd::bulk::compress(&records, 1).expect("zstd");
+    let mut chunk = Vec::new();
+    for v in [header.message_start_time, header.message_end_time, header.uncompressed_size] {
+        chunk.extend_from_slice(&v.to_le_bytes());
+    }
+    chunk.extend_from_slice(&header.uncompressed_crc.to_le_bytes());
+    chunk.extend_from_slice(&4u32.to_le_bytes());
+    chunk.extend_from_slice(b"zstd");
+    chunk.extend_from_slice(&(compressed.len() as u64).to_le_bytes());
+    chunk.extend_from_slice(&compressed);
+    let mut out = bytes[..at].to_vec();
+    out.push(0x06);
+    out.extend_from_slice(&(chunk.len() as u64).to_le_bytes());
+    out.extend_from_slice(&chunk);
+    out.extend_from_slice(&bytes[at + 9 + len..]);
+    out
+}
+
+/// One simulated take in real time into `server`.
+fn simulate_one_take(server: &RunningServer) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .args(["simulate", "--takes", "1", "--width", "212", "--height", "120"])
+        .args(["--server", &server.http.to_string()])
+        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
+        .env("VRGPS_LOG", "warn")
+        .output()
+        .expect("run vrgps simulate")
+}
+
+#[test]
+fn a_torn_take_that_cannot_be_recovered_is_quarantined_and_the_server_records_on() {
+    let server = RunningServer::start();
+    let mut sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .args(["simulate", "--takes", "1", "--width", "212", "--height", "120"])
+        .args(["--server", &server.http.to_string()])
+        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
+        .env("VRGPS_LOG", "warn")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start the simulator");
+    assert!(server.wait_for_log("take started", Duration::from_secs(30)), "{}", server.log());
+    std::thread::sleep(Duration::from_millis(2500));
+    let (dir, _) = server.kill();
+    let _ = sim.kill();
+    let _ = sim.wait();
+    let episodes = dir.path().join("data/episodes/rig-1");
+    let part = std::fs::read_dir(&episodes)
+        .expect("episodes dir")
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.to_string_lossy().ends_with(".mcap.part"))
+        .expect("the torn take");
+    // Its first chunk (which holds every channel) poisoned; a torn file has no summary to
+    // name the channels instead, so nothing of it can be proven.
+    let torn = std::fs::read(&part).expect("read");
+    std::fs::write(&part, poison_first_chunk(&torn)).expect("poison");
+    let (code, stderr) = {
+        let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+            .arg("recover")
+            .arg(&part)
+            .arg("--out")
+            .arg(dir.path().join("tried.mcap"))
+            .output()
+            .expect("run");
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    assert_eq!(code, Some(1), "nothing provable, and no abort: {stderr}");
+
+    let server = RunningServer::start_in(dir);
+    assert!(
+        server.wait_for_log("torn episode quarantined", Duration::from_secs(30)),
+        "{}",
+        server.log()
+    );
+    let name = part.file_name().expect("name").to_string_lossy().into_owned();
+    let quarantined = server.data_path().join("quarantine/rig-1").join(&name);
+    assert!(quarantined.exists(), "{} is in quarantine", quarantined.display());
+    assert!(!part.exists(), "and no longer among the episodes");
+    let conn = rusqlite::Connection::open(server.data_path().join("catalog.sqlite")).expect("db");
+    let (state, reason, path): (String, String, String) = conn
+        .query_row("SELECT state, stop_reason, file_path FROM episodes", [], |r| {
+            Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+        })
+        .expect("the torn take's row");
+    assert_eq!(state, "failed");
+    assert!(reason.starts_with("quarantined: ") && reason.contains("CRC"), "{reason}");
+    assert_eq!(path, format!("quarantine/rig-1/{name}"));
+
+    // The next take records.
+    let out = simulate_one_take(&server);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(server.wait_for_log("episode written", Duration::from_secs(30)), "{}", server.log());
+    let complete: u32 = conn
+        .query_row("SELECT COUNT(*) FROM episodes WHERE state = 'complete'", [], |r| r.get(0))
+        .expect("count");
+    assert_eq!(complete, 1, "{}", server.log());
 }
 
 /// Mounts a small tmpfs (needs root, as CI runs); `None` with the reason where that is not

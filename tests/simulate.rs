@@ -80,3 +80,42 @@ fn a_simulated_session_is_counted_exactly_by_the_server() {
     assert_eq!(session["format"], "vrgps-sim-truth/1");
     assert_eq!(session["clock_drift_ppm"], 80.0);
 }
+
+/// A restarted headset app's clock starts again from zero (the Unity client's is a
+/// Stopwatch started with the app), and the camera node's frame numbers with it: two
+/// simulated sessions, one after the other into one server, each record their take.
+#[test]
+fn a_second_session_with_its_clocks_started_again_records_its_take_too() {
+    let server = RunningServer::start();
+    for run in 1..=2 {
+        let output = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+            .args(["simulate", "--fast", "--takes", "1", "--width", "212", "--height", "120"])
+            .arg("--server")
+            .arg(server.http.to_string())
+            .arg("--zenoh-connect")
+            .arg(format!("tcp/127.0.0.1:{}", server.zenoh_port))
+            .env("VRGPS_LOG", "warn")
+            .output()
+            .expect("run vrgps simulate");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(output.status.success(), "session {run}: {stderr}\n{}", server.log());
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        while server.log().matches("episode written").count() < run {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "session {run} recorded no take:\n{}",
+                server.log()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+    let conn = rusqlite::Connection::open(server.data_path().join("catalog.sqlite")).expect("db");
+    let takes: Vec<(u32, String)> = conn
+        .prepare("SELECT take, state FROM episodes ORDER BY started_ns")
+        .expect("query")
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+        .expect("rows")
+        .collect::<Result<_, _>>()
+        .expect("rows");
+    assert_eq!(takes, vec![(1, "complete".to_owned()), (2, "complete".to_owned())]);
+}

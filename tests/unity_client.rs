@@ -153,3 +153,59 @@ fn the_csharp_core_records_takes_and_survives_a_server_restart() {
     // Three seconds at 30 fps, and more: the pre-roll.
     assert!(frames_a >= 80 && frames_b >= 80, "{frames_a} and {frames_b} frames");
 }
+
+/// The app restarted on the headset: a second `HeadlessHeadset.exe` process, whose
+/// Stopwatch clock starts again from zero, against the same server. Its take records as
+/// the first one did.
+#[test]
+fn a_restarted_csharp_core_records_its_take_too() {
+    let exe = headless();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("data");
+    let (http_port, zenoh_port) = (common::free_port(), common::free_port());
+    let (server, cam) = start(&data, http_port, zenoh_port);
+    let url = format!("ws://127.0.0.1:{http_port}/v1/rigs/rig-1/headset");
+    let mut episodes = Vec::new();
+    for (run, object) in [(1, "door-0601"), (2, "door-0602")] {
+        let child = Command::new("mono")
+            .arg(&exe)
+            .args([url.as_str(), "rig-1-dev-token", object, object, "3", "once"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("mono: .ci/run installs mono-runtime");
+        let mut client = Killed(child);
+        let (tx, lines) = mpsc::channel();
+        let stdout = client.0.stdout.take().expect("stdout");
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut seen = Vec::new();
+        let stopped = expect(&lines, &mut seen, "take1 stopped", Duration::from_secs(60));
+        expect(&lines, &mut seen, "done", Duration::from_secs(10));
+        assert!(client.0.wait().expect("wait").success(), "run {run}: {}", seen.join("\n"));
+        episodes.push(stopped.rsplit("episode=").next().unwrap_or_default().to_owned());
+    }
+    drop(cam);
+    let (status, log) = server.terminate();
+    assert!(status.success(), "{log}");
+    // Each take started at its pinch (or the command it sends), not seconds later when the
+    // pose's recording flag finally lay far enough past the old session's stop.
+    let starts: Vec<&str> = log.lines().filter(|l| l.contains("take started")).collect();
+    assert_eq!(starts.len(), 2, "{log}");
+    assert!(starts.iter().all(|l| !l.contains("PoseFlag")), "{starts:#?}");
+    let conn = rusqlite::Connection::open(data.join("catalog.sqlite")).expect("catalog");
+    for (id, object) in episodes.iter().zip(["door-0601", "door-0602"]) {
+        let (got, state, frames): (String, String, u64) = conn
+            .query_row("SELECT object_id, state, frames FROM episodes WHERE id = ?1", [id], |r| {
+                Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+            })
+            .unwrap_or_else(|e| panic!("episode {id:?}: {e}\n{log}"));
+        assert_eq!((got.as_str(), state.as_str()), (object, "complete"));
+        assert!(frames >= 80, "{frames} frames");
+    }
+}

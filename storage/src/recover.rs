@@ -1,7 +1,7 @@
 //! `verify` and `recover`: what a reader can trust in an episode file, and a valid file
 //! rebuilt from what can be read of a torn one.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashSet};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
@@ -212,8 +212,11 @@ struct Output<'x> {
     path: &'x Path,
     writer: mcap::Writer<BufWriter<File>>,
     replaced: Vec<&'x str>,
-    /// Added channels' messages, in time order, not yet written.
-    pending: std::iter::Peekable<std::vec::IntoIter<(u64, u16, &'x [u8])>>,
+    /// Added channels' messages not yet written, by log time.
+    pending: BTreeMap<u64, Vec<(u16, &'x [u8])>>,
+    /// The log times of the input's messages: an added message at one of these goes into
+    /// that time's group (its frame's chunk), whatever the order of the input.
+    input_times: HashSet<u64>,
     /// Topic by channel id, of the channels written.
     topics: BTreeMap<u16, String>,
     schemas: BTreeSet<u16>,
@@ -230,12 +233,16 @@ struct Output<'x> {
 }
 
 impl<'x> Output<'x> {
-    fn create(path: &'x Path, extra: &'x [ExtraChannel]) -> Result<Self, StorageError> {
+    fn create(
+        path: &'x Path,
+        extra: &'x [ExtraChannel],
+        input_times: HashSet<u64>,
+    ) -> Result<Self, StorageError> {
         let file = File::create(path).map_err(StorageError::io(path))?;
         let mut writer = crate::episode::mcap_options(true)
             .create(BufWriter::new(file))
             .map_err(StorageError::mcap(path))?;
-        let mut pending = Vec::new();
+        let mut pending: BTreeMap<u64, Vec<(u16, &[u8])>> = BTreeMap::new();
         let mut topics = BTreeMap::new();
         let mut schemas = BTreeSet::new();
         for (k, c) in extra.iter().enumerate() {
@@ -254,14 +261,16 @@ impl<'x> Output<'x> {
                 .map_err(StorageError::mcap(path))?;
             schemas.insert(id);
             topics.insert(id, c.topic.clone());
-            pending.extend(c.messages.iter().map(|(t, m)| (*t, id, m.as_slice())));
+            for (t, m) in &c.messages {
+                pending.entry(*t).or_default().push((id, m.as_slice()));
+            }
         }
-        pending.sort_by_key(|(t, id, _)| (*t, *id));
         Ok(Output {
             path,
             writer,
             replaced: extra.iter().map(|c| c.topic.as_str()).collect(),
-            pending: pending.into_iter().peekable(),
+            pending,
+            input_times,
             topics,
             schemas,
             group: Vec::new(),
@@ -336,15 +345,37 @@ impl<'x> Output<'x> {
         }
     }
 
-    /// Writes the gathered group, after the added messages up to its time, in one chunk.
+    /// Writes the gathered group in one chunk, with the added messages of its time and,
+    /// before them, the earlier added messages that belong to no input message's time.
     fn write_group(&mut self) -> Result<(), StorageError> {
-        let upto = self.group.first().map_or(u64::MAX, |(h, _)| h.log_time);
-        let mut extras = Vec::new();
-        while let Some(item) = self.pending.next_if(|(t, ..)| *t <= upto) {
-            extras.push(item);
+        let Some(upto) = self.group.first().map(|(h, _)| h.log_time) else {
+            return Ok(());
+        };
+        let mut extras: Vec<(u64, u16, &[u8])> = Vec::new();
+        let loose: Vec<u64> = self
+            .pending
+            .range(..upto)
+            .map(|(t, _)| *t)
+            .filter(|t| !self.input_times.contains(t))
+            .collect();
+        for t in loose.into_iter().chain(std::iter::once(upto)) {
+            for (id, data) in self.pending.remove(&t).unwrap_or_default() {
+                extras.push((t, id, data));
+            }
         }
+        let group = std::mem::take(&mut self.group);
+        self.write_messages(&extras, &group)
+    }
+
+    /// Writes added messages then input messages, closing the chunk first if they would
+    /// take it past the limit.
+    fn write_messages(
+        &mut self,
+        extras: &[(u64, u16, &[u8])],
+        group: &[(MessageHeader, Vec<u8>)],
+    ) -> Result<(), StorageError> {
         let size: usize = extras.iter().map(|(.., d)| d.len() + MESSAGE_OVERHEAD).sum::<usize>()
-            + self.group.iter().map(|(_, d)| d.len() + MESSAGE_OVERHEAD).sum::<usize>();
+            + group.iter().map(|(_, d)| d.len() + MESSAGE_OVERHEAD).sum::<usize>();
         let path = self.path;
         if self.chunk_bytes > 0 && self.chunk_bytes + size > crate::episode::CHUNK_BYTES {
             self.writer.flush().map_err(StorageError::mcap(path))?;
@@ -354,23 +385,26 @@ impl<'x> Output<'x> {
         for (t, id, data) in extras {
             self.sequence += 1;
             let header = MessageHeader {
-                channel_id: id,
+                channel_id: *id,
                 sequence: self.sequence,
-                log_time: t,
-                publish_time: t,
+                log_time: *t,
+                publish_time: *t,
             };
             self.writer.write_to_known_channel(&header, data).map_err(StorageError::mcap(path))?;
         }
-        for (header, data) in self.group.drain(..) {
-            self.writer.write_to_known_channel(&header, &data).map_err(StorageError::mcap(path))?;
+        for (header, data) in group {
+            self.writer.write_to_known_channel(header, data).map_err(StorageError::mcap(path))?;
         }
         Ok(())
     }
 
     fn finish(mut self) -> Result<EpisodeStats, StorageError> {
         self.write_group()?;
-        while self.pending.peek().is_some() {
-            self.write_group()?;
+        // Added messages at no input message's time, or after the last: a group each.
+        while let Some((t, items)) = self.pending.pop_first() {
+            let extras: Vec<(u64, u16, &[u8])> =
+                items.into_iter().map(|(id, d)| (t, id, d)).collect();
+            self.write_messages(&extras, &[])?;
         }
         let path = self.path;
         self.writer.finish().map_err(StorageError::mcap(path))?;
@@ -397,8 +431,19 @@ fn rewrite(
     // First the findings, and the summary's schemas and channels (trusted only if the
     // summary's CRC verifies): a chunk lost early need not take its channels with it.
     let mut summary_defs: Vec<(u8, Vec<u8>)> = Vec::new();
+    let mut input_times: HashSet<u64> = HashSet::new();
     let first = walker.walk::<std::convert::Infallible>(bytes, &mut |event| {
-        if let Event::Record {
+        if let Event::Chunk { records } = event {
+            // A message's body: channel (2), sequence (4), log time (8), …
+            input_times.extend(
+                ChunkRecords(records, 0)
+                    .flatten()
+                    .filter(|(opcode, _)| *opcode == op::MESSAGE)
+                    .filter_map(|(_, body)| {
+                        Some(u64::from_le_bytes(body.get(6..14)?.try_into().ok()?))
+                    }),
+            );
+        } else if let Event::Record {
             opcode: opcode @ (op::SCHEMA | op::CHANNEL),
             body,
             in_summary: true,
@@ -423,7 +468,7 @@ fn rewrite(
     // Records outside chunks with no CRC of their own (metadata) are proven only by the
     // data section's CRC; a torn file records none, and its records are taken as read.
     let trust_data = first.data_section_verified || !first.data_end_found;
-    let mut out = Output::create(output, extra)?;
+    let mut out = Output::create(output, extra, input_times)?;
     if first.summary_verified {
         // Schemas first: channels refer to them.
         summary_defs.sort_by_key(|(opcode, _)| *opcode);

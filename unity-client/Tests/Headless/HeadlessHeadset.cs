@@ -103,7 +103,7 @@ public static class HeadlessHeadset
     {
         if (args.Length < 4)
         {
-            Console.Error.WriteLine("usage: HeadlessHeadset.exe URL TOKEN OBJECT_1 OBJECT_2 [TAKE_SECONDS]");
+            Console.Error.WriteLine("usage: HeadlessHeadset.exe URL TOKEN OBJECT_1 OBJECT_2 [TAKE_SECONDS [once]]");
             return 2;
         }
         double takeS = args.Length > 4 ? double.Parse(args[4], System.Globalization.CultureInfo.InvariantCulture) : 3;
@@ -128,6 +128,15 @@ public static class HeadlessHeadset
             WaitFor(() => client.Session.PendingCount == 0, 10, "acks of select " + select + " and view " + view);
             Thread.Sleep(300);
             Take(client, "take1", takeS);
+            if (args.Length > 5 && args[5] == "once")
+            {
+                // One take, then the app quits (a restart runs it again, its clock from zero).
+                streaming = false;
+                Say("dropped_stream_messages=" + client.Queue.Dropped);
+                client.Stop();
+                Say("done");
+                return 0;
+            }
             Say("ready-for-restart");
             WaitFor(() => client.State != ConnectionState.Connected, 60, "the server to go away");
             Say("lost connection");

@@ -1,0 +1,105 @@
+//! The labelling rewrite (`amend_take`) keeps the episode writer's guarantees: one
+//! frame's records (its images, its index, and the labels and segmentation added for it)
+//! in one chunk, and chunks closed before they pass 4 MiB; so a torn copy of a rewritten
+//! episode recovers whole frames only.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use vrgps_sim::session::{Session, SimConfig};
+use vrgps_storage::{EpisodeFacts, EpisodeWriter, ExtraChannel, WriterOptions};
+
+const FOUR_MIB: u64 = 4 << 20;
+
+#[test]
+fn a_rewritten_episode_keeps_each_frame_in_one_chunk_and_chunks_under_4_mib() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = SimConfig { width: 424, height: 240, takes: 1, ..SimConfig::default() };
+    let t0 = 1_800_000_000_000_000_000i64;
+    let mut session = Session::new(config, t0);
+    let (messages, _) = session.received_messages();
+    let facts = EpisodeFacts {
+        episode_id: "take".into(),
+        rig: "rig-1".into(),
+        take: 1,
+        object_id: session.object_id().into(),
+        part_class: "lid".into(),
+        view_index: 0,
+        annotator: "sim".into(),
+        camera_serial: "SIM".into(),
+        headset_device: "quest".into(),
+        started_host_ns: t0,
+        calibration_id: String::new(),
+    };
+    let options = WriterOptions::new(std::time::Duration::from_secs(1), true, true);
+    let mut w = EpisodeWriter::create(dir.path(), &facts, "{}", None, &options).expect("create");
+    for (t, m) in messages.iter().filter(|(t, _)| *t < t0 + 4_000_000_000) {
+        w.write(*t, m).expect("write");
+    }
+    let path = w.finish().expect("finish").path;
+    // Labels and a mask-sized channel at every frame's time, as the labeller adds them.
+    let (_, _, frames) = vrgps_storage::amend_take(&path, |take| {
+        let times: Vec<u64> = take
+            .messages
+            .iter()
+            .filter(|(_, m)| matches!(m, vrgps_protocol::Message::RgbdFrame(_)))
+            .map(|(t, _)| *t as u64)
+            .collect();
+        let channel = |topic: &str, bytes: usize| ExtraChannel {
+            topic: topic.into(),
+            schema_name: "x".into(),
+            schema_encoding: "jsonschema".into(),
+            schema_data: b"{}".to_vec(),
+            message_encoding: "json".into(),
+            messages: times.iter().map(|t| (*t, vec![b'1'; bytes])).collect(),
+        };
+        Ok((vec![channel("/gps/labels", 900), channel("/segment/info", 60_000)], times.len()))
+    })
+    .expect("amend");
+    assert!(frames > 100, "{frames} frames");
+    let bytes = std::fs::read(&path).expect("read");
+    let summary = mcap::Summary::read(&bytes).expect("summary").expect("a summary");
+    assert!(summary.chunk_indexes.len() > 10, "{} chunks", summary.chunk_indexes.len());
+    // Frame time → the chunks its records are in.
+    let mut chunks_of: BTreeMap<u64, BTreeSet<usize>> = BTreeMap::new();
+    let frame_topics = [
+        "/camera/colour_raw",
+        "/camera/depth",
+        "/vrgps/raw/rgbd_frame",
+        "/gps/labels",
+        "/segment/info",
+    ];
+    for (k, index) in summary.chunk_indexes.iter().enumerate() {
+        let mut times = BTreeSet::new();
+        for m in summary.stream_chunk(&bytes, index).expect("chunk") {
+            let m = m.expect("message");
+            if frame_topics.contains(&m.channel.topic.as_str()) {
+                chunks_of.entry(m.log_time).or_default().insert(k);
+                times.insert(m.log_time);
+            }
+        }
+        assert!(
+            index.uncompressed_size <= FOUR_MIB || times.len() <= 1,
+            "chunk {k}: {} bytes holding {} frames",
+            index.uncompressed_size,
+            times.len()
+        );
+    }
+    let split: Vec<_> = chunks_of.iter().filter(|(_, c)| c.len() > 1).collect();
+    assert!(split.is_empty(), "frames split across chunks: {split:?}");
+    assert_eq!(chunks_of.len(), frames);
+
+    // Torn copies recover whole frames: as many colour images as depth images, indexes,
+    // labels.
+    let torn = dir.path().join("torn.mcap.part");
+    let out = dir.path().join("torn.mcap");
+    for k in 1..=12 {
+        std::fs::write(&torn, &bytes[..bytes.len() * k / 13]).expect("write");
+        let _ = std::fs::remove_file(&out);
+        let Ok(report) = vrgps_storage::recover(&torn, &out) else { continue };
+        assert!(report.lost, "{report:?}");
+        let verified = vrgps_storage::verify(&out).expect("verify");
+        let count = |t: &str| verified.channels.get(t).copied().unwrap_or(0);
+        let counts: Vec<u64> = frame_topics.iter().map(|t| count(t)).collect();
+        assert!(counts.iter().all(|c| *c == counts[0]), "cut at {k}/13: {counts:?}");
+    }
+}
