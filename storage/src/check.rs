@@ -424,8 +424,8 @@ impl Walker {
                     }
                     break;
                 }
-                op::ATTACHMENT => match mcap::parse_record(op::ATTACHMENT, body) {
-                    Ok(_) => visit(Event::Record { opcode, body, in_summary })?,
+                op::ATTACHMENT => match check_attachment(body) {
+                    Ok(()) => visit(Event::Record { opcode, body, in_summary })?,
                     Err(e) => walk.damage(pos, format!("attachment at {pos}: {e}")),
                 },
                 op::CHUNK_INDEX if in_summary => {
@@ -452,6 +452,26 @@ impl Walker {
         }
         Ok(walk)
     }
+}
+
+/// An attachment record's fields, each length checked against the record, and its CRC
+/// (over everything before it) when it records one.
+fn check_attachment(body: &[u8]) -> Result<(), String> {
+    // log time (8), create time (8), name, media type, data length (8), data, CRC (4).
+    let (_, at) = string_at(body, 16).ok_or("its name overruns it")?;
+    let (_, at) = string_at(body, at).ok_or("its media type overruns it")?;
+    let data_len = u64_at(body, at).ok_or("cut short")?;
+    let crc_at = usize::try_from(data_len).ok().and_then(|n| (at + 8).checked_add(n));
+    if crc_at.and_then(|c| c.checked_add(4)) != Some(body.len()) {
+        return Err(format!("its data claims {data_len} bytes of a {}-byte record", body.len()));
+    }
+    let crc_at = body.len() - 4;
+    let saved = u32_at(body, crc_at).ok_or("cut short")?;
+    let computed = crc32fast::hash(&body[..crc_at]);
+    if saved != 0 && saved != computed {
+        return Err(format!("its CRC is {saved:08x}, its bytes' {computed:08x}"));
+    }
+    Ok(())
 }
 
 /// The records of a decompressed chunk, each length checked against the chunk.
@@ -501,4 +521,48 @@ fn tail_data_end(bytes: &[u8]) -> Option<usize> {
     let data_end =
         if summary_start == 0 { footer } else { summary_start }.checked_sub(DATA_END_LEN)?;
     (data_end >= MAGIC.len() && bytes[data_end] == op::DATA_END).then_some(data_end)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_attachment_whose_data_overruns_its_crc_is_damage_not_a_panic() {
+        let mut body = vec![0u8; 16];
+        body.extend_from_slice(&1u32.to_le_bytes());
+        body.push(b'a');
+        body.extend_from_slice(&0u32.to_le_bytes());
+        body.extend_from_slice(&2u64.to_le_bytes());
+        body.extend_from_slice(b"xy"); // no room for the CRC
+        assert!(check_attachment(&body).is_err());
+        body.extend_from_slice(&0u32.to_le_bytes());
+        assert_eq!(check_attachment(&body), Ok(()), "CRC 0: none recorded");
+    }
+
+    #[test]
+    fn garbage_and_short_files_are_torn_or_damaged_never_a_panic() {
+        let mut walker = Walker::new(Limits::default());
+        for bytes in
+            [&b""[..], b"\x89MCAP0\r", b"not an mcap file at all", b"\x89MCAP0\r\n\x06\xff\xff"]
+        {
+            let walk = walker.walk::<()>(bytes, &mut |_| Ok(())).expect("walk");
+            assert!(!walk.is_clean(), "{bytes:?}");
+        }
+        // A chunk claiming more than the limit is not decompressed.
+        let mut chunk = vec![0u8; 16];
+        chunk.extend_from_slice(&u64::MAX.to_le_bytes());
+        chunk.extend_from_slice(&1u32.to_le_bytes());
+        chunk.extend_from_slice(&4u32.to_le_bytes());
+        chunk.extend_from_slice(b"zstd");
+        chunk.extend_from_slice(&3u64.to_le_bytes());
+        chunk.extend_from_slice(b"abc");
+        let mut file = MAGIC.to_vec();
+        file.push(op::CHUNK);
+        file.extend_from_slice(&(chunk.len() as u64).to_le_bytes());
+        file.extend_from_slice(&chunk);
+        let walk = walker.walk::<()>(&file, &mut |_| Ok(())).expect("walk");
+        assert_eq!(walk.chunks_dropped, 1);
+        assert!(walk.damage[0].what.contains("over the limit"), "{:?}", walk.damage);
+    }
 }

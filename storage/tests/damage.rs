@@ -243,7 +243,7 @@ fn damaged_copies_are_found_as_the_mcap_reader_finds_them_and_recovered_without_
             }
         }
     }
-    eprintln!("{copies} copies (seed {seed}): {outcomes:?}");
+    eprintln!("{copies} copies of {} chunks (seed {seed}): {outcomes:?}", chunks.len());
 }
 
 /// A chunk's first record's length made enormous, the chunk recompressed with its old CRC
