@@ -220,11 +220,16 @@ impl Walker {
         ChunkResult::Verified
     }
 
-    /// The next offset after `from` (before `end`) where a chunk that verifies starts.
+    /// The next offset after `from` (before `end`) where a record that proves itself whole
+    /// by its own CRC starts: a chunk, or an attachment.
     fn resync(&mut self, bytes: &[u8], from: usize, end: usize) -> Option<usize> {
         let mut at = from;
         while at + RECORD_HEAD <= end {
-            let Some(k) = bytes[at..end].iter().position(|b| *b == op::CHUNK) else { break };
+            let Some(k) =
+                bytes[at..end].iter().position(|b| *b == op::CHUNK || *b == op::ATTACHMENT)
+            else {
+                break;
+            };
             let pos = at + k;
             at = pos + 1;
             let Some(len) = u64_at(bytes, pos + 1) else { break };
@@ -234,6 +239,15 @@ impl Walker {
                 continue;
             };
             if stop > end {
+                continue;
+            }
+            if bytes[pos] == op::ATTACHMENT {
+                let body = &bytes[pos + RECORD_HEAD..stop];
+                if u32_at(body, body.len().saturating_sub(4)).is_some_and(|crc| crc != 0)
+                    && check_attachment(body).is_ok()
+                {
+                    return Some(pos);
+                }
                 continue;
             }
             let Ok(fields) = chunk_fields(&bytes[pos + RECORD_HEAD..stop]) else { continue };

@@ -217,9 +217,11 @@ struct Output<'x> {
     /// The log times of the input's messages: an added message at one of these goes into
     /// that time's group (its frame's chunk), whatever the order of the input.
     input_times: HashSet<u64>,
-    /// Topic by channel id, of the channels written.
+    /// Topic by channel id, of the input's channels written.
     topics: BTreeMap<u16, String>,
     schemas: BTreeSet<u16>,
+    /// Ids of the added channels (an input channel with one of them is an earlier amend's).
+    extra_ids: BTreeSet<u16>,
     /// The group being gathered: its log time and messages.
     group: Vec<(MessageHeader, Vec<u8>)>,
     chunk_bytes: usize,
@@ -243,8 +245,9 @@ impl<'x> Output<'x> {
             .create(BufWriter::new(file))
             .map_err(StorageError::mcap(path))?;
         let mut pending: BTreeMap<u64, Vec<(u16, &[u8])>> = BTreeMap::new();
-        let mut topics = BTreeMap::new();
+        let topics = BTreeMap::new();
         let mut schemas = BTreeSet::new();
+        let mut extra_ids = BTreeSet::new();
         for (k, c) in extra.iter().enumerate() {
             let id = EXTRA_IDS + k as u16;
             writer
@@ -260,7 +263,7 @@ impl<'x> Output<'x> {
                 })
                 .map_err(StorageError::mcap(path))?;
             schemas.insert(id);
-            topics.insert(id, c.topic.clone());
+            extra_ids.insert(id);
             for (t, m) in &c.messages {
                 pending.entry(*t).or_default().push((id, m.as_slice()));
             }
@@ -273,6 +276,7 @@ impl<'x> Output<'x> {
             input_times,
             topics,
             schemas,
+            extra_ids,
             group: Vec::new(),
             chunk_bytes: 0,
             sequence: 0,
@@ -308,7 +312,10 @@ impl<'x> Output<'x> {
                 Ok(())
             }
             Record::Channel(c) => {
-                if self.replaced.contains(&c.topic.as_str()) || self.topics.contains_key(&c.id) {
+                if self.replaced.contains(&c.topic.as_str())
+                    || self.topics.contains_key(&c.id)
+                    || self.extra_ids.contains(&c.id)
+                {
                     return Ok(());
                 }
                 if c.schema_id != 0 && !self.schemas.contains(&c.schema_id) {

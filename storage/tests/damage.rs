@@ -302,3 +302,25 @@ fn poison_first_chunk(original: &[u8]) -> Vec<u8> {
     out.extend_from_slice(&original[end..]);
     out
 }
+
+/// A take torn before its first chunk closed holds its header, metadata and attachments
+/// but no message: nothing usable, never a "recovered" episode of 0 frames.
+#[test]
+fn a_take_torn_before_its_first_chunk_is_nothing_readable() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let original = episode(dir.path());
+    let summary = mcap::Summary::read(&original).expect("summary").expect("summary");
+    let mut starts: Vec<usize> =
+        summary.chunk_indexes.iter().map(|c| c.chunk_start_offset as usize).collect();
+    starts.sort_unstable();
+    let copy = dir.path().join("early.mcap.part");
+    // Before the first chunk (the channels), inside it, and after it (with the metadata and
+    // attachments) but before the first chunk of messages.
+    for cut in [starts[0], starts[0] + 100, starts[1]] {
+        std::fs::write(&copy, &original[..cut]).expect("write");
+        let report = vrgps_storage::verify(&copy).expect("verify");
+        assert!(report.problems.iter().any(|p| p.contains("torn")), "{:?}", report.problems);
+        let e = vrgps_storage::recover(&copy, &dir.path().join("early.mcap")).expect_err("empty");
+        assert!(e.to_string().contains("nothing readable"), "{e}");
+    }
+}

@@ -37,24 +37,34 @@ fn a_rewritten_episode_keeps_each_frame_in_one_chunk_and_chunks_under_4_mib() {
     }
     let path = w.finish().expect("finish").path;
     // Labels and a mask-sized channel at every frame's time, as the labeller adds them.
-    let (_, _, frames) = vrgps_storage::amend_take(&path, |take| {
-        let times: Vec<u64> = take
-            .messages
-            .iter()
-            .filter(|(_, m)| matches!(m, vrgps_protocol::Message::RgbdFrame(_)))
-            .map(|(t, _)| *t as u64)
-            .collect();
-        let channel = |topic: &str, bytes: usize| ExtraChannel {
-            topic: topic.into(),
-            schema_name: "x".into(),
-            schema_encoding: "jsonschema".into(),
-            schema_data: b"{}".to_vec(),
-            message_encoding: "json".into(),
-            messages: times.iter().map(|t| (*t, vec![b'1'; bytes])).collect(),
-        };
-        Ok((vec![channel("/gps/labels", 900), channel("/segment/info", 60_000)], times.len()))
-    })
-    .expect("amend");
+    let amend = |path: &std::path::Path| {
+        vrgps_storage::amend_take(path, |take| {
+            let times: Vec<u64> = take
+                .messages
+                .iter()
+                .filter(|(_, m)| matches!(m, vrgps_protocol::Message::RgbdFrame(_)))
+                .map(|(t, _)| *t as u64)
+                .collect();
+            let channel = |topic: &str, bytes: usize| ExtraChannel {
+                topic: topic.into(),
+                schema_name: "x".into(),
+                schema_encoding: "jsonschema".into(),
+                schema_data: b"{}".to_vec(),
+                message_encoding: "json".into(),
+                messages: times.iter().map(|t| (*t, vec![b'1'; bytes])).collect(),
+            };
+            Ok((vec![channel("/gps/labels", 900), channel("/segment/info", 60_000)], times.len()))
+        })
+        .expect("amend")
+        .2
+    };
+    let frames = amend(&path);
+    // Labelled twice: one set of labels, the first set replaced.
+    assert_eq!(amend(&path), frames);
+    let report = vrgps_storage::verify(&path).expect("verify");
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+    assert_eq!(report.channels["/gps/labels"], frames as u64);
+    assert_eq!(report.channels["/segment/info"], frames as u64);
     assert!(frames > 100, "{frames} frames");
     let bytes = std::fs::read(&path).expect("read");
     let summary = mcap::Summary::read(&bytes).expect("summary").expect("a summary");
