@@ -381,6 +381,17 @@ impl Walker {
                         }
                     }
                 }
+                // A data end record is 4 bytes, and where the footer says it is: one
+                // anywhere else is a damaged opcode, and the chunks after it still count.
+                op::DATA_END if !in_summary && (claimed != 4 || tail.is_some_and(|t| t != pos)) => {
+                    match lost(&mut walk, self, pos, format!("a stray data end record at {pos}")) {
+                        Some(n) => {
+                            pos = n;
+                            continue;
+                        }
+                        None => break,
+                    }
+                }
                 op::DATA_END if !in_summary => {
                     walk.data_end_found = true;
                     match u32_at(body, 0) {
@@ -401,6 +412,17 @@ impl Walker {
                     }
                     in_summary = true;
                     summary_start = Some(next);
+                }
+                // The footer ends the file (but for its magic): one anywhere else is a
+                // damaged opcode.
+                op::FOOTER if claimed != 20 || next + MAGIC.len() < len => {
+                    match lost(&mut walk, self, pos, format!("a stray footer at {pos}")) {
+                        Some(n) => {
+                            pos = n;
+                            continue;
+                        }
+                        None => break,
+                    }
                 }
                 op::FOOTER => {
                     ended = true;

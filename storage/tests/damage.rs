@@ -180,6 +180,9 @@ fn damaged_copies_are_found_as_the_mcap_reader_finds_them_and_recovered_without_
     let copy = dir.path().join("copy.mcap.part");
     let out = dir.path().join("copy.mcap");
     let mut outcomes: BTreeMap<&str, usize> = BTreeMap::new();
+    // By hand, for another judge: every copy and verify's verdict on it.
+    let dump = std::env::var_os("VRGPS_DAMAGE_DUMP").map(std::path::PathBuf::from);
+    let mut verdicts = String::new();
     for k in 0..copies {
         let (bytes, first_bad, what) = damage(&original, &mut rng, k % 3);
         let judge = mcap_finds_damage(&bytes);
@@ -191,6 +194,13 @@ fn damaged_copies_are_found_as_the_mcap_reader_finds_them_and_recovered_without_
             "copy {k} ({what}): the mcap reader says {judge:?}, verify {:?}",
             report.problems
         );
+        if let Some(dump) = &dump {
+            std::fs::create_dir_all(dump).expect("dump dir");
+            std::fs::write(dump.join(format!("{k}.mcap")), &bytes).expect("dump");
+            let line = serde_json::json!({"copy": k, "what": what, "first_bad": first_bad,
+                "problems": report.problems, "mcap_crate": judge});
+            verdicts.push_str(&format!("{line}\n"));
+        }
         let _ = std::fs::remove_file(&out);
         let kept_before: BTreeSet<&Key> = chunks
             .iter()
@@ -242,6 +252,9 @@ fn damaged_copies_are_found_as_the_mcap_reader_finds_them_and_recovered_without_
                 *outcomes.entry("nothing readable").or_default() += 1;
             }
         }
+    }
+    if let Some(dump) = &dump {
+        std::fs::write(dump.join("verdicts.jsonl"), verdicts).expect("verdicts");
     }
     eprintln!("{copies} copies of {} chunks (seed {seed}): {outcomes:?}", chunks.len());
 }
@@ -322,5 +335,29 @@ fn a_take_torn_before_its_first_chunk_is_nothing_readable() {
         assert!(report.problems.iter().any(|p| p.contains("torn")), "{:?}", report.problems);
         let e = vrgps_storage::recover(&copy, &dir.path().join("early.mcap")).expect_err("empty");
         assert!(e.to_string().contains("nothing readable"), "{e}");
+    }
+}
+
+/// A chunk's opcode flipped into a footer's or a data end's: the chunks after it are still
+/// found and kept (the walk does not take the stray record for the end of the data).
+#[test]
+fn a_chunk_whose_opcode_reads_as_the_end_does_not_end_the_walk() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let original = episode(dir.path());
+    let summary = mcap::Summary::read(&original).expect("summary").expect("summary");
+    let total = summary.chunk_indexes.len() as u64;
+    let mut starts: Vec<usize> =
+        summary.chunk_indexes.iter().map(|c| c.chunk_start_offset as usize).collect();
+    starts.sort_unstable();
+    let copy = dir.path().join("stray.mcap");
+    let out = dir.path().join("stray.recovered.mcap");
+    for opcode in [op::FOOTER, op::DATA_END] {
+        let mut bytes = original.clone();
+        bytes[starts[5]] = opcode;
+        std::fs::write(&copy, &bytes).expect("write");
+        assert!(!vrgps_storage::verify(&copy).expect("verify").problems.is_empty());
+        let r = vrgps_storage::recover(&copy, &out).expect("recover");
+        assert!(r.lost, "{r:?}");
+        assert_eq!(r.chunks_kept, total - 1, "opcode {opcode}: {r:?}");
     }
 }
