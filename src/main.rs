@@ -478,6 +478,12 @@ async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
 
     vrgps_transport::validate_rig_id(&args.rig)?;
     let mut recording = vrgps_realsense::Recording::open(&args.file)?;
+    // As the camera node does: an unregistered recording that cannot be placed in colour is
+    // refused with one line and exit 2, before anything is published.
+    if let Err(e @ vrgps_realsense::RealsenseError::NoExtrinsics) = recording.camera_info(0) {
+        eprintln!("vrgps import-realsense: {}: {e}", args.file.display());
+        std::process::exit(2);
+    }
     let settings = vrgps_transport::ZenohSettings {
         listen: Vec::new(),
         connect: args.zenoh_connect.clone(),

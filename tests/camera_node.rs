@@ -263,3 +263,113 @@ fn truncated_and_foreign_files_are_refused_with_a_reason() {
         );
     }
 }
+
+/// What `tests/python/extrinsics_oracle.py` printed.
+fn oracle(dir: &Path, extrinsics: bool) -> (PathBuf, serde_json::Value) {
+    let path = dir.join(if extrinsics { "unregistered.db3" } else { "no-extrinsics.db3" });
+    let out = Command::new(venv_bin("python"))
+        .arg(root().join("tests/python/extrinsics_oracle.py"))
+        .arg(&path)
+        .args((!extrinsics).then_some("--no-extrinsics"))
+        .output()
+        .expect("run extrinsics_oracle.py");
+    assert!(out.status.success(), "oracle: {}", String::from_utf8_lossy(&out.stderr));
+    (path, serde_json::from_slice(&out.stdout).expect("the oracle's JSON"))
+}
+
+/// A depth pixel through the published numbers: deprojected with the depth intrinsics,
+/// moved by `colour_from_depth`, projected with the colour intrinsics.
+fn depth_pixel_in_colour(info: &CameraInfo, u: f64, v: f64, depth_m: f64) -> [f64; 2] {
+    use vrgps_geometry::camera::CameraModel;
+    let depth = CameraModel::from_intrinsics(&info.depth).expect("depth intrinsics");
+    let colour = CameraModel::from_intrinsics(&info.colour).expect("colour intrinsics");
+    let p = depth.deproject([u, v], depth_m);
+    let e = &info.colour_from_depth;
+    let r = |i: usize| f64::from(e.rotation[i]);
+    let t = |i: usize| f64::from(e.translation_m[i]);
+    let q = vrgps_geometry::math::Point3::new(
+        r(0) * p.x + r(1) * p.y + r(2) * p.z + t(0),
+        r(3) * p.x + r(4) * p.y + r(5) * p.z + t(1),
+        r(6) * p.x + r(7) * p.y + r(8) * p.z + t(2),
+    );
+    colour.project(&q).expect("in front of the colour camera")
+}
+
+/// librealsense's own playback is the judge of its conventions: for a recording whose depth
+/// has its own intrinsics and a depth-to-colour extrinsic of 1.2° and 15 mm, the importer
+/// and the node must publish exactly the extrinsics pyrealsense2's playback returns, and a
+/// depth pixel carried into colour with the published numbers must land within 0.01 px of
+/// where librealsense puts it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unregistered_depth_is_placed_in_colour_as_librealsense_places_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (recording, truth) = oracle(dir.path(), true);
+    let listener = Listener::start().await;
+    let endpoint = format!("tcp/127.0.0.1:{}", listener.port);
+    let import = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .arg("import-realsense")
+        .arg(&recording)
+        .args(["--zenoh-connect", &endpoint])
+        .output()
+        .expect("run the importer");
+    assert!(import.status.success(), "import: {}", String::from_utf8_lossy(&import.stderr));
+    let (by_import, _) = listener.take(6);
+    let node = Command::new(venv_bin("vrgps-camera"))
+        .arg("--playback")
+        .arg(&recording)
+        .args(["--fast", "--colour", "rgb8", "--connect", &endpoint])
+        .output()
+        .expect("run the camera node");
+    assert!(node.status.success(), "node: {}", String::from_utf8_lossy(&node.stderr));
+    let (by_node, _) = listener.take(6);
+    let playback = &truth["playback"];
+    let number = |v: &serde_json::Value| v.as_f64().expect("a number");
+    for (who, info) in [("importer", &by_import[0]), ("node", &by_node[0])] {
+        let e = &info.colour_from_depth;
+        for (k, want) in playback["rotation"].as_array().expect("rotation").iter().enumerate() {
+            let got = f64::from(e.rotation[k]);
+            assert!((got - number(want)).abs() < 1e-6, "{who}: rotation[{k}] {got} vs {want}");
+        }
+        for (k, want) in playback["translation_m"].as_array().expect("t").iter().enumerate() {
+            let got = f64::from(e.translation_m[k]);
+            assert!((got - number(want)).abs() < 1e-7, "{who}: translation[{k}] {got} vs {want}");
+        }
+        assert_eq!((info.depth.fx, info.depth.cx), (385.0, 158.25), "{who}: depth's own");
+        let mut worst = 0.0f64;
+        for px in truth["pixels"].as_array().expect("pixels") {
+            let px: Vec<f64> = px.as_array().expect("row").iter().map(number).collect();
+            let [u, v] = depth_pixel_in_colour(info, px[0], px[1], px[2]);
+            worst = worst.max((u - px[3]).hypot(v - px[4]));
+        }
+        assert!(worst < 0.01, "{who}: {worst} px from where librealsense puts depth pixels");
+    }
+}
+
+/// A recording whose depth is not registered to colour and whose streams have no
+/// extrinsics between them: the importer and the node both refuse it, with one line and
+/// exit 2, and publish nothing.
+#[test]
+fn a_recording_with_no_depth_to_colour_extrinsics_is_refused_by_both() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (recording, _) = oracle(dir.path(), false);
+    let port = free_port();
+    for (who, mut command) in [
+        ("importer", Command::new(env!("CARGO_BIN_EXE_vrgps"))),
+        ("node", Command::new(venv_bin("vrgps-camera"))),
+    ] {
+        if who == "importer" {
+            command.arg("import-realsense").arg(&recording);
+            command.args(["--zenoh-connect", &format!("tcp/127.0.0.1:{port}")]);
+        } else {
+            command.arg("--playback").arg(&recording);
+            command.args(["--fast", "--connect", &format!("tcp/127.0.0.1:{port}")]);
+        }
+        let out = command.output().expect("run");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{who}: {stderr}");
+        let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert_eq!(lines.len(), 1, "{who}: one line: {stderr}");
+        assert!(lines[0].contains("no depth-to-colour extrinsics"), "{who}: {stderr}");
+        assert!(!stderr.contains("Traceback"), "{who}: {stderr}");
+    }
+}

@@ -180,7 +180,12 @@ def describe(rs, device, colour_profile, depth_profile, depth_scale, fps, aligne
     if aligned:
         rotation, translation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], [0.0, 0.0, 0.0]
     else:
-        e = depth_profile.get_extrinsics_to(colour_profile)
+        try:
+            e = depth_profile.get_extrinsics_to(colour_profile)
+        except RuntimeError:
+            raise NodeError("depth is not registered to colour and the recording has no "
+                            "depth-to-colour extrinsics (its streams' tf have different "
+                            "references)", EXIT_BAD_INPUT)
         rotation = list(e.rotation)  # librealsense stores it column-major
         rotation = [rotation[c * 3 + r] for r in range(3) for c in range(3)]
         translation = list(e.translation)
@@ -234,7 +239,10 @@ def open_playback(rs, path, fast):
         source.playback = playback
     aligned = already_aligned(rs, colour_profile, depth_profile)
     scale = depth_sensor.as_depth_sensor().get_depth_scale() if depth_sensor.is_depth_sensor() else 0.001
-    source.describe = describe(rs, device, colour_profile, depth_profile, scale, fps, aligned)
+    try:
+        source.describe = describe(rs, device, colour_profile, depth_profile, scale, fps, aligned)
+    except NodeError as e:
+        raise NodeError("%s: %s" % (path, e), e.code)
     source.aligned = aligned
     if not aligned:
         log("depth in %s is not registered to colour: published unaligned, with its own "

@@ -49,4 +49,10 @@ pub enum RealsenseError {
     /// The recording lacks a stream the protocol needs.
     #[error("the recording has no {0} stream")]
     MissingStream(&'static str),
+    /// Depth is not registered to colour and nothing relates the two streams.
+    #[error(
+        "depth is not registered to colour and the recording has no depth-to-colour \
+         extrinsics (its streams' tf have different references)"
+    )]
+    NoExtrinsics,
 }

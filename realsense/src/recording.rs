@@ -37,8 +37,12 @@ pub struct Row<'a> {
 struct StreamInfo {
     fps: Option<u16>,
     intrinsics: Option<Intrinsics>,
-    /// `reference_from_stream`: rotation (librealsense's column-major order) and translation.
+    /// `stream_from_reference` (the extrinsics from the reference stream to this one):
+    /// rotation (librealsense's column-major order) and translation.
     tf: Option<([f32; 9], [f32; 3])>,
+    /// The reference of `tf` (`tf/ref_<n>`): streams with different references have no
+    /// extrinsics between them.
+    tf_reference: Option<String>,
 }
 
 /// The device's description, from the static topics that open a recording.
@@ -120,10 +124,11 @@ impl Description {
                 info.fps = Some(parse(topic, &kv, "fps")?);
             } else if topic.ends_with("/camera_info") {
                 info.intrinsics = Some(intrinsics(topic, &kv)?);
-            } else if topic.contains("/tf/") {
+            } else if let Some((_, reference)) = topic.split_once("/tf/") {
                 let rotation = floats::<9>(topic, kv.get("rotation").copied().unwrap_or(""))?;
                 let translation = floats::<3>(topic, kv.get("translation").copied().unwrap_or(""))?;
                 info.tf = Some((rotation, translation));
+                info.tf_reference = Some(reference.to_owned());
             }
         }
         Ok(())
@@ -138,7 +143,22 @@ impl Description {
         let (Ok(c), Ok(d)) = (self.stream(Stream::Colour), self.stream(Stream::Depth)) else {
             return false;
         };
-        c.intrinsics.is_some() && c.intrinsics == d.intrinsics && c.tf == d.tf
+        c.intrinsics.is_some()
+            && c.intrinsics == d.intrinsics
+            && c.tf == d.tf
+            && c.tf_reference.is_some()
+            && c.tf_reference == d.tf_reference
+    }
+
+    /// Depth to colour extrinsics: both streams' `tf` relative to one reference stream;
+    /// `None` when the recording has none between them.
+    fn extrinsics(&self) -> Option<Extrinsics> {
+        let (c, d) = (self.stream(Stream::Colour).ok()?, self.stream(Stream::Depth).ok()?);
+        let same_reference = c.tf_reference.is_some() && c.tf_reference == d.tf_reference;
+        if !same_reference {
+            return None;
+        }
+        Some(colour_from_depth(c.tf?, d.tf?))
     }
 
     /// Frames per second of the colour stream.
@@ -161,7 +181,7 @@ impl Description {
             (colour_intrinsics.clone(), Extrinsics { rotation: IDENTITY, translation_m: [0.0; 3] })
         } else {
             let d = depth.intrinsics.clone().ok_or_else(|| missing("Depth_0"))?;
-            (d, colour_from_depth(colour.tf, depth.tf))
+            (d, self.extrinsics().ok_or(RealsenseError::NoExtrinsics)?)
         };
         Ok(CameraInfo {
             host_ns,
@@ -180,26 +200,29 @@ impl Description {
 
 const IDENTITY: [f32; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
 
-/// `colour_from_depth = colour_from_reference · reference_from_depth`, row-major out; the
-/// recording's rotations are column-major (librealsense's `rs2_extrinsics`).
-fn colour_from_depth(
-    colour: Option<([f32; 9], [f32; 3])>,
-    depth: Option<([f32; 9], [f32; 3])>,
-) -> Extrinsics {
-    let (rc, tc) = colour.unwrap_or((IDENTITY, [0.0; 3]));
-    let (rd, td) = depth.unwrap_or((IDENTITY, [0.0; 3]));
+/// `colour_from_depth = colour_from_reference · reference_from_depth`, row-major out.
+///
+/// librealsense writes each stream's `tf` as its extrinsics *from* the reference stream
+/// *to* it (`stream_from_reference`: `p_stream = R · p_reference + t`, the rotation
+/// column-major as in `rs2_extrinsics`), which is what its playback's
+/// `get_extrinsics_to` composes; `tests/camera_node.rs` checks this against pyrealsense2's
+/// own playback. So `colour_from_depth = Tc · Td⁻¹`: `R = Rc · Rdᵀ`, `t = tc − R · td`.
+fn colour_from_depth((rc, tc): ([f32; 9], [f32; 3]), (rd, td): ([f32; 9], [f32; 3])) -> Extrinsics {
     // Row-major element (r, c) of a column-major matrix m is m[c * 3 + r].
-    let at = |m: &[f32; 9], r: usize, c: usize| m[c * 3 + r];
-    let mut rotation = [0.0f32; 9];
-    let mut translation = [0.0f32; 3];
+    let at = |m: &[f32; 9], r: usize, c: usize| f64::from(m[c * 3 + r]);
+    let mut rotation = [0.0f64; 9];
     for r in 0..3 {
         for c in 0..3 {
-            // (Rcᵀ · Rd)[r][c]
-            rotation[r * 3 + c] = (0..3).map(|k| at(&rc, k, r) * at(&rd, k, c)).sum();
+            // (Rc · Rdᵀ)[r][c]
+            rotation[r * 3 + c] = (0..3).map(|k| at(&rc, r, k) * at(&rd, c, k)).sum();
         }
-        translation[r] = (0..3).map(|k| at(&rc, k, r) * (td[k] - tc[k])).sum();
     }
-    Extrinsics { rotation, translation_m: translation }
+    let mut translation = [0.0f32; 3];
+    for r in 0..3 {
+        let rotated: f64 = (0..3).map(|k| rotation[r * 3 + k] * f64::from(td[k])).sum();
+        translation[r] = (f64::from(tc[r]) - rotated) as f32;
+    }
+    Extrinsics { rotation: rotation.map(|v| v as f32), translation_m: translation }
 }
 
 fn intrinsics(topic: &str, kv: &BTreeMap<&str, &str>) -> Result<Intrinsics, RealsenseError> {
@@ -480,10 +503,13 @@ mod tests {
     }
 
     #[test]
-    fn colour_from_depth_inverts_the_colour_pose() {
-        // The colour sensor 15 mm to the left of depth in the reference frame.
-        let e = colour_from_depth(Some((IDENTITY, [-0.015, 0.0, 0.0])), Some((IDENTITY, [0.0; 3])));
+    fn colour_from_depth_composes_the_streams_extrinsics_from_the_reference() {
+        // Depth is the reference; colour's tf is depth → colour: published as it is.
+        let e = colour_from_depth((IDENTITY, [0.015, 0.0, 0.0]), (IDENTITY, [0.0; 3]));
         assert_eq!(e.rotation, IDENTITY);
         assert!((e.translation_m[0] - 0.015).abs() < 1e-7);
+        // Both relative to a third stream: the depth's part is undone.
+        let e = colour_from_depth((IDENTITY, [0.020, 0.001, 0.0]), (IDENTITY, [0.005, 0.001, 0.0]));
+        assert!((e.translation_m[0] - 0.015).abs() < 1e-7 && e.translation_m[1].abs() < 1e-7);
     }
 }
