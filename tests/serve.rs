@@ -432,5 +432,59 @@ async fn the_headset_is_acknowledged_after_the_state_machine_and_told_the_record
         }
     }
     assert_eq!(acks, [1, 2, 3]);
+    // Every change once, in order (a state may also be repeated: it is sent every second).
+    states.dedup();
     assert_eq!(states, [RecState::Armed, RecState::Recording]);
+}
+
+/// A client that speaks only zenoh gets what a WebSocket headset gets: the Ack of its
+/// command once applied, on `server/ack`, and the recording state on every change and
+/// every second, on `server/recording_state`, as the key table in docs/protocol.md says.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_zenoh_only_client_is_acknowledged_and_told_the_state_every_second() {
+    let server = RunningServer::start();
+    let session = zenoh_client(&server).await;
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let _subscriber = session
+        .declare_subscriber(format!("vrgps/rig/{RIG}/server/**"))
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str().to_owned();
+            let message = decode(Bytes::from(sample.payload().to_bytes().into_owned()));
+            let _ = tx.send((key, message.expect("the server's frames decode")));
+        })
+        .await
+        .expect("subscribe");
+    let control =
+        publisher(&session, stream_key(RIG, Source::Headset, MessageType::SessionControl)).await;
+    let select = Message::SessionControl(SessionControl {
+        headset_ns: 1_000,
+        request_id: 41,
+        command: ControlCommand::SetView { view_index: 2 },
+    });
+    control.put(frame(&select)).await.expect("put");
+    let started = tokio::time::Instant::now();
+    let (mut ack, mut states) = (None, Vec::new());
+    while ack.is_none() || states.len() < 3 {
+        let left = (started + WAIT).saturating_duration_since(tokio::time::Instant::now());
+        let Ok(Some((key, message))) = tokio::time::timeout(left, rx.recv()).await else {
+            panic!("ack {ack:?}, {} states within {WAIT:?}", states.len());
+        };
+        match message {
+            Message::Ack(a) => {
+                assert_eq!(key, format!("vrgps/rig/{RIG}/server/ack"));
+                ack = Some(a.request_id);
+            }
+            Message::RecordingState(s) => {
+                assert_eq!(key, format!("vrgps/rig/{RIG}/server/recording_state"));
+                states.push((tokio::time::Instant::now(), s.state));
+            }
+            other => panic!("unexpected {other:?} on {key}"),
+        }
+    }
+    assert_eq!(ack, Some(41));
+    // Idle, repeated about every second while nothing changes.
+    assert!(states.iter().all(|(_, s)| *s == vrgps_protocol::RecState::Idle), "{states:?}");
+    let gap = states[2].0 - states[1].0;
+    assert!(gap >= Duration::from_millis(900) && gap <= Duration::from_millis(2500), "{gap:?}");
+    session.close().await.expect("close");
 }

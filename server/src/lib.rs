@@ -160,6 +160,11 @@ impl Server {
             state.ingest.clone(),
             cancel.clone(),
         ));
+        intake.spawn(zenoh_edge::run_outbox_publisher(
+            state.zenoh.clone(),
+            state.outbox.subscribe_all(),
+            cancel.clone(),
+        ));
         intake.spawn(watchdog(state.ingest.clone(), cancel.clone()));
         let pipeline =
             tokio::spawn(pipeline::run(pipeline_rx, state.ingest.metrics().clone(), recorder));

@@ -60,8 +60,9 @@ struct RigRecorder {
     interacting: Handedness,
     pre_roll: VecDeque<(i64, Message)>,
     recording: bool,
-    /// The state last told to the headset.
+    /// The state last told to the headset, and when (host clock).
     told: Option<RecState>,
+    told_ns: Option<i64>,
     episode_id: String,
     camera_serial: String,
     headset_device: String,
@@ -79,6 +80,9 @@ struct TakeContext {
     points: [Option<(i64, Message)>; 2],
     clock: VecDeque<(i64, Message)>,
 }
+
+/// The recording state is repeated at least this often, host nanoseconds.
+const STATE_EVERY_NS: i64 = 1_000_000_000;
 
 /// Clock exchanges kept for the next take.
 const CLOCK_CONTEXT: usize = 64;
@@ -185,6 +189,7 @@ impl Recorder {
             pre_roll: VecDeque::new(),
             recording: false,
             told: Some(RecState::Idle), // where a headset starts too
+            told_ns: None,
             episode_id: String::new(),
             camera_serial: String::new(),
             headset_device: String::new(),
@@ -265,14 +270,17 @@ impl Recorder {
         }
     }
 
-    /// Sends the rig's recording state to its headset when it changed.
+    /// Sends the rig's recording state to its headset when it changed, and at least every
+    /// second (`docs/protocol.md`): a client that joined late, or lost one, learns it.
     fn tell_state(&mut self, rig_id: &str, now: i64) {
         let rig = self.rig(rig_id);
         let state = rig.machine.state();
-        if rig.told == Some(state) {
+        let told_ns = *rig.told_ns.get_or_insert(now);
+        if rig.told == Some(state) && now - told_ns < STATE_EVERY_NS {
             return;
         }
         rig.told = Some(state);
+        rig.told_ns = Some(now);
         let message = Message::RecordingState(RecordingState {
             host_ns: now,
             state,
@@ -282,14 +290,14 @@ impl Recorder {
         self.outbox.send(rig_id, message);
     }
 
-    /// Time passes: silence checks.
+    /// Time passes: silence checks, and the state repeated every second.
     pub(crate) async fn tick(&mut self, now: i64) {
         let ids: Vec<String> = self.rigs.keys().cloned().collect();
         for id in ids {
             if let Some(action) = self.rig(&id).machine.apply(now, Input::Tick) {
                 self.act(&id, now, action).await;
-                self.tell_state(&id, now);
             }
+            self.tell_state(&id, now);
         }
     }
 

@@ -1,5 +1,6 @@
 //! The zenoh edge: subscribers for every rig's headset and camera streams, the clock-sync
-//! queryable, and rejections published back to the sender's rig.
+//! queryable, rejections published back to the sender's rig, and the headset outbox (acks,
+//! recording state, storage failures) published on each rig's `server/<message>` keys.
 
 use std::sync::Arc;
 
@@ -113,6 +114,36 @@ async fn reply_rejection(session: &zenoh::Session, rig: &str, rejection: &Reject
     let key = stream_key(rig, Source::Server, MessageType::Reject);
     if let Err(e) = session.put(key, frame).await {
         tracing::debug!("could not publish a rejection: {e}");
+    }
+}
+
+/// Publishes every outbox message on `vrgps/rig/<rig>/server/<message>` until cancelled, so
+/// a zenoh-only headset client gets its acks and the recording state as a WebSocket one
+/// does. A publisher that falls more than the outbox's capacity behind skips (and logs)
+/// the oldest; the next state change or retry answers again.
+pub(crate) async fn run_outbox_publisher(
+    session: zenoh::Session,
+    mut outbox: tokio::sync::broadcast::Receiver<(String, Message)>,
+    cancel: CancellationToken,
+) -> Result<(), ServerError> {
+    use tokio::sync::broadcast::error::RecvError;
+    loop {
+        let (rig, message) = tokio::select! {
+            () = cancel.cancelled() => return Ok(()),
+            next = outbox.recv() => match next {
+                Ok(m) => m,
+                Err(RecvError::Lagged(n)) => {
+                    tracing::warn!("zenoh outbox publisher skipped {n} messages");
+                    continue;
+                }
+                Err(RecvError::Closed) => return Ok(()),
+            },
+        };
+        let Ok(frame) = encode(&message) else { continue };
+        let key = stream_key(&rig, Source::Server, message.message_type());
+        if let Err(e) = session.put(key, frame).await {
+            tracing::debug!("could not publish a {}: {e}", message.message_type().name());
+        }
     }
 }
 
