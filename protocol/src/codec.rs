@@ -46,6 +46,23 @@ impl FrameHeader {
     /// Checks magic, version and the length limit; the type id is returned unchecked so
     /// that callers can report it even when it is unknown.
     pub fn parse(buf: &[u8]) -> Result<FrameHeader, DecodeError> {
+        // The documented order (docs/protocol.md): magic, then version, then the rest, each
+        // judged on the bytes there are, so a short frame with a wrong magic is bad_magic.
+        let present = buf.len().min(MAGIC.len());
+        if buf[..present] != MAGIC[..present] {
+            let mut found = [0u8; 4];
+            found[..present].copy_from_slice(&buf[..present]);
+            return Err(DecodeError::BadMagic { found });
+        }
+        if buf.len() >= 6 {
+            let version = u16::from_le_bytes([buf[4], buf[5]]);
+            if version != PROTOCOL_VERSION {
+                return Err(DecodeError::UnsupportedVersion {
+                    found: version,
+                    supported: PROTOCOL_VERSION,
+                });
+            }
+        }
         if buf.len() < HEADER_LEN {
             return Err(DecodeError::Truncated {
                 field: "header",
@@ -54,17 +71,7 @@ impl FrameHeader {
                 available: buf.len(),
             });
         }
-        let found = [buf[0], buf[1], buf[2], buf[3]];
-        if found != MAGIC {
-            return Err(DecodeError::BadMagic { found });
-        }
         let version = u16::from_le_bytes([buf[4], buf[5]]);
-        if version != PROTOCOL_VERSION {
-            return Err(DecodeError::UnsupportedVersion {
-                found: version,
-                supported: PROTOCOL_VERSION,
-            });
-        }
         let type_id = u16::from_le_bytes([buf[6], buf[7]]);
         let payload_len = u32::from_le_bytes([buf[8], buf[9], buf[10], buf[11]]) as usize;
         if payload_len > MAX_PAYLOAD_LEN {
@@ -85,6 +92,18 @@ pub fn peek_type_id(frame: &[u8]) -> u16 {
     match frame.get(6..8) {
         Some(b) => u16::from_le_bytes([b[0], b[1]]),
         None => 0,
+    }
+}
+
+/// The `request_id` of a frame whose header names a `SessionControl` and whose payload
+/// holds the id (offsets 8..12), however malformed the rest; 0 otherwise. A Reject of a
+/// malformed command then still names the command it answers.
+pub fn peek_request_id(frame: &[u8]) -> u32 {
+    let is_control = frame.get(..4) == Some(&MAGIC[..])
+        && MessageType::from_id(peek_type_id(frame)) == Some(MessageType::SessionControl);
+    match frame.get(HEADER_LEN + 8..HEADER_LEN + 12) {
+        Some(b) if is_control => u32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+        _ => 0,
     }
 }
 
@@ -505,8 +524,16 @@ fn decode_payload(kind: MessageType, r: &mut Reader) -> Result<Message, DecodeEr
             let depth = decode_intrinsics(r)?;
             let depth_scale_m = r.f32_positive("depth_scale_m")?;
             let mut rotation = [0.0; 9];
+            let offset = r.offset();
             for v in &mut rotation {
                 *v = r.f32("colour_from_depth.rotation")?;
+            }
+            if let Some(det) = not_a_rotation(&rotation) {
+                return Err(DecodeError::InvalidValue {
+                    field: "colour_from_depth.rotation (not a rotation)",
+                    offset,
+                    value: det,
+                });
             }
             let translation_m = r.vec3("colour_from_depth.translation_m")?;
             Message::CameraInfo(CameraInfo {
@@ -528,16 +555,16 @@ fn decode_payload(kind: MessageType, r: &mut Reader) -> Result<Message, DecodeEr
             let colour_frame_number = r.u64("colour_frame_number")?;
             let depth_frame_number = r.u64("depth_frame_number")?;
             let encoding = r.enum_u8("colour.encoding", colour_encoding_from)?;
-            let width = r.u16("colour.width")?;
-            let height = r.u16("colour.height")?;
+            let (width, height) = image_size(r, "colour.size")?;
             let data = r.blob("colour.data")?;
             match encoding {
                 ColourEncoding::Rgb8 => image_len("colour.data", width, height, 3, data.len())?,
                 ColourEncoding::Jpeg => {
-                    if data.len() < 4 || data[0..2] != [0xff, 0xd8] {
+                    // The documented rule: a JPEG file, starting with FF D8 (its SOI marker).
+                    if data.len() < 2 || data[0..2] != [0xff, 0xd8] {
                         return Err(DecodeError::ImageSizeMismatch {
-                            field: "colour.data (JPEG without SOI marker)",
-                            expected: 4,
+                            field: "colour.data (a JPEG must start with FF D8)",
+                            expected: 2,
                             actual: data.len(),
                         });
                     }
@@ -545,8 +572,7 @@ fn decode_payload(kind: MessageType, r: &mut Reader) -> Result<Message, DecodeEr
             }
             let colour = ColourImage { encoding, width, height, data };
             let encoding = r.enum_u8("depth.encoding", depth_encoding_from)?;
-            let width = r.u16("depth.width")?;
-            let height = r.u16("depth.height")?;
+            let (width, height) = image_size(r, "depth.size")?;
             let aligned_to_colour = r.bool("depth.aligned_to_colour")?;
             let data = r.blob("depth.data")?;
             image_len("depth.data", width, height, 2, data.len())?;
@@ -587,6 +613,33 @@ fn decode_payload(kind: MessageType, r: &mut Reader) -> Result<Message, DecodeEr
             Message::Reject(Reject { request_id, rejected_type, code, reason: r.string("reason")? })
         }
     })
+}
+
+/// An image's width and height, each at least 1 (docs/protocol.md).
+fn image_size(r: &mut Reader, field: &'static str) -> Result<(u16, u16), DecodeError> {
+    let offset = r.offset();
+    let width = r.u16(field)?;
+    let height = r.u16(field)?;
+    if width == 0 || height == 0 {
+        return Err(DecodeError::InvalidValue { field, offset, value: 0.0 });
+    }
+    Ok((width, height))
+}
+
+/// `None` for a rotation (row-major, orthonormal within 1e-3, determinant +1); else its
+/// determinant, as the evidence.
+fn not_a_rotation(m: &[f32; 9]) -> Option<f64> {
+    let at = |r: usize, c: usize| f64::from(m[r * 3 + c]);
+    let det = at(0, 0) * (at(1, 1) * at(2, 2) - at(1, 2) * at(2, 1))
+        - at(0, 1) * (at(1, 0) * at(2, 2) - at(1, 2) * at(2, 0))
+        + at(0, 2) * (at(1, 0) * at(2, 1) - at(1, 1) * at(2, 0));
+    let orthonormal = (0..3).all(|i| {
+        (0..3).all(|j| {
+            let dot: f64 = (0..3).map(|k| at(i, k) * at(j, k)).sum();
+            (dot - f64::from(u8::from(i == j))).abs() <= 1e-3
+        })
+    });
+    (!orthonormal || det <= 0.0).then_some(det)
 }
 
 fn tracking_origin_from(v: u8) -> Option<TrackingOrigin> {

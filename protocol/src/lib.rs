@@ -20,7 +20,7 @@ mod wire;
 
 pub use codec::{
     FrameDecoder, FrameHeader, HEADER_LEN, MAGIC, MAX_PAYLOAD_LEN, decode, decode_slice, encode,
-    encode_into, encode_raw, encoded_len,
+    encode_into, encode_raw, encoded_len, peek_request_id,
 };
 pub use error::{DecodeError, EncodeError};
 pub use messages::*;

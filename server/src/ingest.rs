@@ -127,6 +127,7 @@ impl Ingest {
                 0,
             ));
         }
+        let readable_request_id = vrgps_protocol::peek_request_id(&frame);
         let message = match decode(frame) {
             Ok(m) => m,
             Err(e) => {
@@ -135,7 +136,7 @@ impl Ingest {
                     .decode_errors
                     .get_or_create(&ReasonLabels { reason: code.name().to_owned() })
                     .inc();
-                return Err(reject(code, e.to_string(), header_kind, 0));
+                return Err(reject(code, e.to_string(), header_kind, readable_request_id));
             }
         };
         let kind = message.message_type();
