@@ -177,6 +177,19 @@ async fn frames_over_zenoh_are_counted_and_malformed_ones_rejected_with_a_reason
     session.close().await.expect("close");
 }
 
+/// The next reply that is not the recording state (which the server repeats every second).
+async fn next_answer<S>(ws: &mut S) -> Message
+where
+    S: StreamExt<Item = Result<tungstenite::Message, tungstenite::Error>> + Unpin,
+{
+    loop {
+        match next_reply(ws).await {
+            Message::RecordingState(_) => {}
+            other => return other,
+        }
+    }
+}
+
 async fn next_reply<S>(ws: &mut S) -> Message
 where
     S: StreamExt<Item = Result<tungstenite::Message, tungstenite::Error>> + Unpin,
@@ -242,16 +255,16 @@ async fn the_headset_websocket_needs_its_token_answers_and_republishes_on_zenoh(
     ))
     .await
     .expect("send");
-    let Message::ClockPong(pong) = next_reply(&mut ws).await else { panic!("a pong") };
+    let Message::ClockPong(pong) = next_answer(&mut ws).await else { panic!("a pong") };
     assert_eq!((pong.seq, pong.t1_headset_ns), (5, 99));
 
     let control = Message::SessionControl(SessionControl {
         headset_ns: 1,
         request_id: 41,
-        command: ControlCommand::StartRecording,
+        command: ControlCommand::SetView { view_index: 0 },
     });
     ws.send(tungstenite::Message::Binary(frame(&control).into())).await.expect("send");
-    let Message::Ack(ack) = next_reply(&mut ws).await else { panic!("an ack") };
+    let Message::Ack(ack) = next_answer(&mut ws).await else { panic!("an ack") };
     assert_eq!(ack.request_id, 41);
 
     // The pose is republished on zenoh; wait until the zenoh subscriber is known to the server.
@@ -279,14 +292,14 @@ async fn the_headset_websocket_needs_its_token_answers_and_republishes_on_zenoh(
     ))
     .await
     .expect("send");
-    let Message::Reject(reject) = next_reply(&mut ws).await else { panic!("a rejection") };
+    let Message::Reject(reject) = next_answer(&mut ws).await else { panic!("a rejection") };
     assert_eq!(reject.code, RejectCode::NotAllowed, "{}", reject.reason);
     let truncated = frame(&samples::headset_pose(1, false))[..30].to_vec();
     ws.send(tungstenite::Message::Binary(truncated.into())).await.expect("send");
-    let Message::Reject(reject) = next_reply(&mut ws).await else { panic!("a rejection") };
+    let Message::Reject(reject) = next_answer(&mut ws).await else { panic!("a rejection") };
     assert_eq!(reject.code, RejectCode::Truncated, "{}", reject.reason);
     ws.send(tungstenite::Message::Text("hello".into())).await.expect("send");
-    let Message::Reject(reject) = next_reply(&mut ws).await else { panic!("a rejection") };
+    let Message::Reject(reject) = next_answer(&mut ws).await else { panic!("a rejection") };
     assert!(reject.reason.contains("binary"), "{}", reject.reason);
 
     let series = r#"vrgps_messages_received_total{rig="rig-1",kind="session_control",transport="Websocket"}"#;
@@ -487,4 +500,46 @@ async fn a_zenoh_only_client_is_acknowledged_and_told_the_state_every_second() {
     let gap = states[2].0 - states[1].0;
     assert!(gap >= Duration::from_millis(900) && gap <= Duration::from_millis(2500), "{gap:?}");
     session.close().await.expect("close");
+}
+
+/// An Ack means "applied": a command the state machine cannot apply is answered with a
+/// Reject `wrong_state` carrying its request id (and the client stops retrying it).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_command_that_cannot_be_applied_is_refused_not_acknowledged() {
+    let server = RunningServer::start();
+    let url = format!("ws://{}/v1/rigs/{RIG}/headset?token={TOKEN}", server.http);
+    let (mut ws, _) = tokio_tungstenite::connect_async(url).await.expect("connects");
+    for (request_id, command) in
+        [(5, ControlCommand::StartRecording), (6, ControlCommand::DiscardLastTake)]
+    {
+        let m = Message::SessionControl(SessionControl { headset_ns: 100, request_id, command });
+        ws.send(tungstenite::Message::Binary(frame(&m).into())).await.expect("send");
+        loop {
+            match next_reply(&mut ws).await {
+                Message::RecordingState(_) => continue,
+                Message::Reject(r) => {
+                    assert_eq!((r.request_id, r.code), (request_id, RejectCode::WrongState));
+                    assert_eq!(r.rejected_type, MessageType::SessionControl.id());
+                    break;
+                }
+                other => panic!("request {request_id}: {other:?}"),
+            }
+        }
+    }
+    let select = Message::SessionControl(SessionControl {
+        headset_ns: 200,
+        request_id: 7,
+        command: ControlCommand::SetView { view_index: 1 },
+    });
+    ws.send(tungstenite::Message::Binary(frame(&select).into())).await.expect("send");
+    loop {
+        match next_reply(&mut ws).await {
+            Message::RecordingState(_) => continue,
+            Message::Ack(a) => {
+                assert_eq!(a.request_id, 7);
+                break;
+            }
+            other => panic!("{other:?}"),
+        }
+    }
 }

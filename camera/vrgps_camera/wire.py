@@ -39,7 +39,7 @@ DEPTH_ENCODING = {"z16": 1}
 REJECT_CODES = [
     "bad_magic", "unsupported_version", "unknown_type", "truncated", "oversize", "bad_checksum",
     "non_finite", "not_unit_quaternion", "image_size_mismatch", "invalid_value", "invalid_string",
-    "trailing_bytes", "not_allowed", "unauthorized", "unavailable",
+    "trailing_bytes", "not_allowed", "unauthorized", "unavailable", "wrong_state",
 ]
 
 

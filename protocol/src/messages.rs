@@ -678,13 +678,17 @@ pub enum RejectCode {
     NotAllowed = 13,
     /// The rig is unknown or the token is wrong.
     Unauthorized = 14,
-    /// The server cannot take it now (pipeline full, state does not allow it).
+    /// The server cannot take it now (pipeline full, storage failed).
     Unavailable = 15,
+    /// A command the rig's recording state machine cannot apply in its state (start
+    /// before it is armed, discard with no finished take, a start that is the last stop's
+    /// gesture seen again).
+    WrongState = 16,
 }
 
 impl RejectCode {
     /// Every code, in numeric order.
-    pub const ALL: [RejectCode; 15] = [
+    pub const ALL: [RejectCode; 16] = [
         RejectCode::BadMagic,
         RejectCode::UnsupportedVersion,
         RejectCode::UnknownType,
@@ -700,6 +704,7 @@ impl RejectCode {
         RejectCode::NotAllowed,
         RejectCode::Unauthorized,
         RejectCode::Unavailable,
+        RejectCode::WrongState,
     ];
 
     /// The code for a number, if defined.
@@ -725,6 +730,7 @@ impl RejectCode {
             RejectCode::NotAllowed => "not_allowed",
             RejectCode::Unauthorized => "unauthorized",
             RejectCode::Unavailable => "unavailable",
+            RejectCode::WrongState => "wrong_state",
         }
     }
 }

@@ -312,6 +312,15 @@ mod tests {
         assert_eq!((err.code, err.request_id), (RejectCode::NotAllowed, 77));
         let Message::Reject(reject) = err.to_message() else { panic!("a Reject") };
         assert_eq!(reject.request_id, 77);
+        // Malformed (command byte 9), its id still readable: the Reject names it.
+        let mut payload = 0i64.to_le_bytes().to_vec();
+        payload.extend_from_slice(&78u32.to_le_bytes());
+        payload.push(9);
+        let frame =
+            Bytes::from(vrgps_protocol::encode_raw(MessageType::SessionControl.id(), &payload));
+        let err =
+            ingest.accept(&origin("rig-1", Source::Headset, None), frame, 0).expect_err("refused");
+        assert_eq!((err.code, err.request_id), (RejectCode::InvalidValue, 78));
     }
 
     #[test]

@@ -81,6 +81,25 @@ struct TakeContext {
     clock: VecDeque<(i64, Message)>,
 }
 
+/// Why a command cannot be applied in the state it left the rig in (`None`: applied).
+fn refusal(
+    command: &vrgps_protocol::ControlCommand,
+    state: RecState,
+    action: Option<&Action>,
+) -> Option<&'static str> {
+    use vrgps_protocol::ControlCommand as C;
+    match command {
+        C::StartRecording if state == RecState::Idle => {
+            Some("not armed: choose the object and the view and place q1 and q2 first")
+        }
+        C::StartRecording if state != RecState::Recording => {
+            Some("a start this soon after the last stop is the same gesture seen again")
+        }
+        C::DiscardLastTake if action.is_none() => Some("no finished take to discard"),
+        _ => None,
+    }
+}
+
 /// The recording state is repeated at least this often, host nanoseconds.
 const STATE_EVERY_NS: i64 = 1_000_000_000;
 
@@ -241,15 +260,31 @@ impl Recorder {
             _ => Input::HeadsetAlive,
         };
         inputs.insert(0, (alive, now));
+        let mut command_action = None;
         for (input, t) in inputs {
+            let is_command = matches!(input, Input::Command(_));
             let action = self.rig(&rig_id).machine.apply(t, input);
+            if is_command {
+                command_action = action.clone();
+            }
             if let Some(action) = action {
                 self.act(&rig_id, now, action).await;
             }
         }
-        // A command is acknowledged once the state machine has applied it.
+        // A command is acknowledged once the state machine has applied it, and refused
+        // (`wrong_state`) when it cannot be.
         if let Message::SessionControl(c) = &item.message {
-            self.outbox.send(&rig_id, Message::Ack(Ack { request_id: c.request_id }));
+            let state = self.rig(&rig_id).machine.state();
+            let answer = match refusal(&c.command, state, command_action.as_ref()) {
+                None => Message::Ack(Ack { request_id: c.request_id }),
+                Some(reason) => Message::Reject(Reject {
+                    request_id: c.request_id,
+                    rejected_type: vrgps_protocol::MessageType::SessionControl.id(),
+                    code: RejectCode::WrongState,
+                    reason: reason.to_owned(),
+                }),
+            };
+            self.outbox.send(&rig_id, answer);
         }
         self.tell_state(&rig_id, now);
         let rig = self.rig(&rig_id);

@@ -23,6 +23,7 @@ namespace Vrgps.Core
         NotAllowed = 13,
         Unauthorized = 14,
         Unavailable = 15,
+        WrongState = 16,
     }
 
     /// <summary>A frame that cannot be decoded, with the reason and, where it applies, the
