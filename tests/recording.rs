@@ -132,6 +132,32 @@ fn three_simulated_takes_are_three_episodes_the_python_reader_opens() {
         assert!(lead_ms < 100.0, "{name}: the timeline starts {lead_ms} ms before the first image");
     }
 
+    // The catalog counts the camera frames missing from each take (gaps in the frame
+    // numbers the file holds), as its quality check does.
+    let conn = rusqlite::Connection::open(data.join("catalog.sqlite")).expect("catalog");
+    let mut total_dropped = 0;
+    for name in &files {
+        let bytes = std::fs::read(data.join("episodes/rig-1").join(name)).expect("read");
+        let mut numbers: Vec<u64> = mcap::MessageStream::new(&bytes)
+            .expect("stream")
+            .map(|m| m.expect("message"))
+            .filter(|m| m.channel.topic == "/vrgps/raw/rgbd_frame")
+            .map(|m| {
+                let index: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
+                index["colour_frame_number"].as_u64().expect("frame number")
+            })
+            .collect();
+        numbers.sort_unstable();
+        let gaps: u64 = numbers.windows(2).map(|w| w[1] - w[0] - 1).sum();
+        let id = name.strip_suffix(".mcap").expect("name");
+        let stored: u64 = conn
+            .query_row("SELECT dropped_frames FROM episodes WHERE id = ?1", [id], |r| r.get(0))
+            .expect("row");
+        assert_eq!(stored, gaps, "{name}");
+        total_dropped += stored;
+    }
+    assert!(total_dropped > 0, "the simulator drops 1 % of frames");
+
     let junk = dir.path().join("junk.mcap.part");
     std::fs::write(&junk, b"not an episode").expect("write");
     let (code, stderr) = vrgps(&["recover".as_ref(), junk.as_os_str()]);

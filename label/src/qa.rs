@@ -106,6 +106,13 @@ impl QaReport {
     }
 }
 
+/// Camera frames missing from a take: the gaps in its colour frame numbers.
+pub fn dropped_frames(numbers: impl Iterator<Item = u64>) -> u64 {
+    let mut numbers: Vec<u64> = numbers.collect();
+    numbers.sort_unstable();
+    numbers.windows(2).map(|w| w[1].saturating_sub(w[0]).saturating_sub(1)).sum()
+}
+
 fn check(
     name: &'static str,
     value: f64,
@@ -347,11 +354,8 @@ pub fn assess(labels: &TakeLabels, limits: &QaLimits) -> QaReport {
         true,
         "the longest time the held part did not move: a take should show the part moving".into(),
     ));
-    let mut numbers: Vec<u64> = frames.iter().map(|f| f.frame_number).collect();
-    numbers.sort_unstable();
-    let dropped: u64 =
-        numbers.windows(2).map(|w| w[1].saturating_sub(w[0]).saturating_sub(1)).sum();
-    let expected = numbers.len() as f64 + dropped as f64;
+    let dropped = dropped_frames(frames.iter().map(|f| f.frame_number));
+    let expected = frames.len() as f64 + dropped as f64;
     checks.push(check(
         "dropped_frames",
         if expected > 0.0 { dropped as f64 / expected } else { f64::NAN },

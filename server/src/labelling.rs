@@ -82,6 +82,8 @@ pub struct LabelSummary {
     pub hand_not_interpolated: usize,
     /// Frames with p outside the image or behind the camera.
     pub p_outside_image: usize,
+    /// Camera frames missing from the take (gaps in the frame numbers).
+    pub dropped_frames: u64,
     /// The clock fit: host minus headset (ms), rate (ppm), uncertainty (ms), exchanges.
     pub clock: Option<ClockSummary>,
     /// The calibration used.
@@ -143,6 +145,7 @@ impl LabelSummary {
             labelled_ns: vrgps_transport::host_now_ns(),
             qa_score: self.qa.score,
             qa_flags: flags,
+            dropped_frames: self.dropped_frames,
         }
     }
 }
@@ -182,6 +185,7 @@ fn summarise(labels: &TakeLabels, settings: &LabelSettings) -> LabelSummary {
         pose_not_interpolated: f.iter().filter(|l| l.pose != Fill::Interpolated).count(),
         hand_not_interpolated: f.iter().filter(|l| l.hand != Fill::Interpolated).count(),
         p_outside_image: f.iter().filter(|l| l.p_in_image == Some(false)).count(),
+        dropped_frames: vrgps_label::qa::dropped_frames(f.iter().map(|l| l.frame_number)),
         clock: labels.clock.map(ClockSummary::from),
         calibration: settings.calibration_source.clone(),
         prismatic: labels.prismatic,

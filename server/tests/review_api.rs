@@ -57,6 +57,7 @@ fn fixture() -> Fixture {
             labelled_ns: 1,
             qa_score: f64::from(i) / 10.0,
             qa_flags: if i == 0 { "tracking_jumps" } else { "" },
+            dropped_frames: 0,
         };
         c.set_labels(&id, &record).expect("labels");
     }

@@ -155,6 +155,8 @@ pub struct LabelRecord<'a> {
     pub qa_score: f64,
     /// Flagged checks, comma-separated.
     pub qa_flags: &'a str,
+    /// Camera frames missing from the take (gaps in the frame numbers).
+    pub dropped_frames: u64,
 }
 
 /// A stored calibration (`vrgps calibrate`): versioned per rig by its id and time.
@@ -287,7 +289,7 @@ impl Catalog {
     pub fn set_labels(&mut self, id: &str, labels: &LabelRecord<'_>) -> Result<(), StorageError> {
         self.conn.execute(
             "UPDATE episodes SET size_bytes = ?2, sha256 = ?3, label_summary = ?4, \
-             labelled_ns = ?5, qa_score = ?6, qa_flags = ?7 WHERE id = ?1",
+             labelled_ns = ?5, qa_score = ?6, qa_flags = ?7, dropped_frames = ?8 WHERE id = ?1",
             params![
                 id,
                 labels.size_bytes,
@@ -295,7 +297,8 @@ impl Catalog {
                 labels.summary_json,
                 labels.labelled_ns,
                 labels.qa_score,
-                labels.qa_flags
+                labels.qa_flags,
+                labels.dropped_frames
             ],
         )?;
         Ok(())

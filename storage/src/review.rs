@@ -781,6 +781,7 @@ mod tests {
                 labelled_ns: 0,
                 qa_score: i as f64 / 10.0,
                 qa_flags: flags,
+                dropped_frames: 0,
             };
             c.set_labels(&id, &record).expect("labels");
         }
