@@ -360,6 +360,12 @@ struct DemoArgs {
     /// Where episodes and the catalog are written.
     #[arg(long)]
     data_dir: Option<PathBuf>,
+    /// HTTP address of the server; port 0 picks a free one.
+    #[arg(long)]
+    http: Option<SocketAddr>,
+    /// Zenoh endpoints the server listens on (the simulated camera connects to them).
+    #[arg(long = "zenoh-listen")]
+    zenoh_listen: Vec<String>,
     /// Stop the server when the simulated session ends, instead of serving on.
     #[arg(long)]
     exit: bool,
@@ -966,7 +972,12 @@ async fn put(
 }
 
 async fn demo(args: DemoArgs) -> anyhow::Result<()> {
-    let overrides = Overrides { data_dir: args.data_dir, ..Overrides::default() };
+    let overrides = Overrides {
+        data_dir: args.data_dir,
+        http_listen: args.http,
+        zenoh_listen: (!args.zenoh_listen.is_empty()).then_some(args.zenoh_listen),
+        zenoh_connect: None,
+    };
     let config = Config::load(args.config.as_deref(), &overrides)?;
     let (rig, token) = config
         .rigs

@@ -124,6 +124,7 @@ fn a_session_without_a_board_is_refused_with_the_reason() {
     let data = dir.path().join("data");
     let out = vrgps()
         .args(["demo", "--exit", "--takes", "1", "--width", "212", "--height", "120", "--fast"])
+        .args(common::demo_ports())
         .arg("--data-dir")
         .arg(&data)
         .env("VRGPS_LOG", "warn")

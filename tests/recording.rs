@@ -40,6 +40,8 @@ fn three_simulated_takes_are_three_episodes_the_python_reader_opens() {
     let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
         // Real time: the pre-roll is a second of host time, as on a real rig.
         .args(["demo", "--exit", "--takes", "3", "--width", "424", "--height", "240"])
+        // Ports of its own: never the defaults a running server (or another test) holds.
+        .args(common::demo_ports())
         .arg("--data-dir")
         .arg(&data)
         .arg("--truth")

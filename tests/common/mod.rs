@@ -16,24 +16,19 @@ pub fn free_port() -> u16 {
     listener.local_addr().expect("addr").port()
 }
 
+/// `vrgps demo`'s flags for ports of its own: HTTP on a free port, zenoh on another.
+pub fn demo_ports() -> [String; 4] {
+    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
+    ["--http".into(), "127.0.0.1:0".into(), "--zenoh-listen".into(), zenoh]
+}
+
 /// Runs `vrgps demo --exit ARGS` into `data` on ports of its own (tests of one file run at
 /// the same time), and asserts it succeeded.
 pub fn demo(data: &Path, args: &[&str]) {
-    let config = data.with_extension("demo.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[http]\nlisten = \"127.0.0.1:{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{}\"]\n",
-            free_port(),
-            free_port()
-        ),
-    )
-    .expect("config");
     let out = Command::new(env!("CARGO_BIN_EXE_vrgps"))
         .args(["demo", "--exit"])
         .args(args)
-        .arg("--config")
-        .arg(&config)
+        .args(demo_ports())
         .arg("--data-dir")
         .arg(data)
         .env("VRGPS_LOG", "warn")
