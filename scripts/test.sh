@@ -4,6 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# The system packages (OpenCV, clang, libusb, Chromium, npm, Mono), installed if missing.
+bash scripts/prereqs.sh test
+
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
