@@ -26,9 +26,11 @@ use vrgps_protocol::{
 use crate::StorageError;
 use crate::hash::BackgroundHash;
 
-/// Schema name and encoding of the raw protocol channels: each message is one protocol
-/// frame as `docs/protocol.md` specifies.
-pub const RAW_SCHEMA: &str = "vrgps.protocol.Frame";
+/// What the raw protocol channels' messages are, in each channel's metadata (`spec`): each
+/// is one protocol frame, self-describing (its header names its type and version), so the
+/// channels have no schema record (schema id 0, as the MCAP spec allows; an empty schema
+/// record is what `mcap doctor` warns of).
+pub const RAW_SCHEMA: &str = "vrgps.protocol.Frame (docs/protocol.md)";
 /// Message encoding of the raw channels.
 pub const RAW_ENCODING: &str = "vrgps-frame";
 /// Topic prefix of the raw channels: `/vrgps/raw/<message>`.
@@ -374,20 +376,19 @@ impl EpisodeWriter {
             // without a copy through the buffer.
             .create(BufWriter::with_capacity(WRITE_BUFFER, file))
             .map_err(StorageError::mcap(p))?;
-        let raw_schema = writer.add_schema(RAW_SCHEMA, "", b"").map_err(StorageError::mcap(p))?;
         let frame_index_schema = writer
             .add_schema(FRAME_INDEX_SCHEMA, "jsonschema", FRAME_INDEX_JSON_SCHEMA.as_bytes())
             .map_err(StorageError::mcap(p))?;
         let mut raw = BTreeMap::new();
         for kind in MessageType::ALL {
             let topic = format!("{RAW_PREFIX}{}", kind.name());
-            let (schema, encoding) = if kind == MessageType::RgbdFrame {
-                (frame_index_schema, "json")
+            let (schema, encoding, metadata) = if kind == MessageType::RgbdFrame {
+                (frame_index_schema, "json", BTreeMap::new())
             } else {
-                (raw_schema, RAW_ENCODING)
+                (0, RAW_ENCODING, BTreeMap::from([("spec".to_owned(), RAW_SCHEMA.to_owned())]))
             };
             let id = writer
-                .add_channel(schema, &topic, encoding, &BTreeMap::new())
+                .add_channel(schema, &topic, encoding, &metadata)
                 .map_err(StorageError::mcap(p))?;
             raw.insert(kind, id);
         }

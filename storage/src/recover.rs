@@ -197,6 +197,10 @@ pub fn amend_take<T>(
     Ok((size, sha256, out))
 }
 
+/// How far behind the latest log time a rewrite holds messages to write them in log-time
+/// order: well past a camera's lag behind the poses (15–50 ms).
+const REORDER_NS: u64 = 2_000_000_000;
+
 /// Channel and schema ids of added channels start here (episode writers use far fewer).
 const EXTRA_IDS: u16 = 1000;
 
@@ -208,6 +212,11 @@ const MESSAGE_OVERHEAD: usize = 9 + 22 + 16;
 /// of one log time, which is one frame's records, and the added channels' messages up to
 /// it), each group inside one chunk, and a chunk closed before a group would take it past
 /// [`CHUNK_BYTES`](crate::episode::CHUNK_BYTES), as the episode writer does.
+///
+/// Groups go out in log-time order: the recorder writes in arrival order, where a frame
+/// (logged at mid-exposure) arrives after poses logged up to the camera's lag later, so
+/// groups are held for [`REORDER_NS`] of log time and released oldest first. The rewritten
+/// file's messages are then in log-time order, as `mcap doctor` asks.
 struct Output<'x> {
     path: &'x Path,
     writer: mcap::Writer<BufWriter<File>>,
@@ -222,8 +231,9 @@ struct Output<'x> {
     schemas: BTreeSet<u16>,
     /// Ids of the added channels (an input channel with one of them is an earlier amend's).
     extra_ids: BTreeSet<u16>,
-    /// The group being gathered: its log time and messages.
-    group: Vec<(MessageHeader, Vec<u8>)>,
+    /// Groups held for reordering, by log time; the latest log time seen.
+    held: BTreeMap<u64, Vec<(MessageHeader, Vec<u8>)>>,
+    latest: u64,
     chunk_bytes: usize,
     sequence: u32,
     stats: EpisodeStats,
@@ -277,7 +287,8 @@ impl<'x> Output<'x> {
             topics,
             schemas,
             extra_ids,
-            group: Vec::new(),
+            held: BTreeMap::new(),
+            latest: 0,
             chunk_bytes: 0,
             sequence: 0,
             stats: EpisodeStats::default(),
@@ -341,21 +352,23 @@ impl<'x> Output<'x> {
                     self.orphans += u64::from(!self.amending);
                     return Ok(());
                 };
-                if self.group.first().is_some_and(|(h, _)| h.log_time != header.log_time) {
+                self.stats.count(&topic, header.log_time as i64);
+                self.latest = self.latest.max(header.log_time);
+                self.held.entry(header.log_time).or_default().push((header, data.into_owned()));
+                let release_before = self.latest.saturating_sub(REORDER_NS);
+                while self.held.first_key_value().is_some_and(|(t, _)| *t < release_before) {
                     self.write_group()?;
                 }
-                self.stats.count(&topic, header.log_time as i64);
-                self.group.push((header, data.into_owned()));
                 Ok(())
             }
             _ => Ok(()),
         }
     }
 
-    /// Writes the gathered group in one chunk, with the added messages of its time and,
+    /// Writes the oldest held group in one chunk, with the added messages of its time and,
     /// before them, the earlier added messages that belong to no input message's time.
     fn write_group(&mut self) -> Result<(), StorageError> {
-        let Some(upto) = self.group.first().map(|(h, _)| h.log_time) else {
+        let Some((upto, group)) = self.held.pop_first() else {
             return Ok(());
         };
         let mut extras: Vec<(u64, u16, &[u8])> = Vec::new();
@@ -370,7 +383,6 @@ impl<'x> Output<'x> {
                 extras.push((t, id, data));
             }
         }
-        let group = std::mem::take(&mut self.group);
         self.write_messages(&extras, &group)
     }
 
@@ -406,7 +418,9 @@ impl<'x> Output<'x> {
     }
 
     fn finish(mut self) -> Result<EpisodeStats, StorageError> {
-        self.write_group()?;
+        while !self.held.is_empty() {
+            self.write_group()?;
+        }
         // Added messages at no input message's time, or after the last: a group each.
         while let Some((t, items)) = self.pending.pop_first() {
             let extras: Vec<(u64, u16, &[u8])> =

@@ -94,6 +94,12 @@ fn a_rewritten_episode_keeps_each_frame_in_one_chunk_and_chunks_under_4_mib() {
             times.len()
         );
     }
+    // In log-time order through the whole file (what `mcap doctor` checks), though the
+    // writer's input came in arrival order.
+    let times: Vec<u64> =
+        mcap::MessageStream::new(&bytes).expect("stream").map(|m| m.expect("m").log_time).collect();
+    let back = times.windows(2).filter(|w| w[1] < w[0]).count();
+    assert_eq!(back, 0, "{back} messages logged before the one written ahead of them");
     let split: Vec<_> = chunks_of.iter().filter(|(_, c)| c.len() > 1).collect();
     assert!(split.is_empty(), "frames split across chunks: {split:?}");
     assert_eq!(chunks_of.len(), frames);
