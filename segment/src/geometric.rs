@@ -299,6 +299,10 @@ impl GeometricSegmenter {
         let hand_px = self.remove_hands(frame, roi);
 
         // 4. Region growing from the seeds and the previous mask.
+        let have_previous = self
+            .previous
+            .as_ref()
+            .is_some_and(|(pw, ph, prev)| (*pw, *ph) == (width, height) && prev.contains(&1));
         let mut sources = 0usize;
         let mut seeded = 0usize;
         self.stack.clear();
@@ -318,8 +322,23 @@ impl GeometricSegmenter {
                 }
             }
             // A seed hidden behind a surface (a drawer's axis inside its cabinet) is
-            // consistent with the frame, though it starts nothing.
+            // consistent with the frame. With no previous mask to start from, the surface
+            // hiding it (the object's front) starts the region: before the hand reaches the
+            // part, p is in the air and a drawer's axis inside it, and nothing else would.
             let hidden = self.z[v * w + u] > 0.0 && f64::from(self.z[v * w + u]) < s.z - r;
+            if hidden && self.stack.len() == before && !have_previous {
+                for y in v.saturating_sub(r_px)..(v + r_px + 1).min(h) {
+                    for x in u.saturating_sub(r_px)..(u + r_px + 1).min(w) {
+                        let i = y * w + x;
+                        if self.state[i] == FREE
+                            && self.z[i] > 0.0
+                            && f64::from(self.z[i]) < s.z - r
+                        {
+                            self.stack.push(i as u32);
+                        }
+                    }
+                }
+            }
             seeded += usize::from(self.stack.len() > before || hidden);
         }
         let mut iou_prev = None;

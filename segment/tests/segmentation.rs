@@ -25,7 +25,10 @@ const HOST_START_NS: i64 = 1_800_000_000_000_000_000;
 /// Per-frame results of one class.
 #[derive(Default)]
 struct ClassResult {
+    /// Frames with a hand in view.
     iou: Vec<f64>,
+    /// Every recorded frame with the object in view.
+    all_iou: Vec<f64>,
     baseline_iou: Vec<f64>,
     hand_px: u64,
     hand_in_mask_px: u64,
@@ -55,8 +58,13 @@ struct Take {
 }
 
 fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
+    take_of(class, seed, 1, width, height)
+}
+
+/// The recorded frames of a session of `takes` takes.
+fn take_of(class: PartClass, seed: u64, takes: u32, width: u32, height: u32) -> Take {
     let config =
-        SimConfig { seed, part_class: class, takes: 1, width, height, ..SimConfig::default() };
+        SimConfig { seed, part_class: class, takes, width, height, ..SimConfig::default() };
     let mut session = Session::new(config.clone(), HOST_START_NS);
     let (messages, truths) = session.received_messages();
     let mut labeller = Labeller::new(LabelConfig::default());
@@ -130,11 +138,27 @@ fn config() -> SegmentConfig {
 }
 
 fn evaluate(class: PartClass, seeds: &[u64], width: u32, height: u32) -> ClassResult {
+    evaluate_takes(class, seeds, 1, width, height)
+}
+
+fn evaluate_takes(
+    class: PartClass,
+    seeds: &[u64],
+    takes: u32,
+    width: u32,
+    height: u32,
+) -> ClassResult {
     let mut r = ClassResult::default();
     for &seed in seeds {
-        let take = take(class, seed, width, height);
+        let take = take_of(class, seed, takes, width, height);
         let mut segmenter = GeometricSegmenter::new(config());
+        let mut last_frame = None;
         for (frame, prior, truth) in &take.frames {
+            // Each take is its own episode, segmented afresh (no mask carried over).
+            if last_frame.is_some_and(|n| frame.colour_frame_number > n + 15) {
+                segmenter = GeometricSegmenter::new(config());
+            }
+            last_frame = Some(frame.colour_frame_number);
             let seg = segment_frame(&mut segmenter, &take.camera, frame, prior, false);
             let labels = truth_labels(truth);
             let hand_in_view =
@@ -143,10 +167,14 @@ fn evaluate(class: PartClass, seeds: &[u64], width: u32, height: u32) -> ClassRe
                 .iter()
                 .map(|&l| u8::from(l == Label::ObjectBase as u8 || l == Label::ObjectPart as u8))
                 .collect();
-            if !hand_in_view || object.iter().all(|&o| o == 0) {
+            if object.iter().all(|&o| o == 0) {
                 continue;
             }
             let mask = if seg.mask.is_empty() { vec![0; object.len()] } else { seg.mask.clone() };
+            r.all_iou.push(f64::from(iou(&mask, &object)));
+            if !hand_in_view {
+                continue;
+            }
             r.iou.push(f64::from(iou(&mask, &object)));
             if let Ok(dir) = std::env::var("VRGPS_SEGMENT_DUMP")
                 && (r.iou.len() % 60 == 30
@@ -212,6 +240,19 @@ fn dump(
     std::fs::write(format!("{dir}/{}-{seed}-{k}.ppm", class.name()), out).expect("dump");
 }
 
+/// Before the hand reaches a drawer, p is in the air and the drawer's axis inside its
+/// cabinet: the surface hiding the axis starts the region, so a take's first frames are
+/// segmented too (seed 131071's second take once had 57 empty masks, `too_small`).
+#[test]
+fn a_drawer_is_segmented_before_the_hand_arrives() {
+    let r = evaluate_takes(PartClass::Drawer, &[131071], 2, 424, 240);
+    assert!(r.all_iou.len() > 300, "{} frames", r.all_iou.len());
+    let empty = r.all_iou.iter().filter(|v| **v < 0.05).count();
+    assert!(empty * 100 <= r.all_iou.len(), "{empty} of {} frames unsegmented", r.all_iou.len());
+    let all = median(&r.all_iou);
+    assert!(all >= 0.9, "median IoU over every frame {all:.3}");
+}
+
 #[test]
 fn masks_match_the_true_object_with_the_hand_taken_out() {
     check_classes(&PartClass::ALL);
@@ -223,8 +264,10 @@ fn check_classes(classes: &[PartClass]) {
         Ok("848x480") => (848, 480),
         _ => (424, 240),
     };
-    println!("| class | frames | median IoU | p10 IoU | hand inside | baseline median IoU |");
-    println!("|---|---|---|---|---|---|");
+    println!(
+        "| class | frames | median IoU | p10 IoU | hand inside | baseline median IoU | all frames | all median IoU | all p10 IoU |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
     let mut failures = Vec::new();
     let only = std::env::var("VRGPS_SEGMENT_CLASS").ok();
     for &class in classes.iter().filter(|c| only.as_deref().is_none_or(|o| o == c.name())) {
@@ -233,15 +276,24 @@ fn check_classes(classes: &[PartClass]) {
         let mut sorted = r.iou.clone();
         sorted.sort_by(f64::total_cmp);
         let hand_share = r.hand_in_mask_px as f64 / r.hand_px.max(1) as f64;
+        let mut all = r.all_iou.clone();
+        all.sort_by(f64::total_cmp);
         println!(
-            "| {} | {} | {:.3} | {:.3} | {:.2} % | {:.3} |",
+            "| {} | {} | {:.3} | {:.3} | {:.2} % | {:.3} | {} | {:.3} | {:.3} |",
             class.name(),
             r.iou.len(),
             median(&r.iou),
             sorted[sorted.len() / 10],
             100.0 * hand_share,
             median(&r.baseline_iou),
+            all.len(),
+            median(&all),
+            all[all.len() / 10],
         );
+        if median(&all) < 0.9 {
+            failures
+                .push(format!("{class:?}: median IoU over all frames {:.3} < 0.9", median(&all)));
+        }
         if median(&r.iou) < 0.9 {
             failures.push(format!("{class:?}: median IoU {:.3} < 0.9", median(&r.iou)));
         }
