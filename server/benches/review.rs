@@ -64,6 +64,7 @@ fn main() {
             labelled_ns: 1,
             qa_score: score,
             qa_flags: if i % 7 == 0 { "static,segmentation" } else { "" },
+            dropped_frames: 0,
         };
         c.set_labels(&id, &record).expect("labels");
     }

@@ -100,6 +100,14 @@ fn a_rewritten_episode_keeps_each_frame_in_one_chunk_and_chunks_under_4_mib() {
         mcap::MessageStream::new(&bytes).expect("stream").map(|m| m.expect("m").log_time).collect();
     let back = times.windows(2).filter(|w| w[1] < w[0]).count();
     assert_eq!(back, 0, "{back} messages logged before the one written ahead of them");
+    // The raw protocol channels carry self-describing frames: no schema record (id 0), not
+    // an empty one (which `mcap doctor` warns of).
+    for channel in summary.channels.values() {
+        if channel.topic.starts_with("/vrgps/raw/") && channel.topic != "/vrgps/raw/rgbd_frame" {
+            assert!(channel.schema.is_none(), "{} has a schema", channel.topic);
+            assert_eq!(channel.message_encoding, "vrgps-frame");
+        }
+    }
     let split: Vec<_> = chunks_of.iter().filter(|(_, c)| c.len() > 1).collect();
     assert!(split.is_empty(), "frames split across chunks: {split:?}");
     assert_eq!(chunks_of.len(), frames);
