@@ -170,15 +170,7 @@ fn three_simulated_takes_are_three_episodes_the_python_reader_opens() {
 #[test]
 fn a_sigkill_mid_take_loses_at_most_the_last_second() {
     let server = RunningServer::start();
-    let mut sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
-        .args(["simulate", "--takes", "1", "--width", "424", "--height", "240"])
-        .args(["--server", &server.http.to_string()])
-        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
-        .env("VRGPS_LOG", "warn")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("start the simulator");
+    let mut sim = simulator(&server, ["424", "240"]).spawn().expect("start the simulator");
     assert!(server.wait_for_log("take started", Duration::from_secs(30)), "{}", server.log());
     let started = Instant::now();
     std::thread::sleep(Duration::from_millis(3000));
@@ -255,29 +247,23 @@ fn poison_first_chunk(bytes: &[u8]) -> Vec<u8> {
     out
 }
 
-/// One simulated take in real time into `server`.
-fn simulate_one_take(server: &RunningServer) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_vrgps"))
-        .args(["simulate", "--takes", "1", "--width", "212", "--height", "120"])
+/// `vrgps simulate` of one take in real time into `server`, at `[width, height]`, quiet.
+fn simulator(server: &RunningServer, [width, height]: [&str; 2]) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_vrgps"));
+    command
+        .args(["simulate", "--takes", "1", "--width", width, "--height", height])
         .args(["--server", &server.http.to_string()])
         .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
         .env("VRGPS_LOG", "warn")
-        .output()
-        .expect("run vrgps simulate")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    command
 }
 
 #[test]
 fn a_torn_take_that_cannot_be_recovered_is_quarantined_and_the_server_records_on() {
     let server = RunningServer::start();
-    let mut sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
-        .args(["simulate", "--takes", "1", "--width", "212", "--height", "120"])
-        .args(["--server", &server.http.to_string()])
-        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
-        .env("VRGPS_LOG", "warn")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("start the simulator");
+    let mut sim = simulator(&server, ["212", "120"]).spawn().expect("start the simulator");
     assert!(server.wait_for_log("take started", Duration::from_secs(30)), "{}", server.log());
     std::thread::sleep(Duration::from_millis(2500));
     let (dir, _) = server.kill();
@@ -327,8 +313,8 @@ fn a_torn_take_that_cannot_be_recovered_is_quarantined_and_the_server_records_on
     assert_eq!(path, format!("quarantine/rig-1/{name}"));
 
     // The next take records.
-    let out = simulate_one_take(&server);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let status = simulator(&server, ["212", "120"]).status().expect("run vrgps simulate");
+    assert!(status.success(), "{}", server.log());
     assert!(server.wait_for_log("episode written", Duration::from_secs(30)), "{}", server.log());
     let complete: u32 = conn
         .query_row("SELECT COUNT(*) FROM episodes WHERE state = 'complete'", [], |r| r.get(0))

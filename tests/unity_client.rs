@@ -47,6 +47,28 @@ fn camera(server: &RunningServer) -> Killed {
     Killed(child)
 }
 
+/// The headless headset (`mono HeadlessHeadset.exe ARGS`) and its stdout, line by line.
+fn client(exe: &Path, args: &[&str]) -> (Killed, mpsc::Receiver<String>) {
+    let child = Command::new("mono")
+        .arg(exe)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("mono: .ci/run installs mono-runtime");
+    let mut client = Killed(child);
+    let (tx, lines) = mpsc::channel();
+    let stdout = client.0.stdout.take().expect("stdout");
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    (client, lines)
+}
+
 /// The server on `data` at fixed ports (so the client can reconnect to a restarted one),
 /// with its simulated camera.
 fn start(data: &Path, http_port: u16, zenoh_port: u16) -> (RunningServer, Killed) {
@@ -90,23 +112,8 @@ fn the_csharp_core_records_takes_and_survives_a_server_restart() {
     let (server, cam) = start(&data, http_port, zenoh_port);
 
     let url = format!("ws://127.0.0.1:{http_port}/v1/rigs/rig-1/headset");
-    let client = Command::new("mono")
-        .arg(&exe)
-        .args([url.as_str(), "rig-1-dev-token", "door-0501", "door-0502", "3"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("mono: .ci/run installs mono-runtime");
-    let mut client = Killed(client);
-    let (tx, lines) = mpsc::channel();
-    let stdout = client.0.stdout.take().expect("stdout");
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
+    let (mut client, lines) =
+        client(&exe, &[&url, "rig-1-dev-token", "door-0501", "door-0502", "3"]);
     let mut seen = Vec::new();
     let clock = expect(&lines, &mut seen, "clock offset_ns=", Duration::from_secs(30));
     let delay_ms: f64 = clock
@@ -167,23 +174,8 @@ fn a_restarted_csharp_core_records_its_take_too() {
     let url = format!("ws://127.0.0.1:{http_port}/v1/rigs/rig-1/headset");
     let mut episodes = Vec::new();
     for (run, object) in [(1, "door-0601"), (2, "door-0602")] {
-        let child = Command::new("mono")
-            .arg(&exe)
-            .args([url.as_str(), "rig-1-dev-token", object, object, "3", "once"])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("mono: .ci/run installs mono-runtime");
-        let mut client = Killed(child);
-        let (tx, lines) = mpsc::channel();
-        let stdout = client.0.stdout.take().expect("stdout");
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
+        let (mut client, lines) =
+            client(&exe, &[&url, "rig-1-dev-token", object, object, "3", "once"]);
         let mut seen = Vec::new();
         let stopped = expect(&lines, &mut seen, "take1 stopped", Duration::from_secs(60));
         expect(&lines, &mut seen, "done", Duration::from_secs(10));

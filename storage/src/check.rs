@@ -295,6 +295,18 @@ impl Walker {
                     None => None,
                 }
             };
+            // Damage here: on at the next record that proves itself, or the walk ends.
+            macro_rules! resync_or_end {
+                ($what:expr) => {
+                    match lost(&mut walk, self, pos, $what) {
+                        Some(n) => {
+                            pos = n;
+                            continue;
+                        }
+                        None => break,
+                    }
+                };
+            }
             if len - pos < RECORD_HEAD {
                 walk.torn_at = Some(pos as u64);
                 break;
@@ -348,13 +360,7 @@ impl Walker {
                         Err(e) => {
                             walk.chunks_dropped += 1;
                             walk.bytes_dropped += claimed;
-                            match lost(&mut walk, self, pos, format!("chunk at {pos}: {e}")) {
-                                Some(n) => {
-                                    pos = n;
-                                    continue;
-                                }
-                                None => break,
-                            }
+                            resync_or_end!(format!("chunk at {pos}: {e}"))
                         }
                     };
                     match self.chunk(&fields) {
@@ -370,27 +376,14 @@ impl Walker {
                         ChunkResult::Bad(e) => {
                             walk.chunks_dropped += 1;
                             walk.bytes_dropped += fields.uncompressed_size.min(claimed);
-                            match lost(&mut walk, self, pos, format!("chunk at {pos} dropped: {e}"))
-                            {
-                                Some(n) => {
-                                    pos = n;
-                                    continue;
-                                }
-                                None => break,
-                            }
+                            resync_or_end!(format!("chunk at {pos} dropped: {e}"))
                         }
                     }
                 }
                 // A data end record is 4 bytes, and where the footer says it is: one
                 // anywhere else is a damaged opcode, and the chunks after it still count.
                 op::DATA_END if !in_summary && (claimed != 4 || tail.is_some_and(|t| t != pos)) => {
-                    match lost(&mut walk, self, pos, format!("a stray data end record at {pos}")) {
-                        Some(n) => {
-                            pos = n;
-                            continue;
-                        }
-                        None => break,
-                    }
+                    resync_or_end!(format!("a stray data end record at {pos}"))
                 }
                 op::DATA_END if !in_summary => {
                     walk.data_end_found = true;
@@ -416,13 +409,7 @@ impl Walker {
                 // The footer ends the file (but for its magic): one anywhere else is a
                 // damaged opcode.
                 op::FOOTER if claimed != 20 || next + MAGIC.len() < len => {
-                    match lost(&mut walk, self, pos, format!("a stray footer at {pos}")) {
-                        Some(n) => {
-                            pos = n;
-                            continue;
-                        }
-                        None => break,
-                    }
+                    resync_or_end!(format!("a stray footer at {pos}"))
                 }
                 op::FOOTER => {
                     ended = true;
@@ -469,13 +456,7 @@ impl Walker {
                     walk.has_summary = true;
                     visit(Event::Record { opcode, body, in_summary })?;
                 }
-                0x00 => match lost(&mut walk, self, pos, format!("opcode 0 at {pos}")) {
-                    Some(n) => {
-                        pos = n;
-                        continue;
-                    }
-                    None => break,
-                },
+                0x00 => resync_or_end!(format!("opcode 0 at {pos}")),
                 _ => {
                     walk.has_summary |= in_summary;
                     visit(Event::Record { opcode, body, in_summary })?;

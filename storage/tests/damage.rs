@@ -14,8 +14,9 @@ use std::path::Path;
 
 use mcap::records::op;
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
-use vrgps_sim::session::{Session, SimConfig};
-use vrgps_storage::{EpisodeFacts, EpisodeWriter, WriterOptions};
+use vrgps_storage::WriterOptions;
+
+mod common;
 
 /// Chunks this small give a 3 s take about forty of them.
 const CHUNK_BYTES: usize = 160 << 10;
@@ -23,35 +24,11 @@ const CHUNK_BYTES: usize = 160 << 10;
 /// A real take: the first 3.5 s of a simulated session at 160x120 through the episode
 /// writer, as the recorder writes it.
 fn episode(dir: &Path) -> Vec<u8> {
-    let config = SimConfig { width: 160, height: 120, takes: 1, ..SimConfig::default() };
-    let t0 = 1_800_000_000_000_000_000i64;
-    let mut session = Session::new(config, t0);
-    let (messages, _) = session.received_messages();
-    let facts = EpisodeFacts {
-        episode_id: "take".into(),
-        rig: "rig-1".into(),
-        take: 1,
-        object_id: session.object_id().into(),
-        part_class: "lid".into(),
-        view_index: 0,
-        annotator: "sim".into(),
-        camera_serial: "SIM".into(),
-        headset_device: "quest".into(),
-        started_host_ns: t0,
-        calibration_id: String::new(),
-    };
     let options = WriterOptions {
         chunk_bytes: CHUNK_BYTES,
         ..WriterOptions::new(std::time::Duration::from_secs(3600), true, true)
     };
-    let mut w =
-        EpisodeWriter::create(dir, &facts, "{\"config\":1}", Some("{\"calibration\":1}"), &options)
-            .expect("create");
-    for (t, m) in messages.iter().filter(|(t, _)| *t < t0 + 3_500_000_000) {
-        w.write(*t, m).expect("write");
-    }
-    let done = w.finish().expect("finish");
-    std::fs::read(done.path).expect("read")
+    std::fs::read(common::simulated_take(dir, (160, 120), 3.5, &options)).expect("read")
 }
 
 /// Whether the `mcap` crate, with every check on, finds anything wrong with `bytes`.

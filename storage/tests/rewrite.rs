@@ -5,37 +5,17 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use vrgps_sim::session::{Session, SimConfig};
-use vrgps_storage::{EpisodeFacts, EpisodeWriter, ExtraChannel, WriterOptions};
+use vrgps_storage::{ExtraChannel, WriterOptions};
+
+mod common;
 
 const FOUR_MIB: u64 = 4 << 20;
 
 #[test]
 fn a_rewritten_episode_keeps_each_frame_in_one_chunk_and_chunks_under_4_mib() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let config = SimConfig { width: 424, height: 240, takes: 1, ..SimConfig::default() };
-    let t0 = 1_800_000_000_000_000_000i64;
-    let mut session = Session::new(config, t0);
-    let (messages, _) = session.received_messages();
-    let facts = EpisodeFacts {
-        episode_id: "take".into(),
-        rig: "rig-1".into(),
-        take: 1,
-        object_id: session.object_id().into(),
-        part_class: "lid".into(),
-        view_index: 0,
-        annotator: "sim".into(),
-        camera_serial: "SIM".into(),
-        headset_device: "quest".into(),
-        started_host_ns: t0,
-        calibration_id: String::new(),
-    };
     let options = WriterOptions::new(std::time::Duration::from_secs(1), true, true);
-    let mut w = EpisodeWriter::create(dir.path(), &facts, "{}", None, &options).expect("create");
-    for (t, m) in messages.iter().filter(|(t, _)| *t < t0 + 4_000_000_000) {
-        w.write(*t, m).expect("write");
-    }
-    let path = w.finish().expect("finish").path;
+    let path = common::simulated_take(dir.path(), (424, 240), 4.0, &options);
     // Labels and a mask-sized channel at every frame's time, as the labeller adds them.
     let amend = |path: &std::path::Path| {
         vrgps_storage::amend_take(path, |take| {
