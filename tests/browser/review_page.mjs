@@ -55,8 +55,19 @@ try {
   result.checks = await page.locator("#checks li").count();
   await page.fill("#reason", "lid slips out of the hand");
   await page.click("#reject");
-  await page.waitForFunction(() => [...document.querySelectorAll("#audit li")]
-    .some((li) => li.textContent.includes("→ rejected (lid slips out of the hand)")));
+  try {
+    await page.waitForFunction(() => [...document.querySelectorAll("#audit li")]
+      .some((li) => li.textContent.includes("→ rejected (lid slips out of the hand)")));
+  } catch (e) {
+    // Say what the page shows instead: its error line, the audit trail, the episode line.
+    const shown = {
+      error: await page.textContent("#error"),
+      audit: await page.locator("#audit li").allTextContents(),
+      meta: await page.textContent("#ep-meta"),
+      page_errors: errors,
+    };
+    throw new Error(`no rejection in the audit trail: ${JSON.stringify(shown)}: ${e.message}`);
+  }
   result.audit = await page.locator("#audit li").allTextContents();
   result.meta = await page.textContent("#ep-meta");
   await page.locator("#episode").screenshot({ path: screenshot });
