@@ -460,6 +460,8 @@ mod tests {
         out
     }
 
+    const IDENTITY_TF: &str = "rotation=1,0,0,0,1,0,0,0,1;translation=0,0,0";
+
     #[test]
     fn static_topics_describe_the_camera() {
         let mut d = Description::default();
@@ -476,6 +478,9 @@ mod tests {
                 "width=4;height=2;fx=5;ppx=1.5;fy=6;ppy=0.5;model=Brown Conrady;coeffs=0.1,0,0,0,0",
             ),
             ("/device_0/sensor_0/option/Depth_Units/value", "0.000100"),
+            // Both streams relative to one reference (as librealsense writes them).
+            ("/device_0/sensor_0/Depth_0/tf/ref_1", IDENTITY_TF),
+            ("/device_0/sensor_1/Color_0/tf/ref_1", IDENTITY_TF),
         ];
         for (topic, text) in rows {
             let data = string_message(text);
