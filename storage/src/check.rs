@@ -387,21 +387,19 @@ impl Walker {
                 }
                 op::DATA_END if !in_summary => {
                     walk.data_end_found = true;
-                    match u32_at(body, 0) {
-                        Some(saved) if body.len() == 4 => {
-                            let computed = crc32fast::hash(&bytes[..pos]);
-                            if saved != 0 && saved != computed {
-                                walk.damage(
-                                    pos,
-                                    format!(
-                                        "the data section's CRC is {saved:08x}, its bytes' {computed:08x}"
-                                    ),
-                                );
-                            } else {
-                                walk.data_section_verified = walk.damage.is_empty();
-                            }
+                    // The arm above took every data end record that is not 4 bytes.
+                    if let Some(saved) = u32_at(body, 0) {
+                        let computed = crc32fast::hash(&bytes[..pos]);
+                        if saved != 0 && saved != computed {
+                            walk.damage(
+                                pos,
+                                format!(
+                                    "the data section's CRC is {saved:08x}, its bytes' {computed:08x}"
+                                ),
+                            );
+                        } else {
+                            walk.data_section_verified = walk.damage.is_empty();
                         }
-                        _ => walk.damage(pos, format!("a data end record of {claimed} bytes")),
                     }
                     in_summary = true;
                     summary_start = Some(next);
@@ -414,29 +412,27 @@ impl Walker {
                 op::FOOTER => {
                     ended = true;
                     let start = summary_start.unwrap_or(pos);
-                    match (u64_at(body, 0), u32_at(body, 16)) {
-                        (Some(stated_start), Some(saved)) if body.len() == 20 => {
-                            if stated_start != 0 && stated_start != start as u64 {
-                                walk.damage(
-                                    pos,
-                                    format!(
-                                        "the footer puts the summary at {stated_start}, not {start}"
-                                    ),
-                                );
-                            }
-                            let computed = crc32fast::hash(&bytes[start..body_start + 16]);
-                            if saved != 0 && saved != computed {
-                                walk.damage(
-                                    pos,
-                                    format!(
-                                        "the summary's CRC is {saved:08x}, its bytes' {computed:08x}"
-                                    ),
-                                );
-                            } else {
-                                walk.summary_verified = saved != 0;
-                            }
+                    // The arm above took every footer that is not 20 bytes.
+                    if let (Some(stated_start), Some(saved)) = (u64_at(body, 0), u32_at(body, 16)) {
+                        if stated_start != 0 && stated_start != start as u64 {
+                            walk.damage(
+                                pos,
+                                format!(
+                                    "the footer puts the summary at {stated_start}, not {start}"
+                                ),
+                            );
                         }
-                        _ => walk.damage(pos, format!("a footer of {claimed} bytes")),
+                        let computed = crc32fast::hash(&bytes[start..body_start + 16]);
+                        if saved != 0 && saved != computed {
+                            walk.damage(
+                                pos,
+                                format!(
+                                    "the summary's CRC is {saved:08x}, its bytes' {computed:08x}"
+                                ),
+                            );
+                        } else {
+                            walk.summary_verified = saved != 0;
+                        }
                     }
                     match bytes.get(next..) {
                         Some(m) if m == MAGIC => {}
