@@ -25,7 +25,8 @@ pub struct QaLimits {
     pub low_confidence: f32,
     /// Largest share of held frames with p outside the image or behind the camera.
     pub max_p_outside_share: f64,
-    /// Largest clock-fit uncertainty, milliseconds.
+    /// Largest clock-fit uncertainty (a bound on its error), milliseconds: 10 ms of head
+    /// turning at an ordinary 25°/s is 0.25°, 3 mm at 0.7 m.
     pub max_clock_uncertainty_ms: f64,
     /// Largest spread (standard deviation) of p's radius about a revolute axis, mm.
     pub max_radius_spread_mm: f64,
@@ -57,7 +58,7 @@ impl Default for QaLimits {
             max_bad_hand_share: 0.2,
             low_confidence: 0.5,
             max_p_outside_share: 0.1,
-            max_clock_uncertainty_ms: 5.0,
+            max_clock_uncertainty_ms: 10.0,
             max_radius_spread_mm: 15.0,
             max_off_plane_mm: 15.0,
             max_prismatic_angle_deg: 15.0,
@@ -215,8 +216,9 @@ pub fn assess(labels: &TakeLabels, limits: &QaLimits) -> QaReport {
         "ms",
         limits.max_clock_uncertainty_ms,
         true,
-        "uncertainty of the headset-to-host clock fit (no fit: no clock exchanges reached the \
-         server); head motion during that much time misplaces every label"
+        "the most the headset-to-host clock fit can be off (half the quickest exchanges' round \
+         trips; no fit: no clock exchanges reached the server); head motion during that much \
+         time misplaces every label"
             .into(),
     ));
 

@@ -36,6 +36,7 @@ fn noise_free_labels_are_exact() {
         assert!(max_mm(&e.p_steady_m) < 0.1, "{class:?}");
         assert!(quantile(&e.direction_deg, 1.0) < 0.01, "{class:?}");
         assert!(quantile(&e.clock_s, 1.0) < 1e-5, "{class:?}: clock within 10 µs");
+        assert_eq!(e.clock_uncovered, 0, "{class:?}: clock errors beyond the stated bound");
     }
 }
 
@@ -98,6 +99,9 @@ fn realistic_labels_against_arrival_stamping() {
             mm(&ours.clock_s, 0.95)
         );
         assert!(mm(&arrival.clock_s, 0.5) > 15.0, "{class:?}: arrival stamps lag");
+        // Delays of 1–40 ms drawn independently each way: asymmetric in every exchange. The
+        // fit's stated uncertainty is a bound, and it holds at every frame.
+        assert_eq!(ours.clock_uncovered, 0, "{class:?}: clock errors beyond the stated bound");
         assert_eq!(ours.unlabelled, 0, "{class:?}");
     }
 }

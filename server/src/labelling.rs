@@ -157,8 +157,20 @@ pub struct ClockSummary {
     pub offset_ms: f64,
     /// Rate error, parts per million.
     pub rate_ppm: f64,
-    /// Uncertainty, milliseconds.
+    /// Uncertainty, milliseconds: a bound on the fit's error within the exchanges' span
+    /// (`label/src/clock.rs`).
     pub uncertainty_ms: f64,
+    /// Half the range of rates the exchanges allow, parts per million.
+    pub rate_bound_ppm: f64,
+    /// How far the exchanges had to be widened to agree on one line, milliseconds (0 when
+    /// they agree).
+    pub slack_ms: f64,
+    /// The quickest exchange's round trip, milliseconds.
+    pub min_delay_ms: f64,
+    /// The fit exactly: headset time it is centred on and host minus headset there, ns.
+    pub reference_headset_ns: i64,
+    /// See `reference_headset_ns`.
+    pub offset_ns: i64,
     /// Exchanges used and received.
     pub used: usize,
     /// See `used`.
@@ -168,9 +180,14 @@ pub struct ClockSummary {
 impl From<ClockFit> for ClockSummary {
     fn from(f: ClockFit) -> Self {
         ClockSummary {
-            offset_ms: f.offset_ns * 1e-6,
+            offset_ms: f.offset_ns as f64 * 1e-6,
             rate_ppm: f.rate * 1e6,
             uncertainty_ms: f.uncertainty_ns() * 1e-6,
+            rate_bound_ppm: f.rate_bound * 1e6,
+            slack_ms: f.slack_ns * 1e-6,
+            min_delay_ms: f.min_delay_ns * 1e-6,
+            reference_headset_ns: f.reference_headset_ns,
+            offset_ns: f.offset_ns,
             used: f.used,
             received: f.received,
         }

@@ -182,6 +182,9 @@ pub async fn run(
     let mut next_ping_ns = 0i64;
     let mut ping_seq = 0u32;
     let elapsed_s = |t0: tokio::time::Instant| t0.elapsed().as_secs_f64();
+    // The server's replies are read as they arrive, as the headset app's receive loop does:
+    // a pong gets its T4 the moment it is read, not when the sender next looks.
+    let mut replies = ws_rx.take().map(|rx| read_replies(rx, session.headset_clock(), t0));
     loop {
         let Some(event) = session.next() else { break };
         if options.real_time {
@@ -218,9 +221,9 @@ pub async fn run(
             std::io::Write::write_all(out, b"\n")?;
         }
         // Take what the server said so far without waiting.
-        if let (Some(ws_tx), Some(ws_rx)) = (ws_tx.as_mut(), ws_rx.as_mut()) {
-            while let Some(Some(Ok(reply))) = futures_util::FutureExt::now_or_never(ws_rx.next()) {
-                handle_reply(reply, &session, t0, ws_tx, &mut report).await?;
+        if let (Some(ws_tx), Some(replies)) = (ws_tx.as_mut(), replies.as_mut()) {
+            while let Ok(reply) = replies.try_recv() {
+                handle_reply(reply, ws_tx, &mut report).await?;
             }
         }
     }
@@ -234,14 +237,12 @@ pub async fn run(
     // Wait for the acks of every control message, then close.
     let controls = report.sent.get("session_control").copied().unwrap_or(0);
     let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    if let (Some(ws_tx), Some(ws_rx)) = (ws_tx.as_mut(), ws_rx.as_mut()) {
+    if let (Some(ws_tx), Some(replies)) = (ws_tx.as_mut(), replies.as_mut()) {
         while report.acks + (report.rejects.len() as u64) < controls
             && tokio::time::Instant::now() < deadline
         {
-            match tokio::time::timeout_at(deadline, ws_rx.next()).await {
-                Ok(Some(Ok(reply))) => {
-                    handle_reply(reply, &session, t0, ws_tx, &mut report).await?
-                }
+            match tokio::time::timeout_at(deadline, replies.recv()).await {
+                Ok(Some(reply)) => handle_reply(reply, ws_tx, &mut report).await?,
                 _ => break,
             }
         }
@@ -300,28 +301,61 @@ async fn send_ws(
     Ok(())
 }
 
-async fn handle_reply(
-    reply: tungstenite::Message,
-    session: &Session,
+/// A message from the server, a pong already completed with its T4.
+enum Reply {
+    Pong(ClockPong),
+    Other(Message),
+}
+
+/// Reads the server's frames until the socket closes, completing each pong on arrival.
+fn read_replies(
+    mut rx: futures_util::stream::SplitStream<
+        tokio_tungstenite::WebSocketStream<
+            tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
+        >,
+    >,
+    clock: crate::session::HeadsetClock,
     t0: tokio::time::Instant,
+) -> tokio::sync::mpsc::Receiver<Reply> {
+    let (tx, replies) = tokio::sync::mpsc::channel(1024);
+    tokio::spawn(async move {
+        while let Some(Ok(frame)) = rx.next().await {
+            let tungstenite::Message::Binary(bytes) = frame else { continue };
+            let reply = match decode(bytes) {
+                Ok(Message::ClockPong(pong)) => Reply::Pong(ClockPong {
+                    t4_headset_ns: clock.at(t0.elapsed().as_secs_f64()),
+                    ..pong
+                }),
+                Ok(other) => Reply::Other(other),
+                Err(e) => {
+                    tracing::warn!("undecodable frame from the server: {e}");
+                    continue;
+                }
+            };
+            if tx.send(reply).await.is_err() {
+                break;
+            }
+        }
+    });
+    replies
+}
+
+async fn handle_reply(
+    reply: Reply,
     ws: &mut WsSink,
     report: &mut RigReport,
 ) -> Result<(), SimError> {
-    let tungstenite::Message::Binary(bytes) = reply else { return Ok(()) };
-    match decode(bytes) {
-        Ok(Message::Ack(_)) => report.acks += 1,
-        Ok(Message::Reject(r)) => {
+    match reply {
+        Reply::Other(Message::Ack(_)) => report.acks += 1,
+        Reply::Other(Message::Reject(r)) => {
             tracing::warn!(code = r.code.name(), "server rejected a headset message: {}", r.reason);
             report.rejects.push(r.reason);
         }
-        Ok(Message::ClockPong(pong)) => {
-            let completed =
-                ClockPong { t4_headset_ns: session.headset_ns(t0.elapsed().as_secs_f64()), ..pong };
+        Reply::Pong(completed) => {
             send_ws(ws, &Message::ClockPong(completed), report).await?;
             report.clock_exchanges += 1;
         }
-        Ok(_) => {}
-        Err(e) => tracing::warn!("undecodable frame from the server: {e}"),
+        Reply::Other(_) => {}
     }
     Ok(())
 }

@@ -249,6 +249,22 @@ pub struct Session {
     pub dropped_truth: Vec<FrameTruth>,
 }
 
+/// The simulated headset's clock: `offset + t · (1 + drift)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeadsetClock {
+    /// Headset minus host at session time 0, seconds.
+    pub offset_s: f64,
+    /// Rate error, parts per million.
+    pub drift_ppm: f64,
+}
+
+impl HeadsetClock {
+    /// The headset clock at session time `t_s`, nanoseconds.
+    pub fn at(&self, t_s: f64) -> i64 {
+        ns(self.offset_s + t_s * (1.0 + self.drift_ppm * 1e-6))
+    }
+}
+
 fn ns(s: f64) -> i64 {
     (s * 1e9).round() as i64
 }
@@ -330,7 +346,15 @@ impl Session {
 
     /// Headset clock at session time `t_s`, nanoseconds.
     pub fn headset_ns(&self, t_s: f64) -> i64 {
-        ns(self.config.clock_offset_s + t_s * (1.0 + self.config.clock_drift_ppm * 1e-6))
+        self.headset_clock().at(t_s)
+    }
+
+    /// The headset clock, to read apart from the session.
+    pub fn headset_clock(&self) -> HeadsetClock {
+        HeadsetClock {
+            offset_s: self.config.clock_offset_s,
+            drift_ppm: self.config.clock_drift_ppm,
+        }
     }
 
     /// Every message of the session as a server receives it, `(received_host_ns, message)`:

@@ -65,6 +65,8 @@ pub(crate) struct Errors {
     /// |host time the model gives a headset time − the true one|, seconds (for arrival
     /// stamping: |stamp − mid-exposure| of the frames).
     pub(crate) clock_s: Vec<f64>,
+    /// Frames whose clock error is larger than the fit's stated bound.
+    pub(crate) clock_uncovered: usize,
     /// Frames in takes without a label (pose or hand missing).
     pub(crate) unlabelled: usize,
     /// Frames in takes.
@@ -165,7 +167,9 @@ fn compare(
         match (timing, clock) {
             (Timing::ClockModel, Some(fit)) => {
                 let headset = session.headset_ns(truth.t_s);
-                e.clock_s.push((fit.to_host_ns(headset) - truth.host_ns).abs() as f64 * 1e-9);
+                let error_ns = (fit.to_host_ns(headset) - truth.host_ns).abs() as f64;
+                e.clock_s.push(error_ns * 1e-9);
+                e.clock_uncovered += usize::from(error_ns > fit.uncertainty_ns());
             }
             _ => e.clock_s.push((label.host_ns - truth.host_ns).abs() as f64 * 1e-9),
         }
@@ -196,6 +200,7 @@ pub(crate) fn merge(runs: impl IntoIterator<Item = Errors>) -> Errors {
         all.p_steady_m.extend(e.p_steady_m);
         all.clock_s.extend(e.clock_s);
         all.unlabelled += e.unlabelled;
+        all.clock_uncovered += e.clock_uncovered;
         all.frames += e.frames;
     }
     all
