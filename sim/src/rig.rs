@@ -304,7 +304,7 @@ async fn send_ws(
 /// A message from the server, a pong already completed with its T4.
 enum Reply {
     Pong(ClockPong),
-    Other(Message),
+    Other(Box<Message>),
 }
 
 /// Reads the server's frames until the socket closes, completing each pong on arrival.
@@ -326,7 +326,7 @@ fn read_replies(
                     t4_headset_ns: clock.at(t0.elapsed().as_secs_f64()),
                     ..pong
                 }),
-                Ok(other) => Reply::Other(other),
+                Ok(other) => Reply::Other(Box::new(other)),
                 Err(e) => {
                     tracing::warn!("undecodable frame from the server: {e}");
                     continue;
@@ -346,16 +346,22 @@ async fn handle_reply(
     report: &mut RigReport,
 ) -> Result<(), SimError> {
     match reply {
-        Reply::Other(Message::Ack(_)) => report.acks += 1,
-        Reply::Other(Message::Reject(r)) => {
-            tracing::warn!(code = r.code.name(), "server rejected a headset message: {}", r.reason);
-            report.rejects.push(r.reason);
-        }
         Reply::Pong(completed) => {
             send_ws(ws, &Message::ClockPong(completed), report).await?;
             report.clock_exchanges += 1;
         }
-        Reply::Other(_) => {}
+        Reply::Other(message) => match *message {
+            Message::Ack(_) => report.acks += 1,
+            Message::Reject(r) => {
+                tracing::warn!(
+                    code = r.code.name(),
+                    "server rejected a headset message: {}",
+                    r.reason
+                );
+                report.rejects.push(r.reason);
+            }
+            _ => {}
+        },
     }
     Ok(())
 }
