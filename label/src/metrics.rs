@@ -98,7 +98,7 @@ pub struct SampleErrors {
     pub axis_direction_deg: f64,
     /// Axis offset: distance between the two axis lines, normalised, at most 2.
     pub axis_offset: f64,
-    /// Revolute: angle between the directions from each axis to its p, degrees, 0–180.
+    /// Revolute: angle between the planes through the true axis and each p, degrees, 0–180.
     pub part_direction_deg: Option<f64>,
     /// Prismatic: distance between p's planes across the true axis, normalised, at most 2.
     pub part_offset: Option<f64>,
@@ -131,13 +131,14 @@ pub fn sample_errors(truth: &TruthSample, prediction: &Gps) -> Option<SampleErro
     let axis_offset = line_distance(&tq1, &tu, &pq1, &pu).min(MAX_OFFSET);
     let (part_direction_deg, part_offset) = match truth.joint {
         Joint::Revolute => {
-            let radial = |q: &Point3, u: &Vec3, p: &Point3| {
-                let d = p - q;
-                (d - u * d.dot(u)).try_normalize(1e-12)
-            };
-            let angle = match (radial(&tq1, &tu, &tp), radial(&pq1, &pu, &pp)) {
+            // The paper's L_pd: the angle between (q2 − q1) × p and (q2 − q1) × p̂, both about
+            // the true axis, p taken from q1 (the paper's motion equation writes points from
+            // the axis's anchor q). The predicted axis does not enter: a shifted axis with
+            // the right p costs nothing here (AAOE scores the shift).
+            let normal = |p: &Point3| tu.cross(&(p - tq1)).try_normalize(1e-12);
+            let angle = match (normal(&tp), normal(&pp)) {
                 (Some(a), Some(b)) => a.dot(&b).clamp(-1.0, 1.0).acos().to_degrees(),
-                // p on its axis: no direction, the worst error.
+                // p on the axis: no direction, the worst error.
                 _ => 180.0,
             };
             (Some(angle), None)
@@ -247,7 +248,9 @@ mod tests {
         let e = sample_errors(&truth(Joint::Revolute, Z_AXIS), &moved).expect("errors");
         assert!((e.axis_offset - 0.5).abs() < 1e-12, "{}", e.axis_offset);
         assert!(e.axis_direction_deg.abs() < 1e-9);
-        assert!(e.part_direction_deg.expect("revolute").abs() < 1e-6);
+        // p = (0.8, 0.4) from the true axis, against the truth's (0.5, 0): atan(0.5) off.
+        let expected = 0.5f64.atan().to_degrees();
+        assert!((e.part_direction_deg.expect("revolute") - expected).abs() < 1e-9);
     }
 
     #[test]
@@ -279,6 +282,22 @@ mod tests {
         let e = sample_errors(&truth(Joint::Prismatic, drawer), &pred).expect("errors");
         assert!((e.part_offset.expect("prismatic") - 0.15).abs() < 1e-12);
         assert_eq!(e.part_direction_deg, None);
+    }
+
+    /// The paper's L_pd measures p about the true axis: an axis moved 0.05 sideways with
+    /// the right p costs no part direction (about its own axis, p would be atan(0.05 / 0.2)
+    /// = 14.04° off).
+    #[test]
+    fn part_direction_is_measured_about_the_true_axis() {
+        let near = Gps { p: [0.2, 0.0, 0.5], ..Z_AXIS };
+        let shifted = Gps { q1: [0.0, 0.05, 0.0], q2: [0.0, 0.05, 1.0], p: [0.2, 0.0, 0.5] };
+        let e = sample_errors(&truth(Joint::Revolute, near), &shifted).expect("errors");
+        assert!(e.part_direction_deg.expect("revolute").abs() < 1e-9);
+        assert!((e.axis_offset - 0.05).abs() < 1e-12);
+        // p turned 45° about the true axis, and moved along it (which L_pd ignores).
+        let turned = Gps { p: [0.2, 0.2, 0.9], ..Z_AXIS };
+        let e = sample_errors(&truth(Joint::Revolute, near), &turned).expect("errors");
+        assert!((e.part_direction_deg.expect("revolute") - 45.0).abs() < 1e-9);
     }
 
     #[test]
