@@ -27,6 +27,7 @@ use vrgps_protocol::{
 use crate::align::{Fill, Limits, Track};
 use crate::clock::{ClockConfig, ClockFit, ClockModel};
 use crate::metrics::{BoundingBox, Gps};
+use crate::motion::{Contact, NoPartPoint, PartPointSource};
 use crate::prior::AxisCentre;
 
 /// How message times are turned into host times.
@@ -123,6 +124,19 @@ pub struct FrameLabel {
     /// q1, q2 and p normalised into the object box's cube [−1, 1]³ (the form the paper's
     /// metrics use), once segmented.
     pub normalised: Option<Gps>,
+    /// Whether the interacting hand holds the part, with its evidence (once the part is
+    /// tracked, [`Labeller::track_part`]).
+    pub contact: Option<Contact>,
+    /// Where p comes from (null: no p).
+    pub p_source: Option<PartPointSource>,
+    /// Why there is no p.
+    pub p_missing: Option<NoPartPoint>,
+    /// Revolute parts: the part's angle about q1 → q2 (right-handed) from the take's first
+    /// tracked frame, degrees, found from the part's depth points.
+    pub joint_deg: Option<f64>,
+    /// Prismatic parts: the part's displacement along q1 → q2 from the take's first tracked
+    /// frame, mm.
+    pub joint_mm: Option<f64>,
     /// q1 and q2 as placed, carried into the camera frame (before a prismatic axis is
     /// moved through the part's centre).
     #[serde(skip)]
@@ -165,8 +179,8 @@ pub struct Labeller {
     /// (headset_ns, received_host_ns, point, position or removed)
     points: Vec<(i64, i64, AxisPoint, Option<Point3>)>,
     /// (received_host_ns, frame)
-    frames: Vec<(i64, RgbdFrame)>,
-    camera: Option<CameraInfo>,
+    pub(crate) frames: Vec<(i64, RgbdFrame)>,
+    pub(crate) camera: Option<CameraInfo>,
 }
 
 impl Labeller {
@@ -351,6 +365,11 @@ impl Labeller {
                     segment_confidence: None,
                     object_box: None,
                     normalised: None,
+                    contact: None,
+                    p_source: hand.is_some().then_some(PartPointSource::Hand),
+                    p_missing: None,
+                    joint_deg: None,
+                    joint_mm: None,
                     q_placed: placed.map(|q| q.map(arr)),
                 }
             })

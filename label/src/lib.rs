@@ -1,5 +1,7 @@
 //! Labelling a take: the headset clock mapped to the host's ([`clock`]), head and hand
 //! tracks looked up at each camera frame ([`align`]), the per-frame GPS labels ([`gps`])
+//! the moving part followed through the take from its depth points, with the contact
+//! decision and p carried with the part where the hand does not hold it ([`motion`]),
 //! and the take's quality checks ([`qa`]). Everything here is a pure function of the take's protocol messages, the
 //! calibration and the settings: no IO, no clocks read, no threads.
 
@@ -8,11 +10,15 @@ pub mod clock;
 pub mod convert;
 pub mod gps;
 pub mod metrics;
+pub mod motion;
 pub mod prior;
 pub mod qa;
 
 pub use align::{Fill, Limits, Track};
 pub use clock::{ClockConfig, ClockFit, ClockModel, ClockSample};
 pub use gps::{FrameLabel, LabelConfig, Labeller, TakeFacts, TakeLabels, Timing};
+pub use motion::{
+    Contact, ContactEvidence, MotionConfig, MotionSummary, NoPartPoint, PartPointSource,
+};
 pub use prior::{AxisCentre, FramePrior, FrameSegment, HAND_BONES, apply_segments};
 pub use qa::{QaCheck, QaLimits, QaReport, assess};

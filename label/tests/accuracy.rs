@@ -105,3 +105,45 @@ fn realistic_labels_against_arrival_stamping() {
         assert_eq!(ours.unlabelled, 0, "{class:?}");
     }
 }
+
+
+/// The paper's p is a point on the moving part in every frame: where the hand holds the
+/// part it is the pinch point, and before the grasp, after the release and in the pre-roll
+/// the contact point carried with the part's tracked motion (`label/src/motion.rs`).
+/// Sessions the tracking was not tuned on (seeds 21–24; it was developed on 11–13), with
+/// realistic noise, every recorded frame against the truth. Prints the README's table.
+#[test]
+fn p_is_on_the_part_in_every_frame_held_or_not() {
+    let mm = |v: &[f64], q: f64| quantile(v, q) * 1e3;
+    eprintln!(
+        "| class | p mm, all frames (median / p95) | p mm, hand not holding | frames without p | contact decided as the truth | joint value error (median / p95) |"
+    );
+    eprintln!("|---|---|---|---|---|---|");
+    for class in PartClass::ALL {
+        let e = harness::merge(
+            (21..=24).map(|s| run(&harness::realistic(class, s), Timing::ClockModel)),
+        );
+        let unit = if class.is_prismatic() { "mm" } else { "°" };
+        eprintln!(
+            "| {} | {:.1} / {:.1} | {:.1} / {:.1} ({} frames) | {} of {} | {:.1} % | {:.1} / {:.1} {unit} ({} frames) |",
+            class.name(),
+            mm(&e.p_all_m, 0.5),
+            mm(&e.p_all_m, 0.95),
+            mm(&e.p_unheld_m, 0.5),
+            mm(&e.p_unheld_m, 0.95),
+            e.p_unheld_m.len(),
+            e.p_missing,
+            e.frames,
+            100.0 * e.contact_agrees as f64 / e.contact_decided.max(1) as f64,
+            quantile(&e.joint_err, 0.5),
+            quantile(&e.joint_err, 0.95),
+            e.joint_err.len(),
+        );
+        assert!(mm(&e.p_all_m, 0.5) <= 25.0 && mm(&e.p_all_m, 0.95) <= 50.0, "{class:?}: p");
+        assert!(mm(&e.p_unheld_m, 0.5) <= 25.0 && mm(&e.p_unheld_m, 0.95) <= 50.0, "{class:?}");
+        assert!(e.p_unheld_m.len() * 5 >= e.frames, "{class:?}: frames before and after the hold");
+        assert_eq!(e.p_far, 0, "{class:?}: no p more than 100 mm off");
+        assert!(e.p_missing * 20 <= e.frames, "{class:?}: {} frames without p", e.p_missing);
+        assert!(e.contact_agrees * 100 >= e.contact_decided * 95, "{class:?}: contact");
+    }
+}

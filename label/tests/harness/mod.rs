@@ -65,6 +65,21 @@ pub(crate) struct Errors {
     /// |host time the model gives a headset time − the true one|, seconds (for arrival
     /// stamping: |stamp − mid-exposure| of the frames).
     pub(crate) clock_s: Vec<f64>,
+    /// |p − true p| in every recorded frame with a p, held or not, metres.
+    pub(crate) p_all_m: Vec<f64>,
+    /// The same, only where the hand does not hold the part (before the grasp, after the
+    /// release), metres.
+    pub(crate) p_unheld_m: Vec<f64>,
+    /// Recorded frames without p.
+    pub(crate) p_missing: usize,
+    /// Frames with p more than 100 mm off.
+    pub(crate) p_far: usize,
+    /// Frames whose contact decision agrees with the truth, and frames decided.
+    pub(crate) contact_agrees: usize,
+    /// See `contact_agrees`.
+    pub(crate) contact_decided: usize,
+    /// |joint value − true joint value|, both from the first tracked frame, degrees or mm.
+    pub(crate) joint_err: Vec<f64>,
     /// Frames whose clock error is larger than the fit's stated bound.
     pub(crate) clock_uncovered: usize,
     /// Frames in takes without a label (pose or hand missing).
@@ -95,7 +110,11 @@ pub(crate) fn label_session(
     for (received, message) in &messages {
         labeller.push(*received, message);
     }
-    (labeller.label(&facts, timing), truths, session)
+    let mut labels = labeller.label(&facts, timing);
+    if timing == Timing::ClockModel {
+        labeller.track_part(&mut labels, &vrgps_label::MotionConfig::default());
+    }
+    (labels, truths, session)
 }
 
 /// The messages of a simulated session as the server receives them `(received_host_ns,
@@ -132,6 +151,14 @@ fn compare(
     let mut e = Errors::default();
     let by_frame: std::collections::BTreeMap<u64, &vrgps_label::FrameLabel> =
         labels.frames.iter().map(|f| (f.frame_number, f)).collect();
+    let truth_of: std::collections::BTreeMap<u64, &FrameTruth> =
+        truths.iter().map(|t| (t.frame_number, t)).collect();
+    let first_joint = labels
+        .frames
+        .iter()
+        .find(|f| f.joint_deg.or(f.joint_mm).is_some())
+        .and_then(|f| truth_of.get(&f.frame_number))
+        .map(|t| t.joint_q);
     for truth in truths.iter().filter(|t| t.recording && !t.dropped) {
         e.frames += 1;
         let Some(label) = by_frame.get(&truth.frame_number) else {
@@ -156,6 +183,30 @@ fn compare(
         }
         let cos = (q2 - q1).normalize().dot(&(tq2 - tq1).normalize()).clamp(-1.0, 1.0);
         e.direction_deg.push(cos.acos().to_degrees());
+        match (label.p, truth.p) {
+            (Some(p), Some(tp)) => {
+                let err = (point(p) - point(tp)).norm();
+                e.p_all_m.push(err);
+                if !truth.contact {
+                    e.p_unheld_m.push(err);
+                }
+                e.p_far += usize::from(err > 0.1);
+            }
+            _ => e.p_missing += 1,
+        }
+        if let Some(c) = label.contact {
+            e.contact_decided += 1;
+            e.contact_agrees += usize::from(c.held == truth.contact);
+        }
+        if let (Some(ours), Some(q0)) = (label.joint_deg.or(label.joint_mm), first_joint) {
+            let truth_rel = truth.joint_q - q0;
+            let truth_rel = if config.part_class.is_prismatic() {
+                truth_rel * 1e3
+            } else {
+                truth_rel.to_degrees()
+            };
+            e.joint_err.push((ours - truth_rel).abs());
+        }
         if truth.contact
             && let (Some(p), Some(tp)) = (label.p, truth.p)
         {
@@ -201,6 +252,13 @@ pub(crate) fn merge(runs: impl IntoIterator<Item = Errors>) -> Errors {
         all.clock_s.extend(e.clock_s);
         all.unlabelled += e.unlabelled;
         all.clock_uncovered += e.clock_uncovered;
+        all.p_all_m.extend(e.p_all_m);
+        all.p_unheld_m.extend(e.p_unheld_m);
+        all.p_missing += e.p_missing;
+        all.p_far += e.p_far;
+        all.contact_agrees += e.contact_agrees;
+        all.contact_decided += e.contact_decided;
+        all.joint_err.extend(e.joint_err);
         all.frames += e.frames;
     }
     all
