@@ -211,6 +211,10 @@ struct ExportArgs {
     /// Threads making samples.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Also export frames without a trustworthy p (gps.p null, the reason in p_missing);
+    /// by default they are left out and the manifest counts them per reason.
+    #[arg(long)]
+    keep_without_p: bool,
     /// A TOML file layered over the embedded defaults.
     #[arg(long, env = "VRGPS_CONFIG")]
     config: Option<PathBuf>,
@@ -768,6 +772,7 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
         points: args.points,
         shard_frames: args.shard_frames,
         threads: args.threads,
+        keep_without_p: args.keep_without_p,
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("{}", args.out.display()))?;
     let bar = indicatif::ProgressBar::new(0);

@@ -83,6 +83,21 @@ fn a_reviewer_finds_previews_and_rejects_a_take() {
     assert_eq!((status, kind.as_str()), (200, "image/jpeg"));
     assert!(strip.len() > 1000);
 
+    // Every frame's contact decision, for the page's frame strip: the hand holds the lid
+    // in the middle of the take, and before the grasp p is carried with the part.
+    let (status, _, body) =
+        common::request(addr, "GET", &format!("/api/v1/episodes/{id}/frames"), &token, &[], "");
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    let states = json(&body);
+    let frames = states["frames"].as_array().expect("frames");
+    assert_eq!(frames.len() as u64, detail["frames"].as_u64().expect("frames"), "{states}");
+    let count = |f: &dyn Fn(&serde_json::Value) -> bool| frames.iter().filter(|s| f(s)).count();
+    let held = count(&|s| s["held"] == true && s["p_source"] == "hand");
+    let carried = count(&|s| s["held"] == false && s["p_source"] == "carried");
+    assert!(held > frames.len() / 4 && carried > frames.len() / 10, "{held} held, {carried} carried");
+    assert_eq!(frames[0]["held"], false, "{}", frames[0]);
+    assert!(frames[frames.len() / 2]["held"] == true, "{}", frames[frames.len() / 2]);
+
     // Reject it with a reason, with the ETag seen; the audit log has it.
     let (status, _, body) = common::request(
         addr,
@@ -133,6 +148,13 @@ fn the_review_page_in_headless_chromium() {
     assert!(result["overlay_pixels"]["red"].as_u64() > Some(20), "{result}");
     assert!(result["overlay_pixels"]["yellow"].as_u64() > Some(50), "{result}");
     assert!(result["checks"].as_u64() > Some(5), "the quality checks in words: {result}");
+    // The frame strip's contact cells, one per frame, and the scrubbed frame's state.
+    assert!(result["contact_cells"]["held"].as_u64() > Some(20), "{result}");
+    assert!(result["contact_cells"]["carried"].as_u64() > Some(10), "{result}");
+    assert!(
+        result["frame_state"].as_str().is_some_and(|s| s.starts_with("held (confidence")),
+        "{result}"
+    );
     assert!(result["meta"].as_str().is_some_and(|m| m.contains("review: rejected")), "{result}");
     assert_eq!(result["page_errors"], serde_json::json!([]), "{result}");
     let png = std::fs::read(&shot).expect("screenshot");
@@ -169,7 +191,7 @@ fn the_openapi_document_holds_up_under_schemathesis() {
     );
     assert!(out.status.success(), "schemathesis found problems:\n{text}");
     // It really tested the operations (not an empty or unreadable document).
-    assert!(text.contains("11 selected") || text.contains("11 total"), "{text}");
+    assert!(text.contains("12 selected") || text.contains("12 total"), "{text}");
     eprintln!("{}", text.lines().rev().take(12).collect::<Vec<_>>().join("\n"));
     let log = server.log.lock().expect("log").clone();
     assert!(!log.contains("panicked"), "the server panicked:\n{log}");

@@ -54,6 +54,11 @@ pub struct ExportOptions {
     pub shard_frames: u64,
     /// Worker threads that make samples (the reader and writer threads come on top).
     pub threads: usize,
+    /// Also export frames without a trustworthy p (the part not tracked, no grasp in the
+    /// take), with `gps.p` and `gps.m` null and the reason in `p_missing`. Off: they are
+    /// left out and counted per reason.
+    #[serde(default)]
+    pub keep_without_p: bool,
 }
 
 impl Default for ExportOptions {
@@ -67,6 +72,7 @@ impl Default for ExportOptions {
             points: 24_576,
             shard_frames: 500,
             threads: 2,
+            keep_without_p: false,
         }
     }
 }

@@ -102,7 +102,7 @@ fn write(
         .with_meter(1.0 / ctx.camera.depth_scale_m);
         log(rec.log("camera/image/depth", &depth))?;
         report.frames += 1;
-        let Ok(d) = decode_frame(ctx, &frame) else { continue };
+        let Ok(d) = decode_frame(ctx, &frame, false) else { continue };
         let picks = sample_picks(d.inside.len(), POINTS.min(d.inside.len()), frame.index);
         let Ok((xyz, rgb)) = d.points(ctx, &picks) else { continue };
         let points: Vec<[f32; 3]> = xyz.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
@@ -112,7 +112,8 @@ fn write(
             "camera/object",
             &Points3D::new(points).with_colors(colours).with_radii([0.002]),
         ))?;
-        let [q1, q2, p] = d.gps.map(|v| v.map(|x| x as f32));
+        let [q1, q2] = d.gps.map(|v| v.map(|x| x as f32));
+        let p = d.p.map(|v| v.map(|x| x as f32)).unwrap_or(q1);
         log(rec.log(
             "camera/axis",
             &LineStrips3D::new([[q1, q2]])

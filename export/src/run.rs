@@ -469,7 +469,7 @@ fn work(jobs: &Mutex<Receiver<Job>>, made: &SyncSender<Made>, options: &ExportOp
         };
         let Ok(job) = job else { return };
         let result =
-            make_sample(&job.ctx, &job.frame, options.crop_px, options.points, options.seed);
+            make_sample(&job.ctx, &job.frame, &options);
         if made.send((job.seq, job.ctx, result)).is_err() {
             return;
         }

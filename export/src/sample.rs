@@ -21,8 +21,14 @@ use crate::split::Split;
 pub enum Skip {
     /// In a trimmed frame range.
     Trimmed,
-    /// No labels, or no q1, q2 or p.
+    /// No labels, or no q1 or q2, or no p without a reason.
     NoLabel,
+    /// No p: the hand never held the part in this take.
+    NoGrasp,
+    /// No p: the part's points do not match this frame.
+    PartNotTracked,
+    /// No p: the take's part tracking disagrees with its held frames.
+    TrackingInaccurate,
     /// No mask, or an empty one.
     NoMask,
     /// The mask has no pixel with depth.
@@ -37,6 +43,9 @@ impl Skip {
         match self {
             Skip::Trimmed => "trimmed",
             Skip::NoLabel => "no_label",
+            Skip::NoGrasp => "no_p:no_grasp",
+            Skip::PartNotTracked => "no_p:part_not_tracked",
+            Skip::TrackingInaccurate => "no_p:tracking_inaccurate",
             Skip::NoMask => "no_mask",
             Skip::NoPoints => "no_points",
             Skip::BadImage => "bad_image",
@@ -121,6 +130,11 @@ struct LabelView {
     p_in_image: Option<bool>,
     axis_centre: Option<String>,
     object_box: Option<BoxView>,
+    contact: Option<serde_json::Value>,
+    p_source: Option<String>,
+    p_missing: Option<String>,
+    joint_deg: Option<f64>,
+    joint_mm: Option<f64>,
 }
 
 /// The fields of a `/segment/info` message an export uses.
@@ -558,7 +572,7 @@ impl Normalisation {
 struct Points4<T> {
     q1: T,
     q2: T,
-    p: T,
+    p: Option<T>,
     m: Option<T>,
 }
 
@@ -585,6 +599,11 @@ struct SampleJson<'a> {
     segment_confidence: f32,
     axis_centre: Option<String>,
     hand_confidence: f32,
+    contact: Option<serde_json::Value>,
+    p_source: Option<String>,
+    p_missing: Option<String>,
+    joint_deg: Option<f64>,
+    joint_mm: Option<f64>,
     qa_flags: &'a [String],
     qa_score: Option<f64>,
     frame_flags: Vec<String>,
@@ -602,7 +621,9 @@ pub struct DecodedFrame<'a> {
     label: LabelView,
     seg: SegmentView,
     /// q1, q2 and p, camera frame, metres.
-    pub gps: [[f64; 3]; 3],
+    pub gps: [[f64; 3]; 2],
+    /// p, when the frame has one.
+    pub p: Option<[f64; 3]>,
     /// Image width, pixels.
     pub width: u32,
     /// Image height, pixels.
@@ -651,15 +672,28 @@ impl DecodedFrame<'_> {
 pub fn decode_frame<'a>(
     ctx: &EpisodeContext,
     frame: &'a StoredFrame,
+    keep_without_p: bool,
 ) -> Result<DecodedFrame<'a>, Skip> {
     if ctx.episode.trimmed(frame.index) {
         return Err(Skip::Trimmed);
     }
     let label: LabelView =
         frame.label.as_ref().and_then(|b| serde_json::from_slice(b).ok()).ok_or(Skip::NoLabel)?;
-    let (Some(q1), Some(q2), Some(p)) = (label.q1, label.q2, label.p) else {
+    let (Some(q1), Some(q2)) = (label.q1, label.q2) else {
         return Err(Skip::NoLabel);
     };
+    let p = label.p;
+    if p.is_none() {
+        let reason = match label.p_missing.as_deref() {
+            Some("no_grasp") => Skip::NoGrasp,
+            Some("part_not_tracked") => Skip::PartNotTracked,
+            Some("tracking_inaccurate") => Skip::TrackingInaccurate,
+            _ => Skip::NoLabel,
+        };
+        if !keep_without_p || reason == Skip::NoLabel {
+            return Err(reason);
+        }
+    }
     let seg: SegmentView =
         frame.segment.as_ref().and_then(|b| serde_json::from_slice(b).ok()).ok_or(Skip::NoMask)?;
     let (width, height) =
@@ -704,20 +738,19 @@ pub fn decode_frame<'a>(
     if inside.is_empty() {
         return Err(Skip::NoPoints);
     }
-    Ok(DecodedFrame { label, seg, gps: [q1, q2, p], width, height, depth, rgb, bbox, inside })
+    Ok(DecodedFrame { label, seg, gps: [q1, q2], p, width, height, depth, rgb, bbox, inside })
 }
 
 /// The sample of `frame`, or why there is none.
 pub fn make_sample(
     ctx: &EpisodeContext,
     frame: &StoredFrame,
-    crop_px: u32,
-    points: usize,
-    seed: u64,
+    options: &crate::ExportOptions,
 ) -> Result<Sample, Skip> {
+    let (crop_px, points, seed) = (options.crop_px, options.points, options.seed);
     let e = &ctx.episode;
-    let d = decode_frame(ctx, frame)?;
-    let DecodedFrame { ref label, ref seg, gps: [q1, q2, p], width, height, .. } = d;
+    let d = decode_frame(ctx, frame, options.keep_without_p)?;
+    let DecodedFrame { ref label, ref seg, gps: [q1, q2], p, width, height, .. } = d;
     let (depth, rgb, bbox) = (&d.depth, &d.rgb, d.bbox);
     // Points: sampled pixels deprojected, with their colour.
     let picks = sample_picks(d.inside.len(), points, frame_seed(seed, &e.id, frame.index));
@@ -772,7 +805,7 @@ pub fn make_sample(
         gps_normalised: Points4 {
             q1: norm.apply(q1),
             q2: norm.apply(q2),
-            p: norm.apply(p),
+            p: p.map(|p| norm.apply(p)),
             m: label.m.map(|m| norm.apply(m)),
         },
         normalisation: norm,
@@ -783,6 +816,11 @@ pub fn make_sample(
         segment_confidence: seg.confidence,
         axis_centre: label.axis_centre.clone(),
         hand_confidence: label.hand_confidence,
+        contact: label.contact.clone(),
+        p_source: label.p_source.clone(),
+        p_missing: label.p_missing.clone(),
+        joint_deg: label.joint_deg,
+        joint_mm: label.joint_mm,
         qa_flags: &e.qa_flags,
         qa_score: e.qa_score,
         frame_flags,

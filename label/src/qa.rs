@@ -1,8 +1,9 @@
 //! Quality checks of a labelled take: each a number with a unit, a limit and a flag, in
 //! words a reviewer reads, and one score (0 worst, 1 best) that orders the review queue.
 //!
-//! The motion checks use the frames where the interacting hand holds the part: pinching
-//! (strength at least [`HOLDING_PINCH`]) with p found. In the world frame (where the part
+//! The motion checks use the frames where the interacting hand holds the part ([`holds`]:
+//! the contact decision, or before the part is tracked a pinch of at least
+//! [`HOLDING_PINCH`]) with p found. In the world frame (where the part
 //! moves and the axis stays), p should circle the axis at a steady radius in one plane
 //! (revolute) or slide parallel to it (prismatic).
 
@@ -15,6 +16,16 @@ use crate::gps::{FrameLabel, TakeLabels};
 
 /// Pinch strength at which the interacting hand counts as holding the part.
 pub const HOLDING_PINCH: f32 = 0.9;
+
+/// Whether the interacting hand holds the part in a frame: the contact decision once the
+/// part is tracked ([`crate::Labeller::track_part`]), else a pinch of at least
+/// [`HOLDING_PINCH`].
+pub fn holds(f: &FrameLabel) -> bool {
+    match f.contact {
+        Some(c) => c.held,
+        None => f.hand_pinch >= HOLDING_PINCH,
+    }
+}
 
 /// Limits of the checks (the `[qa]` settings).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -197,8 +208,7 @@ pub fn assess(labels: &TakeLabels, limits: &QaLimits) -> QaReport {
                 .into(),
         ));
     }
-    let held: Vec<&FrameLabel> =
-        frames.iter().filter(|f| f.hand_pinch >= HOLDING_PINCH && f.p.is_some()).collect();
+    let held: Vec<&FrameLabel> = frames.iter().filter(|f| holds(f) && f.p.is_some()).collect();
     let outside = held.iter().filter(|f| f.p_in_image != Some(true)).count() as f64;
     checks.push(check(
         "p_outside_image",

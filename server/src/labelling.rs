@@ -11,7 +11,7 @@ use std::collections::HashMap;
 use serde::Serialize;
 use vrgps_geometry::{CameraModel, Iso3};
 use vrgps_label::{
-    ClockFit, Fill, LabelConfig, Labeller, QaLimits, QaReport, TakeFacts, TakeLabels, Timing,
+    ClockFit, Fill, LabelConfig, Labeller, QaLimits, QaReport, MotionConfig, MotionSummary, TakeFacts, TakeLabels, Timing,
     apply_segments, assess,
 };
 use vrgps_protocol::{Handedness, Message, PartClass, RgbdFrame};
@@ -92,6 +92,9 @@ pub struct LabelSummary {
     pub prismatic: bool,
     /// What segmentation found (none when it is off).
     pub segmentation: Option<SegmentationSummary>,
+    /// The moving part followed through the take: frames held, carried, without p (per
+    /// reason), the tracking's measured accuracy (`label/src/motion.rs`).
+    pub motion: Option<MotionSummary>,
     /// The quality checks and score.
     pub qa: QaReport,
 }
@@ -207,6 +210,7 @@ fn summarise(labels: &TakeLabels, settings: &LabelSettings) -> LabelSummary {
         calibration: settings.calibration_source.clone(),
         prismatic: labels.prismatic,
         segmentation: None,
+        motion: None,
         qa: assess(labels, &settings.qa),
     }
 }
@@ -261,7 +265,10 @@ fn label_take(
         Some(plan) => segment_take(take, &labeller, &mut labels, plan),
         None => Vec::new(),
     };
+    // After segmentation: a prismatic axis then passes through the mask's part centres.
+    let motion = labeller.track_part(&mut labels, &MotionConfig::default());
     let mut summary = summarise(&labels, settings);
+    summary.motion = Some(motion);
     summary.calibration = calibration;
     if settings.segment.is_some() {
         summary.segmentation = Some(SegmentationSummary::of(&segments));

@@ -260,6 +260,7 @@ pub fn router() -> Router<SharedReview> {
         .route("/api/v1/episodes/{id}", get(detail))
         .route("/api/v1/episodes/{id}/review", post(review))
         .route("/api/v1/episodes/{id}/ranges", post(add_range))
+        .route("/api/v1/episodes/{id}/frames", get(frame_states))
         .route("/api/v1/episodes/{id}/frames/{index}/preview.jpg", get(frame_preview))
         .route("/api/v1/episodes/{id}/thumbnails.jpg", get(thumbnails))
         .route("/api/v1/audit", get(audit))
@@ -632,6 +633,64 @@ pub struct ImageQuery {
     count: Option<usize>,
 }
 
+/// One frame's contact decision and where its p comes from.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct FrameState {
+    /// Frame index, from 0 (as the preview counts).
+    index: usize,
+    /// The camera's colour frame number, once labelled.
+    frame_number: Option<u64>,
+    /// The interacting hand holds the part (null before the take is labelled).
+    held: Option<bool>,
+    /// How sure the contact decision is, 0–1.
+    confidence: Option<f64>,
+    /// What decided it: `part_motion`, `pinch_only` or `no_hand`.
+    evidence: Option<String>,
+    /// Distance from the pinch point to the part's carried contact point, mm.
+    distance_mm: Option<f64>,
+    /// `hand` (the holding hand's pinch point) or `carried` (the contact point carried with
+    /// the part); null without p.
+    p_source: Option<String>,
+    /// Why there is no p: `no_grasp`, `part_not_tracked`, `tracking_inaccurate`, `no_pose`.
+    p_missing: Option<String>,
+}
+
+/// Every frame's state, in frame order.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct FrameStates {
+    /// The frames.
+    frames: Vec<FrameState>,
+}
+
+#[utoipa::path(get, path = "/api/v1/episodes/{id}/frames", tag = "episodes", params(("id" = String, Path, description = "episode id")), security(("token" = [])), responses((status = 200, description = "each frame's contact decision and p's source, for the frame strip", body = FrameStates), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+async fn frame_states(
+    State(state): State<SharedReview>,
+    _caller: Caller,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Json<FrameStates>, ApiError> {
+    check_id(&id)?;
+    let preview = state.preview(id).await?;
+    let frames = preview
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(index, f)| {
+            let c = f.contact.as_ref();
+            FrameState {
+                index,
+                frame_number: f.frame_number,
+                held: c.map(|c| c.held),
+                confidence: c.map(|c| c.confidence),
+                evidence: c.map(|c| c.evidence.clone()),
+                distance_mm: c.and_then(|c| c.distance_mm),
+                p_source: c.and_then(|c| c.p_source.clone()),
+                p_missing: c.and_then(|c| c.p_missing.clone()),
+            }
+        })
+        .collect();
+    Ok(Json(FrameStates { frames }))
+}
+
 fn jpeg_response(bytes: Vec<u8>) -> Response {
     ([(header::CONTENT_TYPE, "image/jpeg"), (header::CACHE_CONTROL, "private, max-age=60")], bytes)
         .into_response()
@@ -795,8 +854,8 @@ fn json_rejection(e: axum::extract::rejection::JsonRejection) -> ApiError {
 #[derive(OpenApi)]
 #[openapi(
     info(title = "vrgps review API", description = "Find, inspect, accept and reject takes."),
-    paths(list, detail, review, add_range, bulk_review, frame_preview, thumbnails, audit, stats, users, create_user),
-    components(schemas(crate::http::ErrorBody, crate::http::ErrorDetail, EpisodeSort)),
+    paths(list, detail, review, add_range, bulk_review, frame_states, frame_preview, thumbnails, audit, stats, users, create_user),
+    components(schemas(crate::http::ErrorBody, crate::http::ErrorDetail, EpisodeSort, FrameStates, FrameState)),
     modifiers(&BearerToken)
 )]
 pub struct ApiDoc;

@@ -19,7 +19,13 @@ const GPS_LABEL_JSON_SCHEMA: &str = r#"{"type":"object","properties":{
 "pose_degraded":{"type":"boolean"},"hand_confidence":{"type":"number"},"p_in_image":{"type":["boolean","null"]},
 "world_from_camera":{"type":["array","null"]},
 "axis_centre":{"enum":["mask","depth_near_part","placed",null]},"segment_confidence":{"type":["number","null"]},
-"object_box":{"type":["object","null"]},"normalised":{"type":["object","null"]}}}"#;
+"object_box":{"type":["object","null"]},"normalised":{"type":["object","null"]},
+"hand_pinch":{"type":"number"},
+"contact":{"type":["object","null"],"properties":{"held":{"type":"boolean"},"confidence":{"type":"number"},
+"evidence":{"enum":["part_motion","pinch_only","no_hand"]},"distance_mm":{"type":["number","null"]},"pinch":{"type":"number"}}},
+"p_source":{"enum":["hand","carried",null]},
+"p_missing":{"enum":["no_grasp","part_not_tracked","tracking_inaccurate","no_pose",null]},
+"joint_deg":{"type":["number","null"]},"joint_mm":{"type":["number","null"]}}}"#;
 
 /// The label channels of a take.
 pub fn label_channels(labels: &TakeLabels) -> Vec<ExtraChannel> {

@@ -34,7 +34,7 @@ pub use episode::{
 pub use error::StorageError;
 pub use hash::hash_file;
 pub use labels::{GPS_LABEL_SCHEMA, label_channels};
-pub use preview::{Preview, PreviewFrame, read_preview};
+pub use preview::{FrameContact, Preview, PreviewFrame, read_preview};
 pub use read::{TakeFile, read_take};
 pub use recover::{
     ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, recover_with,

@@ -30,6 +30,41 @@ pub struct PreviewFrame {
     pub p: Option<[f64; 3]>,
     /// The mask's outlines, pixels.
     pub outlines: Vec<Vec<[f32; 2]>>,
+    /// Whether the hand holds the part, and where p comes from (once labelled).
+    pub contact: Option<FrameContact>,
+}
+
+/// A frame's contact decision and p's source, as `/gps/labels` gives them.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FrameContact {
+    /// The interacting hand holds the moving part.
+    pub held: bool,
+    /// How sure, 0–1.
+    pub confidence: f64,
+    /// What decided it: `part_motion`, `pinch_only` or `no_hand`.
+    pub evidence: String,
+    /// Distance from the pinch point to the part's carried contact point, mm.
+    pub distance_mm: Option<f64>,
+    /// `hand` or `carried`; none without p.
+    pub p_source: Option<String>,
+    /// Why there is no p (`no_grasp`, `part_not_tracked`, `tracking_inaccurate`,
+    /// `no_pose`).
+    pub p_missing: Option<String>,
+}
+
+impl FrameContact {
+    fn of(label: &serde_json::Value) -> Option<FrameContact> {
+        let c = label.get("contact")?;
+        let text = |v: Option<&serde_json::Value>| v.and_then(|v| v.as_str()).map(str::to_owned);
+        Some(FrameContact {
+            held: c.get("held")?.as_bool()?,
+            confidence: c.get("confidence").and_then(serde_json::Value::as_f64).unwrap_or(0.0),
+            evidence: text(c.get("evidence")).unwrap_or_default(),
+            distance_mm: c.get("distance_mm").and_then(serde_json::Value::as_f64),
+            p_source: text(label.get("p_source")),
+            p_missing: text(label.get("p_missing")),
+        })
+    }
 }
 
 /// An episode's preview frames (in time order) and its camera.
@@ -120,6 +155,7 @@ pub fn read_preview(path: &Path) -> Result<Preview, StorageError> {
             q2: point(&label, "q2"),
             p: point(&label, "p"),
             outlines: p.outlines,
+            contact: FrameContact::of(&label),
         });
     }
     Ok(preview)

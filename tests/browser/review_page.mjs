@@ -53,6 +53,14 @@ try {
     return { red, yellow };
   });
   result.checks = await page.locator("#checks li").count();
+  // The contact strip under the thumbnails: one cell per frame, coloured by its state.
+  await page.waitForFunction(() => document.querySelectorAll("#contact span").length > 0);
+  result.contact_cells = await page.locator("#contact").evaluate((el) => {
+    const n = { held: 0, carried: 0, no_p: 0, unlabelled: 0 };
+    for (const c of el.children) for (const k of Object.keys(n)) if (c.classList.contains(k)) n[k]++;
+    return n;
+  });
+  result.frame_state = await page.textContent("#frame-state");
   await page.fill("#reason", "lid slips out of the hand");
   await page.click("#reject");
   try {
