@@ -116,6 +116,10 @@ impl ClockFit {
     }
 }
 
+/// A jump of θ between consecutive exchanges beyond their delays and this much is a new
+/// headset clock (100 ms: a crystal's drift between exchanges is microseconds).
+pub const CLOCK_RESTART_NS: f64 = 100_000_000.0;
+
 /// Collects exchanges and fits them.
 #[derive(Debug, Clone, Default)]
 pub struct ClockModel {
@@ -256,20 +260,36 @@ impl ClockModel {
         &self.samples
     }
 
-    /// The fit through the exchanges so far, `None` before the first.
+    /// The exchanges of the headset's current clock: after the last place where θ jumps by
+    /// more than [`CLOCK_RESTART_NS`] beyond what the two exchanges' delays allow (an app
+    /// restarted, its clock from zero again), in arrival order.
+    fn current_epoch(&self) -> &[ClockSample] {
+        let start = self
+            .samples
+            .windows(2)
+            .rposition(|w| {
+                let allowed = (w[0].delay_ns + w[1].delay_ns) / 2.0 + CLOCK_RESTART_NS;
+                ((w[1].offset_ns - w[0].offset_ns) as f64).abs() > allowed
+            })
+            .map_or(0, |i| i + 1);
+        &self.samples[start..]
+    }
+
+    /// The fit through the exchanges of the headset's current clock, `None` before the
+    /// first.
     pub fn fit(&self) -> Option<ClockFit> {
-        let n = self.samples.len();
+        let samples = self.current_epoch();
+        let n = samples.len();
         if n == 0 {
             return None;
         }
-        let first = self.samples.iter().map(|s| s.headset_ns).min()?;
-        let last = self.samples.iter().map(|s| s.headset_ns).max()?;
+        let first = samples.iter().map(|s| s.headset_ns).min()?;
+        let last = samples.iter().map(|s| s.headset_ns).max()?;
         let reference = first + (last - first) / 2;
-        let base = self.samples[0].offset_ns;
+        let base = samples[0].offset_ns;
         let tolerance = self.config.tolerance_ns.max(0.0);
         // Seconds of headset time about the reference; offsets about the mean θ.
-        let intervals: Vec<(f64, f64, f64)> = self
-            .samples
+        let intervals: Vec<(f64, f64, f64)> = samples
             .iter()
             .map(|s| {
                 let x = (s.headset_ns - reference) as f64 * 1e-9;
@@ -323,7 +343,7 @@ impl ClockModel {
             bound_ns,
             rate_bound: (b_max - b_min) / 2.0 * 1e-9,
             slack_ns: slack,
-            min_delay_ns: self.samples.iter().map(|s| s.delay_ns).fold(f64::INFINITY, f64::min),
+            min_delay_ns: samples.iter().map(|s| s.delay_ns).fold(f64::INFINITY, f64::min),
             first_headset_ns: first,
             last_headset_ns: last,
         })
@@ -441,6 +461,26 @@ mod tests {
         let fit = model.fit().expect("fit");
         assert!(fit.slack_ns > 0.0, "{fit:?}");
         assert!(fit.bound_ns > fit.slack_ns);
+    }
+
+    /// Exchanges of a headset app that was restarted (its clock from zero again) before
+    /// the take: only the current clock's are fitted.
+    #[test]
+    fn a_restarted_headset_clock_is_fitted_on_its_own_exchanges() {
+        let mut model = ClockModel::new(ClockConfig::default());
+        for k in 0..30 {
+            model.push(&exchange(k, i64::from(k) * 500_000_000, 300_000, 300_000, 9_000_000_000, 0.0));
+        }
+        for k in 0..30 {
+            let host = 20_000_000_000 + i64::from(k) * 500_000_000;
+            model.push(&exchange(100 + k, host, 300_000, 300_000, -20_000_000_000, 0.0));
+        }
+        let fit = model.fit().expect("fit");
+        assert_eq!((fit.used, fit.received), (30, 60));
+        assert_eq!(fit.slack_ns, 0.0);
+        let headset = -20_000_000_000 + 25_000_000_000;
+        let err = fit.to_host_ns(headset) as f64 - true_host(headset, -20_000_000_000, 0.0);
+        assert!(err.abs() < 1_000.0, "{err}");
     }
 
     #[test]

@@ -109,7 +109,12 @@ const CLOCK_CONTEXT: usize = 64;
 impl TakeContext {
     fn note(&mut self, at: i64, message: &Message) {
         let slot = match message {
-            Message::Hello(_) => &mut self.hello,
+            Message::Hello(_) => {
+                // A new headset session: the last one's clock exchanges were made with a
+                // clock that may have started again; none of them is context any more.
+                self.clock.clear();
+                &mut self.hello
+            }
             Message::CameraInfo(_) => &mut self.camera_info,
             Message::VirtualPoint(p) => {
                 &mut self.points[usize::from(p.point == vrgps_protocol::AxisPoint::Q2)]

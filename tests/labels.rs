@@ -1,0 +1,211 @@
+//! Labels through the real server (`vrgps serve`, with `vrgps simulate` as a separate
+//! process speaking only the protocol, in real time so the clock exchanges run over the
+//! real WebSocket), compared with the simulator's truth on seeds no other test uses.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use common::RunningServer;
+use serde_json::Value;
+
+fn vrgps() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vrgps"))
+}
+
+/// One real-time take of `class` from `seed` into `server`, with `settings` (TOML) over
+/// the simulator's defaults; its truth goes to `truth`.
+fn simulate(server: &RunningServer, class: &str, seed: u64, settings: &str, truth: &Path) {
+    let file = truth.with_extension("toml");
+    std::fs::create_dir_all(truth).expect("truth dir");
+    std::fs::write(&file, settings).expect("settings");
+    let out = vrgps()
+        .args(["simulate", "--takes", "1", "--width", "424", "--height", "240", "--class", class])
+        .args(["--seed", &seed.to_string()])
+        .arg("--sim-config")
+        .arg(&file)
+        .args(["--server", &server.http.to_string()])
+        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
+        .arg("--truth")
+        .arg(truth)
+        .env("VRGPS_LOG", "warn")
+        .output()
+        .expect("run vrgps simulate");
+    assert!(
+        out.status.success(),
+        "simulate failed: {}\nserver log:\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        server.log()
+    );
+}
+
+/// Waits until `count` takes are labelled; their (id, file, part class, label summary).
+fn labelled(server: &RunningServer, count: usize) -> Vec<(String, PathBuf, String, Value)> {
+    let data = server.data_path();
+    let deadline = Instant::now() + Duration::from_secs(180);
+    loop {
+        let rows: Vec<(String, String, String, String)> = rusqlite::Connection::open(
+            data.join("catalog.sqlite"),
+        )
+        .and_then(|db| {
+            let mut q = db.prepare(
+                "SELECT id, file_path, part_class, label_summary FROM episodes \
+                 WHERE labelled_ns IS NOT NULL ORDER BY started_ns",
+            )?;
+            q.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))?
+                .collect::<Result<Vec<_>, _>>()
+        })
+        .unwrap_or_default();
+        if rows.len() >= count {
+            return rows
+                .into_iter()
+                .map(|(id, file, class, summary)| {
+                    (id, data.join(file), class, serde_json::from_str(&summary).expect("summary"))
+                })
+                .collect();
+        }
+        assert!(Instant::now() < deadline, "{} of {count} takes labelled:\n{}", rows.len(), server.log());
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// The `/gps/labels` messages of an episode file, by camera frame number.
+fn labels_in(file: &Path) -> BTreeMap<u64, Value> {
+    let bytes = std::fs::read(file).expect("episode");
+    mcap::MessageStream::new(&bytes)
+        .expect("mcap")
+        .map(|m| m.expect("message"))
+        .filter(|m| m.channel.topic == "/gps/labels")
+        .map(|m| {
+            let label: Value = serde_json::from_slice(&m.data).expect("label json");
+            (label["frame_number"].as_u64().expect("frame number"), label)
+        })
+        .collect()
+}
+
+/// The simulator's truth: the session header and the recorded frames by frame number.
+fn truth_in(dir: &Path) -> (Value, BTreeMap<u64, Value>) {
+    let session: Value =
+        serde_json::from_slice(&std::fs::read(dir.join("session.json")).expect("session.json"))
+            .expect("json");
+    let frames = std::fs::read_to_string(dir.join("frames.jsonl"))
+        .expect("frames.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).expect("json line"))
+        .filter(|f| f["dropped"] == false)
+        .map(|f| (f["frame_number"].as_u64().expect("frame number"), f))
+        .collect();
+    (session, frames)
+}
+
+fn point(v: &Value) -> Option<[f64; 3]> {
+    let a = v.as_array()?;
+    Some([a.first()?.as_f64()?, a.get(1)?.as_f64()?, a.get(2)?.as_f64()?])
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+fn quantile(values: &[f64], q: f64) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
+}
+
+const NOISE_FREE: &str = "hand_noise_m = 0.0\nslam_jitter_m = 0.0\nslam_jitter_rad = 0.0\n\
+placement_error_m = 0.0\nwifi_latency_s = [0.005, 0.005]\nwifi_loss = 0.0\ncamera_drop = 0.0\n";
+
+/// Without noise, what the real server adds is below 0.1 mm and 0.01°, as the labeller
+/// alone gives (`label/tests/accuracy.rs`): the clock exchanges run over the real
+/// WebSocket, with loopback's own delays (one-sided, as the server and the rig's reader
+/// wake), and the fit corrects the headset's 80 ppm drift to within 5 ppm. Its stated
+/// uncertainty covers its real error at every frame.
+#[test]
+fn noise_free_takes_through_the_real_server_are_exact() {
+    let server = RunningServer::start();
+    let truth_dir = server.data_dir.path().join("truth");
+    let runs = [("door", 51u64), ("lid", 52)];
+    for (k, (class, seed)) in runs.iter().enumerate() {
+        simulate(&server, class, *seed, NOISE_FREE, &truth_dir.join(k.to_string()));
+    }
+    let takes = labelled(&server, runs.len());
+    for (k, (_, file, class, summary)) in takes.iter().enumerate() {
+        let (session, truth) = truth_in(&truth_dir.join(k.to_string()));
+        let labels = labels_in(file);
+        // The clock: its drift, and its error at every frame against its stated bound.
+        let clock = &summary["clock"];
+        let drift_ppm = session["clock_drift_ppm"].as_f64().expect("drift");
+        let (offset_s, host_start) = (
+            session["clock_offset_s"].as_f64().expect("offset"),
+            session["host_start_ns"].as_i64().expect("host start"),
+        );
+        // host − headset falls by drift / (1 + drift) per unit of headset time.
+        let true_rate_ppm = -drift_ppm / (1.0 + drift_ppm * 1e-6);
+        let rate_ppm = clock["rate_ppm"].as_f64().expect("rate");
+        assert!((rate_ppm - true_rate_ppm).abs() < 5.0, "{class}: rate {rate_ppm} ppm: {clock}");
+        let bound_ns = clock["uncertainty_ms"].as_f64().expect("bound") * 1e6;
+        let (reference, offset) = (
+            clock["reference_headset_ns"].as_i64().expect("reference"),
+            clock["offset_ns"].as_i64().expect("offset"),
+        );
+        let mut worst_ns = 0f64;
+        for f in truth.values() {
+            let t_s = f["t_s"].as_f64().expect("t");
+            let headset = ((offset_s + t_s * (1.0 + drift_ppm * 1e-6)) * 1e9).round() as i64;
+            let fitted = headset as f64 + offset as f64 + rate_ppm * 1e-6 * (headset - reference) as f64;
+            let host = host_start as f64 + t_s * 1e9;
+            worst_ns = worst_ns.max((fitted - host).abs());
+        }
+        assert!(worst_ns <= bound_ns, "{class}: clock off by {worst_ns} ns, bound {bound_ns} ns");
+
+        // q1, q2 and the axis in every labelled recorded frame; p where the hand has held
+        // the part for 0.1 s either side (the simulated hand starts and stops with a step
+        // in acceleration that no sampled track follows).
+        let contact: Vec<(f64, bool)> = truth
+            .values()
+            .map(|f| (f["t_s"].as_f64().expect("t"), f["contact"] == true))
+            .collect();
+        let steady = |t: f64| contact.iter().filter(|(s, _)| (s - t).abs() <= 0.1).all(|(_, c)| *c);
+        let (mut q_mm, mut p_mm, mut axis_deg) = (0f64, 0f64, 0f64);
+        let mut compared = (0, 0);
+        for (n, label) in &labels {
+            let Some(t) = truth.get(n).filter(|t| t["recording"] == true) else { continue };
+            let (Some(q1), Some(q2), Some(tq1), Some(tq2)) =
+                (point(&label["q1"]), point(&label["q2"]), point(&t["q1"]), point(&t["q2"]))
+            else {
+                continue;
+            };
+            compared.0 += 1;
+            q_mm = q_mm.max(distance(q1, tq1).max(distance(q2, tq2)) * 1e3);
+            let (u, v) = (
+                [q2[0] - q1[0], q2[1] - q1[1], q2[2] - q1[2]],
+                [tq2[0] - tq1[0], tq2[1] - tq1[1], tq2[2] - tq1[2]],
+            );
+            let dot = u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+            let cos = dot / (distance(q1, q2) * distance(tq1, tq2));
+            axis_deg = axis_deg.max(cos.clamp(-1.0, 1.0).acos().to_degrees());
+            if t["contact"] == true
+                && steady(t["t_s"].as_f64().expect("t"))
+                && let (Some(p), Some(tp)) = (point(&label["p"]), point(&t["p"]))
+            {
+                compared.1 += 1;
+                p_mm = p_mm.max(distance(p, tp) * 1e3);
+            }
+        }
+        eprintln!(
+            "{class}: clock rate {rate_ppm:.2} ppm (truth {true_rate_ppm:.2}), worst error \
+             {:.3} ms within its bound {:.3} ms; q {q_mm:.4} mm, p {p_mm:.4} mm, axis \
+             {axis_deg:.5}° (maxima over {} and {} frames)",
+            worst_ns * 1e-6,
+            bound_ns * 1e-6,
+            compared.0,
+            compared.1
+        );
+        assert!(compared.0 > 150 && compared.1 > 80, "{class}: {compared:?} frames compared");
+        assert!(q_mm < 0.1 && p_mm < 0.1 && axis_deg < 0.01, "{class}");
+    }
+}
