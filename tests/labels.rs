@@ -18,12 +18,20 @@ fn vrgps() -> Command {
 
 /// One real-time take of `class` from `seed` into `server`, with `settings` (TOML) over
 /// the simulator's defaults; its truth goes to `truth`.
-fn simulate(server: &RunningServer, class: &str, seed: u64, settings: &str, truth: &Path) {
+fn simulate(
+    server: &RunningServer,
+    class: &str,
+    seed: u64,
+    takes: u32,
+    settings: &str,
+    truth: &Path,
+) {
     let file = truth.with_extension("toml");
     std::fs::create_dir_all(truth).expect("truth dir");
     std::fs::write(&file, settings).expect("settings");
     let out = vrgps()
-        .args(["simulate", "--takes", "1", "--width", "424", "--height", "240", "--class", class])
+        .args(["simulate", "--takes", &takes.to_string(), "--width", "424", "--height", "240"])
+        .args(["--class", class])
         .args(["--seed", &seed.to_string()])
         .arg("--sim-config")
         .arg(&file)
@@ -47,18 +55,17 @@ fn labelled(server: &RunningServer, count: usize) -> Vec<(String, PathBuf, Strin
     let data = server.data_path();
     let deadline = Instant::now() + Duration::from_secs(180);
     loop {
-        let rows: Vec<(String, String, String, String)> = rusqlite::Connection::open(
-            data.join("catalog.sqlite"),
-        )
-        .and_then(|db| {
-            let mut q = db.prepare(
-                "SELECT id, file_path, part_class, label_summary FROM episodes \
+        let rows: Vec<(String, String, String, String)> =
+            rusqlite::Connection::open(data.join("catalog.sqlite"))
+                .and_then(|db| {
+                    let mut q = db.prepare(
+                        "SELECT id, file_path, part_class, label_summary FROM episodes \
                  WHERE labelled_ns IS NOT NULL ORDER BY started_ns",
-            )?;
-            q.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))?
-                .collect::<Result<Vec<_>, _>>()
-        })
-        .unwrap_or_default();
+                    )?;
+                    q.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))?
+                        .collect::<Result<Vec<_>, _>>()
+                })
+                .unwrap_or_default();
         if rows.len() >= count {
             return rows
                 .into_iter()
@@ -67,7 +74,12 @@ fn labelled(server: &RunningServer, count: usize) -> Vec<(String, PathBuf, Strin
                 })
                 .collect();
         }
-        assert!(Instant::now() < deadline, "{} of {count} takes labelled:\n{}", rows.len(), server.log());
+        assert!(
+            Instant::now() < deadline,
+            "{} of {count} takes labelled:\n{}",
+            rows.len(),
+            server.log()
+        );
         std::thread::sleep(Duration::from_millis(200));
     }
 }
@@ -122,19 +134,22 @@ placement_error_m = 0.0\nwifi_latency_s = [0.005, 0.005]\nwifi_loss = 0.0\ncamer
 /// Without noise, what the real server adds is below 0.1 mm and 0.01°, as the labeller
 /// alone gives (`label/tests/accuracy.rs`): the clock exchanges run over the real
 /// WebSocket, with loopback's own delays (one-sided, as the server and the rig's reader
-/// wake), and the fit corrects the headset's 80 ppm drift to within 5 ppm. Its stated
-/// uncertainty covers its real error at every frame.
+/// wake). The fit's stated uncertainty covers its real error at every frame, and its rate
+/// the headset's 80 ppm drift within the stated rate bound; where the exchanges span 20 s
+/// or more (the third take of a session: the first starts 2.6 s after the app connects,
+/// and 8 s of 0.2 ms intervals cannot pin a rate closer than about ±40 ppm), within 5 ppm.
 #[test]
 fn noise_free_takes_through_the_real_server_are_exact() {
     let server = RunningServer::start();
     let truth_dir = server.data_dir.path().join("truth");
     let runs = [("door", 51u64), ("lid", 52)];
     for (k, (class, seed)) in runs.iter().enumerate() {
-        simulate(&server, class, *seed, NOISE_FREE, &truth_dir.join(k.to_string()));
+        simulate(&server, class, *seed, 3, NOISE_FREE, &truth_dir.join(k.to_string()));
     }
-    let takes = labelled(&server, runs.len());
+    let takes = labelled(&server, 3 * runs.len());
+    let mut pinned = 0;
     for (k, (_, file, class, summary)) in takes.iter().enumerate() {
-        let (session, truth) = truth_in(&truth_dir.join(k.to_string()));
+        let (session, truth) = truth_in(&truth_dir.join((k / 3).to_string()));
         let labels = labels_in(file);
         // The clock: its drift, and its error at every frame against its stated bound.
         let clock = &summary["clock"];
@@ -146,7 +161,12 @@ fn noise_free_takes_through_the_real_server_are_exact() {
         // host − headset falls by drift / (1 + drift) per unit of headset time.
         let true_rate_ppm = -drift_ppm / (1.0 + drift_ppm * 1e-6);
         let rate_ppm = clock["rate_ppm"].as_f64().expect("rate");
-        assert!((rate_ppm - true_rate_ppm).abs() < 5.0, "{class}: rate {rate_ppm} ppm: {clock}");
+        let rate_bound = clock["rate_bound_ppm"].as_f64().expect("rate bound");
+        assert!((rate_ppm - true_rate_ppm).abs() <= rate_bound, "{class}: {clock}");
+        if clock["span_s"].as_f64().expect("span") >= 20.0 {
+            assert!((rate_ppm - true_rate_ppm).abs() < 5.0, "{class}: rate {rate_ppm}: {clock}");
+            pinned += 1;
+        }
         let bound_ns = clock["uncertainty_ms"].as_f64().expect("bound") * 1e6;
         let (reference, offset) = (
             clock["reference_headset_ns"].as_i64().expect("reference"),
@@ -156,7 +176,8 @@ fn noise_free_takes_through_the_real_server_are_exact() {
         for f in truth.values() {
             let t_s = f["t_s"].as_f64().expect("t");
             let headset = ((offset_s + t_s * (1.0 + drift_ppm * 1e-6)) * 1e9).round() as i64;
-            let fitted = headset as f64 + offset as f64 + rate_ppm * 1e-6 * (headset - reference) as f64;
+            let fitted =
+                headset as f64 + offset as f64 + rate_ppm * 1e-6 * (headset - reference) as f64;
             let host = host_start as f64 + t_s * 1e9;
             worst_ns = worst_ns.max((fitted - host).abs());
         }
@@ -165,10 +186,8 @@ fn noise_free_takes_through_the_real_server_are_exact() {
         // q1, q2 and the axis in every labelled recorded frame; p where the hand has held
         // the part for 0.1 s either side (the simulated hand starts and stops with a step
         // in acceleration that no sampled track follows).
-        let contact: Vec<(f64, bool)> = truth
-            .values()
-            .map(|f| (f["t_s"].as_f64().expect("t"), f["contact"] == true))
-            .collect();
+        let contact: Vec<(f64, bool)> =
+            truth.values().map(|f| (f["t_s"].as_f64().expect("t"), f["contact"] == true)).collect();
         let steady = |t: f64| contact.iter().filter(|(s, _)| (s - t).abs() <= 0.1).all(|(_, c)| *c);
         let (mut q_mm, mut p_mm, mut axis_deg) = (0f64, 0f64, 0f64);
         let mut compared = (0, 0);
@@ -197,9 +216,10 @@ fn noise_free_takes_through_the_real_server_are_exact() {
             }
         }
         eprintln!(
-            "{class}: clock rate {rate_ppm:.2} ppm (truth {true_rate_ppm:.2}), worst error \
-             {:.3} ms within its bound {:.3} ms; q {q_mm:.4} mm, p {p_mm:.4} mm, axis \
-             {axis_deg:.5}° (maxima over {} and {} frames)",
+            "{class}: clock rate {rate_ppm:.2} ± {rate_bound:.1} ppm over {:.1} s (truth \
+             {true_rate_ppm:.2}), worst error {:.3} ms within its bound {:.3} ms; q {q_mm:.4} \
+             mm, p {p_mm:.4} mm, axis {axis_deg:.5}° (maxima over {} and {} frames)",
+            clock["span_s"].as_f64().unwrap_or(0.0),
             worst_ns * 1e-6,
             bound_ns * 1e-6,
             compared.0,
@@ -208,4 +228,5 @@ fn noise_free_takes_through_the_real_server_are_exact() {
         assert!(compared.0 > 150 && compared.1 > 80, "{class}: {compared:?} frames compared");
         assert!(q_mm < 0.1 && p_mm < 0.1 && axis_deg < 0.01, "{class}");
     }
+    assert_eq!(pinned, runs.len(), "every third take's exchanges span 20 s");
 }

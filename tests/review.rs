@@ -94,7 +94,10 @@ fn a_reviewer_finds_previews_and_rejects_a_take() {
     let count = |f: &dyn Fn(&serde_json::Value) -> bool| frames.iter().filter(|s| f(s)).count();
     let held = count(&|s| s["held"] == true && s["p_source"] == "hand");
     let carried = count(&|s| s["held"] == false && s["p_source"] == "carried");
-    assert!(held > frames.len() / 4 && carried > frames.len() / 10, "{held} held, {carried} carried");
+    assert!(
+        held > frames.len() / 4 && carried > frames.len() / 10,
+        "{held} held, {carried} carried"
+    );
     assert_eq!(frames[0]["held"], false, "{}", frames[0]);
     assert!(frames[frames.len() / 2]["held"] == true, "{}", frames[frames.len() / 2]);
 

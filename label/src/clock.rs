@@ -469,7 +469,14 @@ mod tests {
     fn a_restarted_headset_clock_is_fitted_on_its_own_exchanges() {
         let mut model = ClockModel::new(ClockConfig::default());
         for k in 0..30 {
-            model.push(&exchange(k, i64::from(k) * 500_000_000, 300_000, 300_000, 9_000_000_000, 0.0));
+            model.push(&exchange(
+                k,
+                i64::from(k) * 500_000_000,
+                300_000,
+                300_000,
+                9_000_000_000,
+                0.0,
+            ));
         }
         for k in 0..30 {
             let host = 20_000_000_000 + i64::from(k) * 500_000_000;

@@ -106,7 +106,6 @@ fn realistic_labels_against_arrival_stamping() {
     }
 }
 
-
 /// The paper's p is a point on the moving part in every frame: where the hand holds the
 /// part it is the pinch point, and before the grasp, after the release and in the pre-roll
 /// the contact point carried with the part's tracked motion (`label/src/motion.rs`).

@@ -11,8 +11,8 @@ use std::collections::HashMap;
 use serde::Serialize;
 use vrgps_geometry::{CameraModel, Iso3};
 use vrgps_label::{
-    ClockFit, Fill, LabelConfig, Labeller, QaLimits, QaReport, MotionConfig, MotionSummary, TakeFacts, TakeLabels, Timing,
-    apply_segments, assess,
+    ClockFit, Fill, LabelConfig, Labeller, MotionConfig, MotionSummary, QaLimits, QaReport,
+    TakeFacts, TakeLabels, Timing, apply_segments, assess,
 };
 use vrgps_protocol::{Handedness, Message, PartClass, RgbdFrame};
 use vrgps_segment::{GeometricSegmenter, SegmentConfig, Segmenter, TakeCamera, mask_runs};
@@ -165,6 +165,8 @@ pub struct ClockSummary {
     pub uncertainty_ms: f64,
     /// Half the range of rates the exchanges allow, parts per million.
     pub rate_bound_ppm: f64,
+    /// Headset time from the first exchange used to the last, seconds.
+    pub span_s: f64,
     /// How far the exchanges had to be widened to agree on one line, milliseconds (0 when
     /// they agree).
     pub slack_ms: f64,
@@ -187,6 +189,7 @@ impl From<ClockFit> for ClockSummary {
             rate_ppm: f.rate * 1e6,
             uncertainty_ms: f.uncertainty_ns() * 1e-6,
             rate_bound_ppm: f.rate_bound * 1e6,
+            span_s: (f.last_headset_ns - f.first_headset_ns) as f64 * 1e-9,
             slack_ms: f.slack_ns * 1e-6,
             min_delay_ms: f.min_delay_ns * 1e-6,
             reference_headset_ns: f.reference_headset_ns,
