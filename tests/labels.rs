@@ -230,3 +230,155 @@ fn noise_free_takes_through_the_real_server_are_exact() {
     }
     assert_eq!(pinned, runs.len(), "every third take's exchanges span 20 s");
 }
+
+/// A dataset builder's check, on sessions with the simulator's realistic noise and seeds
+/// nothing was tuned on: one take of every part class through the real server, accepted
+/// through the review API, exported with the defaults, and every exported sample's p
+/// against the true part point. p is on the part in every sample, before the grasp and
+/// after the release as while the hand holds it; m is null where the hand does not hold
+/// the part; every drawer's axis is the one line through the part's centre.
+#[test]
+fn every_exported_sample_has_p_on_the_part() {
+    let server = RunningServer::start();
+    let truth_dir = server.data_dir.path().join("truth");
+    let classes = ["lid", "lid-thin", "lid-book", "handle", "door", "drawer"];
+    for (k, class) in classes.iter().enumerate() {
+        simulate(&server, class, 61 + k as u64, 1, "", &truth_dir.join(k.to_string()));
+    }
+    let takes = labelled(&server, classes.len());
+    let out = vrgps()
+        .args(["user", "add", "rita", "--role", "reviewer", "--data-dir"])
+        .arg(server.data_path())
+        .output()
+        .expect("vrgps user add");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let token = String::from_utf8_lossy(&out.stdout).trim().to_owned();
+    for (id, ..) in &takes {
+        let (_, _, body) =
+            common::request(server.http, "GET", &format!("/api/v1/episodes/{id}"), &token, &[], "");
+        let version: Value = serde_json::from_slice(&body).expect("episode");
+        let etag = format!("\"{}\"", version["version"]);
+        let (status, _, body) = common::request(
+            server.http,
+            "POST",
+            &format!("/api/v1/episodes/{id}/review"),
+            &token,
+            &[("Content-Type", "application/json"), ("If-Match", &etag)],
+            r#"{"to": "accepted"}"#,
+        );
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    }
+    let dataset = server.data_dir.path().join("dataset");
+    let out = vrgps()
+        .args(["export", "--format", "folder", "--crop", "160", "--points", "256", "--out"])
+        .arg(&dataset)
+        .arg("--data-dir")
+        .arg(server.data_path())
+        .output()
+        .expect("vrgps export");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let manifest: Value =
+        serde_json::from_slice(&std::fs::read(dataset.join("manifest.json")).expect("manifest"))
+            .expect("json");
+
+    // Every sample against its session's truth (one session per class).
+    let mut by_class: BTreeMap<String, (Vec<f64>, Vec<f64>, usize)> = BTreeMap::new();
+    let (mut drawer_q_mm, mut drawer_along_mm) = (Vec::new(), Vec::new());
+    let truths: Vec<BTreeMap<u64, Value>> =
+        (0..classes.len()).map(|k| truth_in(&truth_dir.join(k.to_string())).1).collect();
+    let mut unflagged_far = Vec::new();
+    for shard in std::fs::read_dir(&dataset).expect("dataset") {
+        let shard = shard.expect("entry").path();
+        if !shard.is_dir() || shard.file_name().is_some_and(|n| n == ".progress") {
+            continue;
+        }
+        for file in std::fs::read_dir(&shard).expect("shard") {
+            let file = file.expect("file").path();
+            if file.extension().is_none_or(|e| e != "json") {
+                continue;
+            }
+            let s: Value =
+                serde_json::from_slice(&std::fs::read(&file).expect("json")).expect("json");
+            let class = s["part_class"].as_str().expect("class").to_owned();
+            let k = classes.iter().position(|c| *c == class).expect("a class");
+            let t = &truths[k][&s["frame_number"].as_u64().expect("frame number")];
+            let p = point(&s["gps"]["p"]).expect("p in every default sample");
+            let err = distance(p, point(&t["p"]).expect("true p")) * 1e3;
+            let entry = by_class.entry(class.clone()).or_default();
+            entry.0.push(err);
+            let held = s["contact"]["held"] == true;
+            if !held {
+                entry.1.push(err);
+                assert!(s["gps"]["m"].is_null(), "m is null without contact: {s}");
+                assert_eq!(s["p_source"], "carried", "{s}");
+            } else {
+                assert_eq!(s["gps"]["m"], s["gps"]["p"], "{s}");
+            }
+            entry.2 += usize::from(held == (t["contact"] == true));
+            if err > 100.0 && s["frame_flags"].as_array().is_none_or(Vec::is_empty) {
+                unflagged_far.push(format!("{class} {} {err:.0} mm", s["key"]));
+            }
+            if class == "drawer" {
+                let (q1, q2) =
+                    (point(&s["gps"]["q1"]).expect("q1"), point(&s["gps"]["q2"]).expect("q2"));
+                let (tq1, tq2) = (point(&t["q1"]).expect("q1"), point(&t["q2"]).expect("q2"));
+                // The axis is a line: how far the labelled one passes from the true one
+                // (at the true q1), and how far its q1 sits along it.
+                let u = {
+                    let d = [tq2[0] - tq1[0], tq2[1] - tq1[1], tq2[2] - tq1[2]];
+                    let n = distance(tq1, tq2);
+                    [d[0] / n, d[1] / n, d[2] / n]
+                };
+                let w = [q1[0] - tq1[0], q1[1] - tq1[1], q1[2] - tq1[2]];
+                let along = w[0] * u[0] + w[1] * u[1] + w[2] * u[2];
+                let across =
+                    (w[0] - along * u[0]).hypot(w[1] - along * u[1]).hypot(w[2] - along * u[2]);
+                let _ = q2;
+                drawer_q_mm.push(across * 1e3);
+                drawer_along_mm.push(along.abs() * 1e3);
+            }
+        }
+    }
+    eprintln!(
+        "| class | samples | p mm (median / p95) | p mm, hand not holding (samples) | contact as the truth |"
+    );
+    eprintln!("|---|---|---|---|---|");
+    for (class, (all, unheld, agree)) in &by_class {
+        eprintln!(
+            "| {class} | {} | {:.1} / {:.1} | {:.1} / {:.1} ({}) | {:.1} % |",
+            all.len(),
+            quantile(all, 0.5),
+            quantile(all, 0.95),
+            quantile(unheld, 0.5),
+            quantile(unheld, 0.95),
+            unheld.len(),
+            100.0 * *agree as f64 / all.len() as f64
+        );
+    }
+    eprintln!(
+        "drawer axis offset from the true axis, mm: median {:.1}, p95 {:.1}, max {:.1}, {} of {} \
+         over 20 mm; q1 along the axis from the true q1: median {:.1} mm",
+        quantile(&drawer_q_mm, 0.5),
+        quantile(&drawer_q_mm, 0.95),
+        quantile(&drawer_q_mm, 1.0),
+        drawer_q_mm.iter().filter(|q| **q > 20.0).count(),
+        drawer_q_mm.len(),
+        quantile(&drawer_along_mm, 0.5),
+    );
+    eprintln!("samples {}, skipped {}", manifest["samples"], manifest["skipped"]);
+    assert_eq!(by_class.len(), classes.len(), "every class exported: {manifest}");
+    for (class, (all, unheld, _)) in &by_class {
+        assert!(all.len() > 100, "{class}: {} samples", all.len());
+        assert!(unheld.len() * 6 > all.len(), "{class}: samples before and after the hold");
+        assert!(quantile(all, 0.5) <= 25.0 && quantile(all, 0.95) <= 50.0, "{class}: p");
+        assert!(quantile(unheld, 0.5) <= 25.0 && quantile(unheld, 0.95) <= 50.0, "{class}");
+    }
+    assert!(unflagged_far.is_empty(), "p more than 100 mm off without a flag: {unflagged_far:?}");
+    // A drawer's axis: one line through the part's centre, the centre moved along it by
+    // the tracked displacement.
+    assert!(
+        quantile(&drawer_q_mm, 0.95) <= 20.0,
+        "drawer axis p95 {}",
+        quantile(&drawer_q_mm, 0.95)
+    );
+}

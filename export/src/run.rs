@@ -468,7 +468,7 @@ fn work(jobs: &Mutex<Receiver<Job>>, made: &SyncSender<Made>, options: &ExportOp
             Err(_) => return,
         };
         let Ok(job) = job else { return };
-        let result = make_sample(&job.ctx, &job.frame, &options);
+        let result = make_sample(&job.ctx, &job.frame, options);
         if made.send((job.seq, job.ctx, result)).is_err() {
             return;
         }
