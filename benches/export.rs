@@ -1,9 +1,9 @@
-//! Export speed and memory (`cargo bench --bench export`): a simulated 848×480 dataset
-//! recorded, labelled and segmented by the real `vrgps demo`, its episodes catalogued again
-//! under other ids and objects to make a larger dataset, then exported twice in this
-//! process: a small dataset (8 takes), then one three times larger. Prints samples per second and the
-//! process's peak resident memory (VmHWM) after each; equal peaks mean memory does not
-//! grow with the dataset.
+//! Export speed and memory (`cargo bench --bench export`): a simulated 848×480 dataset of
+//! 24 distinct takes (four of each part class, each class's object and views its own),
+//! recorded, labelled and segmented by the real `vrgps demo`, then exported twice in this
+//! process: a small dataset (the 8 door and drawer takes), then all 24. Prints samples per
+//! second and the process's peak resident memory (VmHWM) after each; equal peaks mean
+//! memory does not grow with the dataset.
 
 // A bench binary reports on stdout.
 #![allow(clippy::print_stdout)]
@@ -27,49 +27,9 @@ fn peak_rss_mib() -> f64 {
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-/// Copies of every catalogued episode, as other objects, until there are `total`; all
-/// accepted.
-fn replicate(data: &Path, total: usize) {
+/// Every take accepted.
+fn accept_all(data: &Path) {
     let conn = rusqlite::Connection::open(data.join("catalog.sqlite")).expect("catalog");
-    let columns: Vec<String> = conn
-        .prepare("SELECT name FROM pragma_table_info('episodes')")
-        .and_then(|mut s| s.query_map([], |r| r.get(0))?.collect())
-        .expect("columns");
-    let ids: Vec<String> = conn
-        .prepare("SELECT id FROM episodes WHERE state = 'complete' ORDER BY id")
-        .and_then(|mut s| s.query_map([], |r| r.get(0))?.collect())
-        .expect("ids");
-    let select: Vec<String> = columns
-        .iter()
-        .map(|c| match c.as_str() {
-            "id" => "id || '-copy' || ?1".to_owned(),
-            "object_id" => "object_id || '-' || ?1".to_owned(),
-            "take" => "take + 1000 * ?1".to_owned(),
-            "started_ns" => "started_ns + ?1".to_owned(),
-            c => c.to_owned(),
-        })
-        .collect();
-    let sql = format!(
-        "INSERT INTO episodes ({}) SELECT {} FROM episodes WHERE id = ?2",
-        columns.join(", "),
-        select.join(", ")
-    );
-    // `n`, the episodes so far, makes every copy's id, object and take new.
-    let mut n = ids.len();
-    while n < total {
-        for id in &ids {
-            if n < total {
-                conn.execute(
-                    "INSERT INTO objects (id, name, part_class) SELECT o.id || '-' || ?1, o.name, \
-                     o.part_class FROM objects o JOIN episodes e ON e.object_id = o.id WHERE e.id = ?2",
-                    rusqlite::params![n, id],
-                )
-                .expect("copy the object");
-                conn.execute(&sql, rusqlite::params![n, id]).expect("copy");
-                n += 1;
-            }
-        }
-    }
     conn.execute("UPDATE episodes SET review_state = 'accepted'", []).expect("accept");
 }
 
@@ -113,15 +73,22 @@ fn main() {
     let dir = tempfile::tempdir().expect("tempdir");
     let data = dir.path().join("data");
     let started = Instant::now();
-    common::demo(&data, &["--takes", "2", "--class", "door"]);
+    let record = |classes: &[&str], first_seed: usize| {
+        for (k, class) in classes.iter().enumerate() {
+            let seed = (first_seed + k).to_string();
+            common::demo(&data, &["--takes", "4", "--class", class, "--seed", &seed]);
+        }
+        accept_all(&data);
+    };
+    record(&["door", "drawer"], 70);
     println!(
-        "dataset: 2 takes at 848×480 recorded, labelled and segmented in {:.1} s",
+        "dataset: 8 distinct takes at 848×480 recorded, labelled and segmented in {:.1} s",
         started.elapsed().as_secs_f64()
     );
-    replicate(&data, 8);
     run(&data, &dir.path().join("small"), "small");
     // Free the small export's disk space before the large one.
     let _ = std::fs::remove_dir_all(dir.path().join("small"));
-    replicate(&data, 24);
+    record(&["lid", "lid-thin", "lid-book", "handle"], 72);
+    println!("dataset: 24 distinct takes, four of each part class");
     run(&data, &dir.path().join("large"), "large");
 }

@@ -40,7 +40,7 @@ fn noise_free_labels_are_exact() {
     }
 }
 
-/// With the simulator's realistic noise, per class: our labels against ARCap's way of
+/// With the simulator's realistic noise, five sessions per class: our labels against ARCap's way of
 /// labelling the same sessions (arrival stamps, latest sample, no clock model). Prints the
 /// README's table. Asserts that ours are never worse, and that the clock model keeps time
 /// to a few milliseconds where arrival stamping is off by the camera's 15–50 ms lag.
@@ -55,8 +55,11 @@ fn realistic_labels_against_arrival_stamping() {
         "| class | timing | q1 mm (median / p95) | q2 mm | q as placed mm | p mm | axis ° | time error ms |"
     );
     eprintln!("|---|---|---|---|---|---|---|---|");
-    for class in PartClass::ALL {
-        let seeds = 1..=3;
+    for (k, class) in PartClass::ALL.into_iter().enumerate() {
+        // Five sessions per class, each class its own seeds: the annotator's placement
+        // error is drawn from the seed, so shared seeds would give every class one draw.
+        let first = 100 * (k as u64 + 1);
+        let seeds = first..first + 5;
         let mut results = Vec::new();
         for timing in [Timing::ClockModel, Timing::Arrival] {
             let e =
