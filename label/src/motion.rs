@@ -455,7 +455,7 @@ impl Labeller {
             })
             .collect();
 
-        // 1. The model, from the grasping frame with the most depth near p.
+        // 1. The model: the part's depth points near p, at the grasp.
         let model_of = |i: usize| -> Option<Vec<Point3>> {
             let (camera, w, axis) = (camera.as_ref()?, world_from_camera[i]?, axis?);
             let frame = by_number.get(&labels.frames[i].frame_number)?;
@@ -579,15 +579,14 @@ impl Labeller {
                 .get(&labels.frames[i].frame_number)
                 .and_then(|f| Depth::of(f, camera, scale_m))
         };
-        let thin = |points: Vec<(Point3, f64)>, most: usize| -> Vec<(Point3, f64)> {
+        let thin = |points: Vec<Point3>, most: usize| -> Vec<Point3> {
             let stride = points.len().div_ceil(most.max(1)).max(1);
             points.into_iter().step_by(stride).collect()
         };
 
-        let keyframe_step = if axis.prismatic { 0.04 } else { 12f64.to_radians() };
-        let first_view =
-            thin(first_view.into_iter().map(|m| (m, 0.0)).collect(), config.max_model_points);
-        let mut model: Vec<(Point3, f64)> = first_view.clone();
+        let moved_step = if axis.prismatic { 0.04 } else { 12f64.to_radians() };
+        let first_view = thin(first_view, config.max_model_points);
+        let mut model: Vec<Point3> = first_view.clone();
         let mut confirmed = false;
 
         // Static body points in the model: in the held frames whose hand says the part has
@@ -596,7 +595,7 @@ impl Labeller {
         let moved: Vec<usize> = candidates
             .iter()
             .copied()
-            .filter(|&i| hand_value(i).is_some_and(|v| v.abs() > keyframe_step))
+            .filter(|&i| hand_value(i).is_some_and(|v| v.abs() > moved_step))
             .collect();
         if !moved.is_empty() {
             let mut votes = vec![(0usize, 0usize); model.len()];
@@ -614,34 +613,28 @@ impl Labeller {
                 };
                 let camera_from_world = w.inverse();
                 // The hand's value is a few degrees off; the points settle it.
-                let points: Vec<Point3> = model.iter().map(|(m, _)| *m).collect();
                 let value = refine(
-                    &points,
+                    &model,
                     &axis,
                     &camera_from_world,
                     camera,
                     &depth,
                     config.inlier_m,
                     hv,
-                    keyframe_step,
+                    moved_step,
                 )
                 .map_or(hv, |(v, _)| v);
                 let moving = camera_from_world * axis.motion(value);
-                for (k, (m, seen_at)) in model.iter().enumerate() {
-                    if (hv - seen_at).abs() < keyframe_step {
-                        continue;
-                    }
+                for (k, m) in model.iter().enumerate() {
                     if near(&depth, &(moving * m)) == Some(true) {
                         votes[k].0 += 1;
                     }
-                    if near(&depth, &(camera_from_world * (axis.motion(*seen_at) * m)))
-                        == Some(true)
-                    {
+                    if near(&depth, &(camera_from_world * m)) == Some(true) {
                         votes[k].1 += 1;
                     }
                 }
             }
-            let kept: Vec<(Point3, f64)> = model
+            let kept: Vec<Point3> = model
                 .iter()
                 .zip(&votes)
                 .filter(|(_, (moving, staying))| moving > staying)
@@ -652,8 +645,6 @@ impl Labeller {
                 confirmed = true;
             }
         }
-        let model_full = thin(model, config.max_model_points * 2);
-        let model: Vec<Point3> = model_full.into_iter().map(|(m, _)| m).collect();
         summary.model_points = model.len();
 
         // 2. Every frame's joint value (relative to the model's frame) and tracked share: the
@@ -662,46 +653,44 @@ impl Labeller {
         // points alone.
         let observations: Vec<Option<(Iso3, Depth<'_>)>> =
             (0..n).map(|i| Some((world_from_camera[i]?.inverse(), depth_of(i)?))).collect();
-        let priors_of_hand: Vec<Option<f64>> =
-            (0..n).map(|i| if grasping[i] { hand_value(i) } else { None }).collect();
-        let times: Vec<i64> = labels.frames.iter().map(|f| f.host_ns).collect();
-        let mut path =
-            best_path(&model, &axis, camera, &observations, &priors_of_hand, &times, config);
-        // The hand's values are relative to where it rested at the grasp, a few mm or
-        // degrees off the part: once the path is known, its median offset from them is
-        // taken out and the path found again.
-        let offsets: Vec<f64> = (0..n).filter_map(|i| Some(path[i] - priors_of_hand[i]?)).collect();
-        if let Some(offset) = median(offsets).filter(|o| o.abs() > 1e-9) {
-            let shifted: Vec<Option<f64>> =
-                priors_of_hand.iter().map(|h| h.map(|v| v + offset)).collect();
-            path = best_path(&model, &axis, camera, &observations, &shifted, &times, config);
-        }
-        // The hand's values are relative to where it rested at the grasp, a few mm or
-        // degrees off the part: once the path is known, its median offset from them is
-        // taken out and the path found again.
-        let offsets: Vec<f64> = (0..n).filter_map(|i| Some(path[i] - priors_of_hand[i]?)).collect();
-        if let Some(offset) = median(offsets).filter(|o| o.abs() > 1e-9) {
-            let shifted: Vec<Option<f64>> =
-                priors_of_hand.iter().map(|h| h.map(|v| v + offset)).collect();
-            path = best_path(&model, &axis, camera, &observations, &shifted, &times, config);
-        }
-        let mut values: Vec<Option<(f64, f64)>> = (0..n)
-            .map(|i| {
-                let (camera_from_world, depth) = observations[i].as_ref()?;
-                let (_, _, step) = axis.range();
-                refine(
-                    &model,
-                    &axis,
-                    camera_from_world,
-                    camera,
-                    depth,
-                    config.inlier_m,
-                    path[i],
-                    1.5 * step,
-                )
-                .filter(|(_, share)| *share >= config.min_tracked_share)
-            })
-            .collect();
+        // Where the held frames never confirmed the model, the joint value is not followed
+        // (below).
+        let mut values: Vec<Option<(f64, f64)>> = if confirmed {
+            let priors_of_hand: Vec<Option<f64>> =
+                (0..n).map(|i| if grasping[i] { hand_value(i) } else { None }).collect();
+            let times: Vec<i64> = labels.frames.iter().map(|f| f.host_ns).collect();
+            let mut path =
+                best_path(&model, &axis, camera, &observations, &priors_of_hand, &times, config);
+            // The hand's values are relative to where it rested at the grasp, a few mm or
+            // degrees off the part: once the path is known, its median offset from them is
+            // taken out and the path found again.
+            let offsets: Vec<f64> =
+                (0..n).filter_map(|i| Some(path[i] - priors_of_hand[i]?)).collect();
+            if let Some(offset) = median(offsets).filter(|o| o.abs() > 1e-9) {
+                let shifted: Vec<Option<f64>> =
+                    priors_of_hand.iter().map(|h| h.map(|v| v + offset)).collect();
+                path = best_path(&model, &axis, camera, &observations, &shifted, &times, config);
+            }
+            (0..n)
+                .map(|i| {
+                    let (camera_from_world, depth) = observations[i].as_ref()?;
+                    let (_, _, step) = axis.range();
+                    refine(
+                        &model,
+                        &axis,
+                        camera_from_world,
+                        camera,
+                        depth,
+                        config.inlier_m,
+                        path[i],
+                        1.5 * step,
+                    )
+                    .filter(|(_, share)| *share >= config.min_tracked_share)
+                })
+                .collect()
+        } else {
+            vec![None; n]
+        };
         // 3. The contact point at the model's pose.
         let back: Vec<Point3> = candidates
             .iter()
@@ -736,18 +725,15 @@ impl Labeller {
                 .take(15)
                 .filter_map(|&i| Some((i, model_of(i)?)))
                 .find(|(_, m)| m.len() >= 30);
-            let ends = [(r, Some(first_view.iter().map(|(m, _)| *m).collect::<Vec<_>>()))]
-                .into_iter()
-                .chain(last.map(|(i, m)| (i, Some(m))));
+            let ends =
+                [(r, Some(first_view.clone()))].into_iter().chain(last.map(|(i, m)| (i, Some(m))));
             for (which, (end, view)) in ends.enumerate() {
                 let (Some(view), Some((_, grip_here)), Some(value)) =
                     (view, rest_points[which.min(1)], hand_value(end))
                 else {
                     continue;
                 };
-                let view =
-                    thin(view.into_iter().map(|m| (m, 0.0)).collect(), config.max_model_points);
-                let view: Vec<Point3> = view.into_iter().map(|(m, _)| m).collect();
+                let view = thin(view, config.max_model_points);
                 let range: Vec<usize> =
                     if end == r { (0..end).collect() } else { (end + 1..n).collect() };
                 for i in range {

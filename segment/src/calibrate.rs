@@ -16,9 +16,11 @@
 //!    training views and each correction against its pose's uncertainty. It is run again
 //!    with each view's corner accuracy as the last run measured it, until that settles,
 //!    so a view whose corners are poorer (a grazing board, say) weighs less.
-//! 4. A quarter of the views is held out and reprojected with the result; rotation and
-//!    translation residuals (the spread of `world_from_board` as each view alone implies
-//!    it) are reported too, and a calibration over the limits is rejected with the reason.
+//! 4. A quarter of the views is held out and reprojected. The refinement is kept only
+//!    where it reprojects the held-out views better than its start did; otherwise the
+//!    start is the result (and `refined` says so). Rotation and translation residuals (the
+//!    spread of `world_from_board` as each view alone implies it) are reported too, and a
+//!    calibration over the limits is rejected with the reason.
 
 use nalgebra::{DMatrix, DVector, Rotation3};
 use opencv::core::{Mat, Point2f, Point3f, Size, TermCriteria, Vector};
@@ -154,6 +156,10 @@ pub struct Calibration {
     pub camera_from_headset_rotation_rad: [f64; 3],
     /// The OpenCV method that started the refinement.
     pub initial_method: Method,
+    /// The refinement was kept: it reprojected the held-out views better than its start.
+    pub refined: bool,
+    /// The start's held-out RMS reprojection error, pixels (what the refinement had to beat).
+    pub unrefined_validation_px: f64,
     /// Views used for the fit and held out.
     pub training_views: usize,
     /// See `training_views`.
@@ -645,9 +651,24 @@ pub fn calibrate(
         let start = (refined.camera_from_headset, refined.world_from_board);
         refined = refine(&training, start, spec, camera, &corner_sd_px);
     }
-    let (x, z) = (refined.camera_from_headset, refined.world_from_board);
+    // Kept only where it does better on the views it never saw: a refinement that fits the
+    // training views' noise can move away from the truth.
+    let unrefined_validation_px = reprojection_rms(&validation, &x0, &z0, spec, camera);
+    let refined_validation_px = reprojection_rms(
+        &validation,
+        &refined.camera_from_headset,
+        &refined.world_from_board,
+        spec,
+        camera,
+    );
+    let keep = refined_validation_px < unrefined_validation_px || unrefined_validation_px.is_nan();
+    let (x, z) = if keep {
+        (refined.camera_from_headset, refined.world_from_board)
+    } else {
+        (x0, z0)
+    };
     let training_px = reprojection_rms(&training, &x, &z, spec, camera);
-    let validation_px = reprojection_rms(&validation, &x, &z, spec, camera);
+    let validation_px = if keep { refined_validation_px } else { unrefined_validation_px };
     let (rotation_residual_deg, translation_residual_mm) = spread(&training, &x, &z);
     let calibration = Calibration {
         camera_from_headset: x,
@@ -655,6 +676,8 @@ pub fn calibrate(
         camera_from_headset_translation_m: x.translation.vector.into(),
         camera_from_headset_rotation_rad: x.rotation.scaled_axis().into(),
         initial_method,
+        refined: keep,
+        unrefined_validation_px,
         training_views: training.len(),
         validation_views: validation.len(),
         training_px,

@@ -39,10 +39,12 @@ fn session_errors(seed: u64) -> SessionErrors {
     let c =
         calibrate(observations, &spec, &camera, &CalibrationLimits::default()).expect("calibrated");
     eprintln!(
-        "seed {seed}: vrgps from {:?}: reprojection {:.3} px (held out {:.3}), residuals {:.4}° {:.3} mm",
+        "seed {seed}: vrgps from {:?} ({}): reprojection {:.3} px (held out {:.3}, unrefined {:.3}), residuals {:.4}° {:.3} mm",
         c.initial_method,
+        if c.refined { "refined" } else { "refinement not kept" },
         c.training_px,
         c.validation_px,
+        c.unrefined_validation_px,
         c.rotation_residual_deg,
         c.translation_residual_mm
     );
@@ -55,13 +57,23 @@ fn session_errors(seed: u64) -> SessionErrors {
         })
         .collect();
     let (r, t) = errors(&c.camera_from_headset, &truth);
-    out.push(("vrgps (refined)".into(), r, t));
+    out.push(("vrgps".into(), r, t));
     out
 }
 
 /// The sessions: twenty seeds, so that the comparison of means is not decided by the
-/// luck of one or two sessions (one session's errors vary by 3× between seeds).
-const SEEDS: std::ops::RangeInclusive<u64> = 11..=30;
+/// luck of one or two sessions (one session's errors vary by 3× between seeds). The
+/// method was developed on 11–30; `VRGPS_CALIBRATION_SEEDS=FIRST..=LAST` runs others (the
+/// README's table is of 101–120, which nothing was tuned on).
+fn seeds() -> Vec<u64> {
+    std::env::var("VRGPS_CALIBRATION_SEEDS")
+        .ok()
+        .and_then(|s| {
+            let (a, b) = s.split_once("..=")?;
+            Some((a.trim().parse().ok()?..=b.trim().parse().ok()?).collect())
+        })
+        .unwrap_or_else(|| (11..=30).collect())
+}
 
 /// Twenty simulated sessions with the simulator's realistic noise, every method on the
 /// same views. Asserted: ours within 1 mm and 0.1° of the true bracket in every session,
@@ -70,7 +82,7 @@ const SEEDS: std::ops::RangeInclusive<u64> = 11..=30;
 /// the fact, is not an estimator anyone can run.
 #[test]
 fn simulated_sessions_calibrate_within_a_millimetre_and_a_tenth_of_a_degree() {
-    let seeds: Vec<u64> = SEEDS.collect();
+    let seeds = seeds();
     // Both cores: each thread takes every other session.
     let runs: Vec<SessionErrors> = std::thread::scope(|scope| {
         let halves: Vec<_> = (0..2)
