@@ -175,6 +175,9 @@ pub struct Calibration {
     /// Every OpenCV method's own result, with its training reprojection error (pixels).
     #[serde(skip)]
     pub methods: Vec<(Method, Iso3, f64)>,
+    /// The refinement's own `camera_from_headset`, kept or not (for comparison).
+    #[serde(skip)]
+    pub refinement: Iso3,
 }
 
 fn iso_from_rt(r: &Mat, t: &Mat) -> Result<Iso3, SegmentError> {
@@ -662,11 +665,8 @@ pub fn calibrate(
         camera,
     );
     let keep = refined_validation_px < unrefined_validation_px || unrefined_validation_px.is_nan();
-    let (x, z) = if keep {
-        (refined.camera_from_headset, refined.world_from_board)
-    } else {
-        (x0, z0)
-    };
+    let (x, z) =
+        if keep { (refined.camera_from_headset, refined.world_from_board) } else { (x0, z0) };
     let training_px = reprojection_rms(&training, &x, &z, spec, camera);
     let validation_px = if keep { refined_validation_px } else { unrefined_validation_px };
     let (rotation_residual_deg, translation_residual_mm) = spread(&training, &x, &z);
@@ -685,6 +685,7 @@ pub fn calibrate(
         rotation_residual_deg,
         translation_residual_mm,
         methods,
+        refinement: refined.camera_from_headset,
     };
     let mut reasons = Vec::new();
     if validation_px.is_nan() || validation_px > limits.max_validation_px {

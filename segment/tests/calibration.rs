@@ -56,6 +56,8 @@ fn session_errors(seed: u64) -> SessionErrors {
             (format!("OpenCV {m:?}"), r, t)
         })
         .collect();
+    let (r, t) = errors(&c.refinement, &truth);
+    out.push(("vrgps, refinement always kept (for comparison)".into(), r, t));
     let (r, t) = errors(&c.camera_from_headset, &truth);
     out.push(("vrgps".into(), r, t));
     out
@@ -120,7 +122,7 @@ fn simulated_sessions_calibrate_within_a_millimetre_and_a_tenth_of_a_degree() {
         assert!(*rot < 0.1 && *tr < 1.0, "seed {seed}: {rot}° {tr} mm");
     }
     let (_, rot, tr) = means.last().expect("ours").clone();
-    for (name, opencv_rot, opencv_tr) in &means[..means.len() - 1] {
+    for (name, opencv_rot, opencv_tr) in means[..means.len() - 2].iter() {
         assert!(rot <= *opencv_rot, "mean rotation error {rot}° vs {name}'s {opencv_rot}°");
         assert!(tr <= *opencv_tr, "mean translation error {tr} mm vs {name}'s {opencv_tr} mm");
     }
