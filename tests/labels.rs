@@ -173,7 +173,8 @@ fn noise_free_takes_through_the_real_server_are_exact() {
             clock["offset_ns"].as_i64().expect("offset"),
         );
         let mut worst_ns = 0f64;
-        for f in truth.values() {
+        // This take's frames (the session's other takes are outside the fit's span).
+        for f in labels.keys().filter_map(|n| truth.get(n)) {
             let t_s = f["t_s"].as_f64().expect("t");
             let headset = ((offset_s + t_s * (1.0 + drift_ppm * 1e-6)) * 1e9).round() as i64;
             let fitted =

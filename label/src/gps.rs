@@ -143,6 +143,18 @@ pub struct FrameLabel {
     pub q_placed: [Option<[f64; 3]>; 2],
 }
 
+impl FrameLabel {
+    /// q1, q2 and p in the object box's cube, when all four are known.
+    pub fn normalised_form(&self) -> Option<Gps> {
+        let (q1, q2, p, b) = (self.q1?, self.q2?, self.p?, self.object_box?);
+        Some(Gps {
+            q1: b.normalise(q1).into(),
+            q2: b.normalise(q2).into(),
+            p: b.normalise(p).into(),
+        })
+    }
+}
+
 /// A take's labels.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TakeLabels {

@@ -45,7 +45,6 @@ use vrgps_geometry::{Capsule, Iso3, Point3, UnitQuat, Vec3, iso_from_parts};
 use vrgps_protocol::{DepthEncoding, RgbdFrame};
 
 use crate::gps::{Labeller, TakeLabels};
-use crate::metrics::Gps;
 use crate::prior::AxisCentre;
 
 /// Settings of the part tracking.
@@ -887,14 +886,7 @@ fn name_of(reason: NoPartPoint) -> String {
 /// Every frame's normalised form again, from its box and its (new) q1, q2 and p.
 fn renormalise(labels: &mut TakeLabels) {
     for f in &mut labels.frames {
-        f.normalised = match (f.q1, f.q2, f.p, f.object_box) {
-            (Some(q1), Some(q2), Some(p), Some(b)) => Some(Gps {
-                q1: b.normalise(q1).into(),
-                q2: b.normalise(q2).into(),
-                p: b.normalise(p).into(),
-            }),
-            _ => None,
-        };
+        f.normalised = f.normalised_form();
     }
 }
 

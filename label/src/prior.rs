@@ -16,7 +16,7 @@ use vrgps_protocol::{Hand, JOINT_COUNT};
 
 use crate::align::{Around, Interpolate, Limits, Track};
 use crate::gps::{Labeller, TakeLabels};
-use crate::metrics::{BoundingBox, Gps};
+use crate::metrics::BoundingBox;
 
 /// The bones of the OpenXR hand (joint index pairs): palm and wrist to every metacarpal
 /// and proximal joint, across the knuckles, and along each finger and the thumb.
@@ -216,13 +216,6 @@ pub fn apply_segments(labels: &mut TakeLabels, segments: &[FrameSegment]) {
             f.axis_centre = Some(AxisCentre::Mask);
         }
         f.object_box = seg.object_box;
-        f.normalised = match (f.q1, f.q2, f.p, seg.object_box) {
-            (Some(q1), Some(q2), Some(p), Some(b)) => Some(Gps {
-                q1: b.normalise(q1).into(),
-                q2: b.normalise(q2).into(),
-                p: b.normalise(p).into(),
-            }),
-            _ => None,
-        };
+        f.normalised = f.normalised_form();
     }
 }

@@ -96,6 +96,42 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// Every error under `/api/v1` is the documented JSON body: the ones axum answers itself (a
+/// 405 with an empty body, a path that is not UTF-8 as `text/plain`) are rewritten, their
+/// words kept as the message.
+pub async fn json_errors(
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let api = request.uri().path().starts_with("/api/v1");
+    let response = next.run(request).await;
+    let status = response.status();
+    let is_json = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/json"));
+    if !api || status.as_u16() < 400 || is_json {
+        return response;
+    }
+    let (parts, body) = response.into_parts();
+    let text = axum::body::to_bytes(body, 64 * 1024).await.unwrap_or_default();
+    let text = String::from_utf8_lossy(&text).trim().to_owned();
+    let message = if text.is_empty() {
+        status.canonical_reason().unwrap_or("error").to_lowercase()
+    } else {
+        text
+    };
+    let mut out = ApiError { status, message }.into_response();
+    // What the original said beside its body (Allow on a 405) stays.
+    for (name, value) in parts.headers.iter() {
+        if name != header::CONTENT_TYPE && name != header::CONTENT_LENGTH {
+            out.headers_mut().insert(name.clone(), value.clone());
+        }
+    }
+    out
+}
+
 /// The whole router.
 pub fn app(state: AppState) -> Router {
     let body_limit = state.config.http.max_body_bytes;
@@ -108,6 +144,7 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/rigs/{rig}/headset", get(crate::ws::headset_socket))
         .merge(crate::review::router().with_state(state.review.clone()))
         .fallback(|| async { ApiError::not_found("no such route") })
+        .layer(axum::middleware::from_fn(json_errors))
         .layer(DefaultBodyLimit::max(body_limit))
         .with_state(state)
 }

@@ -267,6 +267,7 @@ pub fn router() -> Router<SharedReview> {
         .route("/api/v1/stats", get(stats))
         .route("/api/v1/users", get(users).post(create_user))
         .route("/api/v1/openapi.json", get(openapi))
+        .layer(axum::middleware::from_fn(crate::http::json_errors))
         .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY_BYTES))
 }
 
@@ -451,10 +452,11 @@ pub struct ReviewBody {
     pub reason: Option<String>,
 }
 
-/// May `caller` move the episode annotated by `annotator` to `to`?
-fn may_decide(caller: &Caller, annotator: &str, to: ReviewState) -> Result<(), ApiError> {
-    if caller.role == Role::Annotator && caller.name == annotator && to.is_decision() {
-        return Err(ApiError::forbidden("an annotator cannot decide on their own takes"));
+/// May `caller` move the episode annotated by `annotator`? An annotator makes no move on
+/// their own takes: no decision, and no reopening of a reviewer's one.
+fn may_decide(caller: &Caller, annotator: &str) -> Result<(), ApiError> {
+    if caller.role == Role::Annotator && caller.name == annotator {
+        return Err(ApiError::forbidden("an annotator cannot move their own takes"));
     }
     Ok(())
 }
@@ -475,7 +477,7 @@ async fn review(
             let summary = c
                 .episode_summary(&id)?
                 .ok_or_else(|| ApiError::not_found(format!("no episode {id}")))?;
-            may_decide(&caller, &summary.annotator, body.to)?;
+            may_decide(&caller, &summary.annotator)?;
             let d = Decision {
                 to: body.to,
                 expected_version: expected,

@@ -269,6 +269,19 @@ async fn decisions_need_the_current_version_a_reason_to_reject_and_the_right_rol
     );
     let (_, _, stats) = call(&f.app, "GET", "/api/v1/stats", Some(&f.reviewer), None, None).await;
     assert_eq!(stats["rejection_reasons"][0]["reason"], "hand left the view");
+    // Nor may the annotator undo that rejection by reopening their own take.
+    let (s, _, body) = call(
+        &f.app,
+        "POST",
+        &review,
+        Some(&f.annotator),
+        Some("\"3\""),
+        Some(json!({"to": "in_review"})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::FORBIDDEN, "{body}");
+    let (_, _, episode) = call(&f.app, "GET", &ep, Some(&f.reviewer), None, None).await;
+    assert_eq!(episode["review"], "rejected", "{episode}");
     // Unknown episode 404; an id with a path in it 400.
     let (s, _, _) =
         call(&f.app, "GET", "/api/v1/episodes/rig-9-1-t001", Some(&f.reviewer), None, None).await;
@@ -283,6 +296,36 @@ async fn decisions_need_the_current_version_a_reason_to_reject_and_the_right_rol
     )
     .await;
     assert_eq!(s, StatusCode::BAD_REQUEST);
+}
+
+/// Every error under `/api/v1` is the documented JSON, also where axum answers itself.
+#[tokio::test]
+async fn every_error_is_the_documented_json() {
+    let f = fixture();
+    for (method, uri, status) in [
+        // A method the route does not take: axum's 405 has an empty body.
+        ("DELETE", "/api/v1/stats", StatusCode::METHOD_NOT_ALLOWED),
+        ("PUT", "/api/v1/episodes/rig-1-100-t000", StatusCode::METHOD_NOT_ALLOWED),
+        // An id that is not UTF-8 once percent-decoded: axum's path rejection is text/plain.
+        ("GET", "/api/v1/episodes/%FF%FE", StatusCode::BAD_REQUEST),
+        ("GET", "/api/v1/episodes/%C3%28/frames", StatusCode::BAD_REQUEST),
+    ] {
+        let req = Request::builder()
+            .method(method)
+            .uri(uri)
+            .header(header::AUTHORIZATION, format!("Bearer {}", f.reviewer))
+            .body(Body::empty())
+            .expect("request");
+        let res = f.app.clone().oneshot(req).await.expect("response");
+        assert_eq!(res.status(), status, "{method} {uri}");
+        let kind =
+            res.headers().get(header::CONTENT_TYPE).map(|v| v.to_str().expect("ascii").to_owned());
+        assert_eq!(kind.as_deref(), Some("application/json"), "{method} {uri}");
+        let bytes = res.into_body().collect().await.expect("body").to_bytes();
+        let body: Value = serde_json::from_slice(&bytes).expect("a JSON body");
+        assert_eq!(body["error"]["status"], status.as_u16(), "{body}");
+        assert!(body["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "{body}");
+    }
 }
 
 #[tokio::test]
