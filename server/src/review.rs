@@ -297,9 +297,12 @@ pub struct ListQuery {
     min_qa: Option<f64>,
     /// Quality score at most.
     max_qa: Option<f64>,
-    /// A quality flag the take has.
+    /// A quality flag the take has (matched literally, at most 64 bytes; longer is 422).
+    #[param(max_length = 64)]
     flag: Option<String>,
-    /// Text in the notes or the review reason.
+    /// Text in the notes or the review reason (matched literally, ASCII case ignored, at
+    /// most 200 bytes; longer is 422).
+    #[param(max_length = 200)]
     text: Option<String>,
     /// Order: qa_score (worst first, the default) or newest.
     sort: Option<EpisodeSort>,
@@ -317,7 +320,7 @@ impl ListQuery {
         {
             return Err(ApiError::bad_request(format!("unknown review state {r:?}")));
         }
-        Ok(EpisodeFilter {
+        let filter = EpisodeFilter {
             review: self.review.clone(),
             state: self.state.clone(),
             part_class: self.part_class.clone(),
@@ -330,7 +333,11 @@ impl ListQuery {
             max_qa: self.max_qa,
             flag: self.flag.clone(),
             text: self.text.clone(),
-        })
+        };
+        match filter.too_long() {
+            Some(why) => Err(ApiError::unprocessable(why)),
+            None => Ok(filter),
+        }
     }
 }
 
@@ -354,7 +361,7 @@ struct Page {
     next_cursor: Option<String>,
 }
 
-#[utoipa::path(get, path = "/api/v1/episodes", tag = "episodes", params(ListQuery), security(("token" = [])), responses((status = 200, description = "a page of the queue", body = Page), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+#[utoipa::path(get, path = "/api/v1/episodes", tag = "episodes", params(ListQuery), security(("token" = [])), responses((status = 200, description = "a page of the queue", body = Page), (status = 422, description = "a flag or text filter over its length (64, 200 bytes)", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn list(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -587,7 +594,7 @@ struct Refusal {
     reason: String,
 }
 
-#[utoipa::path(post, path = "/api/v1/episodes/review", tag = "review", request_body = BulkBody, security(("token" = [])), responses((status = 200, description = "what changed", body = BulkResult), (status = 403, description = "needs a reviewer", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a reason missing, or a bad limit", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+#[utoipa::path(post, path = "/api/v1/episodes/review", tag = "review", request_body = BulkBody, security(("token" = [])), responses((status = 200, description = "what changed", body = BulkResult), (status = 403, description = "needs a reviewer", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a reason missing, a bad limit, or a flag or text filter over its length (64, 200 bytes)", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn bulk_review(
     State(state): State<SharedReview>,
     caller: Caller,
@@ -597,6 +604,9 @@ async fn bulk_review(
     let Json(body) = body.map_err(json_rejection)?;
     if !(1..=1000).contains(&body.limit) {
         return Err(ApiError::unprocessable("limit is 1 to 1000"));
+    }
+    if let Some(why) = body.filter.too_long() {
+        return Err(ApiError::unprocessable(why));
     }
     if body.to.needs_reason() && body.reason.as_deref().is_none_or(|r| r.trim().is_empty()) {
         return Err(ApiError::unprocessable(format!("{} needs a reason", body.to.name())));

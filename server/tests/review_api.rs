@@ -280,7 +280,7 @@ async fn decisions_need_the_current_version_a_reason_to_reject_and_the_right_rol
     )
     .await;
     assert_eq!(s, StatusCode::FORBIDDEN, "{body}");
-    let (_, _, episode) = call(&f.app, "GET", &ep, Some(&f.reviewer), None, None).await;
+    let (_, _, episode) = call(&f.app, "GET", ep, Some(&f.reviewer), None, None).await;
     assert_eq!(episode["review"], "rejected", "{episode}");
     // Unknown episode 404; an id with a path in it 400.
     let (s, _, _) =
@@ -296,6 +296,62 @@ async fn decisions_need_the_current_version_a_reason_to_reject_and_the_right_rol
     )
     .await;
     assert_eq!(s, StatusCode::BAD_REQUEST);
+}
+
+/// Filters match literally (`%` and `_` are themselves) and are bounded: a long one is a
+/// 422 with the limit, never a 500, in the queue and in a bulk decision alike.
+#[tokio::test]
+async fn filters_are_literal_and_bounded() {
+    let f = fixture();
+    let t = Some(f.reviewer.as_str());
+    for wild in ["%", "_", "tracking%", "%25"] {
+        let (s, _, page) =
+            call(&f.app, "GET", &format!("/api/v1/episodes?flag={wild}"), t, None, None).await;
+        assert_eq!(s, StatusCode::OK, "{page}");
+        assert_eq!(ids(&page), Vec::<String>::new(), "flag={wild} matches nothing");
+        let (s, _, page) =
+            call(&f.app, "GET", &format!("/api/v1/episodes?text={wild}"), t, None, None).await;
+        assert_eq!((s, ids(&page).len()), (StatusCode::OK, 0), "text={wild}: {page}");
+    }
+    // A bulk decision on a wildcard flag moves nothing.
+    let (s, _, body) = call(
+        &f.app,
+        "POST",
+        "/api/v1/episodes/review",
+        t,
+        None,
+        Some(json!({"filter": {"flag": "%"}, "to": "accepted"})),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK, "{body}");
+    assert_eq!(body["changed"], json!([]), "{body}");
+    // Over the limits: 422 with the limit, in the query and in the bulk filter.
+    for (query, limit) in [("flag", 64), ("text", 200)] {
+        let long = "a%_".repeat(400);
+        let (s, _, body) =
+            call(&f.app, "GET", &format!("/api/v1/episodes?{query}={long}"), t, None, None).await;
+        assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+        assert!(body["error"]["message"].as_str().is_some_and(|m| m.contains(&limit.to_string())));
+        let (s, _, body) = call(
+            &f.app,
+            "POST",
+            "/api/v1/episodes/review",
+            t,
+            None,
+            Some(json!({"filter": {query: long}, "to": "accepted"})),
+        )
+        .await;
+        assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+        // At the limit it is a plain, literal search.
+        let at = "x".repeat(limit);
+        let (s, _, body) =
+            call(&f.app, "GET", &format!("/api/v1/episodes?{query}={at}"), t, None, None).await;
+        assert_eq!(s, StatusCode::OK, "{body}");
+    }
+    // A real flag still matches.
+    let (_, _, page) =
+        call(&f.app, "GET", "/api/v1/episodes?flag=tracking_jumps", t, None, None).await;
+    assert_eq!(ids(&page), vec!["rig-1-100-t000".to_owned()]);
 }
 
 /// Every error under `/api/v1` is the documented JSON, also where axum answers itself.

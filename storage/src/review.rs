@@ -234,10 +234,33 @@ pub struct EpisodeFilter {
     pub min_qa: Option<f64>,
     /// Quality score at most.
     pub max_qa: Option<f64>,
-    /// A quality flag the take must have.
+    /// A quality flag the take must have (at most [`MAX_FLAG_FILTER`] bytes; matched
+    /// literally).
+    #[schema(max_length = 64)]
     pub flag: Option<String>,
-    /// Text the notes (or the review reason) must contain.
+    /// Text the notes (or the review reason) must contain, ignoring ASCII case (at most
+    /// [`MAX_TEXT_FILTER`] bytes; matched literally).
+    #[schema(max_length = 200)]
     pub text: Option<String>,
+}
+
+/// The longest `flag` filter, bytes (the longest check name is 22).
+pub const MAX_FLAG_FILTER: usize = 64;
+/// The longest `text` filter, bytes.
+pub const MAX_TEXT_FILTER: usize = 200;
+
+impl EpisodeFilter {
+    /// Why this filter is refused, if it is: a `flag` or `text` over its length.
+    pub fn too_long(&self) -> Option<String> {
+        let over = |v: &Option<String>, most: usize| v.as_ref().is_some_and(|v| v.len() > most);
+        if over(&self.flag, MAX_FLAG_FILTER) {
+            return Some(format!("a flag filter is at most {MAX_FLAG_FILTER} bytes"));
+        }
+        if over(&self.text, MAX_TEXT_FILTER) {
+            return Some(format!("a text filter is at most {MAX_TEXT_FILTER} bytes"));
+        }
+        None
+    }
 }
 
 /// Listing order.
@@ -419,12 +442,17 @@ impl Catalog {
         if let Some(v) = filter.max_qa {
             push("qa_score <= ?", v.into());
         }
+        // Literal matches (instr, not LIKE): `%` and `_` in a filter are themselves, and no
+        // filter is a pattern SQLite could find too complex.
         if let Some(f) = &filter.flag {
-            push("(',' || IFNULL(qa_flags, '') || ',') LIKE ('%,' || ? || ',%')", f.clone().into());
+            push(
+                "instr(',' || IFNULL(qa_flags, '') || ',', ',' || ? || ',') > 0",
+                f.clone().into(),
+            );
         }
         if let Some(t) = &filter.text {
             push(
-                "(IFNULL(notes, '') || ' ' || IFNULL(review_reason, '')) LIKE ('%' || ? || '%')",
+                "instr(lower(IFNULL(notes, '') || ' ' || IFNULL(review_reason, '')), lower(?)) > 0",
                 t.clone().into(),
             );
         }
