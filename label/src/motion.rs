@@ -7,19 +7,24 @@
 //! part's joint value (the angle about q1–q2 of a revolute part, the displacement along it
 //! of a prismatic one) found from the depth image.
 //!
-//! 1. **A model of the part.** In one held frame (the pinch closed, p in view, the most depth
-//!    around p), the depth points within `model_radius_m` of p, less those near either
-//!    hand, in the world frame. Points of the static body caught in that ball are dropped:
-//!    in the held frames whose hand says the part has moved (10° or 4 cm), every model point
-//!    is moved by that motion and kept only if the depth sees it there in at least a
-//!    third of them.
+//! 1. **A model of the part.** In the frame where the hand comes to rest on the part at the
+//!    grasp (the slowest moment of the first grasping frames), the depth points within
+//!    `model_radius_m` of p, less those near either hand, and only on surfaces the joint's
+//!    motion moves off themselves (a face the part slides along shows no joint value), in
+//!    the world frame. Points of the static body caught in that ball are dropped: in the
+//!    held frames whose hand says the part has moved (12° or 4 cm), a point is kept only
+//!    where moving with the part explains the depth better than staying put. If that
+//!    leaves too few (a thin part under the fingers), the model is not confirmed: see
+//!    "Thin parts" below.
 //! 2. **The joint value of every frame.** Each candidate value moves the model about (or
 //!    along) the placed axis; the moved points are projected into the frame's depth image
 //!    and scored: +1 where the depth is within `inlier_m` of the point, −½ where the
 //!    camera sees past it (the part cannot be there), 0 where something nearer hides it.
-//!    A coarse search over the whole range with a subset of the model, then a fine one
-//!    around the best with all of it. The frame's share of seen points that agree is its
-//!    `tracked_share`.
+//!    The most likely path of values through the take (Viterbi on a grid, `best_path`):
+//!    the part moves continuously, slower without the hand, and a holding hand's own value
+//!    pulls (its offset from the points' path taken out, then the path found again). Each
+//!    frame's value is then refined by its own points alone; the frame is tracked when at
+//!    least `min_tracked_share` of the model points it sees agree.
 //! 3. **The contact point** in the part's own frame: the median, over the held frames, of
 //!    the pinch point moved back by the frame's joint value.
 //! 4. **Contact, per frame.** The hand holds the part when its pinch point is within
@@ -36,6 +41,11 @@
 //!    near p) is moved back by the frame's displacement; their median is the centre at the
 //!    model's pose, and every tracked frame's axis passes through it moved by the frame's
 //!    displacement. One line per take, the part's centre on it in every frame.
+//!
+//! **Thin parts.** Where the held frames never confirm the model, the joint value is not
+//! followed; each frame before the first grasp is checked against the grasp frame's view,
+//! and each after the last against the last grasp frame's, for nothing having moved, and
+//! there p is where the hand came to rest on the part, and where it left it.
 
 use std::collections::HashMap;
 
