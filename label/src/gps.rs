@@ -20,14 +20,14 @@ use vrgps_geometry::camera::{CameraModel, RayTable};
 use vrgps_geometry::unity::{pose_from_unity, position_from_unity};
 use vrgps_geometry::{Iso3, IsoParts, Point3, Vec3, iso_to_parts};
 use vrgps_protocol::{
-    AxisPoint, CameraInfo, DepthEncoding, Hand, Handedness, INDEX_TIP, Message, PartClass,
-    PointAction, RgbdFrame, THUMB_TIP, TrackingState,
+    AxisPoint, CameraInfo, Hand, Handedness, INDEX_TIP, Message, PartClass, PointAction, RgbdFrame,
+    THUMB_TIP, TrackingState,
 };
 
 use crate::align::{Fill, Limits, Track};
 use crate::clock::{ClockConfig, ClockFit, ClockModel};
 use crate::metrics::{BoundingBox, Gps};
-use crate::motion::{Contact, NoPartPoint, PartPointSource};
+use crate::motion::{Contact, Depth, NoPartPoint, PartPointSource};
 use crate::prior::AxisCentre;
 
 /// How message times are turned into host times.
@@ -422,29 +422,16 @@ fn part_centre(
     p: &Point3,
     radius_m: f64,
 ) -> Option<Point3> {
-    let d = &frame.depth;
-    if d.encoding != DepthEncoding::Z16 || !d.aligned_to_colour {
-        return None;
-    }
-    let (w, h) = (usize::from(d.width), usize::from(d.height));
-    if d.data.len() < w * h * 2 || w as u32 != colour.width || h as u32 != colour.height {
-        return None;
-    }
+    let depth = Depth::of(frame, colour, depth_scale_m)?;
     let [u, v] = colour.project(p)?;
     let r_px = (colour.fx * radius_m / p.z).ceil() as i64 + 1;
     let (u0, v0) = (u.round() as i64, v.round() as i64);
     let mut sum = Vec3::zeros();
     let mut n = 0usize;
-    for y in (v0 - r_px).max(0)..=(v0 + r_px).min(h as i64 - 1) {
-        for x in (u0 - r_px).max(0)..=(u0 + r_px).min(w as i64 - 1) {
-            let i = (y as usize * w + x as usize) * 2;
-            let raw = u16::from_le_bytes([d.data[i], d.data[i + 1]]);
-            if raw == 0 {
-                continue;
-            }
-            let Some(q) = rays.deproject(x as u32, y as u32, f64::from(raw) * depth_scale_m) else {
-                continue;
-            };
+    for y in (v0 - r_px).max(0)..=(v0 + r_px).min(depth.height as i64 - 1) {
+        for x in (u0 - r_px).max(0)..=(u0 + r_px).min(depth.width as i64 - 1) {
+            let Some(z) = depth.at(x as f64, y as f64) else { continue };
+            let Some(q) = rays.deproject(x as u32, y as u32, z) else { continue };
             if (q - p).norm() <= radius_m {
                 sum += q.coords;
                 n += 1;

@@ -225,16 +225,23 @@ impl Axis {
     }
 }
 
-/// A frame's depth, for scoring.
-struct Depth<'a> {
-    width: usize,
-    height: usize,
+/// A frame's depth (z16, aligned to colour), read in metres.
+pub(crate) struct Depth<'a> {
+    /// Pixels.
+    pub(crate) width: usize,
+    /// Pixels.
+    pub(crate) height: usize,
     data: &'a [u8],
     scale_m: f64,
 }
 
 impl<'a> Depth<'a> {
-    fn of(frame: &'a RgbdFrame, camera: &CameraModel, scale_m: f64) -> Option<Depth<'a>> {
+    /// The frame's depth, when it is z16, aligned to colour and the colour camera's size.
+    pub(crate) fn of(
+        frame: &'a RgbdFrame,
+        camera: &CameraModel,
+        scale_m: f64,
+    ) -> Option<Depth<'a>> {
         let d = &frame.depth;
         let (w, h) = (usize::from(d.width), usize::from(d.height));
         (d.encoding == DepthEncoding::Z16
@@ -246,7 +253,7 @@ impl<'a> Depth<'a> {
     }
 
     /// Depth at a pixel, metres (None: no depth or outside).
-    fn at(&self, u: f64, v: f64) -> Option<f64> {
+    pub(crate) fn at(&self, u: f64, v: f64) -> Option<f64> {
         let (x, y) = (u.round(), v.round());
         if x < 0.0 || y < 0.0 || x >= self.width as f64 || y >= self.height as f64 {
             return None;
