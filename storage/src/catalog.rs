@@ -10,7 +10,7 @@ use crate::StorageError;
 use crate::episode::{EpisodeFacts, Finished};
 
 /// Migrations, in order; `user_version` is how many have run.
-const MIGRATIONS: &[&str] = &[
+pub(crate) const MIGRATIONS: &[&str] = &[
     r#"
 CREATE TABLE rigs (
     id TEXT PRIMARY KEY,
@@ -107,7 +107,51 @@ CREATE TABLE frame_ranges (
 );
 CREATE INDEX frame_ranges_by_episode ON frame_ranges (episode_id);
 "#,
+    // Label summaries (~3 KB each) move to their own table: in `episodes` they sat before
+    // the review columns, so every listing walked their overflow pages. Indexes in the
+    // queue's two orders; the audit log gets its hash chain (sealed by `seal_audit` before
+    // the update trigger comes back), and users an expiry.
+    r#"
+CREATE TABLE episode_labels (
+    episode_id TEXT PRIMARY KEY REFERENCES episodes(id),
+    summary TEXT NOT NULL
+);
+INSERT INTO episode_labels (episode_id, summary)
+    SELECT id, label_summary FROM episodes WHERE label_summary IS NOT NULL;
+ALTER TABLE episodes DROP COLUMN label_summary;
+CREATE INDEX episodes_queue ON episodes (IFNULL(qa_score, 2.0), id)
+    WHERE state IN ('complete', 'incomplete', 'recovered');
+CREATE INDEX episodes_newest ON episodes (CAST(started_ns AS REAL), id)
+    WHERE state IN ('complete', 'incomplete', 'recovered');
+CREATE INDEX episodes_by_annotator ON episodes (annotator, started_ns);
+DROP TRIGGER audit_is_append_only_update;
+ALTER TABLE audit ADD COLUMN hash TEXT;
+ALTER TABLE users ADD COLUMN expires_ns INTEGER;
+"#,
 ];
+
+/// What runs after a migration's SQL, in the same transaction, by the migration's index.
+fn after_migration(i: usize, tx: &rusqlite::Transaction<'_>) -> Result<(), StorageError> {
+    if i == 4 {
+        crate::review::seal_audit(tx)?;
+        tx.execute_batch(AUDIT_TRIGGERS)?;
+    }
+    Ok(())
+}
+
+/// The audit log's guards: no update, no delete, no row replaced (`REPLACE INTO` deletes
+/// without firing a delete trigger), no row without its hash. They stop mistakes and
+/// casual edits; the hash chain makes the rest (triggers dropped) detectable.
+const AUDIT_TRIGGERS: &str = r#"
+CREATE TRIGGER audit_is_append_only_update BEFORE UPDATE ON audit
+BEGIN SELECT RAISE(ABORT, 'the audit log is append-only'); END;
+CREATE TRIGGER audit_is_never_replaced BEFORE INSERT ON audit
+WHEN EXISTS (SELECT 1 FROM audit WHERE seq = NEW.seq)
+BEGIN SELECT RAISE(ABORT, 'the audit log is append-only: a row is never replaced'); END;
+CREATE TRIGGER audit_is_sealed BEFORE INSERT ON audit
+WHEN NEW.hash IS NULL OR length(NEW.hash) != 64
+BEGIN SELECT RAISE(ABORT, 'an audit row carries its chain hash'); END;
+"#;
 
 /// One row of `episodes`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -210,6 +254,7 @@ impl Catalog {
         for (i, sql) in MIGRATIONS.iter().enumerate().skip(version) {
             let tx = conn.transaction()?;
             tx.execute_batch(sql)?;
+            after_migration(i, &tx)?;
             tx.pragma_update(None, "user_version", i + 1)?;
             tx.commit()?;
         }
@@ -287,20 +332,26 @@ impl Catalog {
     /// Records that an episode was labelled: its rewritten file's size and hash, the label
     /// summary (JSON), the quality score and flags (comma-separated), and when.
     pub fn set_labels(&mut self, id: &str, labels: &LabelRecord<'_>) -> Result<(), StorageError> {
-        self.conn.execute(
-            "UPDATE episodes SET size_bytes = ?2, sha256 = ?3, label_summary = ?4, \
-             labelled_ns = ?5, qa_score = ?6, qa_flags = ?7, dropped_frames = ?8 WHERE id = ?1",
+        let tx = self.conn.transaction()?;
+        tx.execute(
+            "UPDATE episodes SET size_bytes = ?2, sha256 = ?3, labelled_ns = ?4, qa_score = ?5, \
+             qa_flags = ?6, dropped_frames = ?7 WHERE id = ?1",
             params![
                 id,
                 labels.size_bytes,
                 labels.sha256,
-                labels.summary_json,
                 labels.labelled_ns,
                 labels.qa_score,
                 labels.qa_flags,
                 labels.dropped_frames
             ],
         )?;
+        tx.execute(
+            "INSERT INTO episode_labels (episode_id, summary) VALUES (?1, ?2) \
+             ON CONFLICT (episode_id) DO UPDATE SET summary = ?2",
+            params![id, labels.summary_json],
+        )?;
+        tx.commit()?;
         Ok(())
     }
 

@@ -12,6 +12,7 @@
 //! [`EpisodeWriter`] writes one take; [`Catalog`] indexes them; [`verify`] and [`recover`]
 //! check and repair files.
 
+mod audit_chain;
 mod catalog;
 mod check;
 mod episode;
@@ -25,6 +26,7 @@ mod review;
 mod segments;
 mod stream;
 
+pub use audit_chain::{AuditHead, AuditProblem, AuditReport, credential_digest};
 pub use catalog::{Catalog, EpisodeRow, LabelRecord, StoredCalibration};
 pub use check::Limits;
 pub use episode::{

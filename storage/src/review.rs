@@ -3,11 +3,12 @@
 //! and counts. Every change is one transaction that checks the expected version, makes
 //! the change and appends its audit entry, so a stale write changes nothing.
 
-use rusqlite::{OptionalExtension, params};
+use rusqlite::{OptionalExtension, TransactionBehavior, params};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::StorageError;
+use crate::audit_chain::{self, AuditHead, AuditReport, AuditRow};
 use crate::catalog::Catalog;
 
 /// Where an episode is in review.
@@ -115,8 +116,17 @@ pub struct User {
     /// The token's hash (PHC string).
     #[serde(skip)]
     pub token_hash: String,
-    /// When created, host clock.
+    /// When created (or last re-keyed), host clock.
     pub created_ns: i64,
+    /// When the token stops working, host clock (none: never).
+    pub expires_ns: Option<i64>,
+}
+
+impl User {
+    /// Whether the token has expired at `now_ns`.
+    pub fn expired(&self, now_ns: i64) -> bool {
+        self.expires_ns.is_some_and(|e| now_ns >= e)
+    }
 }
 
 /// A review change refused.
@@ -156,6 +166,12 @@ pub enum ReviewError {
         /// Frames in the episode.
         frames: i64,
     },
+    /// A user of that name exists (re-keying is its own, explicit change).
+    #[error("user {0} exists: re-key them instead")]
+    UserExists(String),
+    /// No user of that name.
+    #[error("no user {0}")]
+    NoUser(String),
 }
 
 /// A review change: the new state, the version the caller saw, who and why.
@@ -182,13 +198,16 @@ pub struct AuditEntry {
     pub at_ns: i64,
     /// Who.
     pub user: String,
-    /// What: `review`, `frame_range`, `note`, `user_add`.
+    /// What: `review`, `frame_range`, `user_add`, `user_rekey`, `user_remove`.
     pub action: String,
     /// Which episode, if any.
     pub episode_id: Option<String>,
     /// The details, JSON.
     #[schema(value_type = Object)]
     pub detail: serde_json::Value,
+    /// The row's chain hash, hex: SHA-256 over the previous row's hash and this row's
+    /// fields (`storage/src/audit_chain.rs`).
+    pub hash: String,
 }
 
 /// A frame range of an episode: an issue to look at, or frames to leave out of exports.
@@ -358,7 +377,7 @@ pub struct Cursor {
 }
 
 /// Counts for the stats page.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct ReviewStats {
     /// Episodes per part class and review state.
     pub by_class_and_state: Vec<ClassStateCount>,
@@ -366,6 +385,9 @@ pub struct ReviewStats {
     pub per_annotator_per_day: Vec<AnnotatorDay>,
     /// Rejected and needs-re-record takes per reason.
     pub rejection_reasons: Vec<ReasonCount>,
+    /// The audit log's chain head: note it, and `vrgps audit verify --head SEQ:HASH` later
+    /// proves the log up to it was not rewritten.
+    pub audit_head: AuditHead,
 }
 
 /// Episodes of one part class in one review state.
@@ -401,7 +423,7 @@ pub struct ReasonCount {
 
 impl Catalog {
     /// A page of episodes matching `filter` in `sort` order after `after`, at most `limit`
-    /// (1–500), and the cursor of the next page if there may be one. Only finished takes
+    /// (1–1000; the API pages at most 500, a bulk decision moves up to 1000), and the cursor of the next page if there may be one. Only finished takes
     /// (complete, incomplete, recovered) are listed.
     pub fn list_episodes(
         &self,
@@ -410,7 +432,7 @@ impl Catalog {
         after: Option<&Cursor>,
         limit: usize,
     ) -> Result<(Vec<EpisodeSummary>, Option<Cursor>), StorageError> {
-        let limit = limit.clamp(1, 500);
+        let limit = limit.clamp(1, 1000);
         let mut clauses = vec!["state IN ('complete', 'incomplete', 'recovered')".to_owned()];
         let mut values: Vec<rusqlite::types::Value> = Vec::new();
         let mut eq =
@@ -509,7 +531,8 @@ impl Catalog {
         Ok(self
             .conn()
             .query_row(
-                "SELECT label_summary, calibration_id FROM episodes WHERE id = ?1",
+                "SELECT (SELECT summary FROM episode_labels WHERE episode_id = e.id), \
+                 calibration_id FROM episodes e WHERE id = ?1",
                 params![id],
                 |r| Ok(EpisodeExtras { label_summary: r.get(0)?, calibration_id: r.get(1)? }),
             )
@@ -523,7 +546,7 @@ impl Catalog {
         id: &str,
         d: &Decision<'_>,
     ) -> Result<Result<i64, ReviewError>, StorageError> {
-        let tx = self.conn_mut().transaction()?;
+        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
         let Some((state, version)): Option<(String, i64)> = tx
             .query_row(
                 "SELECT review_state, review_version FROM episodes WHERE id = ?1",
@@ -574,7 +597,7 @@ impl Catalog {
         user: &str,
         at_ns: i64,
     ) -> Result<Result<FrameRange, ReviewError>, StorageError> {
-        let tx = self.conn_mut().transaction()?;
+        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
         let Some(frames): Option<i64> = tx
             .query_row("SELECT frames FROM episodes WHERE id = ?1", params![id], |r| r.get(0))
             .optional()?
@@ -638,7 +661,7 @@ impl Catalog {
         limit: usize,
     ) -> Result<Vec<AuditEntry>, StorageError> {
         let mut stmt = self.conn().prepare_cached(
-            "SELECT seq, at_ns, user, action, episode_id, detail FROM audit WHERE seq > ?1 AND \
+            "SELECT seq, at_ns, user, action, episode_id, detail, hash FROM audit WHERE seq > ?1 AND \
              (?2 IS NULL OR episode_id = ?2) ORDER BY seq LIMIT ?3",
         )?;
         let rows =
@@ -651,23 +674,73 @@ impl Catalog {
                     action: r.get(3)?,
                     episode_id: r.get(4)?,
                     detail: serde_json::from_str(&detail).unwrap_or(serde_json::Value::Null),
+                    hash: r.get::<_, Option<String>>(6)?.unwrap_or_default(),
                 })
             })?;
         Ok(rows.collect::<Result<_, _>>()?)
     }
 
-    /// Adds a user (its token already hashed); records it in the audit log.
-    pub fn add_user(&mut self, user: &User, by: &str) -> Result<(), StorageError> {
-        let tx = self.conn_mut().transaction()?;
+    /// Adds a user (its token already hashed); refused if the name exists. Logged with the
+    /// role, expiry and the digest of the token hash, so the log pins the credential.
+    pub fn create_user(
+        &mut self,
+        user: &User,
+        by: &str,
+    ) -> Result<Result<(), ReviewError>, StorageError> {
+        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let exists: bool =
+            tx.query_row("SELECT EXISTS (SELECT 1 FROM users WHERE name = ?1)", [&user.name], |r| {
+                r.get(0)
+            })?;
+        if exists {
+            return Ok(Err(ReviewError::UserExists(user.name.clone())));
+        }
         tx.execute(
-            "INSERT INTO users (name, role, token_hash, created_ns) VALUES (?1, ?2, ?3, ?4) \
-             ON CONFLICT (name) DO UPDATE SET role = ?2, token_hash = ?3",
-            params![user.name, user.role.name(), user.token_hash, user.created_ns],
+            "INSERT INTO users (name, role, token_hash, created_ns, expires_ns) \
+             VALUES (?1, ?2, ?3, ?4, ?5)",
+            params![user.name, user.role.name(), user.token_hash, user.created_ns, user.expires_ns],
         )?;
-        let detail = serde_json::json!({"name": user.name, "role": user.role.name()});
-        append_audit(&tx, user.created_ns, by, "user_add", None, &detail)?;
+        append_audit(&tx, user.created_ns, by, "user_add", None, &user_detail(user))?;
         tx.commit()?;
-        Ok(())
+        Ok(Ok(()))
+    }
+
+    /// Gives an existing user a new token (and role, and expiry): the old token stops
+    /// working at the next request it makes, in every process.
+    pub fn rekey_user(
+        &mut self,
+        user: &User,
+        by: &str,
+    ) -> Result<Result<(), ReviewError>, StorageError> {
+        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
+        let changed = tx.execute(
+            "UPDATE users SET role = ?2, token_hash = ?3, created_ns = ?4, expires_ns = ?5 \
+             WHERE name = ?1",
+            params![user.name, user.role.name(), user.token_hash, user.created_ns, user.expires_ns],
+        )?;
+        if changed == 0 {
+            return Ok(Err(ReviewError::NoUser(user.name.clone())));
+        }
+        append_audit(&tx, user.created_ns, by, "user_rekey", None, &user_detail(user))?;
+        tx.commit()?;
+        Ok(Ok(()))
+    }
+
+    /// Removes a user: their token stops working at the next request.
+    pub fn remove_user(
+        &mut self,
+        name: &str,
+        at_ns: i64,
+        by: &str,
+    ) -> Result<Result<(), ReviewError>, StorageError> {
+        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
+        if tx.execute("DELETE FROM users WHERE name = ?1", [name])? == 0 {
+            return Ok(Err(ReviewError::NoUser(name.into())));
+        }
+        let detail = serde_json::json!({ "name": name });
+        append_audit(&tx, at_ns, by, "user_remove", None, &detail)?;
+        tx.commit()?;
+        Ok(Ok(()))
     }
 
     /// A user by name.
@@ -675,42 +748,86 @@ impl Catalog {
         Ok(self
             .conn()
             .query_row(
-                "SELECT name, role, token_hash, created_ns FROM users WHERE name = ?1",
+                "SELECT name, role, token_hash, created_ns, expires_ns FROM users WHERE name = ?1",
                 params![name],
-                |r| {
-                    let role: String = r.get(1)?;
-                    Ok(User {
-                        name: r.get(0)?,
-                        role: Role::from_name(&role).unwrap_or(Role::Annotator),
-                        token_hash: r.get(2)?,
-                        created_ns: r.get(3)?,
-                    })
-                },
+                user_of,
             )
             .optional()?)
     }
 
     /// Every user, by name.
     pub fn users(&self) -> Result<Vec<User>, StorageError> {
-        let mut stmt = self
-            .conn()
-            .prepare_cached("SELECT name, role, token_hash, created_ns FROM users ORDER BY name")?;
-        let rows = stmt.query_map([], |r| {
-            let role: String = r.get(1)?;
-            Ok(User {
-                name: r.get(0)?,
-                role: Role::from_name(&role).unwrap_or(Role::Annotator),
-                token_hash: r.get(2)?,
-                created_ns: r.get(3)?,
-            })
-        })?;
+        let mut stmt = self.conn().prepare_cached(
+            "SELECT name, role, token_hash, created_ns, expires_ns FROM users ORDER BY name",
+        )?;
+        let rows = stmt.query_map([], user_of)?;
         Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// The audit log's newest row.
+    pub fn audit_head(&self) -> Result<AuditHead, StorageError> {
+        let head = self
+            .conn()
+            .query_row("SELECT seq, hash FROM audit ORDER BY seq DESC LIMIT 1", [], |r| {
+                Ok(AuditHead { seq: r.get(0)?, hash: r.get::<_, Option<String>>(1)?.unwrap_or_default() })
+            })
+            .optional()?;
+        Ok(head.unwrap_or(AuditHead { seq: 0, hash: audit_chain::hex(&audit_chain::GENESIS) }))
+    }
+
+    /// Checks the audit log's hash chain, and the review state of every episode and every
+    /// user against what the log says (`storage/src/audit_chain.rs`); `expected` is a head
+    /// seen before that must still be in the chain. Reads in one transaction, so it sees
+    /// one state of the catalog.
+    pub fn verify_audit(&mut self, expected: Option<&AuditHead>) -> Result<AuditReport, StorageError> {
+        let tx = self.conn_mut().transaction()?;
+        let assigned: i64 = tx
+            .query_row("SELECT seq FROM sqlite_sequence WHERE name = 'audit'", [], |r| r.get(0))
+            .optional()?
+            .unwrap_or(0);
+        let rows = {
+            let mut stmt = tx.prepare(
+                "SELECT seq, at_ns, user, action, episode_id, detail, hash FROM audit ORDER BY seq",
+            )?;
+            let rows = stmt.query_map([], audit_row_of)?;
+            rows.collect::<Result<Vec<_>, _>>()?
+        };
+        let episodes = {
+            let mut stmt = tx.prepare(
+                "SELECT id, review_state, review_version, review_reason, \
+                 (SELECT COUNT(*) FROM frame_ranges f WHERE f.episode_id = e.id) FROM episodes e",
+            )?;
+            let rows = stmt.query_map([], |r| {
+                Ok(audit_chain::EpisodeReview {
+                    id: r.get(0)?,
+                    state: r.get(1)?,
+                    version: r.get(2)?,
+                    reason: r.get(3)?,
+                    frame_ranges: r.get(4)?,
+                })
+            })?;
+            rows.collect::<Result<Vec<_>, _>>()?
+        };
+        let users = {
+            let mut stmt = tx.prepare("SELECT name, role, token_hash FROM users")?;
+            let rows = stmt.query_map([], |r| {
+                Ok(audit_chain::UserRow { name: r.get(0)?, role: r.get(1)?, token_hash: r.get(2)? })
+            })?;
+            rows.collect::<Result<Vec<_>, _>>()?
+        };
+        tx.commit()?;
+        Ok(audit_chain::verify(rows, assigned, &episodes, &users, expected))
     }
 
     /// Counts per class and state, takes per annotator per day, rejection reasons.
     pub fn review_stats(&self) -> Result<ReviewStats, StorageError> {
         let finished = "state IN ('complete', 'incomplete', 'recovered')";
-        let mut stats = ReviewStats::default();
+        let mut stats = ReviewStats {
+            by_class_and_state: Vec::new(),
+            per_annotator_per_day: Vec::new(),
+            rejection_reasons: Vec::new(),
+            audit_head: self.audit_head()?,
+        };
         let mut stmt = self.conn().prepare_cached(&format!(
             "SELECT part_class, review_state, COUNT(*) FROM episodes WHERE {finished} \
              GROUP BY part_class, review_state ORDER BY part_class, review_state"
@@ -745,6 +862,60 @@ impl Catalog {
     }
 }
 
+fn user_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<User> {
+    let role: String = r.get(1)?;
+    Ok(User {
+        name: r.get(0)?,
+        role: Role::from_name(&role).unwrap_or(Role::Annotator),
+        token_hash: r.get(2)?,
+        created_ns: r.get(3)?,
+        expires_ns: r.get(4)?,
+    })
+}
+
+fn user_detail(user: &User) -> serde_json::Value {
+    serde_json::json!({
+        "name": user.name,
+        "role": user.role.name(),
+        "expires_ns": user.expires_ns,
+        "credential_sha256": audit_chain::credential_digest(&user.token_hash),
+    })
+}
+
+fn audit_row_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<AuditRow> {
+    Ok(AuditRow {
+        seq: r.get(0)?,
+        at_ns: r.get(1)?,
+        user: r.get(2)?,
+        action: r.get(3)?,
+        episode_id: r.get(4)?,
+        detail: r.get(5)?,
+        hash: r.get(6)?,
+    })
+}
+
+/// The newest row's sequence number and hash, and the next number to assign: one past the
+/// highest ever assigned, so a deleted newest row leaves its number missing.
+fn chain_tail(tx: &rusqlite::Transaction<'_>) -> Result<(i64, [u8; 32]), StorageError> {
+    let last: Option<(i64, Option<String>)> = tx
+        .query_row("SELECT seq, hash FROM audit ORDER BY seq DESC LIMIT 1", [], |r| {
+            Ok((r.get(0)?, r.get(1)?))
+        })
+        .optional()?;
+    let assigned: i64 = tx
+        .query_row("SELECT seq FROM sqlite_sequence WHERE name = 'audit'", [], |r| r.get(0))
+        .optional()?
+        .unwrap_or(0);
+    let (last_seq, prev) = match last {
+        Some((seq, Some(hash))) => (seq, audit_chain::parse_hex(&hash).unwrap_or_default()),
+        Some((seq, None)) => (seq, audit_chain::GENESIS),
+        None => (0, audit_chain::GENESIS),
+    };
+    Ok((last_seq.max(assigned) + 1, prev))
+}
+
+/// Appends an audit row, chained to the newest one. Runs inside the caller's (immediate)
+/// transaction, so two writers never chain to the same row.
 fn append_audit(
     tx: &rusqlite::Transaction<'_>,
     at_ns: i64,
@@ -753,10 +924,43 @@ fn append_audit(
     episode: Option<&str>,
     detail: &serde_json::Value,
 ) -> Result<(), StorageError> {
+    let (seq, prev) = chain_tail(tx)?;
+    let row = AuditRow {
+        seq,
+        at_ns,
+        user: user.into(),
+        action: action.into(),
+        episode_id: episode.map(str::to_owned),
+        detail: detail.to_string(),
+        hash: None,
+    };
+    let hash = audit_chain::hex(&audit_chain::row_hash(&prev, &row));
     tx.execute(
-        "INSERT INTO audit (at_ns, user, action, episode_id, detail) VALUES (?1, ?2, ?3, ?4, ?5)",
-        params![at_ns, user, action, episode, detail.to_string()],
+        "INSERT INTO audit (seq, at_ns, user, action, episode_id, detail, hash) \
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+        params![row.seq, row.at_ns, row.user, row.action, row.episode_id, row.detail, hash],
     )?;
+    Ok(())
+}
+
+/// Seals the rows written before the chain existed (a migration step: the update trigger
+/// is off while it runs).
+pub(crate) fn seal_audit(tx: &rusqlite::Transaction<'_>) -> Result<(), StorageError> {
+    let rows = {
+        let mut stmt = tx.prepare(
+            "SELECT seq, at_ns, user, action, episode_id, detail, hash FROM audit ORDER BY seq",
+        )?;
+        let rows = stmt.query_map([], audit_row_of)?;
+        rows.collect::<Result<Vec<_>, _>>()?
+    };
+    let mut prev = audit_chain::GENESIS;
+    for row in rows {
+        prev = audit_chain::row_hash(&prev, &row);
+        tx.execute(
+            "UPDATE audit SET hash = ?2 WHERE seq = ?1",
+            params![row.seq, audit_chain::hex(&prev)],
+        )?;
+    }
     Ok(())
 }
 
@@ -886,14 +1090,169 @@ mod tests {
         let log = c.audit(Some("ep-000"), 0, 100).expect("audit");
         assert_eq!(log.len(), 2, "only the changes that happened: {log:?}");
         assert_eq!(log[1].detail["to"], "rejected");
-        // The log cannot be edited or deleted, even with SQL.
+        // Plain SQL cannot edit, delete or replace a row (REPLACE fires no delete trigger).
         assert!(c.conn().execute("UPDATE audit SET user = 'x'", []).is_err());
         assert!(c.conn().execute("DELETE FROM audit", []).is_err());
+        let replace = "REPLACE INTO audit (seq, at_ns, user, action, episode_id, detail, hash) \
+            SELECT seq, at_ns, 'mallory', action, episode_id, detail, hash FROM audit WHERE seq = 1";
+        assert!(c.conn().execute(replace, []).is_err(), "REPLACE is refused");
+        assert_eq!(c.audit(None, 0, 10).expect("audit")[0].user, "rev");
+        assert!(c.verify_audit(None).expect("verify").ok());
         let stats = c.review_stats().expect("stats");
         assert_eq!(
             stats.rejection_reasons,
             vec![ReasonCount { reason: "hand lost".into(), episodes: 1 }]
         );
+    }
+
+    /// A catalog with a reviewed history: ep-000 in review then rejected, a trim on
+    /// ep-001, two users, one re-keyed.
+    fn reviewed() -> (tempfile::TempDir, Catalog) {
+        let (dir, mut c) = catalog(3);
+        let at =
+            |to, v, reason| Decision { to, expected_version: v, user: "rev", reason, at_ns: 5 };
+        c.decide("ep-000", &at(ReviewState::InReview, 1, None)).expect("db").expect("move");
+        c.decide("ep-000", &at(ReviewState::Rejected, 2, Some("hand lost")))
+            .expect("db")
+            .expect("move");
+        c.add_frame_range("ep-001", "trim", 1, 9, "", "rev", 6).expect("db").expect("range");
+        let user = |name: &str, role, hash: &str| User {
+            name: name.into(),
+            role,
+            token_hash: hash.into(),
+            created_ns: 7,
+            expires_ns: None,
+        };
+        c.create_user(&user("rev", Role::Reviewer, "h1"), "cli").expect("db").expect("add");
+        c.create_user(&user("ann", Role::Annotator, "h2"), "cli").expect("db").expect("add");
+        assert_eq!(
+            c.create_user(&user("ann", Role::Admin, "h3"), "cli").expect("db"),
+            Err(ReviewError::UserExists("ann".into())),
+            "adding a name that exists is refused, not a silent re-key"
+        );
+        c.rekey_user(&user("rev", Role::Reviewer, "h4"), "cli").expect("db").expect("rekey");
+        (dir, c)
+    }
+
+    /// Runs `sql` with the audit log's triggers dropped, as someone with the file would.
+    fn tamper(c: &Catalog, sql: &str) {
+        c.conn()
+            .execute_batch(&format!(
+                "DROP TRIGGER audit_is_append_only_update; DROP TRIGGER \
+                 audit_is_append_only_delete; DROP TRIGGER audit_is_never_replaced; {sql}"
+            ))
+            .expect("tamper");
+    }
+
+    fn problems(c: &mut Catalog) -> Vec<(Option<i64>, String)> {
+        let report = c.verify_audit(None).expect("verify");
+        report.problems.into_iter().map(|p| (p.seq, p.what)).collect()
+    }
+
+    #[test]
+    fn verify_finds_each_kind_of_tampering_and_names_the_row() {
+        let (_dir, mut c) = reviewed();
+        let report = c.verify_audit(None).expect("verify");
+        assert!(report.ok(), "{report:?}");
+        assert_eq!((report.rows, report.head.seq), (6, 6));
+        assert_eq!(c.review_stats().expect("stats").audit_head, report.head);
+
+        // A REPLACE with the triggers dropped: the row no longer matches its hash.
+        let (_d, mut c) = reviewed();
+        tamper(
+            &c,
+            "REPLACE INTO audit (seq, at_ns, user, action, episode_id, detail, hash) SELECT seq, \
+             at_ns, 'mallory', action, episode_id, detail, hash FROM audit WHERE seq = 2;",
+        );
+        let p = problems(&mut c);
+        assert!(p.iter().any(|(s, w)| *s == Some(2) && w.contains("edited or replaced")), "{p:?}");
+
+        // An UPDATE with the triggers dropped.
+        let (_d, mut c) = reviewed();
+        tamper(&c, "UPDATE audit SET detail = replace(detail, 'hand lost', 'fine') WHERE seq = 2;");
+        let p = problems(&mut c);
+        assert!(p.iter().any(|(s, w)| *s == Some(2) && w.contains("edited")), "{p:?}");
+
+        // A deleted row, in the middle and at the end.
+        let (_d, mut c) = reviewed();
+        tamper(&c, "DELETE FROM audit WHERE seq = 3;");
+        let p = problems(&mut c);
+        assert!(p.iter().any(|(s, w)| *s == Some(3) && w.contains("row 3 is missing")), "{p:?}");
+        let (_d, mut c) = reviewed();
+        tamper(&c, "DELETE FROM audit WHERE seq = 6;");
+        let p = problems(&mut c);
+        assert!(p.iter().any(|(s, w)| *s == Some(6) && w.contains("newest")), "{p:?}");
+
+        // A direct edit of a take's review state (no trigger involved).
+        let (_d, mut c) = reviewed();
+        c.conn()
+            .execute("UPDATE episodes SET review_state = 'accepted' WHERE id = 'ep-000'", [])
+            .expect("edit");
+        let p = problems(&mut c);
+        assert!(
+            p.iter().any(|(s, w)| *s == Some(2)
+                && w.contains("episode ep-000: review state is accepted")),
+            "{p:?}"
+        );
+
+        // A user made admin behind the log's back, and a swapped token hash.
+        let (_d, mut c) = reviewed();
+        c.conn().execute("UPDATE users SET role = 'admin' WHERE name = 'ann'", []).expect("edit");
+        c.conn().execute("UPDATE users SET token_hash = 'h9' WHERE name = 'rev'", []).expect("edit");
+        let p = problems(&mut c);
+        assert!(p.iter().any(|(s, w)| *s == Some(5) && w.contains("user ann: role")), "{p:?}");
+        assert!(p.iter().any(|(s, w)| *s == Some(6) && w.contains("user rev: the token")), "{p:?}");
+
+        // A rewritten chain (every hash recomputed) no longer holds a head seen before.
+        let (_d, mut c) = reviewed();
+        let head = c.audit_head().expect("head");
+        tamper(&c, "DELETE FROM audit;");
+        let report = c.verify_audit(Some(&head)).expect("verify");
+        assert!(report.problems.iter().any(|p| p.what.contains("not in the chain")), "{report:?}");
+    }
+
+    #[test]
+    fn an_old_catalog_is_migrated_and_its_log_sealed() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("catalog.sqlite");
+        {
+            // The catalog as version 4 left it, with a label summary and two audit rows.
+            let mut conn = rusqlite::Connection::open(&path).expect("open");
+            let tx = conn.transaction().expect("tx");
+            for sql in &crate::catalog::MIGRATIONS[..4] {
+                tx.execute_batch(sql).expect("migration");
+            }
+            tx.pragma_update(None, "user_version", 4).expect("version");
+            tx.execute_batch(
+                "INSERT INTO rigs VALUES ('r', 0); INSERT INTO objects VALUES ('o', 'o', 'lid');
+                 INSERT INTO annotators VALUES ('a', 'a');
+                 INSERT INTO episodes (id, rig, take, object_id, part_class, view_index, \
+                 annotator, started_ns, state, file_path, label_summary, review_state, \
+                 review_version) VALUES ('ep', 'r', 1, 'o', 'lid', 0, 'a', 0, 'complete', 'f', \
+                 '{\"frames\":3}', 'in_review', 2);
+                 INSERT INTO audit (at_ns, user, action, episode_id, detail) VALUES \
+                 (1, 'cli', 'user_add', NULL, '{\"name\":\"rev\",\"role\":\"reviewer\"}'),
+                 (2, 'rev', 'review', 'ep', '{\"from\":\"new\",\"to\":\"in_review\",\"reason\":null}');
+                 INSERT INTO users VALUES ('rev', 'reviewer', 'h', 1);",
+            )
+            .expect("rows");
+            tx.commit().expect("commit");
+        }
+        let mut c = Catalog::open(&path).expect("migrate");
+        let extras = c.episode_extras("ep").expect("db").expect("row");
+        assert_eq!(extras.label_summary.as_deref(), Some("{\"frames\":3}"));
+        let report = c.verify_audit(None).expect("verify");
+        assert!(report.ok() && report.head.seq == 2, "{report:?}");
+        let d = Decision {
+            to: ReviewState::Accepted,
+            expected_version: 2,
+            user: "rev",
+            reason: None,
+            at_ns: 3,
+        };
+        assert_eq!(c.decide("ep", &d).expect("db"), Ok(3));
+        let report = c.verify_audit(None).expect("verify");
+        assert!(report.ok() && report.head.seq == 3, "{report:?}");
     }
 
     #[test]
