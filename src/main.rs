@@ -137,6 +137,9 @@ enum Command {
     /// Users of the review API.
     #[command(subcommand)]
     User(UserCommand),
+    /// The review audit log.
+    #[command(subcommand)]
+    Audit(AuditCommand),
     /// Export episodes (accepted ones by default) as a training dataset: WebDataset tar
     /// shards or a folder of PNG, NPY and JSON files, split by object, with a
     /// manifest.json (docs/dataset.md). Run it again to resume an interrupted export.
@@ -226,8 +229,8 @@ struct ExportArgs {
 /// `vrgps user …`.
 #[derive(Debug, Subcommand)]
 enum UserCommand {
-    /// Adds a user (or gives an existing one a new token and role) and prints its token,
-    /// which is shown only this once (the catalog keeps its Argon2 hash).
+    /// Adds a user and prints their token, which is shown only this once (the catalog keeps
+    /// its Argon2 hash). A name that exists is refused: `rekey` it instead.
     Add {
         /// The name: 1 to 64 of A-Z a-z 0-9 _ - (for annotators, the annotator id their
         /// takes carry).
@@ -235,21 +238,74 @@ enum UserCommand {
         /// annotator, reviewer or admin.
         #[arg(long, default_value = "reviewer")]
         role: String,
-        /// A TOML file layered over the embedded defaults.
-        #[arg(long, env = "VRGPS_CONFIG")]
-        config: Option<PathBuf>,
-        /// The data directory holding the catalog.
-        #[arg(long)]
-        data_dir: Option<PathBuf>,
+        /// Days the token works (1–3650).
+        #[arg(long, default_value_t = vrgps_server::review::DEFAULT_TOKEN_DAYS)]
+        valid_days: u32,
+        #[command(flatten)]
+        at: CatalogArgs,
     },
-    /// Lists the users.
-    List {
-        /// A TOML file layered over the embedded defaults.
-        #[arg(long, env = "VRGPS_CONFIG")]
-        config: Option<PathBuf>,
-        /// The data directory holding the catalog.
+    /// Gives an existing user a new token (and role), printed once; their old token stops
+    /// working at its next request, also in a running server.
+    Rekey {
+        /// The user.
+        name: String,
+        /// A new role (annotator, reviewer or admin); the current one if absent.
         #[arg(long)]
-        data_dir: Option<PathBuf>,
+        role: Option<String>,
+        /// Days the new token works (1–3650).
+        #[arg(long, default_value_t = vrgps_server::review::DEFAULT_TOKEN_DAYS)]
+        valid_days: u32,
+        #[command(flatten)]
+        at: CatalogArgs,
+    },
+    /// Removes a user; their token stops working at its next request.
+    Remove {
+        /// The user.
+        name: String,
+        #[command(flatten)]
+        at: CatalogArgs,
+    },
+    /// Lists the users: name, role, expiry (UTC).
+    List {
+        #[command(flatten)]
+        at: CatalogArgs,
+    },
+}
+
+/// Where the catalog is.
+#[derive(Debug, clap::Args)]
+struct CatalogArgs {
+    /// A TOML file layered over the embedded defaults.
+    #[arg(long, env = "VRGPS_CONFIG")]
+    config: Option<PathBuf>,
+    /// The data directory holding the catalog.
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+}
+
+impl CatalogArgs {
+    fn open(self) -> anyhow::Result<vrgps_storage::Catalog> {
+        let overrides = vrgps_server::Overrides { data_dir: self.data_dir, ..Default::default() };
+        let config = Config::load(self.config.as_deref(), &overrides)?;
+        Ok(vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?)
+    }
+}
+
+/// `vrgps audit …`.
+#[derive(Debug, Subcommand)]
+enum AuditCommand {
+    /// Checks the audit log's hash chain (every row's hash covers the one before it), that
+    /// no row is missing, and that every take's review state, version, reason and frame
+    /// ranges and every user's role and token are what the log says. Prints the report
+    /// (JSON) and exits 0 if nothing is wrong, 1 if something is (each problem names its
+    /// row, episode or user).
+    Verify {
+        /// A chain head noted before (`SEQ:HASH`, from `GET /api/v1/stats` or an earlier
+        /// run), which must still be in the chain: catches a log rewritten hash by hash.
+        #[arg(long)]
+        head: Option<String>,
+        #[command(flatten)]
+        at: CatalogArgs,
     },
 }
 
@@ -424,6 +480,12 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Eval { predictions, ground_truth } => eval(&predictions, &ground_truth),
         Command::User(command) => user(command),
+        Command::Audit(command) => {
+            if !audit(command)? {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
         Command::Export(args) => export(*args),
         Command::RecordSession { out, rig, seconds, idle_s, zenoh_connect, zenoh_listen } => {
             let zenoh = (zenoh_listen, zenoh_connect);
@@ -704,30 +766,90 @@ fn eval(predictions: &std::path::Path, ground_truth: &std::path::Path) -> anyhow
     println_json(&evaluate(&truth, &predicted))
 }
 
+fn role(name: &str) -> anyhow::Result<vrgps_storage::Role> {
+    vrgps_storage::Role::from_name(name)
+        .with_context(|| format!("unknown role {name:?}: annotator, reviewer or admin"))
+}
+
 fn user(command: UserCommand) -> anyhow::Result<()> {
-    let open = |config: Option<PathBuf>, data_dir: Option<PathBuf>| -> anyhow::Result<_> {
-        let overrides = vrgps_server::Overrides { data_dir, ..Default::default() };
-        let config = Config::load(config.as_deref(), &overrides)?;
-        Ok(vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?)
-    };
     use std::io::Write as _;
+    use vrgps_server::review;
+    let api = |e: vrgps_server::http::ApiError| anyhow::anyhow!("{}", e.message());
     let mut out = std::io::stdout().lock();
     match command {
-        UserCommand::Add { name, role, config, data_dir } => {
-            let role = vrgps_storage::Role::from_name(&role)
-                .with_context(|| format!("unknown role {role:?}: annotator, reviewer or admin"))?;
-            let mut catalog = open(config, data_dir)?;
-            let token = vrgps_server::review::add_user(&mut catalog, &name, role, "cli")
-                .map_err(|e| anyhow::anyhow!("{}", e.message()))?;
+        UserCommand::Add { name, role: r, valid_days, at } => {
+            let r = role(&r)?;
+            let token = review::add_user_for(&mut at.open()?, &name, r, valid_days, "cli")
+                .map_err(|e| match e.status().as_u16() {
+                    409 => anyhow::anyhow!(
+                        "user {name} exists: `vrgps user rekey {name}` gives them a new token"
+                    ),
+                    _ => api(e),
+                })?;
             writeln!(out, "{token}")?;
         }
-        UserCommand::List { config, data_dir } => {
-            for u in open(config, data_dir)?.users()? {
-                writeln!(out, "{}\t{}", u.name, u.role.name())?;
+        UserCommand::Rekey { name, role: r, valid_days, at } => {
+            let r = r.as_deref().map(role).transpose()?;
+            let token =
+                review::rekey_user(&mut at.open()?, &name, r, valid_days, "cli").map_err(api)?;
+            writeln!(out, "{token}")?;
+        }
+        UserCommand::Remove { name, at } => {
+            review::remove_user(&mut at.open()?, &name, "cli").map_err(api)?;
+        }
+        UserCommand::List { at } => {
+            for u in at.open()?.users()? {
+                let expires = u.expires_ns.map_or("never".to_owned(), utc_time);
+                writeln!(out, "{}\t{}\t{expires}", u.name, u.role.name())?;
             }
         }
     }
     Ok(())
+}
+
+/// A host-clock time in UTC, `YYYY-MM-DDTHH:MM:SSZ`.
+fn utc_time(ns: i64) -> String {
+    let secs = ns.div_euclid(1_000_000_000);
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+/// Whether the audit log and the catalog agree.
+fn audit(command: AuditCommand) -> anyhow::Result<bool> {
+    match command {
+        AuditCommand::Verify { head, at } => {
+            let head = head
+                .map(|h| -> anyhow::Result<vrgps_storage::AuditHead> {
+                    let (seq, hash) = h.split_once(':').context("--head is SEQ:HASH")?;
+                    Ok(vrgps_storage::AuditHead {
+                        seq: seq.parse().context("--head's SEQ is a number")?,
+                        hash: hash.to_ascii_lowercase(),
+                    })
+                })
+                .transpose()?;
+            let report = at.open()?.verify_audit(head.as_ref())?;
+            println_json(&report)?;
+            for p in &report.problems {
+                eprintln!("{}", p.what);
+            }
+            Ok(report.ok())
+        }
+    }
 }
 
 fn export(args: ExportArgs) -> anyhow::Result<()> {

@@ -151,6 +151,24 @@ fn the_review_page_in_headless_chromium() {
     assert!(result["overlay_pixels"]["red"].as_u64() > Some(20), "{result}");
     assert!(result["overlay_pixels"]["yellow"].as_u64() > Some(50), "{result}");
     assert!(result["checks"].as_u64() > Some(5), "the quality checks in words: {result}");
+    assert_eq!(result["app_visible_at_login"], false, "the queue is hidden at login: {result}");
+    // Each limit says which side is good.
+    let checks: Vec<&str> =
+        result["check_texts"].as_array().into_iter().flatten().filter_map(|c| c.as_str()).collect();
+    assert!(
+        checks.iter().any(|c| c.starts_with("swept:") && c.contains("(at least 15)")),
+        "{result}"
+    );
+    assert!(
+        checks.iter().any(|c| c.starts_with("radius_spread:") && c.contains("(at most 15)")),
+        "{result}"
+    );
+    // `r` asked for a reason and typed nothing into the field.
+    assert_eq!(result["reason_after_r"], "", "{result}");
+    assert!(
+        result["error_after_r"].as_str().is_some_and(|e| e.contains("a reason is needed")),
+        "{result}"
+    );
     // The frame strip's contact cells, one per frame, and the scrubbed frame's state.
     assert!(result["contact_cells"]["held"].as_u64() > Some(20), "{result}");
     assert!(result["contact_cells"]["carried"].as_u64() > Some(10), "{result}");
@@ -194,7 +212,7 @@ fn the_openapi_document_holds_up_under_schemathesis() {
     );
     assert!(out.status.success(), "schemathesis found problems:\n{text}");
     // It really tested the operations (not an empty or unreadable document).
-    assert!(text.contains("12 selected") || text.contains("12 total"), "{text}");
+    assert!(text.contains("14 selected") || text.contains("14 total"), "{text}");
     eprintln!("{}", text.lines().rev().take(12).collect::<Vec<_>>().join("\n"));
     let log = server.log.lock().expect("log").clone();
     assert!(!log.contains("panicked"), "the server panicked:\n{log}");

@@ -96,6 +96,9 @@ pub struct QaCheck {
     pub unit: &'static str,
     /// The limit it is held to.
     pub limit: f64,
+    /// Which side of the limit is good: `at_most` (the value may be at most the limit) or
+    /// `at_least`.
+    pub bound: &'static str,
     /// Outside the limit.
     pub flagged: bool,
     /// What it means, for the reviewer.
@@ -134,7 +137,8 @@ fn check(
     explanation: String,
 ) -> QaCheck {
     let flagged = value.is_nan() || if at_most { value > limit } else { value < limit };
-    QaCheck { name, value, unit, limit, flagged, explanation }
+    let bound = if at_most { "at_most" } else { "at_least" };
+    QaCheck { name, value, unit, limit, bound, flagged, explanation }
 }
 
 fn world(label: &FrameLabel) -> Option<Iso3> {

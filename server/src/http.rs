@@ -17,50 +17,76 @@ use crate::ingest::host_now_ns;
 pub struct ApiError {
     status: StatusCode,
     message: String,
+    /// Seconds to wait, for a 429 (sent as `Retry-After`).
+    retry_after_s: Option<u64>,
 }
 
 impl ApiError {
     /// 400.
     pub fn bad_request(message: impl Into<String>) -> Self {
-        ApiError { status: StatusCode::BAD_REQUEST, message: message.into() }
+        ApiError { status: StatusCode::BAD_REQUEST, message: message.into(), retry_after_s: None }
     }
     /// 401.
     pub fn unauthorized(message: impl Into<String>) -> Self {
-        ApiError { status: StatusCode::UNAUTHORIZED, message: message.into() }
+        ApiError { status: StatusCode::UNAUTHORIZED, message: message.into(), retry_after_s: None }
     }
     /// 404.
     pub fn not_found(message: impl Into<String>) -> Self {
-        ApiError { status: StatusCode::NOT_FOUND, message: message.into() }
+        ApiError { status: StatusCode::NOT_FOUND, message: message.into(), retry_after_s: None }
     }
     /// 403.
     pub fn forbidden(message: impl Into<String>) -> Self {
-        ApiError { status: StatusCode::FORBIDDEN, message: message.into() }
+        ApiError { status: StatusCode::FORBIDDEN, message: message.into(), retry_after_s: None }
     }
     /// 409.
     pub fn conflict(message: impl Into<String>) -> Self {
-        ApiError { status: StatusCode::CONFLICT, message: message.into() }
+        ApiError { status: StatusCode::CONFLICT, message: message.into(), retry_after_s: None }
     }
     /// 413.
     pub fn too_large(message: impl Into<String>) -> Self {
-        ApiError { status: StatusCode::PAYLOAD_TOO_LARGE, message: message.into() }
+        ApiError {
+            status: StatusCode::PAYLOAD_TOO_LARGE,
+            message: message.into(),
+            retry_after_s: None,
+        }
     }
     /// 415.
     pub fn unsupported(message: impl Into<String>) -> Self {
-        ApiError { status: StatusCode::UNSUPPORTED_MEDIA_TYPE, message: message.into() }
+        ApiError {
+            status: StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            message: message.into(),
+            retry_after_s: None,
+        }
     }
     /// 422.
     pub fn unprocessable(message: impl Into<String>) -> Self {
-        ApiError { status: StatusCode::UNPROCESSABLE_ENTITY, message: message.into() }
+        ApiError {
+            status: StatusCode::UNPROCESSABLE_ENTITY,
+            message: message.into(),
+            retry_after_s: None,
+        }
     }
     /// 428: a change without `If-Match`.
     pub fn precondition(message: impl Into<String>) -> Self {
-        ApiError { status: StatusCode::PRECONDITION_REQUIRED, message: message.into() }
+        ApiError {
+            status: StatusCode::PRECONDITION_REQUIRED,
+            message: message.into(),
+            retry_after_s: None,
+        }
+    }
+    /// 429, with how long to wait.
+    pub fn too_many(message: impl Into<String>, retry_after_s: u64) -> Self {
+        ApiError {
+            status: StatusCode::TOO_MANY_REQUESTS,
+            message: message.into(),
+            retry_after_s: Some(retry_after_s),
+        }
     }
     /// 500, logged once here.
     pub fn internal(message: impl Into<String>) -> Self {
         let message = message.into();
         tracing::error!("API: {message}");
-        ApiError { status: StatusCode::INTERNAL_SERVER_ERROR, message }
+        ApiError { status: StatusCode::INTERNAL_SERVER_ERROR, message, retry_after_s: None }
     }
 
     /// The status.
@@ -92,7 +118,11 @@ impl IntoResponse for ApiError {
         let body = ErrorBody {
             error: ErrorDetail { status: self.status.as_u16(), message: self.message },
         };
-        (self.status, Json(body)).into_response()
+        let mut response = (self.status, Json(body)).into_response();
+        if let Some(s) = self.retry_after_s {
+            response.headers_mut().insert(header::RETRY_AFTER, s.into());
+        }
+        response
     }
 }
 
@@ -122,7 +152,7 @@ pub async fn json_errors(
     } else {
         text
     };
-    let mut out = ApiError { status, message }.into_response();
+    let mut out = ApiError { status, message, retry_after_s: None }.into_response();
     // What the original said beside its body (Allow on a 405) stays.
     for (name, value) in parts.headers.iter() {
         if name != header::CONTENT_TYPE && name != header::CONTENT_LENGTH {

@@ -122,6 +122,7 @@ impl Server {
             shutdown: CancellationToken::new(),
             review: Arc::new(review::Review::open(&data_dir_for_review)?),
         };
+        check_audit(&state.review);
         Ok(Server { state, listener, pipeline_rx, recorder, writer })
     }
 
@@ -183,10 +184,13 @@ impl Server {
                 tracing::debug!("TCP_NODELAY: {e}");
             }
         });
-        let served = axum::serve(listener, router)
-            .with_graceful_shutdown(cancel.clone().cancelled_owned())
-            .await
-            .map_err(ServerError::Http);
+        // The peer's address reaches the handlers: failed token checks are limited per
+        // client.
+        let served =
+            axum::serve(listener, router.into_make_service_with_connect_info::<SocketAddr>())
+                .with_graceful_shutdown(cancel.clone().cancelled_owned())
+                .await
+                .map_err(ServerError::Http);
         cancel.cancel();
         let mut first_error = served.err();
         while let Some(joined) = intake.join_next().await {
@@ -229,6 +233,30 @@ async fn watchdog(ingest: Arc<Ingest>, cancel: CancellationToken) -> Result<(), 
                 }
             }
         }
+    }
+}
+
+/// Checks the audit log's chain and the review states against it, at start-up: a break is
+/// logged row by row (the server still starts; `vrgps audit verify` says the same).
+fn check_audit(review: &review::Review) {
+    match review.verify_audit() {
+        Ok(report) if report.ok() => tracing::info!(
+            "audit log: {} rows, chain intact, head {}:{}",
+            report.rows,
+            report.head.seq,
+            report.head.hash
+        ),
+        Ok(report) => {
+            for p in &report.problems {
+                tracing::error!("audit log tampered with: {}", p.what);
+            }
+            tracing::error!(
+                "audit log: {} problems in {} rows (vrgps audit verify)",
+                report.problems.len(),
+                report.rows
+            );
+        }
+        Err(e) => tracing::error!("audit log: cannot check it: {}", e.message()),
     }
 }
 

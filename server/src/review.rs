@@ -3,9 +3,15 @@
 //! frame ranges, bulk decisions on a filter, the audit log, stats and users. Every route
 //! checks the caller's token and role ([`Caller`]).
 //!
-//! Tokens are `<name>.<secret>`; the catalog keeps only the secret's Argon2id hash. A
-//! verified token is remembered by its SHA-256 for the process's life, so Argon2's cost is
-//! paid once per token, not once per request.
+//! Tokens are `<name>.<secret>`; the catalog keeps only the secret's Argon2id hash, the
+//! role and the expiry. Every request reads its user's row (a primary-key lookup), so a
+//! re-key, a role change, a removal or an expiry takes effect at the next request, from
+//! whichever process made it (the `vrgps user` commands included). A token verified
+//! against a stored hash is remembered by its SHA-256 with that hash, so Argon2's cost is
+//! paid once per token and hash, not once per request. Argon2 runs at most
+//! [`MAX_CONCURRENT_VERIFICATIONS`] at once (each takes ~19 MiB), and a client with
+//! [`MAX_FAILURES`] failed token checks within [`FAILURE_WINDOW`] gets 429 until the window
+//! ends.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -31,11 +37,34 @@ use vrgps_storage::{
 
 use crate::http::ApiError;
 
-/// What the review routes share: the catalog (its own connection) and the token cache.
+/// Argon2 verifications at once: each costs ~19 MiB and ~25 ms of a core.
+pub const MAX_CONCURRENT_VERIFICATIONS: usize = 2;
+/// Failed token checks a client may make within [`FAILURE_WINDOW`] before it gets 429.
+pub const MAX_FAILURES: u32 = 10;
+/// See [`MAX_FAILURES`].
+pub const FAILURE_WINDOW: std::time::Duration = std::time::Duration::from_secs(60);
+/// How long a new token works unless told otherwise, days.
+pub const DEFAULT_TOKEN_DAYS: u32 = 180;
+/// The longest a token may be made to work, days.
+pub const MAX_TOKEN_DAYS: u32 = 3650;
+
+/// Failed token checks of one client in its current window.
+struct Failures {
+    since: std::time::Instant,
+    count: u32,
+}
+
+/// What the review routes share: the catalog (its own connection), the verified tokens
+/// and the bounds on token checking.
 pub struct Review {
     catalog: Mutex<Catalog>,
     data_dir: PathBuf,
-    verified: Mutex<HashMap<[u8; 32], (String, Role)>>,
+    /// SHA-256 of a token → its user and the stored hash it verified against.
+    verified: Mutex<HashMap<[u8; 32], (String, String)>>,
+    verifications: tokio::sync::Semaphore,
+    /// Argon2 verifications running now, and the most there have been at once.
+    verifying: (std::sync::atomic::AtomicUsize, std::sync::atomic::AtomicUsize),
+    failures: Mutex<HashMap<std::net::IpAddr, Failures>>,
     /// The previews of the episodes looked at last, newest last.
     previews: Mutex<Vec<(String, Arc<Preview>)>>,
 }
@@ -51,8 +80,46 @@ impl Review {
             catalog: Mutex::new(catalog),
             data_dir: data_dir.to_owned(),
             verified: Mutex::new(HashMap::new()),
+            verifications: tokio::sync::Semaphore::new(MAX_CONCURRENT_VERIFICATIONS),
+            verifying: Default::default(),
+            failures: Mutex::new(HashMap::new()),
             previews: Mutex::new(Vec::new()),
         })
+    }
+
+    /// Checks the audit log against the catalog (at start-up and by `vrgps audit verify`).
+    pub fn verify_audit(&self) -> Result<vrgps_storage::AuditReport, ApiError> {
+        let mut catalog = self.catalog.lock().map_err(|_| ApiError::internal("catalog lock"))?;
+        Ok(catalog.verify_audit(None)?)
+    }
+
+    /// The most Argon2 verifications that have run at once (at most
+    /// [`MAX_CONCURRENT_VERIFICATIONS`]).
+    pub fn peak_verifications(&self) -> usize {
+        self.verifying.1.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// If `client` has used up its failed checks: the seconds until it may try again.
+    fn blocked(&self, client: Option<std::net::IpAddr>) -> Option<u64> {
+        let client = client?;
+        let failures = self.failures.lock().ok()?;
+        let f = failures.get(&client)?;
+        let elapsed = f.since.elapsed();
+        (f.count >= MAX_FAILURES && elapsed < FAILURE_WINDOW)
+            .then(|| (FAILURE_WINDOW - elapsed).as_secs().max(1))
+    }
+
+    /// Counts a failed token check of `client`.
+    fn failed(&self, client: Option<std::net::IpAddr>) {
+        let (Some(client), Ok(mut failures)) = (client, self.failures.lock()) else {
+            return;
+        };
+        // Old windows are dropped as they end, so the map holds only recent clients.
+        failures.retain(|_, f| f.since.elapsed() < FAILURE_WINDOW);
+        let f = failures
+            .entry(client)
+            .or_insert(Failures { since: std::time::Instant::now(), count: 0 });
+        f.count += 1;
     }
 
     /// The data directory.
@@ -145,21 +212,83 @@ pub fn valid_name(name: &str) -> bool {
         && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
-/// Adds (or re-keys) a user in `catalog`; returns the token.
+/// When a token made now for `days` expires, host clock.
+fn expiry(now_ns: i64, days: u32) -> i64 {
+    now_ns.saturating_add(i64::from(days) * 86_400_000_000_000)
+}
+
+fn check_days(days: u32) -> Result<(), ApiError> {
+    if (1..=MAX_TOKEN_DAYS).contains(&days) {
+        Ok(())
+    } else {
+        Err(ApiError::unprocessable(format!("valid_days is 1 to {MAX_TOKEN_DAYS}")))
+    }
+}
+
+/// Adds a user to `catalog` with a token that works for [`DEFAULT_TOKEN_DAYS`]; returns
+/// the token. A name that exists is refused (409): re-keying is [`rekey_user`].
 pub fn add_user(
     catalog: &mut Catalog,
     name: &str,
     role: Role,
     by: &str,
 ) -> Result<String, ApiError> {
+    add_user_for(catalog, name, role, DEFAULT_TOKEN_DAYS, by)
+}
+
+/// [`add_user`] with a token that works for `days`.
+pub fn add_user_for(
+    catalog: &mut Catalog,
+    name: &str,
+    role: Role,
+    days: u32,
+    by: &str,
+) -> Result<String, ApiError> {
     if !valid_name(name) {
         return Err(ApiError::unprocessable("a user name is 1 to 64 of A-Z a-z 0-9 _ -"));
     }
+    check_days(days)?;
     let (token, token_hash) = new_token(name)?;
-    let user =
-        User { name: name.into(), role, token_hash, created_ns: vrgps_transport::host_now_ns() };
-    catalog.add_user(&user, by).map_err(ApiError::from)?;
+    let now = vrgps_transport::host_now_ns();
+    let user = User {
+        name: name.into(),
+        role,
+        token_hash,
+        created_ns: now,
+        expires_ns: Some(expiry(now, days)),
+    };
+    catalog.create_user(&user, by)??;
     Ok(token)
+}
+
+/// Gives user `name` a new token for `days` (and `role`, if given); the old token stops
+/// working at its next request, in every process. Returns the token.
+pub fn rekey_user(
+    catalog: &mut Catalog,
+    name: &str,
+    role: Option<Role>,
+    days: u32,
+    by: &str,
+) -> Result<String, ApiError> {
+    check_days(days)?;
+    let current =
+        catalog.user(name)?.ok_or_else(|| ApiError::not_found(format!("no user {name}")))?;
+    let (token, token_hash) = new_token(name)?;
+    let now = vrgps_transport::host_now_ns();
+    let user = User {
+        name: name.into(),
+        role: role.unwrap_or(current.role),
+        token_hash,
+        created_ns: now,
+        expires_ns: Some(expiry(now, days)),
+    };
+    catalog.rekey_user(&user, by)??;
+    Ok(token)
+}
+
+/// Removes user `name`; their token stops working at its next request.
+pub fn remove_user(catalog: &mut Catalog, name: &str, by: &str) -> Result<(), ApiError> {
+    Ok(catalog.remove_user(name, vrgps_transport::host_now_ns(), by)??)
 }
 
 /// The authenticated caller.
@@ -202,30 +331,72 @@ impl FromRequestParts<SharedReview> for Caller {
             })?
             .trim()
             .to_owned();
-        let key: [u8; 32] = Sha256::digest(token.as_bytes()).into();
-        if let Some((name, role)) = state.verified.lock().ok().and_then(|m| m.get(&key).cloned()) {
-            return Ok(Caller { name, role });
+        let client = parts
+            .extensions
+            .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+            .map(|c| c.0.ip());
+        if let Some(wait_s) = state.blocked(client) {
+            return Err(ApiError::too_many(
+                format!(
+                    "{MAX_FAILURES} failed token checks from this address within {} s: wait \
+                     {wait_s} s",
+                    FAILURE_WINDOW.as_secs()
+                ),
+                wait_s,
+            ));
         }
-        let (name, secret) = token
-            .split_once('.')
-            .filter(|(n, _)| valid_name(n))
-            .ok_or_else(|| ApiError::unauthorized("malformed token"))?;
+        let refuse = |why: &str| {
+            state.failed(client);
+            ApiError::unauthorized(why)
+        };
+        let key: [u8; 32] = Sha256::digest(token.as_bytes()).into();
+        let Some((name, secret)) = token.split_once('.').filter(|(n, _)| valid_name(n)) else {
+            return Err(refuse("malformed token"));
+        };
         let (name, secret) = (name.to_owned(), secret.to_owned());
-        let user = state
-            .with_catalog(move |c| c.user(&name).map_err(ApiError::from))
-            .await?
-            .ok_or_else(|| ApiError::unauthorized("unknown token"))?;
+        // The catalog is the truth on every request: role, expiry and the current hash.
+        let Some(user) = state.with_catalog(move |c| c.user(&name).map_err(ApiError::from)).await?
+        else {
+            return Err(refuse("unknown token"));
+        };
+        let now = vrgps_transport::host_now_ns();
+        if user.expired(now) {
+            return Err(ApiError::unauthorized(format!(
+                "this token expired; ask an admin for a new one (`vrgps user rekey {}`)",
+                user.name
+            )));
+        }
+        let known = state
+            .verified
+            .lock()
+            .ok()
+            .is_some_and(|m| m.get(&key).is_some_and(|(_, hash)| *hash == user.token_hash));
+        if known {
+            return Ok(Caller { name: user.name, role: user.role });
+        }
+        let permit = state
+            .verifications
+            .acquire()
+            .await
+            .map_err(|e| ApiError::internal(format!("verification permits: {e}")))?;
+        let hash = user.token_hash.clone();
+        let (running, peak) = &state.verifying;
+        let now_running = running.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        peak.fetch_max(now_running, std::sync::atomic::Ordering::Relaxed);
         let ok = tokio::task::spawn_blocking(move || {
-            PasswordHash::new(&user.token_hash)
+            PasswordHash::new(&hash)
                 .map(|h| Argon2::default().verify_password(secret.as_bytes(), &h).is_ok())
                 .unwrap_or(false)
-                .then_some(user)
         })
-        .await
-        .map_err(|e| ApiError::internal(format!("verify: {e}")))?;
-        let user = ok.ok_or_else(|| ApiError::unauthorized("unknown token"))?;
+        .await;
+        running.fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
+        drop(permit);
+        let ok = ok.map_err(|e| ApiError::internal(format!("verify: {e}")))?;
+        if !ok {
+            return Err(refuse("unknown token"));
+        }
         if let Ok(mut m) = state.verified.lock() {
-            m.insert(key, (user.name.clone(), user.role));
+            m.insert(key, (user.name.clone(), user.token_hash.clone()));
         }
         Ok(Caller { name: user.name, role: user.role })
     }
@@ -245,6 +416,8 @@ impl From<ReviewError> for ApiError {
             ReviewError::Transition { .. }
             | ReviewError::ReasonRequired(_)
             | ReviewError::BadRange { .. } => ApiError::unprocessable(e.to_string()),
+            ReviewError::UserExists(_) => ApiError::conflict(e.to_string()),
+            ReviewError::NoUser(_) => ApiError::not_found(e.to_string()),
         }
     }
 }
@@ -266,6 +439,8 @@ pub fn router() -> Router<SharedReview> {
         .route("/api/v1/audit", get(audit))
         .route("/api/v1/stats", get(stats))
         .route("/api/v1/users", get(users).post(create_user))
+        .route("/api/v1/users/{name}", axum::routing::delete(delete_user))
+        .route("/api/v1/users/{name}/token", post(rekey))
         .route("/api/v1/openapi.json", get(openapi))
         .layer(axum::middleware::from_fn(crate::http::json_errors))
         .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY_BYTES))
@@ -277,9 +452,10 @@ pub fn router() -> Router<SharedReview> {
 #[serde(default, deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub struct ListQuery {
-    /// Review state: new, in_review, accepted, rejected, needs_rerecord.
-    review: Option<String>,
+    /// Review state.
+    review: Option<ReviewState>,
     /// Recording state: complete, incomplete, recovered.
+    #[param(pattern = "^(complete|incomplete|recovered)$")]
     state: Option<String>,
     /// Part class (lid, lid-thin, lid-book, handle, door, drawer).
     part_class: Option<String>,
@@ -315,13 +491,8 @@ pub struct ListQuery {
 
 impl ListQuery {
     fn filter(&self) -> Result<EpisodeFilter, ApiError> {
-        if let Some(r) = &self.review
-            && ReviewState::from_name(r).is_none()
-        {
-            return Err(ApiError::bad_request(format!("unknown review state {r:?}")));
-        }
         let filter = EpisodeFilter {
-            review: self.review.clone(),
+            review: self.review.map(|r| r.name().to_owned()),
             state: self.state.clone(),
             part_class: self.part_class.clone(),
             object: self.object.clone(),
@@ -412,7 +583,7 @@ fn etag(version: i64) -> [(header::HeaderName, HeaderValue); 1] {
     )]
 }
 
-#[utoipa::path(get, path = "/api/v1/episodes/{id}", tag = "episodes", params(("id" = String, Path, description = "episode id")), security(("token" = [])), responses((status = 200, description = "the episode; its ETag is the review version", body = Detail), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+#[utoipa::path(get, path = "/api/v1/episodes/{id}", tag = "episodes", params(("id" = String, Path, description = "episode id: 1 to 64 of A-Z a-z 0-9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$")), security(("token" = [])), responses((status = 200, description = "the episode; its ETag is the review version", body = Detail), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn detail(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -468,7 +639,7 @@ fn may_decide(caller: &Caller, annotator: &str) -> Result<(), ApiError> {
     Ok(())
 }
 
-#[utoipa::path(post, path = "/api/v1/episodes/{id}/review", tag = "review", params(("id" = String, Path, description = "episode id"), ("If-Match" = String, Header, description = "the episode's ETag")), request_body = ReviewBody, security(("token" = [])), responses((status = 200, description = "moved; the new ETag"), (status = 403, description = "not allowed for this role", body = crate::http::ErrorBody), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 409, description = "a stale version", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "not a move the state machine allows, or a reason missing", body = crate::http::ErrorBody), (status = 428, description = "no If-Match", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+#[utoipa::path(post, path = "/api/v1/episodes/{id}/review", tag = "review", params(("id" = String, Path, description = "episode id: 1 to 64 of A-Z a-z 0-9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$"), ("If-Match" = String, Header, description = "the episode's ETag, a quoted version number", pattern = "^(W/)?\"[0-9]+\"$")), request_body = ReviewBody, security(("token" = [])), responses((status = 200, description = "moved; the new ETag"), (status = 403, description = "not allowed for this role", body = crate::http::ErrorBody), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 409, description = "a stale version", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "not a move the state machine allows, or a reason missing", body = crate::http::ErrorBody), (status = 428, description = "no If-Match", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn review(
     State(state): State<SharedReview>,
     caller: Caller,
@@ -503,17 +674,21 @@ async fn review(
 #[serde(deny_unknown_fields)]
 pub struct RangeBody {
     /// `issue` (something to look at) or `trim` (left out of exports).
+    #[schema(pattern = "^(issue|trim)$")]
     pub kind: String,
     /// First frame, 0-based.
+    #[schema(minimum = 0)]
     pub first_frame: i64,
-    /// Last frame, inclusive.
+    /// Last frame, inclusive (below the episode's frame count).
+    #[schema(minimum = 0)]
     pub last_frame: i64,
-    /// What is wrong there.
+    /// What is wrong there (at most 2000 bytes).
     #[serde(default)]
+    #[schema(max_length = 2000)]
     pub comment: String,
 }
 
-#[utoipa::path(post, path = "/api/v1/episodes/{id}/ranges", tag = "review", params(("id" = String, Path, description = "episode id"), ("If-Match" = String, Header, description = "the episode's ETag")), request_body = RangeBody, security(("token" = [])), responses((status = 201, description = "added", body = vrgps_storage::FrameRange), (status = 403, description = "trims need a reviewer", body = crate::http::ErrorBody), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 409, description = "a stale version", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a range outside the episode", body = crate::http::ErrorBody), (status = 428, description = "no If-Match", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+#[utoipa::path(post, path = "/api/v1/episodes/{id}/ranges", tag = "review", params(("id" = String, Path, description = "episode id: 1 to 64 of A-Z a-z 0-9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$"), ("If-Match" = String, Header, description = "the episode's ETag, a quoted version number", pattern = "^(W/)?\"[0-9]+\"$")), request_body = RangeBody, security(("token" = [])), responses((status = 201, description = "added", body = vrgps_storage::FrameRange), (status = 403, description = "trims need a reviewer", body = crate::http::ErrorBody), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 409, description = "a stale version", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a range outside the episode", body = crate::http::ErrorBody), (status = 428, description = "no If-Match", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn add_range(
     State(state): State<SharedReview>,
     caller: Caller,
@@ -569,8 +744,9 @@ pub struct BulkBody {
     /// Why.
     #[serde(default)]
     pub reason: Option<String>,
-    /// At most this many (1–1000).
+    /// At most this many (1–1000, 500 by default), worst quality first.
     #[serde(default = "default_bulk_limit")]
+    #[schema(minimum = 1, maximum = 1000)]
     pub limit: usize,
 }
 
@@ -614,7 +790,7 @@ async fn bulk_review(
     state
         .with_catalog(move |c| {
             let (episodes, _) =
-                c.list_episodes(&body.filter, EpisodeSort::QaScore, None, body.limit.min(500))?;
+                c.list_episodes(&body.filter, EpisodeSort::QaScore, None, body.limit)?;
             let mut result = BulkResult { changed: Vec::new(), refused: Vec::new() };
             for e in episodes {
                 let d = Decision {
@@ -639,9 +815,11 @@ async fn bulk_review(
 #[serde(default, deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub struct ImageQuery {
-    /// Largest width, pixels (16–1920).
+    /// Largest width, pixels (a frame 16–1920, 848 by default; thumbnails 16–640, 160).
+    #[param(minimum = 16, maximum = 1920)]
     width: Option<u32>,
-    /// Thumbnails in the strip (1–48).
+    /// Thumbnails in the strip (1–48, 12 by default).
+    #[param(minimum = 1, maximum = 48)]
     count: Option<usize>,
 }
 
@@ -674,7 +852,7 @@ pub struct FrameStates {
     frames: Vec<FrameState>,
 }
 
-#[utoipa::path(get, path = "/api/v1/episodes/{id}/frames", tag = "episodes", params(("id" = String, Path, description = "episode id")), security(("token" = [])), responses((status = 200, description = "each frame's contact decision and p's source, for the frame strip", body = FrameStates), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+#[utoipa::path(get, path = "/api/v1/episodes/{id}/frames", tag = "episodes", params(("id" = String, Path, description = "episode id: 1 to 64 of A-Z a-z 0-9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$")), security(("token" = [])), responses((status = 200, description = "each frame's contact decision and p's source, for the frame strip", body = FrameStates), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn frame_states(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -708,7 +886,7 @@ fn jpeg_response(bytes: Vec<u8>) -> Response {
         .into_response()
 }
 
-#[utoipa::path(get, path = "/api/v1/episodes/{id}/frames/{index}/preview.jpg", tag = "episodes", params(("id" = String, Path, description = "episode id"), ("index" = u32, Path, description = "frame index, from 0"), ImageQuery), security(("token" = [])), responses((status = 200, description = "the frame with the axis, p and the mask outline", content_type = "image/jpeg"), (status = 404, description = "no such episode or frame", body = crate::http::ErrorBody), (status = 422, description = "the frame cannot be drawn", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+#[utoipa::path(get, path = "/api/v1/episodes/{id}/frames/{index}/preview.jpg", tag = "episodes", params(("id" = String, Path, description = "episode id: 1 to 64 of A-Z a-z 0-9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$"), ("index" = u32, Path, description = "frame index, from 0", minimum = 0), ImageQuery), security(("token" = [])), responses((status = 200, description = "the frame with the axis, p and the mask outline", content_type = "image/jpeg"), (status = 404, description = "no such episode or frame", body = crate::http::ErrorBody), (status = 422, description = "the frame cannot be drawn", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn frame_preview(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -748,7 +926,7 @@ async fn frame_preview(
     Ok(jpeg_response(jpeg))
 }
 
-#[utoipa::path(get, path = "/api/v1/episodes/{id}/thumbnails.jpg", tag = "episodes", params(("id" = String, Path, description = "episode id"), ImageQuery), security(("token" = [])), responses((status = 200, description = "evenly spaced frames side by side", content_type = "image/jpeg"), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 422, description = "the frames cannot be drawn", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+#[utoipa::path(get, path = "/api/v1/episodes/{id}/thumbnails.jpg", tag = "episodes", params(("id" = String, Path, description = "episode id: 1 to 64 of A-Z a-z 0-9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$"), ImageQuery), security(("token" = [])), responses((status = 200, description = "evenly spaced frames side by side", content_type = "image/jpeg"), (status = 404, description = "no such episode", body = crate::http::ErrorBody), (status = 422, description = "the frames cannot be drawn", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn thumbnails(
     State(state): State<SharedReview>,
     _caller: Caller,
@@ -783,10 +961,13 @@ async fn thumbnails(
 #[into_params(parameter_in = Query)]
 pub struct AuditQuery {
     /// Only this episode's entries.
+    #[param(pattern = "^[A-Za-z0-9_-]{1,64}$")]
     episode: Option<String>,
     /// Entries after this sequence number.
+    #[param(minimum = 0)]
     after: i64,
     /// At most this many (1–1000, 200).
+    #[param(minimum = 1, maximum = 1000)]
     limit: Option<usize>,
 }
 
@@ -801,6 +982,9 @@ async fn audit(
         check_id(id)?;
     }
     let limit = q.limit.unwrap_or(200);
+    if !(1..=1000).contains(&limit) {
+        return Err(ApiError::bad_request("limit is 1 to 1000"));
+    }
     state.with_catalog(move |c| Ok(Json(c.audit(q.episode.as_deref(), q.after, limit)?))).await
 }
 
@@ -825,13 +1009,44 @@ async fn users(
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NewUser {
-    /// Name.
+    /// Name: 1 to 64 of A-Z a-z 0-9 _ -.
+    #[schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64)]
     pub name: String,
     /// Role.
     pub role: Role,
+    /// Days the token works (1–3650; 180 by default).
+    #[serde(default)]
+    #[schema(minimum = 1, maximum = 3650)]
+    pub valid_days: Option<u32>,
 }
 
-#[utoipa::path(post, path = "/api/v1/users", tag = "users", request_body = NewUser, security(("token" = [])), responses((status = 201, description = "the new token, shown once"), (status = 403, description = "needs an admin", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a bad name or role", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+/// Body of `POST /api/v1/users/{name}/token`.
+#[derive(Debug, Clone, Default, Deserialize, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct Rekey {
+    /// A new role (the current one if absent).
+    pub role: Option<Role>,
+    /// Days the new token works (1–3650; 180 by default).
+    #[schema(minimum = 1, maximum = 3650)]
+    pub valid_days: Option<u32>,
+}
+
+/// A new token, shown once.
+#[derive(Serialize, ToSchema)]
+struct NewToken {
+    /// `<name>.<secret>`.
+    token: String,
+}
+
+/// Forgets the verified tokens of `name` (they are re-checked against the catalog anyway;
+/// this only frees the memory).
+fn forget(state: &Review, name: &str) {
+    if let Ok(mut cache) = state.verified.lock() {
+        cache.retain(|_, (n, _)| n != name);
+    }
+}
+
+#[utoipa::path(post, path = "/api/v1/users", tag = "users", request_body = NewUser, security(("token" = [])), responses((status = 201, description = "the new token, shown once", body = NewToken), (status = 403, description = "needs an admin", body = crate::http::ErrorBody), (status = 409, description = "the name exists: re-key with POST /api/v1/users/{name}/token", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a bad name, role or validity", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
 async fn create_user(
     State(state): State<SharedReview>,
     caller: Caller,
@@ -839,15 +1054,51 @@ async fn create_user(
 ) -> Result<Response, ApiError> {
     caller.require(Role::Admin)?;
     let Json(body) = body.map_err(json_rejection)?;
-    let name = body.name.clone();
+    let days = body.valid_days.unwrap_or(DEFAULT_TOKEN_DAYS);
+    let token = state
+        .with_catalog(move |c| add_user_for(c, &body.name, body.role, days, &caller.name))
+        .await?;
+    Ok((StatusCode::CREATED, Json(NewToken { token })).into_response())
+}
+
+#[utoipa::path(post, path = "/api/v1/users/{name}/token", tag = "users", params(("name" = String, Path, description = "user name", pattern = "^[A-Za-z0-9_-]{1,64}$")), request_body = Rekey, security(("token" = [])), responses((status = 201, description = "the new token, shown once; the old one no longer works", body = NewToken), (status = 403, description = "needs an admin", body = crate::http::ErrorBody), (status = 404, description = "no such user", body = crate::http::ErrorBody), (status = 415, description = "not JSON", body = crate::http::ErrorBody), (status = 422, description = "a bad role or validity", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+async fn rekey(
+    State(state): State<SharedReview>,
+    caller: Caller,
+    UrlPath(name): UrlPath<String>,
+    body: Result<Json<Rekey>, axum::extract::rejection::JsonRejection>,
+) -> Result<Response, ApiError> {
+    caller.require(Role::Admin)?;
+    check_name(&name)?;
+    let Json(body) = body.map_err(json_rejection)?;
+    let days = body.valid_days.unwrap_or(DEFAULT_TOKEN_DAYS);
+    let who = name.clone();
     let token =
-        state.with_catalog(move |c| add_user(c, &body.name, body.role, &caller.name)).await?;
-    // A re-keyed user's old token stops working at once (in this process; a `vrgps user
-    // add` from the command line takes effect at the next start).
-    if let Ok(mut cache) = state.verified.lock() {
-        cache.retain(|_, (n, _)| *n != name);
+        state.with_catalog(move |c| rekey_user(c, &who, body.role, days, &caller.name)).await?;
+    forget(&state, &name);
+    Ok((StatusCode::CREATED, Json(NewToken { token })).into_response())
+}
+
+#[utoipa::path(delete, path = "/api/v1/users/{name}", tag = "users", params(("name" = String, Path, description = "user name", pattern = "^[A-Za-z0-9_-]{1,64}$")), security(("token" = [])), responses((status = 204, description = "removed; their token no longer works"), (status = 403, description = "needs an admin", body = crate::http::ErrorBody), (status = 404, description = "no such user", body = crate::http::ErrorBody), (status = 400, description = "bad input", body = crate::http::ErrorBody), (status = 401, description = "no or unknown token", body = crate::http::ErrorBody)))]
+async fn delete_user(
+    State(state): State<SharedReview>,
+    caller: Caller,
+    UrlPath(name): UrlPath<String>,
+) -> Result<StatusCode, ApiError> {
+    caller.require(Role::Admin)?;
+    check_name(&name)?;
+    let who = name.clone();
+    state.with_catalog(move |c| remove_user(c, &who, &caller.name)).await?;
+    forget(&state, &name);
+    Ok(StatusCode::NO_CONTENT)
+}
+
+fn check_name(name: &str) -> Result<(), ApiError> {
+    if valid_name(name) {
+        Ok(())
+    } else {
+        Err(ApiError::bad_request("a user name is 1 to 64 of A-Z a-z 0-9 _ -"))
     }
-    Ok((StatusCode::CREATED, Json(serde_json::json!({"token": token}))).into_response())
 }
 
 fn json_rejection(e: axum::extract::rejection::JsonRejection) -> ApiError {
@@ -866,7 +1117,7 @@ fn json_rejection(e: axum::extract::rejection::JsonRejection) -> ApiError {
 #[derive(OpenApi)]
 #[openapi(
     info(title = "vrgps review API", description = "Find, inspect, accept and reject takes."),
-    paths(list, detail, review, add_range, bulk_review, frame_states, frame_preview, thumbnails, audit, stats, users, create_user),
+    paths(list, detail, review, add_range, bulk_review, frame_states, frame_preview, thumbnails, audit, stats, users, create_user, rekey, delete_user),
     components(schemas(crate::http::ErrorBody, crate::http::ErrorDetail, EpisodeSort, FrameStates, FrameState)),
     modifiers(&BearerToken)
 )]

@@ -433,10 +433,18 @@ async fn frame_ranges_bulk_decisions_and_users_check_roles() {
     let token = body["token"].as_str().expect("token").to_owned();
     let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&token), None, None).await;
     assert_eq!(s, StatusCode::OK, "the new token works");
-    // Re-keying carol: the old token stops working at once, the new one works.
-    let rekey = json!({"name": "carol", "role": "reviewer"});
-    let (_, _, body) =
-        call(&f.app, "POST", "/api/v1/users", Some(&f.admin), None, Some(rekey)).await;
+    // Adding carol again is refused; re-keying is explicit: the old token stops working
+    // at once, the new one works.
+    let again = json!({"name": "carol", "role": "admin"});
+    let (s, _, body) =
+        call(&f.app, "POST", "/api/v1/users", Some(&f.admin), None, Some(again)).await;
+    assert_eq!(s, StatusCode::CONFLICT, "no silent re-key: {body}");
+    let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&token), None, None).await;
+    assert_eq!(s, StatusCode::OK, "the refused add changed nothing");
+    let (s, _, body) =
+        call(&f.app, "POST", "/api/v1/users/carol/token", Some(&f.admin), None, Some(json!({})))
+            .await;
+    assert_eq!(s, StatusCode::CREATED, "{body}");
     let new_token = body["token"].as_str().expect("token").to_owned();
     let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&token), None, None).await;
     assert_eq!(s, StatusCode::UNAUTHORIZED, "the old token is revoked");
@@ -461,6 +469,184 @@ async fn frame_ranges_bulk_decisions_and_users_check_roles() {
     let (_, _, users) = call(&f.app, "GET", "/api/v1/users", Some(&f.admin), None, None).await;
     assert_eq!(users.as_array().map(Vec::len), Some(4));
     assert!(users.to_string().find("argon2").is_none(), "no hash leaves the server");
+    assert!(users[0]["expires_ns"].as_i64() > Some(0), "tokens expire: {users}");
+    // Removing carol: her token stops working; a second removal is 404.
+    let (s, _, _) =
+        call(&f.app, "DELETE", "/api/v1/users/carol", Some(&f.reviewer), None, None).await;
+    assert_eq!(s, StatusCode::FORBIDDEN);
+    let (s, _, body) =
+        call(&f.app, "DELETE", "/api/v1/users/carol", Some(&f.admin), None, None).await;
+    assert_eq!(s, StatusCode::NO_CONTENT, "{body}");
+    let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&new_token), None, None).await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED, "a removed user's token is dead");
+    let (s, _, _) = call(&f.app, "DELETE", "/api/v1/users/carol", Some(&f.admin), None, None).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+}
+
+#[tokio::test]
+async fn a_rekey_or_removal_from_the_command_line_takes_effect_at_the_next_request() {
+    let f = fixture();
+    let trim = json!({"kind": "trim", "first_frame": 1, "last_frame": 2});
+    let ranges = "/api/v1/episodes/rig-1-100-t001/ranges";
+    let bulk = json!({"filter": {"part_class": "drawer"}, "to": "in_review", "limit": 1});
+    // rob (a reviewer) is seen by the running server: his token is verified and cached.
+    let (s, _, body) =
+        call(&f.app, "POST", ranges, Some(&f.reviewer), Some("\"1\""), Some(trim.clone())).await;
+    assert_eq!(s, StatusCode::CREATED, "{body}");
+    // `vrgps user rekey rob --role annotator`, from another process: its own connection.
+    let mut cli = Catalog::open(&vrgps_storage::catalog_path(f._dir.path())).expect("catalog");
+    let new_token =
+        vrgps_server::review::rekey_user(&mut cli, "rob", Some(Role::Annotator), 30, "cli")
+            .expect("rekey");
+    for (method, uri, if_match, body) in [
+        ("POST", ranges, Some("\"2\""), Some(trim.clone())),
+        ("POST", "/api/v1/episodes/review", None, Some(bulk.clone())),
+        ("GET", "/api/v1/episodes", None, None),
+    ] {
+        let (s, _, out) = call(&f.app, method, uri, Some(&f.reviewer), if_match, body).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "the old token is revoked: {uri} {out}");
+    }
+    // The new token carries the new role.
+    let (s, _, _) =
+        call(&f.app, "POST", ranges, Some(&new_token), Some("\"2\""), Some(trim.clone())).await;
+    assert_eq!(s, StatusCode::FORBIDDEN, "an annotator does not trim");
+    let (s, _, _) =
+        call(&f.app, "POST", "/api/v1/episodes/review", Some(&new_token), None, Some(bulk)).await;
+    assert_eq!(s, StatusCode::FORBIDDEN, "an annotator makes no bulk decision");
+    // A role changed in place (same token) is the role of the next request.
+    let (s, _, _) = call(&f.app, "GET", "/api/v1/users", Some(&f.admin), None, None).await;
+    assert_eq!(s, StatusCode::OK);
+    vrgps_server::review::rekey_user(&mut cli, "alice", Some(Role::Reviewer), 30, "cli")
+        .expect("rekey");
+    let (s, _, _) = call(&f.app, "GET", "/api/v1/users", Some(&f.admin), None, None).await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED);
+    // `vrgps user remove ann-0`.
+    let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&f.annotator), None, None).await;
+    assert_eq!(s, StatusCode::OK);
+    vrgps_server::review::remove_user(&mut cli, "ann-0", "cli").expect("remove");
+    let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&f.annotator), None, None).await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED);
+    // An expired token: 401 saying so.
+    let (token, token_hash) = vrgps_server::review::new_token("old").expect("token");
+    let user = vrgps_storage::User {
+        name: "old".into(),
+        role: Role::Admin,
+        token_hash,
+        created_ns: 1,
+        expires_ns: Some(2),
+    };
+    cli.create_user(&user, "test").expect("db").expect("create");
+    let (s, _, body) = call(&f.app, "GET", "/api/v1/episodes", Some(&token), None, None).await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED);
+    assert!(body["error"]["message"].as_str().is_some_and(|m| m.contains("expired")), "{body}");
+    // Every change is in the log, and the log is intact.
+    let report = cli.verify_audit(None).expect("verify");
+    assert!(report.ok(), "{report:?}");
+}
+
+/// A request from `client`, with `token`.
+async fn from(
+    app: &Router,
+    client: std::net::SocketAddr,
+    token: &str,
+) -> (StatusCode, Value, Option<String>) {
+    let mut req = Request::builder()
+        .uri("/api/v1/episodes?limit=1")
+        .header(header::AUTHORIZATION, format!("Bearer {token}"))
+        .body(Body::empty())
+        .expect("request");
+    req.extensions_mut().insert(axum::extract::ConnectInfo(client));
+    let res = app.clone().oneshot(req).await.expect("response");
+    let status = res.status();
+    let retry =
+        res.headers().get(header::RETRY_AFTER).map(|v| v.to_str().expect("ascii").to_owned());
+    let bytes = res.into_body().collect().await.expect("body").to_bytes();
+    (status, serde_json::from_slice(&bytes).unwrap_or(Value::Null), retry)
+}
+
+#[tokio::test]
+async fn wrong_secrets_are_limited_per_client_and_argon2_runs_two_at_a_time() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
+    let good = add_user(&mut c, "rob", Role::Reviewer, "test").expect("user");
+    drop(c);
+    let review = Arc::new(Review::open(dir.path()).expect("review"));
+    let app = router().with_state(review.clone());
+    let wrong = "rob.AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA";
+    let mallory: std::net::SocketAddr = "10.0.0.66:5000".parse().expect("addr");
+    for k in 0..vrgps_server::review::MAX_FAILURES {
+        let (s, _, _) = from(&app, mallory, wrong).await;
+        assert_eq!(s, StatusCode::UNAUTHORIZED, "failure {k}");
+    }
+    // Now even the right token from that client waits; Argon2 is not run for it.
+    let (s, body, retry) = from(&app, mallory, &good).await;
+    assert_eq!(s, StatusCode::TOO_MANY_REQUESTS, "{body}");
+    let wait: u64 = retry.expect("Retry-After").parse().expect("seconds");
+    assert!((1..=60).contains(&wait), "{wait}");
+    assert!(body["error"]["message"].as_str().is_some_and(|m| m.contains("wait")), "{body}");
+    // Another client is not held up.
+    let (s, _, _) = from(&app, "10.0.0.7:5000".parse().expect("addr"), &good).await;
+    assert_eq!(s, StatusCode::OK);
+    // 24 wrong secrets at once from 24 clients: never more than two Argon2 runs at a time.
+    let tasks: Vec<_> = (0..24)
+        .map(|k| {
+            let app = app.clone();
+            let client: std::net::SocketAddr = format!("10.1.0.{k}:5000").parse().expect("addr");
+            tokio::spawn(async move { from(&app, client, wrong).await.0 })
+        })
+        .collect();
+    for t in tasks {
+        assert_eq!(t.await.expect("task"), StatusCode::UNAUTHORIZED);
+    }
+    let peak = review.peak_verifications();
+    assert!(
+        (1..=vrgps_server::review::MAX_CONCURRENT_VERIFICATIONS).contains(&peak),
+        "at most {} at once, saw {peak}",
+        vrgps_server::review::MAX_CONCURRENT_VERIFICATIONS
+    );
+}
+
+#[tokio::test]
+async fn a_bulk_decision_moves_up_to_its_documented_thousand() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
+    for i in 0..620u32 {
+        let id = format!("rig-1-200-t{i:04}");
+        let facts = EpisodeFacts {
+            episode_id: id.clone(),
+            rig: "rig-1".into(),
+            take: i + 1,
+            object_id: "obj-0".into(),
+            part_class: "lid".into(),
+            view_index: 0,
+            annotator: "ann-0".into(),
+            camera_serial: String::new(),
+            headset_device: String::new(),
+            started_host_ns: 1_800_000_000_000_000_000 + i64::from(i),
+            calibration_id: String::new(),
+        };
+        let file = format!("episodes/rig-1/{id}.mcap");
+        c.begin(&facts, &file).expect("begin");
+        let finished = Finished {
+            path: file.clone().into(),
+            size_bytes: 1,
+            sha256: "00".into(),
+            stats: EpisodeStats { frames: 10, messages: 30, first_ns: None, last_ns: None },
+        };
+        c.finish(&id, "complete", "pinch", &file, &finished, None).expect("finish");
+    }
+    let rob = add_user(&mut c, "rob", Role::Reviewer, "test").expect("user");
+    drop(c);
+    let app = router().with_state(Arc::new(Review::open(dir.path()).expect("review")));
+    let bulk = json!({"filter": {}, "to": "in_review", "limit": 1000});
+    let (s, _, result) =
+        call(&app, "POST", "/api/v1/episodes/review", Some(&rob), None, Some(bulk)).await;
+    assert_eq!(s, StatusCode::OK, "{result}");
+    assert_eq!(result["changed"].as_array().map(Vec::len), Some(620), "all of them, not 500");
+    let over = json!({"filter": {}, "to": "in_review", "limit": 1001});
+    let (s, _, _) =
+        call(&app, "POST", "/api/v1/episodes/review", Some(&rob), None, Some(over)).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
 }
 
 #[tokio::test]
@@ -506,6 +692,40 @@ async fn the_openapi_document_lists_every_route_and_the_token_scheme() {
         assert!(paths.contains(&p), "{p} missing from {paths:?}");
     }
     assert_eq!(doc["components"]["securitySchemes"]["token"]["scheme"], "bearer");
+    // The limits the handlers enforce are in the document.
+    let param = |path: &str, method: &str, name: &str| -> Value {
+        doc["paths"][path][method]["parameters"]
+            .as_array()
+            .and_then(|ps| ps.iter().find(|p| p["name"] == name).cloned())
+            .unwrap_or_else(|| panic!("{method} {path} has no parameter {name}"))
+    };
+    let id = param("/api/v1/episodes/{id}", "get", "id");
+    assert_eq!(id["schema"]["pattern"], "^[A-Za-z0-9_-]{1,64}$", "{id}");
+    let if_match = param("/api/v1/episodes/{id}/review", "post", "If-Match");
+    assert_eq!(if_match["schema"]["pattern"], "^(W/)?\"[0-9]+\"$", "{if_match}");
+    let limit = param("/api/v1/episodes", "get", "limit");
+    assert_eq!(
+        (limit["schema"]["minimum"].as_f64(), limit["schema"]["maximum"].as_f64()),
+        (Some(1.0), Some(500.0)),
+        "{limit}"
+    );
+    let review = param("/api/v1/episodes", "get", "review");
+    let review_schema = review["schema"].to_string();
+    assert!(
+        review_schema.contains("ReviewState") || review_schema.contains("needs_rerecord"),
+        "the review filter is the enum: {review}"
+    );
+    let audit_limit = param("/api/v1/audit", "get", "limit");
+    assert_eq!(audit_limit["schema"]["maximum"].as_f64(), Some(1000.0), "{audit_limit}");
+    let width = param("/api/v1/episodes/{id}/thumbnails.jpg", "get", "width");
+    assert_eq!(width["schema"]["minimum"].as_f64(), Some(16.0), "{width}");
+    let schemas = &doc["components"]["schemas"];
+    assert_eq!(schemas["NewUser"]["properties"]["name"]["pattern"], "^[A-Za-z0-9_-]{1,64}$");
+    assert_eq!(schemas["BulkBody"]["properties"]["limit"]["maximum"].as_f64(), Some(1000.0));
+    assert_eq!(schemas["RangeBody"]["properties"]["comment"]["maxLength"].as_u64(), Some(2000));
+    assert!(
+        paths.contains(&"/api/v1/users/{name}/token") && paths.contains(&"/api/v1/users/{name}")
+    );
     assert!(doc["components"]["schemas"]["EpisodeSummary"]["properties"]["qa_score"].is_object());
     // Every reference resolves.
     fn refs(v: &Value, out: &mut Vec<String>) {

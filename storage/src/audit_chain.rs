@@ -50,8 +50,7 @@ pub(crate) fn row_hash(prev: &[u8; 32], row: &AuditRow) -> [u8; 32] {
     h.update(prev);
     h.update(row.seq.to_le_bytes());
     h.update(row.at_ns.to_le_bytes());
-    for field in [Some(row.user.as_str()), Some(row.action.as_str()), row.episode_id.as_deref()]
-    {
+    for field in [Some(row.user.as_str()), Some(row.action.as_str()), row.episode_id.as_deref()] {
         match field {
             Some(s) => {
                 h.update([1]);
@@ -171,14 +170,13 @@ pub(crate) fn verify(
     let mut replay: HashMap<String, Replayed> = HashMap::new();
     let mut user_replay: BTreeMap<String, (i64, Option<(String, Option<String>)>)> =
         BTreeMap::new();
-    let problem = |seq: Option<i64>, episode: Option<&str>, user: Option<&str>, what: String| {
-        AuditProblem {
+    let problem =
+        |seq: Option<i64>, episode: Option<&str>, user: Option<&str>, what: String| AuditProblem {
             seq,
             episode_id: episode.map(str::to_owned),
             user: user.map(str::to_owned),
             what,
-        }
-    };
+        };
     for row in rows {
         count += 1;
         if row.seq != last_seq + 1 {
@@ -376,14 +374,7 @@ pub(crate) fn verify(
         }
     }
     problems.sort_by_key(|p| p.seq.unwrap_or(i64::MAX));
-    AuditReport {
-        rows: count,
-        head: AuditHead {
-            seq: last_seq,
-            hash: hex(&prev),
-        },
-        problems,
-    }
+    AuditReport { rows: count, head: AuditHead { seq: last_seq, hash: hex(&prev) }, problems }
 }
 
 fn replay_row(

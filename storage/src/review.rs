@@ -688,10 +688,11 @@ impl Catalog {
         by: &str,
     ) -> Result<Result<(), ReviewError>, StorageError> {
         let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let exists: bool =
-            tx.query_row("SELECT EXISTS (SELECT 1 FROM users WHERE name = ?1)", [&user.name], |r| {
-                r.get(0)
-            })?;
+        let exists: bool = tx.query_row(
+            "SELECT EXISTS (SELECT 1 FROM users WHERE name = ?1)",
+            [&user.name],
+            |r| r.get(0),
+        )?;
         if exists {
             return Ok(Err(ReviewError::UserExists(user.name.clone())));
         }
@@ -769,7 +770,10 @@ impl Catalog {
         let head = self
             .conn()
             .query_row("SELECT seq, hash FROM audit ORDER BY seq DESC LIMIT 1", [], |r| {
-                Ok(AuditHead { seq: r.get(0)?, hash: r.get::<_, Option<String>>(1)?.unwrap_or_default() })
+                Ok(AuditHead {
+                    seq: r.get(0)?,
+                    hash: r.get::<_, Option<String>>(1)?.unwrap_or_default(),
+                })
             })
             .optional()?;
         Ok(head.unwrap_or(AuditHead { seq: 0, hash: audit_chain::hex(&audit_chain::GENESIS) }))
@@ -779,7 +783,10 @@ impl Catalog {
     /// user against what the log says (`storage/src/audit_chain.rs`); `expected` is a head
     /// seen before that must still be in the chain. Reads in one transaction, so it sees
     /// one state of the catalog.
-    pub fn verify_audit(&mut self, expected: Option<&AuditHead>) -> Result<AuditReport, StorageError> {
+    pub fn verify_audit(
+        &mut self,
+        expected: Option<&AuditHead>,
+    ) -> Result<AuditReport, StorageError> {
         let tx = self.conn_mut().transaction()?;
         let assigned: i64 = tx
             .query_row("SELECT seq FROM sqlite_sequence WHERE name = 'audit'", [], |r| r.get(0))
@@ -1190,15 +1197,18 @@ mod tests {
             .expect("edit");
         let p = problems(&mut c);
         assert!(
-            p.iter().any(|(s, w)| *s == Some(2)
-                && w.contains("episode ep-000: review state is accepted")),
+            p.iter()
+                .any(|(s, w)| *s == Some(2)
+                    && w.contains("episode ep-000: review state is accepted")),
             "{p:?}"
         );
 
         // A user made admin behind the log's back, and a swapped token hash.
         let (_d, mut c) = reviewed();
         c.conn().execute("UPDATE users SET role = 'admin' WHERE name = 'ann'", []).expect("edit");
-        c.conn().execute("UPDATE users SET token_hash = 'h9' WHERE name = 'rev'", []).expect("edit");
+        c.conn()
+            .execute("UPDATE users SET token_hash = 'h9' WHERE name = 'rev'", [])
+            .expect("edit");
         let p = problems(&mut c);
         assert!(p.iter().any(|(s, w)| *s == Some(5) && w.contains("user ann: role")), "{p:?}");
         assert!(p.iter().any(|(s, w)| *s == Some(6) && w.contains("user rev: the token")), "{p:?}");

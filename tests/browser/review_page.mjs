@@ -20,6 +20,9 @@ try {
   const errors = [];
   page.on("pageerror", (e) => errors.push(String(e)));
   await page.goto(base + "/");
+  // Before logging in only the login form shows (not the queue panel).
+  await page.waitForSelector("#login:not([hidden])");
+  result.app_visible_at_login = await page.locator("#app").isVisible();
   await page.fill("#token", token);
   await page.click("#login-form button[type=submit]");
   await page.waitForSelector("#queue tr.row");
@@ -53,6 +56,7 @@ try {
     return { red, yellow };
   });
   result.checks = await page.locator("#checks li").count();
+  result.check_texts = await page.locator("#checks li").allTextContents();
   // The contact strip under the thumbnails: one cell per frame, coloured by its state.
   await page.waitForFunction(() => document.querySelectorAll("#contact span").length > 0);
   result.contact_cells = await page.locator("#contact").evaluate((el) => {
@@ -61,8 +65,15 @@ try {
     return n;
   });
   result.frame_state = await page.textContent("#frame-state");
-  await page.fill("#reason", "lid slips out of the hand");
-  await page.click("#reject");
+  // `r` without a reason asks for one and focuses the field without typing into it;
+  // the reason typed, Enter rejects.
+  await page.locator("#frame").click();
+  await page.keyboard.press("r");
+  await page.waitForFunction(() => document.activeElement === document.getElementById("reason"));
+  result.reason_after_r = await page.inputValue("#reason");
+  result.error_after_r = await page.textContent("#error");
+  await page.keyboard.type("lid slips out of the hand");
+  await page.keyboard.press("Enter");
   try {
     await page.waitForFunction(() => [...document.querySelectorAll("#audit li")]
       .some((li) => li.textContent.includes("→ rejected (lid slips out of the hand)")));
