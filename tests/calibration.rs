@@ -88,7 +88,8 @@ fn a_recorded_calibration_session_is_solved_stored_and_used() {
     let db = rusqlite::Connection::open(server.data_path().join("catalog.sqlite")).expect("db");
     let (used, summary): (String, String) = db
         .query_row(
-            "SELECT calibration_id, label_summary FROM episodes WHERE part_class != 'calibration'",
+            "SELECT calibration_id, summary FROM episodes JOIN episode_labels ON episode_id = id \
+             WHERE part_class != 'calibration'",
             [],
             |r| Ok((r.get(0)?, r.get(1)?)),
         )

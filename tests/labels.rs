@@ -59,7 +59,8 @@ fn labelled(server: &RunningServer, count: usize) -> Vec<(String, PathBuf, Strin
             rusqlite::Connection::open(data.join("catalog.sqlite"))
                 .and_then(|db| {
                     let mut q = db.prepare(
-                        "SELECT id, file_path, part_class, label_summary FROM episodes \
+                        "SELECT id, file_path, part_class, summary FROM episodes \
+                 JOIN episode_labels ON episode_id = id \
                  WHERE labelled_ns IS NOT NULL ORDER BY started_ns",
                     )?;
                     q.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))?

@@ -1,7 +1,11 @@
-//! The review API at scale: with 10,000 episodes in the catalog, a filtered page of the
-//! queue through the router (auth, SQLite, JSON), and a frame preview (JPEG decode, the
-//! overlay drawn, JPEG encode) of an 848×480 frame. Prints p50 and p99 over many requests
-//! (the targets are p99 figures, which criterion does not report).
+//! The review API at scale: with 10,000 episodes in the catalog, each with the label
+//! summary the real labeller wrote for a simulated lid take (`data/label-summary.json`,
+//! 3.3 KB, from `vrgps relabel` of a `vrgps demo` take), a tenth of them decided with a
+//! reason: a filtered page of the queue through the router (auth, SQLite, JSON) for each
+//! kind of filter, the stats, 64 wrong secrets at once (the memory Argon2 takes), and a
+//! frame preview (JPEG decode, the overlay drawn, JPEG encode) of an 848×480 frame.
+//! Prints p50 and p99 over many requests (the targets are p99 figures, which criterion does
+//! not report).
 
 #![allow(clippy::print_stdout)]
 
@@ -17,9 +21,24 @@ use vrgps_geometry::CameraModel;
 use vrgps_protocol::{ColourEncoding, ColourImage, PartClass};
 use vrgps_server::review::{Review, add_user, router};
 use vrgps_sim::{RenderedFrame, Renderer, d435_colour, framed_scene};
-use vrgps_storage::{Catalog, EpisodeFacts, EpisodeStats, Finished, LabelRecord, Role};
+use vrgps_storage::{
+    Catalog, Decision, EpisodeFacts, EpisodeStats, Finished, LabelRecord, ReviewState, Role,
+};
 
 const EPISODES: usize = 10_000;
+
+/// A real label summary, as the server stores it.
+const LABEL_SUMMARY: &str = include_str!("data/label-summary.json");
+
+/// A field of `/proc/self/status`, KiB.
+fn status_kib(field: &str) -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix(field))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0)
+}
 
 fn percentiles(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
@@ -60,13 +79,23 @@ fn main() {
         let record = LabelRecord {
             size_bytes: 1,
             sha256: "00",
-            summary_json: "{}",
+            summary_json: LABEL_SUMMARY,
             labelled_ns: 1,
             qa_score: score,
             qa_flags: if i % 7 == 0 { "static,segmentation" } else { "" },
             dropped_frames: 0,
         };
         c.set_labels(&id, &record).expect("labels");
+        // A tenth decided, half of those rejected with a reason.
+        if i % 10 == 3 {
+            let (to, reason) = if i % 20 == 3 {
+                (ReviewState::Rejected, Some("hand covers the lid"))
+            } else {
+                (ReviewState::Accepted, None)
+            };
+            let d = Decision { to, expected_version: 1, user: "rob", reason, at_ns: 1 };
+            c.decide(&id, &d).expect("db").expect("decide");
+        }
     }
     let token = add_user(&mut c, "rob", Role::Reviewer, "bench").expect("user");
     drop(c);
@@ -78,6 +107,10 @@ fn main() {
         "/api/v1/episodes?limit=50&part_class=drawer&min_qa=0.2&max_qa=0.8",
         "/api/v1/episodes?limit=50&review=new&flag=segmentation",
         "/api/v1/episodes?limit=50&annotator=ann-3&sort=newest",
+        "/api/v1/episodes?limit=50&review=rejected&text=covers",
+        "/api/v1/episodes?limit=50&rig=rig-2&from_ns=1797000100000000000&to_ns=1797000400000000000",
+        "/api/v1/episodes?limit=50&object=obj-7&sort=newest",
+        "/api/v1/stats",
     ];
     for q in queries {
         let mut times = Vec::new();
@@ -92,7 +125,7 @@ fn main() {
             assert!(res.status().is_success());
             let body = runtime.block_on(res.into_body().collect()).expect("body").to_bytes();
             let elapsed = t.elapsed().as_secs_f64() * 1e3;
-            assert!(body.len() > 100);
+            assert!(body.len() > 100, "{q}: {}", String::from_utf8_lossy(&body));
             // The first requests verify the token (Argon2) and warm the caches.
             if k >= 200 {
                 times.push(elapsed);
@@ -101,6 +134,40 @@ fn main() {
         let (p50, p99) = percentiles(times);
         println!("review/list/10k_episodes {q}: p50 {p50:.2} ms, p99 {p99:.2} ms");
     }
+
+    // 64 wrong secrets for a real name at once: Argon2's memory, bounded by the permits.
+    // Resetting the high-water mark needs /proc/self/clear_refs (Linux); without it the
+    // figure is the whole run's peak, said so.
+    let reset = std::fs::write("/proc/self/clear_refs", "5").is_ok();
+    let rss_before = status_kib("VmRSS:");
+    eprintln!(
+        "before: RSS {} MiB, high-water mark {} MiB (reset: {reset})",
+        rss_before / 1024,
+        status_kib("VmHWM:") / 1024
+    );
+    let wrong = "rob.AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA";
+    let t = Instant::now();
+    runtime.block_on(async {
+        let tasks: Vec<_> = (0..64)
+            .map(|_| {
+                let req = Request::builder()
+                    .uri("/api/v1/episodes?limit=1")
+                    .header(header::AUTHORIZATION, format!("Bearer {wrong}"))
+                    .body(Body::empty())
+                    .expect("request");
+                tokio::spawn(app.clone().oneshot(req))
+            })
+            .collect();
+        for task in tasks {
+            let res = task.await.expect("task").expect("response");
+            assert_eq!(res.status(), 401);
+        }
+    });
+    let peak_mib = status_kib("VmHWM:").saturating_sub(rss_before) as f64 / 1024.0;
+    println!(
+        "review/auth/64_wrong_secrets_at_once: {:.2} s, peak RSS +{peak_mib:.0} MiB",
+        t.elapsed().as_secs_f64()
+    );
 
     // A frame preview: decode an 848×480 JPEG, draw the overlay, encode.
     let renderer = Renderer::new(d435_colour(848, 480));

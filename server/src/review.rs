@@ -37,7 +37,7 @@ use vrgps_storage::{
 
 use crate::http::ApiError;
 
-/// Argon2 verifications at once: each costs ~19 MiB and ~25 ms of a core.
+/// Argon2 verifications at once (worker threads): each costs ~19 MiB and ~25 ms of a core.
 pub const MAX_CONCURRENT_VERIFICATIONS: usize = 2;
 /// Failed token checks a client may make within [`FAILURE_WINDOW`] before it gets 429.
 pub const MAX_FAILURES: u32 = 10;
@@ -47,6 +47,70 @@ pub const FAILURE_WINDOW: std::time::Duration = std::time::Duration::from_secs(6
 pub const DEFAULT_TOKEN_DAYS: u32 = 180;
 /// The longest a token may be made to work, days.
 pub const MAX_TOKEN_DAYS: u32 = 3650;
+
+/// One token to check against its stored hash.
+struct VerifyJob {
+    hash: String,
+    secret: String,
+    reply: tokio::sync::oneshot::Sender<bool>,
+}
+
+/// The Argon2 workers: [`MAX_CONCURRENT_VERIFICATIONS`] threads fed by a bounded queue. At
+/// most that many verifications run at once, and each worker reuses its own 19 MiB (spread
+/// over the blocking pool's many threads, glibc kept a freed block per thread: 64 wrong
+/// secrets at once held 1.1 GiB).
+struct Verifier {
+    jobs: tokio::sync::mpsc::Sender<VerifyJob>,
+    /// Verifications running now, and the most there have been at once.
+    counts: Arc<(std::sync::atomic::AtomicUsize, std::sync::atomic::AtomicUsize)>,
+}
+
+impl Verifier {
+    fn start() -> Verifier {
+        let (jobs, rx) = tokio::sync::mpsc::channel::<VerifyJob>(64);
+        let rx = Arc::new(Mutex::new(rx));
+        let counts: Arc<(std::sync::atomic::AtomicUsize, std::sync::atomic::AtomicUsize)> =
+            Arc::default();
+        for k in 0..MAX_CONCURRENT_VERIFICATIONS {
+            let (rx, counts) = (rx.clone(), counts.clone());
+            let spawned =
+                std::thread::Builder::new().name(format!("argon2-{k}")).spawn(move || {
+                    use std::sync::atomic::Ordering::Relaxed;
+                    loop {
+                        // The lock is held only while waiting for the next job.
+                        let job = match rx.lock() {
+                            Ok(mut rx) => rx.blocking_recv(),
+                            Err(_) => None,
+                        };
+                        let Some(job) = job else { return };
+                        let running = counts.0.fetch_add(1, Relaxed) + 1;
+                        counts.1.fetch_max(running, Relaxed);
+                        let ok = PasswordHash::new(&job.hash)
+                            .map(|h| {
+                                Argon2::default().verify_password(job.secret.as_bytes(), &h).is_ok()
+                            })
+                            .unwrap_or(false);
+                        counts.0.fetch_sub(1, Relaxed);
+                        let _ = job.reply.send(ok);
+                    }
+                });
+            if let Err(e) = spawned {
+                tracing::error!("cannot start an Argon2 worker: {e}");
+            }
+        }
+        Verifier { jobs, counts }
+    }
+
+    /// Whether `secret` matches the PHC string `hash`.
+    async fn verify(&self, hash: String, secret: String) -> Result<bool, ApiError> {
+        let (reply, answer) = tokio::sync::oneshot::channel();
+        self.jobs
+            .send(VerifyJob { hash, secret, reply })
+            .await
+            .map_err(|_| ApiError::internal("the Argon2 workers stopped"))?;
+        answer.await.map_err(|_| ApiError::internal("an Argon2 worker stopped"))
+    }
+}
 
 /// Failed token checks of one client in its current window.
 struct Failures {
@@ -61,9 +125,7 @@ pub struct Review {
     data_dir: PathBuf,
     /// SHA-256 of a token → its user and the stored hash it verified against.
     verified: Mutex<HashMap<[u8; 32], (String, String)>>,
-    verifications: tokio::sync::Semaphore,
-    /// Argon2 verifications running now, and the most there have been at once.
-    verifying: (std::sync::atomic::AtomicUsize, std::sync::atomic::AtomicUsize),
+    verifier: Verifier,
     failures: Mutex<HashMap<std::net::IpAddr, Failures>>,
     /// The previews of the episodes looked at last, newest last.
     previews: Mutex<Vec<(String, Arc<Preview>)>>,
@@ -80,8 +142,7 @@ impl Review {
             catalog: Mutex::new(catalog),
             data_dir: data_dir.to_owned(),
             verified: Mutex::new(HashMap::new()),
-            verifications: tokio::sync::Semaphore::new(MAX_CONCURRENT_VERIFICATIONS),
-            verifying: Default::default(),
+            verifier: Verifier::start(),
             failures: Mutex::new(HashMap::new()),
             previews: Mutex::new(Vec::new()),
         })
@@ -96,7 +157,7 @@ impl Review {
     /// The most Argon2 verifications that have run at once (at most
     /// [`MAX_CONCURRENT_VERIFICATIONS`]).
     pub fn peak_verifications(&self) -> usize {
-        self.verifying.1.load(std::sync::atomic::Ordering::Relaxed)
+        self.verifier.counts.1.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// If `client` has used up its failed checks: the seconds until it may try again.
@@ -374,24 +435,7 @@ impl FromRequestParts<SharedReview> for Caller {
         if known {
             return Ok(Caller { name: user.name, role: user.role });
         }
-        let permit = state
-            .verifications
-            .acquire()
-            .await
-            .map_err(|e| ApiError::internal(format!("verification permits: {e}")))?;
-        let hash = user.token_hash.clone();
-        let (running, peak) = &state.verifying;
-        let now_running = running.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        peak.fetch_max(now_running, std::sync::atomic::Ordering::Relaxed);
-        let ok = tokio::task::spawn_blocking(move || {
-            PasswordHash::new(&hash)
-                .map(|h| Argon2::default().verify_password(secret.as_bytes(), &h).is_ok())
-                .unwrap_or(false)
-        })
-        .await;
-        running.fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
-        drop(permit);
-        let ok = ok.map_err(|e| ApiError::internal(format!("verify: {e}")))?;
+        let ok = state.verifier.verify(user.token_hash.clone(), secret).await?;
         if !ok {
             return Err(refuse("unknown token"));
         }

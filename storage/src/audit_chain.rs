@@ -142,6 +142,10 @@ pub fn credential_digest(token_hash: &str) -> String {
     hex(&Sha256::digest(token_hash.as_bytes()).into())
 }
 
+/// A user as the log leaves them: the row that last changed them, and their role and
+/// credential digest (none once removed).
+type UserReplayed = (i64, Option<(String, Option<String>)>);
+
 #[derive(Default)]
 struct Replayed {
     state: Option<String>,
@@ -168,8 +172,7 @@ pub(crate) fn verify(
     let mut count = 0u64;
     let mut expected_found = expected.is_none_or(|h| h.seq == 0);
     let mut replay: HashMap<String, Replayed> = HashMap::new();
-    let mut user_replay: BTreeMap<String, (i64, Option<(String, Option<String>)>)> =
-        BTreeMap::new();
+    let mut user_replay: BTreeMap<String, UserReplayed> = BTreeMap::new();
     let problem =
         |seq: Option<i64>, episode: Option<&str>, user: Option<&str>, what: String| AuditProblem {
             seq,
@@ -380,7 +383,7 @@ pub(crate) fn verify(
 fn replay_row(
     row: &AuditRow,
     episodes: &mut HashMap<String, Replayed>,
-    users: &mut BTreeMap<String, (i64, Option<(String, Option<String>)>)>,
+    users: &mut BTreeMap<String, UserReplayed>,
 ) {
     let detail: serde_json::Value = serde_json::from_str(&row.detail).unwrap_or_default();
     let text = |k: &str| detail.get(k).and_then(|v| v.as_str()).map(str::to_owned);

@@ -123,7 +123,8 @@ CREATE INDEX episodes_queue ON episodes (IFNULL(qa_score, 2.0), id)
     WHERE state IN ('complete', 'incomplete', 'recovered');
 CREATE INDEX episodes_newest ON episodes (CAST(started_ns AS REAL), id)
     WHERE state IN ('complete', 'incomplete', 'recovered');
-CREATE INDEX episodes_by_annotator ON episodes (annotator, started_ns);
+CREATE INDEX episodes_by_annotator ON episodes (annotator, started_ns, state);
+CREATE INDEX episodes_by_class_review ON episodes (part_class, review_state, state);
 DROP TRIGGER audit_is_append_only_update;
 ALTER TABLE audit ADD COLUMN hash TEXT;
 ALTER TABLE users ADD COLUMN expires_ns INTEGER;
@@ -258,6 +259,10 @@ impl Catalog {
             tx.pragma_update(None, "user_version", i + 1)?;
             tx.commit()?;
         }
+        // Table statistics for the query planner, refreshed where they are missing or stale
+        // (SQLite's advice for long-lived connections; `set_labels` refreshes them as the
+        // catalog grows). Without them the queue's orders would not use their indexes.
+        conn.execute_batch("PRAGMA optimize=0x10002;")?;
         Ok(Catalog { conn })
     }
 
@@ -352,6 +357,8 @@ impl Catalog {
             params![id, labels.summary_json],
         )?;
         tx.commit()?;
+        // Cheap unless the tables grew enough for new statistics to matter.
+        self.conn.execute_batch("PRAGMA optimize;")?;
         Ok(())
     }
 

@@ -849,8 +849,9 @@ impl Catalog {
             })?
             .collect::<Result<_, _>>()?;
         let mut stmt = self.conn().prepare_cached(&format!(
-            "SELECT annotator, date(started_ns / 1000000000, 'unixepoch') AS day, COUNT(*) \
-             FROM episodes WHERE {finished} GROUP BY annotator, day ORDER BY day, annotator"
+            "SELECT annotator, date(d * 86400, 'unixepoch'), n FROM (SELECT annotator, \
+             started_ns / 86400000000000 AS d, COUNT(*) AS n FROM episodes WHERE {finished} \
+             GROUP BY annotator, d) ORDER BY d, annotator"
         ))?;
         stats.per_annotator_per_day = stmt
             .query_map([], |r| {
