@@ -26,30 +26,11 @@ struct Fixture {
 fn fixture() -> Fixture {
     let dir = tempfile::tempdir().expect("tempdir");
     let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
-    for i in 0..6 {
+    for i in 0..6u32 {
         let id = format!("rig-1-100-t{i:03}");
-        let facts = EpisodeFacts {
-            episode_id: id.clone(),
-            rig: "rig-1".into(),
-            take: i + 1,
-            object_id: format!("obj-{}", i % 3),
-            part_class: if i % 2 == 0 { "lid" } else { "drawer" }.into(),
-            view_index: 0,
-            annotator: format!("ann-{}", i % 2),
-            camera_serial: String::new(),
-            headset_device: String::new(),
-            started_host_ns: 1_800_000_000_000_000_000 + i64::from(i) * 1_000_000_000,
-            calibration_id: String::new(),
-        };
-        let file = format!("episodes/rig-1/{id}.mcap");
-        c.begin(&facts, &file).expect("begin");
-        let finished = Finished {
-            path: file.clone().into(),
-            size_bytes: 1,
-            sha256: "00".into(),
-            stats: EpisodeStats { frames: 100, messages: 300, first_ns: None, last_ns: None },
-        };
-        c.finish(&id, "complete", "pinch", &file, &finished, None).expect("finish");
+        let class = if i % 2 == 0 { "lid" } else { "drawer" };
+        let started = 1_800_000_000_000_000_000 + i64::from(i) * 1_000_000_000;
+        finished_take(&mut c, &id, i + 1, class, &format!("ann-{}", i % 2), started);
         let record = LabelRecord {
             size_bytes: 1,
             sha256: "00",
@@ -67,6 +48,32 @@ fn fixture() -> Fixture {
     drop(c);
     let review = Arc::new(Review::open(dir.path()).expect("review"));
     Fixture { _dir: dir, app: router().with_state(review), admin, reviewer, annotator }
+}
+
+/// A finished take of 100 frames in `c`: object `obj-<take % 3>`.
+fn finished_take(c: &mut Catalog, id: &str, take: u32, class: &str, annotator: &str, started: i64) {
+    let facts = EpisodeFacts {
+        episode_id: id.into(),
+        rig: "rig-1".into(),
+        take,
+        object_id: format!("obj-{}", (take - 1) % 3),
+        part_class: class.into(),
+        view_index: 0,
+        annotator: annotator.into(),
+        camera_serial: String::new(),
+        headset_device: String::new(),
+        started_host_ns: started,
+        calibration_id: String::new(),
+    };
+    let file = format!("episodes/rig-1/{id}.mcap");
+    c.begin(&facts, &file).expect("begin");
+    let finished = Finished {
+        path: file.clone().into(),
+        size_bytes: 1,
+        sha256: "00".into(),
+        stats: EpisodeStats { frames: 100, messages: 300, first_ns: None, last_ns: None },
+    };
+    c.finish(id, "complete", "pinch", &file, &finished, None).expect("finish");
 }
 
 async fn call(
@@ -611,29 +618,8 @@ async fn a_bulk_decision_moves_up_to_its_documented_thousand() {
     let dir = tempfile::tempdir().expect("tempdir");
     let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
     for i in 0..620u32 {
-        let id = format!("rig-1-200-t{i:04}");
-        let facts = EpisodeFacts {
-            episode_id: id.clone(),
-            rig: "rig-1".into(),
-            take: i + 1,
-            object_id: "obj-0".into(),
-            part_class: "lid".into(),
-            view_index: 0,
-            annotator: "ann-0".into(),
-            camera_serial: String::new(),
-            headset_device: String::new(),
-            started_host_ns: 1_800_000_000_000_000_000 + i64::from(i),
-            calibration_id: String::new(),
-        };
-        let file = format!("episodes/rig-1/{id}.mcap");
-        c.begin(&facts, &file).expect("begin");
-        let finished = Finished {
-            path: file.clone().into(),
-            size_bytes: 1,
-            sha256: "00".into(),
-            stats: EpisodeStats { frames: 10, messages: 30, first_ns: None, last_ns: None },
-        };
-        c.finish(&id, "complete", "pinch", &file, &finished, None).expect("finish");
+        let started = 1_800_000_000_000_000_000 + i64::from(i);
+        finished_take(&mut c, &format!("rig-1-200-t{i:04}"), i + 1, "lid", "ann-0", started);
     }
     let rob = add_user(&mut c, "rob", Role::Reviewer, "test").expect("user");
     drop(c);

@@ -1165,44 +1165,44 @@ mod tests {
         assert_eq!((report.rows, report.head.seq), (6, 6));
         assert_eq!(c.review_stats().expect("stats").audit_head, report.head);
 
-        // A REPLACE with the triggers dropped: the row no longer matches its hash.
-        let (_d, mut c) = reviewed();
-        tamper(
-            &c,
-            "REPLACE INTO audit (seq, at_ns, user, action, episode_id, detail, hash) SELECT seq, \
-             at_ns, 'mallory', action, episode_id, detail, hash FROM audit WHERE seq = 2;",
-        );
-        let p = problems(&mut c);
-        assert!(p.iter().any(|(s, w)| *s == Some(2) && w.contains("edited or replaced")), "{p:?}");
-
-        // An UPDATE with the triggers dropped.
-        let (_d, mut c) = reviewed();
-        tamper(&c, "UPDATE audit SET detail = replace(detail, 'hand lost', 'fine') WHERE seq = 2;");
-        let p = problems(&mut c);
-        assert!(p.iter().any(|(s, w)| *s == Some(2) && w.contains("edited")), "{p:?}");
-
-        // A deleted row, in the middle and at the end.
-        let (_d, mut c) = reviewed();
-        tamper(&c, "DELETE FROM audit WHERE seq = 3;");
-        let p = problems(&mut c);
-        assert!(p.iter().any(|(s, w)| *s == Some(3) && w.contains("row 3 is missing")), "{p:?}");
-        let (_d, mut c) = reviewed();
-        tamper(&c, "DELETE FROM audit WHERE seq = 6;");
-        let p = problems(&mut c);
-        assert!(p.iter().any(|(s, w)| *s == Some(6) && w.contains("newest")), "{p:?}");
-
-        // A direct edit of a take's review state (no trigger involved).
-        let (_d, mut c) = reviewed();
-        c.conn()
-            .execute("UPDATE episodes SET review_state = 'accepted' WHERE id = 'ep-000'", [])
-            .expect("edit");
-        let p = problems(&mut c);
-        assert!(
-            p.iter()
-                .any(|(s, w)| *s == Some(2)
-                    && w.contains("episode ep-000: review state is accepted")),
-            "{p:?}"
-        );
+        // Each edit on a fresh copy: (with the triggers dropped?, the SQL, the row named,
+        // words of the problem).
+        let cases = [
+            // A REPLACE: the row no longer matches its hash.
+            (
+                true,
+                "REPLACE INTO audit (seq, at_ns, user, action, episode_id, detail, hash) \
+                 SELECT seq, at_ns, 'mallory', action, episode_id, detail, hash FROM audit \
+                 WHERE seq = 2;",
+                2,
+                "edited or replaced",
+            ),
+            (
+                true,
+                "UPDATE audit SET detail = replace(detail, 'hand lost', 'fine') WHERE seq = 2;",
+                2,
+                "edited",
+            ),
+            (true, "DELETE FROM audit WHERE seq = 3;", 3, "row 3 is missing"),
+            (true, "DELETE FROM audit WHERE seq = 6;", 6, "newest"),
+            // A direct edit of a take's review state (no trigger involved).
+            (
+                false,
+                "UPDATE episodes SET review_state = 'accepted' WHERE id = 'ep-000';",
+                2,
+                "episode ep-000: review state is accepted",
+            ),
+        ];
+        for (drop_triggers, sql, seq, words) in cases {
+            let (_d, mut c) = reviewed();
+            if drop_triggers {
+                tamper(&c, sql);
+            } else {
+                c.conn().execute_batch(sql).expect("edit");
+            }
+            let p = problems(&mut c);
+            assert!(p.iter().any(|(s, w)| *s == Some(seq) && w.contains(words)), "{sql}: {p:?}");
+        }
 
         // A user made admin behind the log's back, and a swapped token hash.
         let (_d, mut c) = reviewed();
