@@ -55,6 +55,8 @@ pub struct QaLimits {
     pub static_speed_mm_s: f64,
     /// Largest share of dropped camera frames.
     pub max_dropped_share: f64,
+    /// Largest share of frames whose head pose the headset did not track fully.
+    pub max_head_untracked_share: f64,
     /// Shortest q1–q2 separation for a reliable axis direction, millimetres.
     pub min_axis_mm: f64,
     /// Largest share of segmented frames whose mask is empty or of low confidence.
@@ -78,6 +80,7 @@ impl Default for QaLimits {
             max_static_s: 2.0,
             static_speed_mm_s: 5.0,
             max_dropped_share: 0.05,
+            max_head_untracked_share: 0.02,
             min_axis_mm: 50.0,
             max_bad_segment_share: 0.2,
             low_segment_confidence: 0.5,
@@ -181,6 +184,18 @@ pub fn assess(labels: &TakeLabels, limits: &QaLimits) -> QaReport {
         true,
         "head poses that jump 0.3 m or 30° from one to the next: the headset lost and \
          re-found its tracking, and q1 and q2 may no longer be where they were placed"
+            .into(),
+    ));
+    let untracked = frames.iter().filter(|f| f.pose_degraded).count() as f64;
+    checks.push(check(
+        "head_tracking",
+        untracked / n,
+        "share of frames",
+        limits.max_head_untracked_share,
+        true,
+        "frames whose head pose the headset did not track fully (its runtime reported the \
+         head limited or lost): the camera's place in the room, and with it every label, is \
+         unreliable there"
             .into(),
     ));
     let bad_hand = frames

@@ -57,3 +57,18 @@ fn a_short_axis_is_flagged() {
     let report = assess(&labels, &QaLimits::default());
     assert!(report.flags().contains(&"axis_too_short"), "{:?}", report.flags());
 }
+
+#[test]
+fn head_tracking_lost_for_a_while_is_flagged() {
+    let (mut labels, _, _) = label_session(&realistic(PartClass::Drawer, 3), Timing::ClockModel);
+    assert!(!assess(&labels, &QaLimits::default()).flags().contains(&"head_tracking"));
+    // A second of the take with the head not tracked, as the headset reports it.
+    let n = labels.frames.len();
+    for f in &mut labels.frames[n / 2..n / 2 + 30] {
+        f.pose_degraded = true;
+    }
+    let report = assess(&labels, &QaLimits::default());
+    assert!(report.flags().contains(&"head_tracking"), "{:?}", report.flags());
+    let check = report.checks.iter().find(|c| c.name == "head_tracking").expect("check");
+    assert!((check.value - 30.0 / n as f64).abs() < 1e-9 && check.bound == "at_most");
+}
