@@ -26,7 +26,7 @@ impl Drop for Killed {
 }
 
 fn headless() -> PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("unity-client/build/HeadlessHeadset.exe");
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/unity-client/HeadlessHeadset.exe");
     assert!(p.exists(), "run scripts/test.sh: it builds the C# core with unity-client/build.sh");
     p
 }
@@ -163,7 +163,8 @@ fn the_csharp_core_records_takes_and_survives_a_server_restart() {
 
 /// The app restarted on the headset: a second `HeadlessHeadset.exe` process, whose
 /// Stopwatch clock starts again from zero, against the same server. Its take records as
-/// the first one did.
+/// the first one did; in it the runtime loses the head for a second, which the episode's
+/// labels and quality checks carry. Each run ends with a WebSocket close frame.
 #[test]
 fn a_restarted_csharp_core_records_its_take_too() {
     let exe = headless();
@@ -173,24 +174,62 @@ fn a_restarted_csharp_core_records_its_take_too() {
     let (server, cam) = start(&data, http_port, zenoh_port);
     let url = format!("ws://127.0.0.1:{http_port}/v1/rigs/rig-1/headset");
     let mut episodes = Vec::new();
-    for (run, object) in [(1, "door-0601"), (2, "door-0602")] {
+    for (run, object, head) in [(1, "door-0601", "tracked"), (2, "door-0602", "lost")] {
         let (mut client, lines) =
-            client(&exe, &[&url, "rig-1-dev-token", object, object, "3", "once"]);
+            client(&exe, &[&url, "rig-1-dev-token", object, object, "3", "once", head]);
         let mut seen = Vec::new();
         let stopped = expect(&lines, &mut seen, "take1 stopped", Duration::from_secs(60));
         expect(&lines, &mut seen, "done", Duration::from_secs(10));
         assert!(client.0.wait().expect("wait").success(), "run {run}: {}", seen.join("\n"));
         episodes.push(stopped.rsplit("episode=").next().unwrap_or_default().to_owned());
     }
+    // Both takes labelled (the server labels after each take), then the server stops.
+    let conn = rusqlite::Connection::open(data.join("catalog.sqlite")).expect("catalog");
+    let summary = |id: &str| -> Option<serde_json::Value> {
+        conn.query_row(
+            "SELECT summary FROM episode_labels JOIN episodes ON episode_id = id \
+             WHERE id = ?1 AND labelled_ns IS NOT NULL",
+            [id],
+            |r| r.get::<_, String>(0),
+        )
+        .ok()
+        .and_then(|j| serde_json::from_str(&j).ok())
+    };
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    while episodes.iter().any(|id| summary(id).is_none()) {
+        assert!(std::time::Instant::now() < deadline, "the takes were not labelled in time");
+        std::thread::sleep(Duration::from_millis(250));
+    }
     drop(cam);
     let (status, log) = server.terminate();
     assert!(status.success(), "{log}");
+    // Stop() closed each connection with a close frame, not by dropping it.
+    assert_eq!(log.matches("closed by headset").count(), 2, "{log}");
+    assert!(!log.contains("ended without a close frame"), "{log}");
+    // The head lost for a second of the second take: its quality check flags it, and
+    // its frames say so in the labels; the first take's head was tracked throughout.
+    let head_check = |id: &str| -> serde_json::Value {
+        let s = summary(id).expect("labelled");
+        s["qa"]["checks"]
+            .as_array()
+            .and_then(|c| c.iter().find(|c| c["name"] == "head_tracking").cloned())
+            .unwrap_or_else(|| panic!("no head_tracking check: {s}"))
+    };
+    let (tracked, lost) = (head_check(&episodes[0]), head_check(&episodes[1]));
+    assert_eq!((tracked["flagged"].as_bool(), tracked["value"].as_f64()), (Some(false), Some(0.0)));
+    assert_eq!(lost["flagged"], true, "{lost}");
+    let share = lost["value"].as_f64().expect("share");
+    // One second of a take of about four (with the pre-roll).
+    assert!((0.1..0.5).contains(&share), "{share} of the frames without head tracking");
+    let flags: String = conn
+        .query_row("SELECT qa_flags FROM episodes WHERE id = ?1", [&episodes[1]], |r| r.get(0))
+        .expect("flags");
+    assert!(flags.split(',').any(|f| f == "head_tracking"), "{flags}");
     // Each take started at its pinch (or the command it sends), not seconds later when the
     // pose's recording flag finally lay far enough past the old session's stop.
     let starts: Vec<&str> = log.lines().filter(|l| l.contains("take started")).collect();
     assert_eq!(starts.len(), 2, "{log}");
     assert!(starts.iter().all(|l| !l.contains("PoseFlag")), "{starts:#?}");
-    let conn = rusqlite::Connection::open(data.join("catalog.sqlite")).expect("catalog");
     for (id, object) in episodes.iter().zip(["door-0601", "door-0602"]) {
         let (got, state, frames): (String, String, u64) = conn
             .query_row("SELECT object_id, state, frames FROM episodes WHERE id = ?1", [id], |r| {

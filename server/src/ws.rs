@@ -118,7 +118,8 @@ async fn serve_socket(state: AppState, rig: Arc<str>, mut socket: WebSocket) {
                 continue;
             }
             Some(Ok(WsMessage::Ping(_) | WsMessage::Pong(_))) => continue,
-            Some(Ok(WsMessage::Close(_))) | None => break "closed by headset",
+            Some(Ok(WsMessage::Close(_))) => break "closed by headset",
+            None => break "ended without a close frame",
             Some(Err(e)) => {
                 tracing::info!(rig = %rig, "headset WebSocket error: {e}");
                 break "transport error";

@@ -7,14 +7,13 @@ namespace Vrgps.Core
     /// <summary>Where a hand's pinch strength came from.</summary>
     public enum PinchSource
     {
-        /// <summary>The runtime's own value: Meta's hand-tracking aim extension
-        /// (XR_FB_hand_tracking_aim), XR Hands' <c>MetaAimHand.pinchStrengthIndex</c>.</summary>
-        MetaAim,
         /// <summary>XR Hands' finger shape of the index finger
-        /// (<c>XRHand.CalculateFingerShape(Index, Pinch)</c>: 1 at a 10 mm tip gap, 0 at
-        /// 45 mm, the platform's default configuration).</summary>
+        /// (<c>XRHand.CalculateFingerShape(Index, Pinch)</c>, computed from the runtime's
+        /// joints with the provider's configuration: 1 at a 10 mm thumb–index tip gap, 0 at
+        /// 45 mm on OpenXR).</summary>
         FingerShape,
-        /// <summary>Neither was available: strength 0, so no pinch closes.</summary>
+        /// <summary>Not available (hand untracked, no pinch value): strength 0, so no
+        /// pinch closes.</summary>
         None,
     }
 
@@ -51,15 +50,10 @@ namespace Vrgps.Core
             return readNs;
         }
 
-        /// <summary>A hand's pinch strength, 0 to 1: the runtime's own (Meta aim) when it
-        /// computed one this frame, else XR Hands' finger shape, else 0; and which.</summary>
-        public static float PinchStrength(bool aimComputed, float aimStrength, bool shapeValid, float shapePinch, out PinchSource source)
+        /// <summary>A hand's pinch strength, 0 to 1: XR Hands' finger-shape pinch when it
+        /// gave one this frame, else 0; and which.</summary>
+        public static float PinchStrength(bool shapeValid, float shapePinch, out PinchSource source)
         {
-            if (aimComputed && !float.IsNaN(aimStrength))
-            {
-                source = PinchSource.MetaAim;
-                return Clamp01(aimStrength);
-            }
             if (shapeValid && !float.IsNaN(shapePinch))
             {
                 source = PinchSource.FingerShape;
@@ -67,6 +61,14 @@ namespace Vrgps.Core
             }
             source = PinchSource.None;
             return 0f;
+        }
+
+        /// <summary>XR Hands' finger-shape pinch for a thumb–index tip gap on OpenXR (the
+        /// provider's configuration: minimumPinchDistance 0.01 m, maximumPinchDistance
+        /// 0.045 m, linear between), for a headless headset that plays the runtime.</summary>
+        public static float OpenXrFingerShapePinch(float gapM)
+        {
+            return Clamp01((0.045f - gapM) / (0.045f - 0.01f));
         }
 
         static float Clamp01(float v) { return v < 0 ? 0 : v > 1 ? 1 : v; }

@@ -97,13 +97,28 @@ namespace Vrgps.Core
             }
         }
 
+        /// <summary>How long <see cref="Stop"/> gives the connection to send what is
+        /// queued and close with a close frame before it is cut.</summary>
+        public int CloseTimeoutMs = 2000;
+
+        volatile bool closing;
+
+        /// <summary>Stops: sends what is queued, closes the WebSocket with a close frame
+        /// (1000, "headset stopped"), and ends the network task; after
+        /// <see cref="CloseTimeoutMs"/> it is cut instead.</summary>
         public void Stop()
         {
-            stop.Cancel();
+            closing = true;
             var l = loop;
+            bool ended = false;
             if (l != null)
             {
-                try { l.Wait(3000); } catch (AggregateException) { }
+                try { ended = l.Wait(CloseTimeoutMs); } catch (AggregateException) { ended = true; }
+            }
+            stop.Cancel();
+            if (l != null && !ended)
+            {
+                try { l.Wait(1000); } catch (AggregateException) { }
             }
             SetState(ConnectionState.Stopped);
         }
@@ -176,7 +191,7 @@ namespace Vrgps.Core
         {
             int backoff = BackoffFirstMs;
             var rng = new Random();
-            while (!cancel.IsCancellationRequested)
+            while (!cancel.IsCancellationRequested && !closing)
             {
                 SetState(ConnectionState.Connecting);
                 var started = DateTime.UtcNow;
@@ -200,7 +215,7 @@ namespace Vrgps.Core
                         Say("connection: " + e.GetType().Name + ": " + e.Message);
                     }
                 }
-                if (cancel.IsCancellationRequested) break;
+                if (cancel.IsCancellationRequested || closing) break;
                 SetState(ConnectionState.Disconnected);
                 // A connection that lasted resets the backoff.
                 if ((DateTime.UtcNow - started).TotalMilliseconds > 5000) backoff = BackoffFirstMs;
@@ -226,7 +241,7 @@ namespace Vrgps.Core
                 var receiving = Receive(ws, linked.Token);
                 try
                 {
-                    while (!cancel.IsCancellationRequested && ws.State == WebSocketState.Open && !receiving.IsCompleted)
+                    while (!cancel.IsCancellationRequested && !closing && ws.State == WebSocketState.Open && !receiving.IsCompleted)
                     {
                         long now = NowNs();
                         ClockPing ping;
@@ -257,6 +272,14 @@ namespace Vrgps.Core
                         if (!sent) await Task.Delay(5, cancel).ConfigureAwait(false);
                     }
                     if (receiving.IsCompleted) await receiving.ConfigureAwait(false);
+                    if (closing && ws.State == WebSocketState.Open)
+                    {
+                        // What is queued goes out first, then the close frame.
+                        for (var m = Queue.TryDequeue(); m != null; m = Queue.TryDequeue())
+                            await Send(ws, m, cancel).ConfigureAwait(false);
+                        await ws.CloseOutputAsync(WebSocketCloseStatus.NormalClosure, "headset stopped", cancel).ConfigureAwait(false);
+                        Say("closed the connection");
+                    }
                 }
                 finally
                 {

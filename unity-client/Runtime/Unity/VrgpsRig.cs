@@ -1,14 +1,21 @@
 // The annotator's rig on the headset: owns the connection to the server, and each frame
-// sends the head pose and both hands (stamped with one monotonic clock, the one clock sync
-// uses), lets the interacting hand place the axis before a take, and turns a pinch of the
-// other hand into the start/stop gesture with a visible and audible cue. Thin: the logic
-// is in Vrgps.Core (tested under Mono); this only reads Unity and XR Hands.
+// sends the head pose and both hands (stamped with the headset clock at the time Unity
+// predicted them for), lets the interacting hand place the axis before a take, and turns a
+// pinch of the other hand into the start/stop gesture with a visible and audible cue.
+// Thin: the logic is in Vrgps.Core (tested under Mono); this only reads Unity, XR Hands
+// and OpenXR, and the values each runtime API gives are listed in the package README.
 using System;
 using System.Collections.Generic;
 using UnityEngine;
 using UnityEngine.XR;
 using UnityEngine.XR.Hands;
+using UnityEngine.XR.Hands.Gestures;
 using Vrgps.Core;
+// Vrgps.Core and Unity both have these names (UnityEngine.Joint, UnityEngine.XR.Hand,
+// UnityEngine.XR.Hands.Handedness): the protocol's are meant here.
+using Handedness = Vrgps.Core.Handedness;
+using Hand = Vrgps.Core.Hand;
+using Joint = Vrgps.Core.Joint;
 
 namespace Vrgps.Unity
 {
@@ -27,9 +34,9 @@ namespace Vrgps.Unity
         public Handedness interactingHand = Handedness.Right;
 
         [Header("Scene")]
-        [Tooltip("The XR Origin's camera (the head).")]
+        [Tooltip("The XR Origin's camera (the head); none: the main camera.")]
         public Transform head;
-        [Tooltip("The XR Origin's tracking space (its Camera Offset), which XR Hands poses are relative to; none: the world.")]
+        [Tooltip("The XR Origin's tracking space (its Camera Offset), which XR poses are relative to; none: the head's parent.")]
         public Transform trackingSpace;
         [Tooltip("Played on start (and, pitched down, on stop).")]
         public AudioSource cue;
@@ -43,15 +50,27 @@ namespace Vrgps.Unity
         public Vector3? PartPoint { get; private set; }
         /// <summary>When the last start/stop gesture was seen (for the panel's flash).</summary>
         public float LastCueTime { get; private set; }
+        /// <summary>The head's tracking state as last sent.</summary>
+        public TrackingState HeadState { get; private set; }
+        /// <summary>Where the last hands' pinch strengths came from.</summary>
+        public PinchSource PinchFrom { get; private set; }
+        /// <summary>Recentres of the tracking origin seen since start.</summary>
+        public uint Recentres { get { return recentres.Count; } }
+        /// <summary>The interacting hand's index tip in the world, when tracked (for the
+        /// panel's poke buttons).</summary>
+        public Vector3? InteractingIndexTip { get; private set; }
 
         readonly PinchGesture recordGesture = new PinchGesture();
         readonly PinchGesture placeGesture = new PinchGesture();
+        readonly RecentreCounter recentres = new RecentreCounter();
         XRHandSubsystem hands;
-        uint recentres;
+        XRDisplaySubsystem display;
         float nextStatus;
 
         void Start()
         {
+            if (head == null && Camera.main != null) head = Camera.main.transform;
+            if (trackingSpace == null && head != null) trackingSpace = head.parent;
             var hello = new Hello
             {
                 DeviceId = SystemInfo.deviceUniqueIdentifier,
@@ -67,20 +86,29 @@ namespace Vrgps.Unity
             UseStageOrigin();
         }
 
-        /// <summary>The stage origin (OpenXR STAGE through Unity's Floor mode): the room does
-        /// not move when the headset is taken off and put on again.</summary>
+        /// <summary>The stage origin: OpenXR's Floor mode maps to STAGE only while
+        /// recentring is off (with it on, the plugin picks LOCAL_FLOOR, which a recentre
+        /// moves). A recentre or a redrawn boundary still moves it: each is counted
+        /// (<c>trackingOriginUpdated</c>) and reported in every Status.</summary>
         void UseStageOrigin()
         {
+            UnityEngine.XR.OpenXR.OpenXRSettings.SetAllowRecentering(false);
             var inputs = new List<XRInputSubsystem>();
             SubsystemManager.GetSubsystems(inputs);
             foreach (var input in inputs)
             {
-                input.TrySetTrackingOriginMode(TrackingOriginModeFlags.Floor);
-                input.trackingOriginUpdated += _ => recentres++;
+                if (!input.TrySetTrackingOriginMode(TrackingOriginModeFlags.Floor))
+                    Debug.LogWarning("[vrgps] the runtime refused the Floor (stage) tracking origin");
+                input.trackingOriginUpdated += _ => recentres.OriginUpdated(Client.NowNs());
             }
         }
 
         void OnDestroy()
+        {
+            if (Client != null) Client.Stop();
+        }
+
+        void OnApplicationQuit()
         {
             if (Client != null) Client.Stop();
         }
@@ -95,11 +123,42 @@ namespace Vrgps.Unity
             Client.SetView(view);
         }
 
-        void Update()
+        /// <summary>The headset-clock time the poses read now are valid for: Unity predicts
+        /// them for the frame's display time.</summary>
+        long PoseTimeNs()
         {
             long now = Client.NowNs();
+            if (display == null || !display.running)
+            {
+                var list = new List<XRDisplaySubsystem>();
+                SubsystemManager.GetSubsystems(list);
+                display = list.Count > 0 ? list[0] : null;
+            }
+            float latency = 0, refresh = 0;
+            bool haveLatency = display != null && display.TryGetMotionToPhoton(out latency);
+            bool haveRefresh = display != null && display.TryGetDisplayRefreshRate(out refresh);
+            return DeviceInputs.PoseValidAtNs(now, haveLatency, latency, haveRefresh, refresh);
+        }
+
+        /// <summary>The head's tracking state from the runtime.</summary>
+        static TrackingState ReadHeadState()
+        {
+            var device = InputDevices.GetDeviceAtXRNode(XRNode.CenterEye);
+            bool tracked, valid = device.isValid;
+            InputTrackingState state;
+            if (!valid || !device.TryGetFeatureValue(CommonUsages.isTracked, out tracked)) tracked = false;
+            if (!valid || !device.TryGetFeatureValue(CommonUsages.trackingState, out state)) state = InputTrackingState.None;
+            return DeviceInputs.HeadTracking(valid, tracked,
+                (state & InputTrackingState.Position) != 0, (state & InputTrackingState.Rotation) != 0);
+        }
+
+        void Update()
+        {
+            if (Client == null) return;
+            long poseNs = PoseTimeNs();
+            HeadState = ReadHeadState();
             if (head != null)
-                Client.SendPose(ToVec(head.position), ToQuat(head.rotation), TrackingState.Tracked, now);
+                Client.SendPose(ToVec(head.position), ToQuat(head.rotation), HeadState, poseNs);
             if (hands == null || !hands.running)
             {
                 var list = new List<XRHandSubsystem>();
@@ -108,22 +167,25 @@ namespace Vrgps.Unity
             }
             if (hands != null)
             {
-                var left = ToHand(hands.leftHand, trackingSpace);
-                var right = ToHand(hands.rightHand, trackingSpace);
-                Client.SendHands(left, right, now);
+                PinchSource leftFrom, rightFrom;
+                var left = ToHand(hands.leftHand, trackingSpace, out leftFrom);
+                var right = ToHand(hands.rightHand, trackingSpace, out rightFrom);
+                Client.SendHands(left, right, poseNs);
                 var interacting = interactingHand == Handedness.Right ? right : left;
                 var other = interactingHand == Handedness.Right ? left : right;
-                HandleRecordGesture(other, now);
-                HandleAxis(interacting, now);
+                PinchFrom = interactingHand == Handedness.Right ? rightFrom : leftFrom;
+                HandleRecordGesture(other, poseNs);
+                HandleAxis(interacting, poseNs);
             }
-            if (Time.time >= nextStatus)
+            if (Time.time >= nextStatus || HeadState == TrackingState.NotTracked)
             {
                 nextStatus = Time.time + 2f;
-                Client.SendStatus(SystemInfo.batteryLevel, SystemInfo.batteryStatus == BatteryStatus.Charging, head == null, recentres);
+                Client.SendStatus(SystemInfo.batteryLevel, SystemInfo.batteryStatus == BatteryStatus.Charging,
+                    HeadState == TrackingState.NotTracked, recentres.Count);
             }
         }
 
-        void HandleRecordGesture(Vrgps.Core.Hand other, long now)
+        void HandleRecordGesture(Hand other, long now)
         {
             if (!recordGesture.Update(other, now)) return;
             // The server's detector sees the same pinch in the hands stream; this is the
@@ -137,12 +199,14 @@ namespace Vrgps.Unity
             }
         }
 
-        void HandleAxis(Vrgps.Core.Hand interacting, long now)
+        void HandleAxis(Hand interacting, long now)
         {
             PartPoint = null;
+            InteractingIndexTip = null;
             if (!interacting.Tracked) return;
-            var a = interacting.Joints[Vrgps.Core.Hand.ThumbTip].Position;
-            var b = interacting.Joints[Vrgps.Core.Hand.IndexTip].Position;
+            var a = interacting.Joints[Hand.ThumbTip].Position;
+            var b = interacting.Joints[Hand.IndexTip].Position;
+            InteractingIndexTip = new Vector3(b.X, b.Y, b.Z);
             var mid = new Vec3((a.X + b.X) / 2, (a.Y + b.Y) / 2, (a.Z + b.Z) / 2);
             PartPoint = new Vector3(mid.X, mid.Y, mid.Z);
             // The axis is placed before a take, not while the part is being moved.
@@ -152,10 +216,10 @@ namespace Vrgps.Unity
             if (edit != null) Client.PlacePoint(edit.Point, edit.Action, edit.Position);
         }
 
-        static Vrgps.Core.Hand ToHand(XRHand hand, Transform space)
+        static Hand ToHand(XRHand hand, Transform space, out PinchSource source)
         {
-            var h = new Vrgps.Core.Hand { Tracked = hand.isTracked, Confidence = hand.isTracked ? 1f : 0f };
-            for (int i = 0; i < Vrgps.Core.Hand.JointCount; i++)
+            var h = new Hand { Tracked = hand.isTracked, Confidence = hand.isTracked ? 1f : 0f };
+            for (int i = 0; i < Hand.JointCount; i++)
             {
                 var joint = hand.GetJoint((XRHandJointID)JointOrder.UnityIdOf(i));
                 var j = new Joint { Rotation = Quat.Identity };
@@ -172,11 +236,12 @@ namespace Vrgps.Unity
                 if (joint.TryGetRadius(out radius)) j.RadiusM = Mathf.Clamp01(radius);
                 h.Joints[i] = j;
             }
-            // XR Hands gives no pinch strength: from the thumb–index gap (1 at 0 cm, 0 at 5 cm).
-            var t = h.Joints[Vrgps.Core.Hand.ThumbTip].Position;
-            var x = h.Joints[Vrgps.Core.Hand.IndexTip].Position;
-            float gap = Vector3.Distance(new Vector3(t.X, t.Y, t.Z), new Vector3(x.X, x.Y, x.Z));
-            h.PinchStrength = hand.isTracked ? Mathf.Clamp01(1f - gap / 0.05f) : 0f;
+            // The pinch from XR Hands' finger shape of the index finger (the provider's
+            // configuration: 1 at a 10 mm tip gap, 0 at 45 mm), not a gap of our own.
+            float pinch = 0;
+            bool shapeValid = hand.isTracked
+                && hand.CalculateFingerShape(XRHandFingerID.Index, XRFingerShapeTypes.Pinch).TryGetPinch(out pinch);
+            h.PinchStrength = DeviceInputs.PinchStrength(shapeValid, pinch, out source);
             return h;
         }
 

@@ -61,6 +61,11 @@ namespace Vrgps.Tests
             Run("XR Hands joint ids map to the OpenXR order both ways", JointOrderRoundTrip);
             Run("the axis editor places, moves and removes points", AxisEditing);
             Run("truncated and corrupted frames never throw anything but DecodeException", Fuzz);
+            Run("the head's tracking state comes from the runtime's flags", HeadTrackingState);
+            Run("poses are stamped for the time they are predicted for", PoseTimes);
+            Run("the pinch strength is the runtime's finger shape, never invented", PinchStrengths);
+            Run("recentres are counted once per recentre", Recentres);
+            Run("a poke button presses once per approach", PokeButtons);
             Console.WriteLine(passed + " passed, " + failed + " failed");
             return failed == 0 ? 0 : 1;
         }
@@ -180,6 +185,76 @@ namespace Vrgps.Tests
             for (long t = 0; t < 3000; t++)
                 if (c.MaybePing(t) != null) times.Add(t);
             Check(string.Join(",", times.Select(x => x.ToString()).ToArray()) == "0,10,20,1020,2020", string.Join(",", times.Select(x => x.ToString()).ToArray()));
+        }
+
+        static void HeadTrackingState()
+        {
+            Check(DeviceInputs.HeadTracking(true, true, true, true) == TrackingState.Tracked, "full");
+            Check(DeviceInputs.HeadTracking(true, true, false, true) == TrackingState.Limited, "rotation only");
+            Check(DeviceInputs.HeadTracking(true, false, true, true) == TrackingState.NotTracked, "not tracked");
+            Check(DeviceInputs.HeadTracking(false, true, true, true) == TrackingState.NotTracked, "no device");
+            Check(DeviceInputs.HeadTracking(true, true, true, false) == TrackingState.NotTracked, "no rotation");
+        }
+
+        static void PoseTimes()
+        {
+            const long read = 1000000000L;
+            // Quest 3 at 90 Hz with 18 ms motion to photon.
+            long m2p = DeviceInputs.PoseValidAtNs(read, true, 0.018f, true, 90);
+            Check(Math.Abs(m2p - (read + 18000000L)) <= 1000, "motion to photon: " + (m2p - read));
+            // No latency from the runtime: two frames at the refresh rate.
+            long two = DeviceInputs.PoseValidAtNs(read, false, 0, true, 72);
+            Check(Math.Abs(two - (read + 27777777L)) <= 1, "two frames at 72 Hz: " + (two - read));
+            // A reading that cannot be right is not believed.
+            Check(DeviceInputs.PoseValidAtNs(read, true, 0.5f, false, 0) == read, "0.5 s is not a latency");
+            Check(DeviceInputs.PoseValidAtNs(read, true, -0.01f, true, 1000) == read, "nothing believable");
+        }
+
+        static void PinchStrengths()
+        {
+            PinchSource source;
+            Check(DeviceInputs.PinchStrength(true, 0.94f, out source) == 0.94f && source == PinchSource.FingerShape, "finger shape");
+            Check(DeviceInputs.PinchStrength(true, 1.3f, out source) == 1f, "clamped");
+            Check(DeviceInputs.PinchStrength(false, 0.9f, out source) == 0f && source == PinchSource.None, "none");
+            Check(DeviceInputs.PinchStrength(true, float.NaN, out source) == 0f && source == PinchSource.None, "NaN");
+            // XR Hands' OpenXR configuration: 1 at 10 mm, 0 at 45 mm, linear between.
+            Check(DeviceInputs.OpenXrFingerShapePinch(0.005f) == 1f && DeviceInputs.OpenXrFingerShapePinch(0.05f) == 0f, "ends");
+            Check(Math.Abs(DeviceInputs.OpenXrFingerShapePinch(0.012f) - 0.942857f) < 1e-4, "12 mm");
+            // A 12 mm pinch closes the gesture; the old invented strength (1 - gap / 5 cm)
+            // gave 0.76 there, below the 0.8 a pinch needs.
+            var g = new PinchGesture();
+            const long ms = 1000000L;
+            var open = Pinch(0.07f, DeviceInputs.OpenXrFingerShapePinch(0.07f));
+            var closed = Pinch(0.012f, DeviceInputs.OpenXrFingerShapePinch(0.012f));
+            g.Update(open, 0);
+            g.Update(closed, 10 * ms);
+            Check(g.Update(closed, 80 * ms), "a 12 mm pinch closes");
+        }
+
+        static void Recentres()
+        {
+            var r = new RecentreCounter();
+            const long s = 1000000000L;
+            r.OriginUpdated(0);
+            r.OriginUpdated(s / 10);
+            r.OriginUpdated(s / 5);
+            Check(r.Count == 1, "one recentre's several events count once: " + r.Count);
+            r.OriginUpdated(5 * s);
+            Check(r.Count == 2, "a later one counts: " + r.Count);
+        }
+
+        static void PokeButtons()
+        {
+            var b = new PokeButton();
+            var centre = new Vec3(0, 0, 0);
+            Check(!b.Update(true, new Vec3(0.1f, 0, 0), centre), "far");
+            Check(b.Update(true, new Vec3(0.01f, 0, 0), centre), "pressed");
+            Check(!b.Update(true, new Vec3(0.005f, 0, 0), centre), "held: once");
+            Check(!b.Update(true, new Vec3(0.03f, 0, 0), centre), "not far enough to re-arm");
+            Check(!b.Update(true, new Vec3(0.01f, 0, 0), centre), "still held");
+            Check(!b.Update(true, new Vec3(0.05f, 0, 0), centre), "released");
+            Check(b.Update(true, new Vec3(0.0f, 0, 0), centre), "pressed again");
+            Check(!b.Update(false, new Vec3(0.0f, 0, 0), centre), "untracked: nothing");
         }
 
         static Hand Pinch(float gapM, float strength)

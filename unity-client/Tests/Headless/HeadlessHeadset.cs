@@ -5,7 +5,12 @@
 // selects a second object while the server is down, and once reconnected records a second
 // take. Every event is one line on stdout; exit 0 when everything happened.
 //
-// usage: HeadlessHeadset.exe URL TOKEN OBJECT_1 OBJECT_2 [TAKE_SECONDS]
+// It plays the runtime as a Quest does: pinch strengths are XR Hands' finger-shape values
+// for the fingertip gaps (DeviceInputs.OpenXrFingerShapePinch: a pinch's tip centres are
+// 12 mm apart, 0.94), and the head's tracking state goes through DeviceInputs.HeadTracking;
+// with "lost", the runtime loses the head for one second in the middle of the take.
+//
+// usage: HeadlessHeadset.exe URL TOKEN OBJECT_1 OBJECT_2 [TAKE_SECONDS [once [lost]]]
 using System;
 using System.Threading;
 using Vrgps.Core;
@@ -15,6 +20,8 @@ public static class HeadlessHeadset
     static readonly object Out = new object();
     static volatile bool pinching;
     static volatile bool streaming = true;
+    static volatile bool headLost;
+    static bool loseHead;
 
     static void Say(string line)
     {
@@ -32,9 +39,12 @@ public static class HeadlessHeadset
     }
 
     /// <summary>A hand: wrist at <paramref name="wrist"/>, thumb and index tips
-    /// <paramref name="gapM"/> apart, other joints along the fingers.</summary>
-    static Hand MakeHand(Vec3 wrist, float gapM, float strength)
+    /// <paramref name="gapM"/> apart, other joints along the fingers; its pinch strength as
+    /// XR Hands' finger shape gives it for that gap on OpenXR.</summary>
+    static Hand MakeHand(Vec3 wrist, float gapM)
     {
+        PinchSource source;
+        float strength = DeviceInputs.PinchStrength(true, DeviceInputs.OpenXrFingerShapePinch(gapM), out source);
         var h = new Hand { Tracked = true, Confidence = 0.95f, PinchStrength = strength };
         for (int i = 0; i < Hand.JointCount; i++)
         {
@@ -59,15 +69,24 @@ public static class HeadlessHeadset
     {
         var gesture = new PinchGesture();
         int frame = 0;
+        long nextStatus = 0;
         while (streaming)
         {
             long now = client.NowNs();
             double t = now / 1e9;
-            client.SendPose(new Vec3(0.02f * (float)Math.Sin(t), 1.6f, -0.4f), Quat.Identity, TrackingState.Tracked, now);
+            // The runtime's head state: lost means not tracked, position and rotation stale.
+            bool lost = headLost;
+            var head = DeviceInputs.HeadTracking(true, !lost, !lost, !lost);
+            client.SendPose(new Vec3(0.02f * (float)Math.Sin(t), 1.6f, -0.4f), Quat.Identity, head, now);
+            if (now >= nextStatus || lost)
+            {
+                client.SendStatus(0.8f, false, head == TrackingState.NotTracked, 0);
+                nextStatus = now + 1000000000L;
+            }
             if (frame++ % 2 == 0)
             {
-                var left = pinching ? MakeHand(new Vec3(-0.3f, 1.2f, 0.1f), 0.005f, 0.95f) : MakeHand(new Vec3(-0.3f, 1.2f, 0.1f), 0.06f, 0.05f);
-                var right = MakeHand(new Vec3(0.25f, 1.0f, 0.35f + 0.05f * (float)Math.Sin(t)), 0.02f, 0.3f);
+                var left = pinching ? MakeHand(new Vec3(-0.3f, 1.2f, 0.1f), 0.012f) : MakeHand(new Vec3(-0.3f, 1.2f, 0.1f), 0.07f);
+                var right = MakeHand(new Vec3(0.25f, 1.0f, 0.35f + 0.05f * (float)Math.Sin(t)), 0.03f);
                 client.SendHands(left, right, now);
                 // The headset's own cue: the gesture toggles its belief, repeated in every pose.
                 if (gesture.Update(left, now))
@@ -93,7 +112,20 @@ public static class HeadlessHeadset
         PinchOnce();
         WaitFor(() => client.LastRecordingState != null && client.LastRecordingState.State == RecState.Recording, 10, label + " to start");
         Say(label + " started episode=" + client.LastRecordingState.EpisodeId);
-        Thread.Sleep((int)(seconds * 1000));
+        if (loseHead && seconds > 2)
+        {
+            Thread.Sleep((int)((seconds - 1) * 500));
+            headLost = true;
+            Say(label + " head tracking lost");
+            Thread.Sleep(1000);
+            headLost = false;
+            Say(label + " head tracking back");
+            Thread.Sleep((int)((seconds - 1) * 500));
+        }
+        else
+        {
+            Thread.Sleep((int)(seconds * 1000));
+        }
         PinchOnce();
         WaitFor(() => client.LastRecordingState.State != RecState.Recording && client.LastRecordingState.TakeCount > before, 10, label + " to stop");
         Say(label + " stopped take_count=" + client.LastRecordingState.TakeCount + " episode=" + client.LastRecordingState.EpisodeId);
@@ -103,10 +135,11 @@ public static class HeadlessHeadset
     {
         if (args.Length < 4)
         {
-            Console.Error.WriteLine("usage: HeadlessHeadset.exe URL TOKEN OBJECT_1 OBJECT_2 [TAKE_SECONDS [once]]");
+            Console.Error.WriteLine("usage: HeadlessHeadset.exe URL TOKEN OBJECT_1 OBJECT_2 [TAKE_SECONDS [once [lost]]]");
             return 2;
         }
         double takeS = args.Length > 4 ? double.Parse(args[4], System.Globalization.CultureInfo.InvariantCulture) : 3;
+        loseHead = args.Length > 6 && args[6] == "lost";
         var hello = new Hello { DeviceId = "headless-mono", AppVersion = "0.1.0", TrackingOrigin = TrackingOrigin.Stage, InteractingHand = Handedness.Right };
         var client = new HeadsetClient(new Uri(args[0]), args[1], hello, new MonotonicClock());
         client.ConnectionChanged += s => Say("connection " + s);
