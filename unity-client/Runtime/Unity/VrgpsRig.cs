@@ -84,6 +84,22 @@ namespace Vrgps.Unity
             Client.SelectObject(objectId, partClass);
             Client.SetView(view);
             UseStageOrigin();
+            if (cue != null && cue.clip == null) cue.clip = Beep();
+        }
+
+        /// <summary>The cue's sound when none is set: 80 ms of 880 Hz, faded in and out.</summary>
+        static AudioClip Beep()
+        {
+            const int rate = 44100, n = rate * 8 / 100;
+            var samples = new float[n];
+            for (int i = 0; i < n; i++)
+            {
+                float fade = Math.Min(1f, Math.Min(i, n - i) / (rate * 0.01f));
+                samples[i] = 0.4f * fade * (float)Math.Sin(2 * Math.PI * 880 * i / rate);
+            }
+            var clip = AudioClip.Create("vrgps cue", n, 1, rate, false);
+            clip.SetData(samples, 0);
+            return clip;
         }
 
         /// <summary>The stage origin: OpenXR's Floor mode maps to STAGE only while

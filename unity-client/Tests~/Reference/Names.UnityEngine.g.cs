@@ -70,7 +70,6 @@ namespace UnityEngine
     public class AsyncOperation { }
     public class AsyncOperationAwaitableExtensions { }
     public class AudioChorusFilter { }
-    public class AudioClip { }
     public class AudioClipLoadType { }
     public class AudioCompressionFormat { }
     public class AudioConfiguration { }

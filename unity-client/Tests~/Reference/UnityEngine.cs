@@ -212,7 +212,16 @@ namespace UnityEngine
     public sealed partial class AudioSource : AudioBehaviour
     {
         public float pitch { get { throw null; } set { } }
+        public AudioClip clip { get { throw null; } set { } }
         public void Play() { }
+    }
+
+    public abstract class AudioResource : Object { }
+
+    public sealed class AudioClip : AudioResource
+    {
+        public bool SetData(float[] data, int offsetSamples) { throw null; }
+        public static AudioClip Create(string name, int lengthSamples, int channels, int frequency, bool stream) { throw null; }
     }
 
     // Modules/TextRendering/TextRendering.bindings.cs
