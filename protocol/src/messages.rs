@@ -210,7 +210,8 @@ pub enum TrackingState {
 /// headset → server: the headset pose, sent every rendered frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HeadsetPose {
-    /// Headset clock, nanoseconds, at which the pose is valid (not the display prediction time).
+    /// Headset clock, nanoseconds, the time the pose is valid for: for a pose predicted to a
+    /// display time (Unity's), that display time, not the time it was read.
     pub headset_ns: i64,
     /// Per-connection sequence number, +1 per pose packet.
     pub seq: u32,
