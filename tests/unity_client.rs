@@ -208,14 +208,22 @@ fn a_restarted_csharp_core_records_its_take_too() {
     assert!(!log.contains("ended without a close frame"), "{log}");
     // The head lost for a second of the second take: its quality check flags it, and
     // its frames say so in the labels; the first take's head was tracked throughout.
-    let head_check = |id: &str| -> serde_json::Value {
+    let check = |id: &str, name: &str| -> serde_json::Value {
         let s = summary(id).expect("labelled");
         s["qa"]["checks"]
             .as_array()
-            .and_then(|c| c.iter().find(|c| c["name"] == "head_tracking").cloned())
-            .unwrap_or_else(|| panic!("no head_tracking check: {s}"))
+            .and_then(|c| c.iter().find(|c| c["name"] == name).cloned())
+            .unwrap_or_else(|| panic!("no {name} check: {s}"))
     };
-    let (tracked, lost) = (head_check(&episodes[0]), head_check(&episodes[1]));
+    // The recentre as tracking came back is counted too.
+    let recentred = check(&episodes[1], "recentred");
+    assert_eq!(
+        (recentred["value"].as_f64(), recentred["flagged"].as_bool()),
+        (Some(1.0), Some(true))
+    );
+    assert_eq!(check(&episodes[0], "recentred")["flagged"], false);
+    let (tracked, lost) =
+        (check(&episodes[0], "head_tracking"), check(&episodes[1], "head_tracking"));
     assert_eq!((tracked["flagged"].as_bool(), tracked["value"].as_f64()), (Some(false), Some(0.0)));
     assert_eq!(lost["flagged"], true, "{lost}");
     let share = lost["value"].as_f64().expect("share");

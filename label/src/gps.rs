@@ -169,6 +169,9 @@ pub struct TakeLabels {
     pub prismatic: bool,
     /// Consecutive head poses further apart than a tracking jump (0.3 m or 30°).
     pub pose_jumps: usize,
+    /// Recentres of the headset's tracking origin during the take: how far its
+    /// `Status.recentre_count` rose from the first status in the take's file to the last.
+    pub recentres: u32,
 }
 
 /// A tracking jump between consecutive head poses: this far, metres...
@@ -193,6 +196,8 @@ pub struct Labeller {
     /// (received_host_ns, frame)
     pub(crate) frames: Vec<(i64, RgbdFrame)>,
     pub(crate) camera: Option<CameraInfo>,
+    /// Every status's recentre count, in arrival order.
+    recentre_counts: Vec<u32>,
 }
 
 impl Labeller {
@@ -227,6 +232,7 @@ impl Labeller {
             }
             Message::RgbdFrame(f) => self.frames.push((received_host_ns, f.clone())),
             Message::CameraInfo(c) => self.camera = Some(c.clone()),
+            Message::Status(s) => self.recentre_counts.push(s.recentre_count),
             _ => {}
         }
     }
@@ -396,7 +402,11 @@ impl Labeller {
                     || a.rotation.angle_to(&b.rotation) > JUMP_RAD
             })
             .count();
-        TakeLabels { timing, clock, frames, prismatic, pose_jumps }
+        // The count only rises within one run of the app (a restart starts it at 0 again,
+        // which is not a recentre): the rises between consecutive statuses.
+        let recentres =
+            self.recentre_counts.windows(2).map(|w| w[1].saturating_sub(w[0])).sum::<u32>();
+        TakeLabels { timing, clock, frames, prismatic, pose_jumps, recentres }
     }
 }
 

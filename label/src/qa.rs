@@ -186,6 +186,16 @@ pub fn assess(labels: &TakeLabels, limits: &QaLimits) -> QaReport {
          re-found its tracking, and q1 and q2 may no longer be where they were placed"
             .into(),
     ));
+    checks.push(check(
+        "recentred",
+        f64::from(labels.recentres),
+        "recentres",
+        0.0,
+        true,
+        "the headset's tracking origin was recentred (or its boundary redrawn) during the \
+         take: the room moved under q1 and q2, which were placed before it"
+            .into(),
+    ));
     let untracked = frames.iter().filter(|f| f.pose_degraded).count() as f64;
     checks.push(check(
         "head_tracking",

@@ -8,7 +8,8 @@
 // It plays the runtime as a Quest does: pinch strengths are XR Hands' finger-shape values
 // for the fingertip gaps (DeviceInputs.OpenXrFingerShapePinch: a pinch's tip centres are
 // 12 mm apart, 0.94), and the head's tracking state goes through DeviceInputs.HeadTracking;
-// with "lost", the runtime loses the head for one second in the middle of the take.
+// with "lost", the runtime loses the head for one second in the middle of the take and
+// recentres the origin as it finds it again.
 //
 // usage: HeadlessHeadset.exe URL TOKEN OBJECT_1 OBJECT_2 [TAKE_SECONDS [once [lost]]]
 using System;
@@ -21,6 +22,7 @@ public static class HeadlessHeadset
     static volatile bool pinching;
     static volatile bool streaming = true;
     static volatile bool headLost;
+    static readonly RecentreCounter recentres = new RecentreCounter();
     static bool loseHead;
 
     static void Say(string line)
@@ -80,7 +82,9 @@ public static class HeadlessHeadset
             client.SendPose(new Vec3(0.02f * (float)Math.Sin(t), 1.6f, -0.4f), Quat.Identity, head, now);
             if (now >= nextStatus || lost)
             {
-                client.SendStatus(0.8f, false, head == TrackingState.NotTracked, 0);
+                uint count;
+                lock (recentres) count = recentres.Count;
+                client.SendStatus(0.8f, false, head == TrackingState.NotTracked, count);
                 nextStatus = now + 1000000000L;
             }
             if (frame++ % 2 == 0)
@@ -119,7 +123,9 @@ public static class HeadlessHeadset
             Say(label + " head tracking lost");
             Thread.Sleep(1000);
             headLost = false;
-            Say(label + " head tracking back");
+            // The runtime re-localises as tracking comes back: the origin moves.
+            lock (recentres) recentres.OriginUpdated(client.NowNs());
+            Say(label + " head tracking back, origin recentred");
             Thread.Sleep((int)((seconds - 1) * 500));
         }
         else
