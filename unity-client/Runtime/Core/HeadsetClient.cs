@@ -109,6 +109,8 @@ namespace Vrgps.Core
         public void Stop()
         {
             closing = true;
+            // Not connected (waiting out a backoff, or connecting): nothing to close.
+            if (State != ConnectionState.Connected) stop.Cancel();
             var l = loop;
             bool ended = false;
             if (l != null)
