@@ -121,7 +121,7 @@ INSERT INTO episode_labels (episode_id, summary)
 ALTER TABLE episodes DROP COLUMN label_summary;
 CREATE INDEX episodes_queue ON episodes (IFNULL(qa_score, 2.0), id)
     WHERE state IN ('complete', 'incomplete', 'recovered');
-CREATE INDEX episodes_newest ON episodes (CAST(started_ns AS REAL), id)
+CREATE INDEX episodes_newest ON episodes (CAST(started_ns AS REAL) DESC, id)
     WHERE state IN ('complete', 'incomplete', 'recovered');
 CREATE INDEX episodes_by_annotator ON episodes (annotator, started_ns, state);
 CREATE INDEX episodes_by_class_review ON episodes (part_class, review_state, state);

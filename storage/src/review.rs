@@ -433,72 +433,7 @@ impl Catalog {
         limit: usize,
     ) -> Result<(Vec<EpisodeSummary>, Option<Cursor>), StorageError> {
         let limit = limit.clamp(1, 1000);
-        let mut clauses = vec!["state IN ('complete', 'incomplete', 'recovered')".to_owned()];
-        let mut values: Vec<rusqlite::types::Value> = Vec::new();
-        let mut eq =
-            |column: &str, v: &Option<String>, values: &mut Vec<rusqlite::types::Value>| {
-                if let Some(v) = v {
-                    values.push(v.clone().into());
-                    clauses.push(format!("{column} = ?{}", values.len()));
-                }
-            };
-        eq("review_state", &filter.review, &mut values);
-        eq("state", &filter.state, &mut values);
-        eq("part_class", &filter.part_class, &mut values);
-        eq("object_id", &filter.object, &mut values);
-        eq("annotator", &filter.annotator, &mut values);
-        eq("rig", &filter.rig, &mut values);
-        let mut push = |sql: &str, v: rusqlite::types::Value| {
-            values.push(v);
-            clauses.push(sql.replace('?', &format!("?{}", values.len())));
-        };
-        if let Some(v) = filter.from_ns {
-            push("started_ns >= ?", v.into());
-        }
-        if let Some(v) = filter.to_ns {
-            push("started_ns < ?", v.into());
-        }
-        if let Some(v) = filter.min_qa {
-            push("qa_score >= ?", v.into());
-        }
-        if let Some(v) = filter.max_qa {
-            push("qa_score <= ?", v.into());
-        }
-        // Literal matches (instr, not LIKE): `%` and `_` in a filter are themselves, and no
-        // filter is a pattern SQLite could find too complex.
-        if let Some(f) = &filter.flag {
-            push(
-                "instr(',' || IFNULL(qa_flags, '') || ',', ',' || ? || ',') > 0",
-                f.clone().into(),
-            );
-        }
-        if let Some(t) = &filter.text {
-            push(
-                "instr(lower(IFNULL(notes, '') || ' ' || IFNULL(review_reason, '')), lower(?)) > 0",
-                t.clone().into(),
-            );
-        }
-        let key = match sort {
-            EpisodeSort::QaScore => "IFNULL(qa_score, 2.0)",
-            EpisodeSort::Newest => "CAST(started_ns AS REAL)",
-        };
-        let (cmp, order) = match sort {
-            EpisodeSort::QaScore => (">", "ASC"),
-            EpisodeSort::Newest => ("<", "DESC"),
-        };
-        if let Some(c) = after {
-            values.push(c.key.into());
-            let k = values.len();
-            values.push(c.id.clone().into());
-            let i = values.len();
-            clauses.push(format!("({key} {cmp} ?{k} OR ({key} = ?{k} AND id > ?{i}))"));
-        }
-        let sql = format!(
-            "SELECT {SUMMARY_COLUMNS}, {key} FROM episodes WHERE {} ORDER BY {key} {order}, id ASC \
-             LIMIT {}",
-            clauses.join(" AND "),
-            limit + 1
-        );
+        let (sql, values) = listing_query(filter, sort, after, limit);
         let mut stmt = self.conn().prepare_cached(&sql)?;
         let mut keys = Vec::new();
         let mut rows = Vec::new();
@@ -828,17 +763,13 @@ impl Catalog {
 
     /// Counts per class and state, takes per annotator per day, rejection reasons.
     pub fn review_stats(&self) -> Result<ReviewStats, StorageError> {
-        let finished = "state IN ('complete', 'incomplete', 'recovered')";
         let mut stats = ReviewStats {
             by_class_and_state: Vec::new(),
             per_annotator_per_day: Vec::new(),
             rejection_reasons: Vec::new(),
             audit_head: self.audit_head()?,
         };
-        let mut stmt = self.conn().prepare_cached(&format!(
-            "SELECT part_class, review_state, COUNT(*) FROM episodes WHERE {finished} \
-             GROUP BY part_class, review_state ORDER BY part_class, review_state"
-        ))?;
+        let mut stmt = self.conn().prepare_cached(STATS_BY_CLASS_AND_STATE)?;
         stats.by_class_and_state = stmt
             .query_map([], |r| {
                 Ok(ClassStateCount {
@@ -848,26 +779,104 @@ impl Catalog {
                 })
             })?
             .collect::<Result<_, _>>()?;
-        let mut stmt = self.conn().prepare_cached(&format!(
-            "SELECT annotator, date(d * 86400, 'unixepoch'), n FROM (SELECT annotator, \
-             started_ns / 86400000000000 AS d, COUNT(*) AS n FROM episodes WHERE {finished} \
-             GROUP BY annotator, d) ORDER BY d, annotator"
-        ))?;
+        let mut stmt = self.conn().prepare_cached(STATS_PER_ANNOTATOR_PER_DAY)?;
         stats.per_annotator_per_day = stmt
             .query_map([], |r| {
                 Ok(AnnotatorDay { annotator: r.get(0)?, day: r.get(1)?, takes: r.get(2)? })
             })?
             .collect::<Result<_, _>>()?;
-        let mut stmt = self.conn().prepare_cached(
-            "SELECT review_reason, COUNT(*) FROM episodes WHERE review_state IN \
-             ('rejected', 'needs_rerecord') AND review_reason IS NOT NULL \
-             GROUP BY review_reason ORDER BY COUNT(*) DESC, review_reason",
-        )?;
+        let mut stmt = self.conn().prepare_cached(STATS_REJECTION_REASONS)?;
         stats.rejection_reasons = stmt
             .query_map([], |r| Ok(ReasonCount { reason: r.get(0)?, episodes: r.get(1)? }))?
             .collect::<Result<_, _>>()?;
         Ok(stats)
     }
+}
+
+/// The stats' queries: each reads a covering index (`episodes_by_class_review`,
+/// `episodes_by_annotator`) or the review index, never the table's rows.
+const STATS_BY_CLASS_AND_STATE: &str = "SELECT part_class, review_state, COUNT(*) FROM episodes \
+    WHERE state IN ('complete', 'incomplete', 'recovered') GROUP BY part_class, review_state \
+    ORDER BY part_class, review_state";
+const STATS_PER_ANNOTATOR_PER_DAY: &str = "SELECT annotator, date(d * 86400, 'unixepoch'), n \
+    FROM (SELECT annotator, started_ns / 86400000000000 AS d, COUNT(*) AS n FROM episodes \
+    WHERE state IN ('complete', 'incomplete', 'recovered') GROUP BY annotator, d) \
+    ORDER BY d, annotator";
+const STATS_REJECTION_REASONS: &str = "SELECT review_reason, COUNT(*) FROM episodes WHERE \
+    review_state IN ('rejected', 'needs_rerecord') AND review_reason IS NOT NULL \
+    GROUP BY review_reason ORDER BY COUNT(*) DESC, review_reason";
+
+/// The listing's SQL and its parameters (one more row than `limit`, to know whether there
+/// is a next page).
+pub(crate) fn listing_query(
+    filter: &EpisodeFilter,
+    sort: EpisodeSort,
+    after: Option<&Cursor>,
+    limit: usize,
+) -> (String, Vec<rusqlite::types::Value>) {
+    let mut clauses = vec!["state IN ('complete', 'incomplete', 'recovered')".to_owned()];
+    let mut values: Vec<rusqlite::types::Value> = Vec::new();
+    let mut eq = |column: &str, v: &Option<String>, values: &mut Vec<rusqlite::types::Value>| {
+        if let Some(v) = v {
+            values.push(v.clone().into());
+            clauses.push(format!("{column} = ?{}", values.len()));
+        }
+    };
+    eq("review_state", &filter.review, &mut values);
+    eq("state", &filter.state, &mut values);
+    eq("part_class", &filter.part_class, &mut values);
+    eq("object_id", &filter.object, &mut values);
+    eq("annotator", &filter.annotator, &mut values);
+    eq("rig", &filter.rig, &mut values);
+    let mut push = |sql: &str, v: rusqlite::types::Value| {
+        values.push(v);
+        clauses.push(sql.replace('?', &format!("?{}", values.len())));
+    };
+    if let Some(v) = filter.from_ns {
+        push("started_ns >= ?", v.into());
+    }
+    if let Some(v) = filter.to_ns {
+        push("started_ns < ?", v.into());
+    }
+    if let Some(v) = filter.min_qa {
+        push("qa_score >= ?", v.into());
+    }
+    if let Some(v) = filter.max_qa {
+        push("qa_score <= ?", v.into());
+    }
+    // Literal matches (instr, not LIKE): `%` and `_` in a filter are themselves, and no
+    // filter is a pattern SQLite could find too complex.
+    if let Some(f) = &filter.flag {
+        push("instr(',' || IFNULL(qa_flags, '') || ',', ',' || ? || ',') > 0", f.clone().into());
+    }
+    if let Some(t) = &filter.text {
+        push(
+            "instr(lower(IFNULL(notes, '') || ' ' || IFNULL(review_reason, '')), lower(?)) > 0",
+            t.clone().into(),
+        );
+    }
+    let key = match sort {
+        EpisodeSort::QaScore => "IFNULL(qa_score, 2.0)",
+        EpisodeSort::Newest => "CAST(started_ns AS REAL)",
+    };
+    let (cmp, order) = match sort {
+        EpisodeSort::QaScore => (">", "ASC"),
+        EpisodeSort::Newest => ("<", "DESC"),
+    };
+    if let Some(c) = after {
+        values.push(c.key.into());
+        let k = values.len();
+        values.push(c.id.clone().into());
+        let i = values.len();
+        clauses.push(format!("({key} {cmp} ?{k} OR ({key} = ?{k} AND id > ?{i}))"));
+    }
+    let sql = format!(
+        "SELECT {SUMMARY_COLUMNS}, {key} FROM episodes WHERE {} ORDER BY {key} {order}, id ASC \
+             LIMIT {}",
+        clauses.join(" AND "),
+        limit + 1
+    );
+    (sql, values)
 }
 
 fn user_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<User> {
@@ -1264,6 +1273,47 @@ mod tests {
         assert_eq!(c.decide("ep", &d).expect("db"), Ok(3));
         let report = c.verify_audit(None).expect("verify");
         assert!(report.ok() && report.head.seq == 3, "{report:?}");
+    }
+
+    #[test]
+    fn the_queue_and_the_stats_read_indexes_in_their_orders() {
+        let (dir, c) = catalog(300);
+        drop(c);
+        // Opened again, as the server does: the planner's statistics are fresh.
+        let c = Catalog::open(&dir.path().join("catalog.sqlite")).expect("open");
+        let plan = |sql: &str, values: Vec<rusqlite::types::Value>| -> String {
+            let mut stmt = c.conn().prepare(&format!("EXPLAIN QUERY PLAN {sql}")).expect("sql");
+            let rows = stmt
+                .query_map(rusqlite::params_from_iter(values), |r| r.get::<_, String>(3))
+                .expect("plan");
+            rows.collect::<Result<Vec<_>, _>>().expect("rows").join("; ")
+        };
+        let all = EpisodeFilter::default();
+        for (sort, index) in
+            [(EpisodeSort::QaScore, "episodes_queue"), (EpisodeSort::Newest, "episodes_newest")]
+        {
+            let (sql, values) = listing_query(&all, sort, None, 50);
+            let p = plan(&sql, values);
+            assert!(p.contains(index) && !p.contains("TEMP B-TREE"), "{sort:?}: {p}");
+            let cursor = Cursor { key: 0.5, id: "ep-100".into() };
+            let (sql, values) = listing_query(&all, sort, Some(&cursor), 50);
+            let p = plan(&sql, values);
+            assert!(p.contains(index) && !p.contains("TEMP B-TREE"), "{sort:?} paged: {p}");
+        }
+        let p = plan(STATS_BY_CLASS_AND_STATE, Vec::new());
+        assert!(p.contains("COVERING INDEX episodes_by_class_review"), "{p}");
+        let p = plan(STATS_PER_ANNOTATOR_PER_DAY, Vec::new());
+        assert!(p.contains("COVERING INDEX episodes_by_annotator"), "{p}");
+        // The label summaries are not in the listing's rows.
+        let columns: Vec<String> = c
+            .conn()
+            .prepare("SELECT name FROM pragma_table_info('episodes')")
+            .expect("sql")
+            .query_map([], |r| r.get(0))
+            .expect("columns")
+            .collect::<Result<_, _>>()
+            .expect("names");
+        assert!(!columns.iter().any(|n| n == "label_summary"), "{columns:?}");
     }
 
     #[test]
