@@ -18,7 +18,7 @@ use vrgps_segment::{
     segment_frame,
 };
 use vrgps_sim::scene::Label;
-use vrgps_sim::session::{FrameTruth, Session, SimConfig};
+use vrgps_sim::session::{FrameTruth, HardParts, Session, SimConfig, World};
 
 const HOST_START_NS: i64 = 1_800_000_000_000_000_000;
 
@@ -63,8 +63,26 @@ fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
 
 /// The recorded frames of a session of `takes` takes.
 fn take_of(class: PartClass, seed: u64, takes: u32, width: u32, height: u32) -> Take {
-    let config =
-        SimConfig { seed, part_class: class, takes, width, height, ..SimConfig::default() };
+    let world = match std::env::var("VRGPS_SIM_WORLD").as_deref() {
+        Ok("hard") => World::Hard,
+        _ => World::Kind,
+    };
+    // VRGPS_SIM_HARD: which parts of the hard world, e.g. "hands,sensor".
+    let hard = std::env::var("VRGPS_SIM_HARD").map_or(HardParts::default(), |parts| HardParts {
+        hands: parts.contains("hands"),
+        sensor: parts.contains("sensor"),
+        scene: parts.contains("scene"),
+    });
+    let config = SimConfig {
+        hard,
+        seed,
+        part_class: class,
+        takes,
+        width,
+        height,
+        world,
+        ..SimConfig::default()
+    };
     let mut session = Session::new(config.clone(), HOST_START_NS);
     let (messages, truths) = session.received_messages();
     let mut labeller = Labeller::new(LabelConfig::default());

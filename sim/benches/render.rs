@@ -4,7 +4,8 @@ use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use vrgps_protocol::PartClass;
-use vrgps_sim::{RenderedFrame, Renderer, d435_colour, framed_scene};
+use vrgps_sim::render::Exposure;
+use vrgps_sim::{DepthNoise, RenderedFrame, Renderer, d435_colour, framed_scene};
 
 fn render(c: &mut Criterion) {
     let renderer = Renderer::new(d435_colour(848, 480));
@@ -26,6 +27,19 @@ fn render(c: &mut Criterion) {
         b.iter(|| {
             key += 1;
             renderer.render_baseline(black_box(&scene), &world_from_camera, key, &mut frame);
+            black_box(frame.depth_mm[1000])
+        })
+    });
+    // The hard world's sensor (issue 24): material holes, flying pixels, the IR pattern,
+    // auto-exposure gain and a 4 px motion blur along x and 2 px along y (a brisk head
+    // turn at a 20 ms exposure).
+    let mut hard = Renderer::new(d435_colour(848, 480));
+    hard.noise = DepthNoise::hard();
+    let exposure = Exposure { gain: 1.1, blur_px: [4.0, 2.0] };
+    group.bench_function("render/rgbd_frame/848x480/hard", |b| {
+        b.iter(|| {
+            key += 1;
+            hard.render_exposed(black_box(&scene), &world_from_camera, key, &exposure, &mut frame);
             black_box(frame.depth_mm[1000])
         })
     });

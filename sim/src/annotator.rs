@@ -62,6 +62,9 @@ pub struct Annotator {
     /// Amplitude of the head's natural turning (yaw; pitch is 0.6 of it), radians: people
     /// glance between the object and their hand. 0 holds the head still.
     pub head_sway_rad: f64,
+    /// Whether the other hand crosses in front of the object while the part is opened
+    /// (5.0–6.4 s of each take), as it does when an annotator steadies themself or points.
+    pub other_hand_crosses: bool,
     views: Vec<Iso3>,
 }
 
@@ -120,6 +123,7 @@ impl Annotator {
             placed,
             views,
             head_sway_rad: 0.0,
+            other_hand_crosses: false,
         }
     }
 
@@ -214,6 +218,23 @@ impl Annotator {
                 hand.pinch = s;
             } else {
                 hand.pinch = bump(tau, 2.4, 2.8).max(bump(tau, 8.4, 8.8));
+                if self.other_hand_crosses {
+                    // Out to a point between the eyes and the object's middle, and back.
+                    let centre = self.object.world_from_object
+                        * Point3::from(self.object.part_centre)
+                        + Vec3::new(0.0, -0.03, 0.0);
+                    let eye = Point3::from(world_from_head.translation.vector);
+                    let over = eye + (centre - eye) * 0.72;
+                    let palm_down = UnitQuat::from_axis_angle(&Vec3::x_axis(), 0.4);
+                    let across = Iso3::from_parts(
+                        nalgebra::Translation3::from(
+                            over.coords - palm_down * Vec3::new(0.0, 0.0, 0.09),
+                        ),
+                        world_from_head.rotation * palm_down,
+                    );
+                    let s = smoothstep((tau - 5.0) / 0.5).min(1.0 - smoothstep((tau - 5.9) / 0.5));
+                    hand.world_from_wrist = interpolate(&rest, &across, s);
+                }
             }
             hand
         });

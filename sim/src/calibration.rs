@@ -102,6 +102,7 @@ impl Board {
                 texture_m: self.square_m as f32,
                 contrast: 0.0,
                 checker: true,
+                depth_return: 1.0,
             },
             label: Label::Board,
         }

@@ -14,6 +14,7 @@ pub mod rig;
 pub mod rng;
 pub mod scene;
 pub mod session;
+pub mod tracker;
 
 use vrgps_geometry::CameraModel;
 use vrgps_protocol::DistortionModel;

@@ -83,7 +83,13 @@ fn material(rng: &mut Rng, base: [f32; 3], spread: f32, texture_m: f32) -> Mater
     for c in &mut albedo {
         *c = (*c + spread * (rng.unit() as f32 - 0.5)).clamp(0.05, 0.95);
     }
-    Material { albedo, texture_m, contrast: 0.12 + 0.1 * rng.unit() as f32, checker: false }
+    Material {
+        albedo,
+        texture_m,
+        contrast: 0.12 + 0.1 * rng.unit() as f32,
+        checker: false,
+        depth_return: 1.0,
+    }
 }
 
 fn at(x: f64, y: f64, z: f64) -> Iso3 {
@@ -243,6 +249,77 @@ impl Articulated {
             grasp_in_part: grasp,
             part_centre: centre,
         }
+    }
+
+    /// The object's materials as a lab's objects are (issue 24): metal (handles, knobs)
+    /// returns depth on about half its pixels; some bodies are black (a laptop, a safe) and
+    /// return a third; some moving parts are glossy (an iPad's glass, a lacquered door) or
+    /// clear (a glass door, a clear lid) and return less. Darkness also shows in colour.
+    pub fn harden(&mut self, seed: u64) {
+        let mut rng = Rng::new(seed, self.class as u64 + 200);
+        let is_metal = |m: &Material| m.texture_m == 0.0;
+        for b in self.base.iter_mut().chain(self.part.iter_mut()) {
+            if is_metal(&b.material) {
+                b.material.depth_return = 0.55;
+            }
+        }
+        if rng.unit() < 0.35 {
+            for b in self.base.iter_mut().filter(|b| !is_metal(&b.material)) {
+                b.material.albedo = b.material.albedo.map(|c| c * 0.12 + 0.02);
+                b.material.depth_return = 0.35;
+            }
+        }
+        let kind = rng.unit();
+        let part_return = if kind < 0.2 {
+            Some(0.6)
+        } else if kind < 0.3 {
+            Some(0.25)
+        } else {
+            None
+        };
+        if let Some(r) = part_return {
+            // The largest piece of the part is the glossy or clear one.
+            let volume = |b: &BoxPart| b.half.x * b.half.y * b.half.z;
+            if let Some(big) = self.part.iter_mut().max_by(|a, b| volume(a).total_cmp(&volume(b))) {
+                big.material.depth_return = r;
+            }
+        }
+    }
+
+    /// What stands near the object in a lab (issue 24): a box touching its side on the
+    /// table, and a second object of the same class, closed, beside it. All clutter.
+    pub fn neighbours(&self, seed: u64) -> Vec<Primitive> {
+        let mut rng = Rng::new(seed, self.class as u64 + 300);
+        let mut out = Vec::new();
+        // The base's footprint along the object's x.
+        let half_w = self
+            .base
+            .iter()
+            .map(|b| b.parent_from_box.translation.vector.x.abs() + b.half.x)
+            .fold(0.0, f64::max);
+        let side = if rng.unit() < 0.5 { -1.0 } else { 1.0 };
+        let size = Vec3::new(rng.range(0.03, 0.06), rng.range(0.04, 0.12), rng.range(0.05, 0.1));
+        out.push(Primitive {
+            world_from_shape: self.world_from_object
+                * at(side * (half_w + size.x), -size.y, rng.range(-0.05, 0.05)),
+            shape: Shape::Box { half: size },
+            material: material(&mut rng, [0.5, 0.5, 0.5], 0.8, 0.02),
+            label: Label::Clutter,
+        });
+        let mut twin = Articulated::generate(self.class, seed.wrapping_add(7919));
+        let twin_w = twin
+            .base
+            .iter()
+            .map(|b| b.parent_from_box.translation.vector.x.abs() + b.half.x)
+            .fold(0.0, f64::max);
+        let gap = rng.range(0.06, 0.15);
+        twin.world_from_object =
+            self.world_from_object * at(-side * (half_w + gap + twin_w), 0.0, rng.range(0.0, 0.1));
+        out.extend(twin.primitives(twin.range.0).into_iter().map(|mut p| {
+            p.label = Label::Clutter;
+            p
+        }));
+        out
     }
 
     /// `object_from_part` at joint state `q` (radians or metres).

@@ -35,6 +35,15 @@ pub struct DepthNoise {
     pub edge_hole_probability: f64,
     /// Standard deviation of colour noise, 8-bit levels.
     pub colour_noise: f64,
+    /// Whether materials' `depth_return` is applied (holes on dark, specular and
+    /// transparent surfaces, in blobs of 4×4 pixels).
+    pub material_holes: bool,
+    /// Probability that a depth-edge pixel that keeps its depth is a flying pixel: a depth
+    /// between its own surface's and its neighbour's across the edge.
+    pub flying_probability: f64,
+    /// RMS of the IR pattern's spatially correlated error (blocks of 8×8 pixels), as a
+    /// multiple of the pixel noise `sigma_m(z)`.
+    pub ir_pattern: f64,
 }
 
 impl Default for DepthNoise {
@@ -50,11 +59,41 @@ impl Default for DepthNoise {
             edge_jump_m: 0.03,
             edge_hole_probability: 0.5,
             colour_noise: 2.0,
+            material_holes: false,
+            flying_probability: 0.0,
+            ir_pattern: 0.0,
         }
     }
 }
 
+/// What the colour camera's exposure does to one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Exposure {
+    /// Auto-exposure's gain on linear intensity (1: as lit).
+    pub gain: f32,
+    /// Motion blur during the exposure, pixels along image x and y (the image's motion
+    /// over the exposure time).
+    pub blur_px: [f32; 2],
+}
+
+impl Default for Exposure {
+    fn default() -> Self {
+        Exposure { gain: 1.0, blur_px: [0.0; 2] }
+    }
+}
+
 impl DepthNoise {
+    /// The D435 as it fails in a lab (issue 24): materials without depth, flying pixels at
+    /// edges and the IR pattern's correlated error on top of the defaults.
+    pub fn hard() -> Self {
+        DepthNoise {
+            material_holes: true,
+            flying_probability: 0.35,
+            ir_pattern: 0.7,
+            ..DepthNoise::default()
+        }
+    }
+
     /// RMS depth noise at `z_m`, metres.
     pub fn sigma_m(&self, z_m: f64) -> f64 {
         self.scale * z_m * z_m * self.subpixel / (self.depth_fx_px * self.baseline_m)
@@ -135,6 +174,8 @@ struct RowScratch {
     right: Vec<f32>,
     /// 8-bit colour per channel, before interleaving.
     colour: [Vec<u8>; 3],
+    /// The surface's depth return.
+    depth_return: Vec<f32>,
 }
 
 impl RowScratch {
@@ -146,6 +187,7 @@ impl RowScratch {
             albedo: [v(), v(), v()],
             right: v(),
             colour: [vec![0; w], vec![0; w], vec![0; w]],
+            depth_return: v(),
         }
     }
 }
@@ -192,7 +234,27 @@ impl Renderer {
         noise_key: u64,
         out: &mut RenderedFrame,
     ) {
-        self.arch.dispatch(RenderOp { renderer: self, scene, world_from_camera, noise_key, out });
+        self.render_exposed(scene, world_from_camera, noise_key, &Exposure::default(), out);
+    }
+
+    /// [`Renderer::render`] with the colour camera's exposure: its gain and motion blur.
+    pub fn render_exposed(
+        &self,
+        scene: &Scene,
+        world_from_camera: &Iso3,
+        noise_key: u64,
+        exposure: &Exposure,
+        out: &mut RenderedFrame,
+    ) {
+        let exposure = *exposure;
+        self.arch.dispatch(RenderOp {
+            renderer: self,
+            scene,
+            world_from_camera,
+            noise_key,
+            exposure,
+            out,
+        });
     }
 
     /// [`Renderer::render`] on the baseline instruction set, for the test that every
@@ -205,7 +267,7 @@ impl Renderer {
         noise_key: u64,
         out: &mut RenderedFrame,
     ) {
-        self.render_inlined(scene, world_from_camera, noise_key, out);
+        self.render_inlined(scene, world_from_camera, noise_key, &Exposure::default(), out);
     }
 
     /// The whole frame, inlined into the dispatcher's instruction-set-specific copy.
@@ -215,6 +277,7 @@ impl Renderer {
         scene: &Scene,
         world_from_camera: &Iso3,
         noise_key: u64,
+        exposure: &Exposure,
         out: &mut RenderedFrame,
     ) {
         let n = (self.camera.width * self.camera.height) as usize;
@@ -253,7 +316,8 @@ impl Renderer {
                 capsule,
             ));
         }
-        self.finish(scene, &surfaces, &light, noise_key, out);
+        self.finish(scene, &surfaces, &light, noise_key, exposure.gain, out);
+        motion_blur(out, exposure.blur_px);
     }
 
     /// The room seen from inside: the exit point of each ray from the room's box.
@@ -453,6 +517,7 @@ impl Renderer {
         surfaces: &[SurfaceInfo],
         light: &Vector3<f32>,
         noise_key: u64,
+        gain: f32,
         out: &mut RenderedFrame,
     ) {
         let w = self.camera.width as usize;
@@ -464,6 +529,10 @@ impl Renderer {
         let edge = noise.edge_jump_m as f32;
         let edge_p = (noise.edge_hole_probability * 256.0).round() as u32;
         let colour_sigma = noise.colour_noise as f32 / 255.0;
+        let material_holes = noise.material_holes;
+        let flying_p = (noise.flying_probability * 256.0).round() as u32;
+        let pattern_k = (noise.ir_pattern * noise.sigma_m(1.0)) as f32;
+        let blocks_per_row = (w / 4 + 1) as u32;
         let key = {
             let k = mix(noise_key);
             (k ^ (k >> 32)) as u32
@@ -493,6 +562,11 @@ impl Renderer {
                 // The floor is the room's +y wall, seen with its normal −y (face 2).
                 let material = if code == 2 { &floor } else { &s.material };
                 labels_row[start..end].fill(s.label as u8);
+                scratch.depth_return[start..end].fill(if material_holes {
+                    material.depth_return
+                } else {
+                    1.0
+                });
                 for (c, albedo) in scratch.albedo.iter_mut().enumerate() {
                     albedo[start..end].fill(material.albedo[c]);
                 }
@@ -535,21 +609,43 @@ impl Renderer {
             let (ar, ag, ab) = (&ar[..w], &ag[..w], &ab[..w]);
             let [cr, cg, cb] = &mut scratch.colour;
             let (cr, cg, cb) = (&mut cr[..w], &mut cg[..w], &mut cb[..w]);
+            let depth_return = &scratch.depth_return[..w];
+            let block_row = (v / 4) as u32 * blocks_per_row;
+            let pattern_row = (v / 8) as u32 * blocks_per_row;
             for u in 0..w {
                 let z = depth_row[u];
                 let hash = pixel_hash(key, (row + u) as u32);
                 let hash2 = rehash(hash);
+                let hash3 = rehash(hash2);
                 let measured = (z >= min_z) & (z <= max_z) & (cos[u] >= grazing);
-                let noisy = z + sigma_k * z * z * normal_from_bytes(hash);
+                // The IR pattern's error is shared by a block of pixels.
+                let pattern =
+                    normal_from_bytes(pixel_hash(key ^ 0x2545_f491, pattern_row + (u / 8) as u32));
+                // (The pixel noise's term first, as before the pattern: the kind world's
+                // bytes stay as they were, since adding 0 changes nothing.)
+                let noisy =
+                    z + sigma_k * z * z * normal_from_bytes(hash) + pattern_k * z * z * pattern;
+                let (dr, db) = (right[u] - z, below_row[u] - z);
+                let at_edge = (dr.abs() > edge) | (db.abs() > edge);
+                let hole = at_edge & (hash3 >> 24 < edge_p);
+                // A flying pixel: part way across the edge, towards the farther jump.
+                let across = if dr.abs() > db.abs() { dr } else { db };
+                let flying = at_edge & ((hash3 >> 16) & 0xff < flying_p);
+                let share = (hash3 & 0xffff) as f32 / 65536.0;
+                let noisy = if flying { noisy + across * share } else { noisy };
+                // Materials: three pixels in four follow their 4×4 blob's coin, the rest
+                // their own (each coin uniform, so the share with depth is the return).
+                let blob = pixel_hash(key ^ 0x68e3_1da4, block_row + (u / 4) as u32) >> 24;
+                let own = (hash3 >> 8) & 0xff;
+                let coin = (if hash3 & 3 != 0 { blob } else { own }) as f32 * (1.0 / 256.0);
+                let absorbed = coin >= depth_return[u];
                 let depth = round_bits(fmax(noisy * 1000.0, 0.0));
-                let at_edge = ((right[u] - z).abs() > edge) | ((below_row[u] - z).abs() > edge);
-                let hole = at_edge & (rehash(hash2) >> 24 < edge_p);
-                out_depth[u] = if measured & !hole { depth as u16 } else { 0 };
+                out_depth[u] = if measured & !hole & !absorbed { depth as u16 } else { 0 };
                 // One grain sample per pixel: sensor noise is mostly in luminance.
                 let grain = colour_sigma * normal_from_bytes(hash2);
-                cr[u] = encode_colour(ar[u] * shade[u] + grain);
-                cg[u] = encode_colour(ag[u] * shade[u] + grain);
-                cb[u] = encode_colour(ab[u] * shade[u] + grain);
+                cr[u] = encode_colour((ar[u] * shade[u] + grain) * gain);
+                cg[u] = encode_colour((ag[u] * shade[u] + grain) * gain);
+                cb[u] = encode_colour((ab[u] * shade[u] + grain) * gain);
             }
             let rgb_row = &mut rgb[row * 3..(row + w) * 3];
             for (px, ((r, g), b)) in rgb_row.chunks_exact_mut(3).zip(cr.iter().zip(&*cg).zip(&*cb))
@@ -569,6 +665,7 @@ struct RenderOp<'a> {
     scene: &'a Scene,
     world_from_camera: &'a Iso3,
     noise_key: u64,
+    exposure: Exposure,
     out: &'a mut RenderedFrame,
 }
 
@@ -577,8 +674,8 @@ impl pulp::WithSimd for RenderOp<'_> {
 
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _simd: S) {
-        let RenderOp { renderer, scene, world_from_camera, noise_key, out } = self;
-        renderer.render_inlined(scene, world_from_camera, noise_key, out);
+        let RenderOp { renderer, scene, world_from_camera, noise_key, exposure, out } = self;
+        renderer.render_inlined(scene, world_from_camera, noise_key, &exposure, out);
     }
 }
 
@@ -646,6 +743,54 @@ impl Run<'_> {
             let normal = (p - (a + ba * along)) * inv_r;
             self.cos[j] = -(normal.x * rx + normal.y * ry + normal.z) * self.inv_norm[j];
             self.shade[j] = 0.35 + 0.65 * fmax(-normal.dot(light), 0.0);
+        }
+    }
+}
+
+/// Motion blur of the colour image: a box filter of the blur's length along x, then along
+/// y (a separable stand-in for a blur along the motion's direction). Depth is not blurred:
+/// the D435's global-shutter IR imagers expose for far shorter.
+fn motion_blur(out: &mut RenderedFrame, blur_px: [f32; 2]) {
+    let (w, h) = (out.width as usize, out.height as usize);
+    let taps = |b: f32| (b.abs().round() as usize).min(63);
+    let (tx, ty) = (taps(blur_px[0]), taps(blur_px[1]));
+    if tx >= 2 {
+        let mut line = vec![0u8; w * 3];
+        for v in 0..h {
+            let row = &mut out.rgb[v * w * 3..(v + 1) * w * 3];
+            box_line(row, &mut line, w, 3, tx);
+            row.copy_from_slice(&line);
+        }
+    }
+    if ty >= 2 {
+        let mut column = vec![0u8; h * 3];
+        let mut gathered = vec![0u8; h * 3];
+        for u in 0..w {
+            for v in 0..h {
+                gathered[v * 3..v * 3 + 3]
+                    .copy_from_slice(&out.rgb[(v * w + u) * 3..(v * w + u) * 3 + 3]);
+            }
+            box_line(&gathered, &mut column, h, 3, ty);
+            for v in 0..h {
+                out.rgb[(v * w + u) * 3..(v * w + u) * 3 + 3]
+                    .copy_from_slice(&column[v * 3..v * 3 + 3]);
+            }
+        }
+    }
+}
+
+/// A centred box filter of `taps` samples over `n` pixels of `channels` interleaved
+/// channels, clamped at the ends (running sums: the cost does not grow with the length).
+fn box_line(src: &[u8], dst: &mut [u8], n: usize, channels: usize, taps: usize) {
+    let before = taps / 2;
+    let at =
+        |i: isize, c: usize| u32::from(src[(i.clamp(0, n as isize - 1) as usize) * channels + c]);
+    for c in 0..channels {
+        let mut sum: u32 = (0..taps as isize).map(|k| at(k - before as isize, c)).sum();
+        for i in 0..n {
+            dst[i * channels + c] = ((sum + taps as u32 / 2) / taps as u32) as u8;
+            sum += at(i as isize + taps as isize - before as isize, c);
+            sum -= at(i as isize - before as isize, c);
         }
     }
 }

@@ -3,7 +3,7 @@
 //! +y down, +z forward, metres: Unity's world with y flipped; the floor is y = 0).
 
 use nalgebra::Vector3;
-use vrgps_geometry::{Iso3, Vec3};
+use vrgps_geometry::{Iso3, Point3, Vec3};
 
 /// What a pixel shows, for the ground-truth masks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -51,12 +51,16 @@ pub struct Material {
     /// A chessboard instead: black and white squares of `texture_m`, aligned with the
     /// face's local axes and its centre on a square corner.
     pub checker: bool,
+    /// Share of the surface's pixels a D435 gets depth on where the renderer models
+    /// material failures: 1 for matte surfaces; lower for dark (the IR pattern is absorbed),
+    /// specular (reflected away) and transparent ones (seen through).
+    pub depth_return: f32,
 }
 
 impl Material {
     /// A plain, untextured surface.
     pub fn plain(albedo: [f32; 3]) -> Self {
-        Material { albedo, texture_m: 0.0, contrast: 0.0, checker: false }
+        Material { albedo, texture_m: 0.0, contrast: 0.0, checker: false, depth_return: 1.0 }
     }
 }
 
@@ -121,5 +125,117 @@ impl Scene {
     pub fn empty(room: Room) -> Self {
         let light = Vector3::new(0.3, 1.0, 0.5);
         Scene { room, primitives: Vec::new(), light_dir: light / light.norm() }
+    }
+}
+
+impl Primitive {
+    /// The distance along the ray from `origin` in unit direction `dir` (world frame) to
+    /// the first point of this primitive, if the ray meets it in front of the origin: the
+    /// occlusion test of the hand tracker, a few hundred rays a frame (the renderer has
+    /// its own vectorised casts).
+    pub fn ray_distance(&self, origin: &Point3, dir: &Vec3) -> Option<f64> {
+        let shape_from_world = self.world_from_shape.inverse();
+        let o = shape_from_world * origin;
+        let d = shape_from_world.rotation * dir;
+        match self.shape {
+            Shape::Box { half } => {
+                let (mut near, mut far) = (f64::NEG_INFINITY, f64::INFINITY);
+                for k in 0..3 {
+                    if d[k].abs() < 1e-12 {
+                        if o[k].abs() > half[k] {
+                            return None;
+                        }
+                        continue;
+                    }
+                    let (a, b) = ((-half[k] - o[k]) / d[k], (half[k] - o[k]) / d[k]);
+                    near = near.max(a.min(b));
+                    far = far.min(a.max(b));
+                }
+                (near <= far && far > 0.0).then_some(near.max(0.0))
+            }
+            Shape::Capsule { a, b, radius } => capsule_distance(&o, &d, &a, &b, radius),
+        }
+    }
+}
+
+/// Ray (unit `d`) against the capsule `a`–`b` of `radius`: the body, then the end spheres.
+fn capsule_distance(o: &Point3, d: &Vec3, a: &Vec3, b: &Vec3, radius: f64) -> Option<f64> {
+    let ba = b - a;
+    let oa = o.coords - a;
+    let baba = ba.dot(&ba);
+    let bard = ba.dot(d);
+    let baoa = ba.dot(&oa);
+    let qa = baba - bard * bard;
+    let qb = baba * d.dot(&oa) - baoa * bard;
+    let qc = baba * oa.dot(&oa) - baoa * baoa - radius * radius * baba;
+    let mut best: Option<f64> = None;
+    let mut keep = |t: f64| {
+        if t >= 0.0 && best.is_none_or(|b| t < b) {
+            best = Some(t);
+        }
+    };
+    if qa.abs() > 1e-12 {
+        let disc = qb * qb - qa * qc;
+        if disc >= 0.0 {
+            let t = (-qb - disc.sqrt()) / qa;
+            let y = baoa + t * bard;
+            if y > 0.0 && y < baba {
+                keep(t);
+            }
+        }
+    }
+    for c in [oa, oa - ba] {
+        let sb = d.dot(&c);
+        let sc = c.dot(&c) - radius * radius;
+        let disc = sb * sb - sc;
+        if disc >= 0.0 {
+            keep(-sb - disc.sqrt());
+        }
+    }
+    // From inside the capsule the ray meets it at once.
+    if best.is_none() {
+        let along = (oa.dot(&ba) / baba).clamp(0.0, 1.0);
+        if (oa - ba * along).norm() <= radius {
+            best = Some(0.0);
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn prim(shape: Shape, world_from_shape: Iso3) -> Primitive {
+        Primitive {
+            world_from_shape,
+            shape,
+            material: Material::plain([0.5; 3]),
+            label: Label::Clutter,
+        }
+    }
+
+    #[test]
+    fn rays_meet_boxes_and_capsules_where_they_are() {
+        let z = Vec3::z();
+        let b =
+            prim(Shape::Box { half: Vec3::new(0.1, 0.1, 0.1) }, Iso3::translation(0.0, 0.0, 1.0));
+        let hit = b.ray_distance(&Point3::origin(), &z).expect("hits the box");
+        assert!((hit - 0.9).abs() < 1e-12);
+        assert!(b.ray_distance(&Point3::new(0.2, 0.0, 0.0), &z).is_none(), "beside it");
+        assert!(b.ray_distance(&Point3::new(0.0, 0.0, 2.0), &z).is_none(), "behind the origin");
+        let c = prim(
+            Shape::Capsule {
+                a: Vec3::new(-0.2, 0.0, 1.0),
+                b: Vec3::new(0.2, 0.0, 1.0),
+                radius: 0.05,
+            },
+            Iso3::identity(),
+        );
+        assert!((c.ray_distance(&Point3::origin(), &z).expect("body") - 0.95).abs() < 1e-12);
+        // Beyond the segment's end but within the end sphere.
+        let cap = c.ray_distance(&Point3::new(0.23, 0.0, 0.0), &z).expect("cap");
+        assert!((cap - (1.0 - (0.05f64.powi(2) - 0.03f64.powi(2)).sqrt())).abs() < 1e-12);
+        assert!(c.ray_distance(&Point3::new(0.0, 0.06, 0.0), &z).is_none());
     }
 }

@@ -22,9 +22,10 @@ use vrgps_protocol::{
 use crate::annotator::{Annotator, TrueState};
 use crate::calibration::CalibrationScript;
 use crate::objects::{Articulated, surroundings};
-use crate::render::{RenderedFrame, Renderer};
+use crate::render::{DepthNoise, Exposure, RenderedFrame, Renderer};
 use crate::rng::Rng;
 use crate::scene::{Material, Scene};
+use crate::tracker::{HandTracker, ReportedHand, TrackerConfig};
 
 /// Every knob of a simulated session, with defaults from the figures in `../shared/FACTS.md`.
 /// `docs/sim-config.toml` lists every key with its default; `vrgps simulate --sim-config
@@ -79,6 +80,79 @@ pub struct SimConfig {
     pub camera_from_headset: ([f64; 3], [f64; 3]),
     /// The hand that touches the object.
     pub interacting_hand: Handedness,
+    /// How hard the world is: `hard` (a tracker's hand errors, the sensor's failures, the
+    /// scene's clutter) or `kind` (the world before issue 24: one smooth shift of each hand,
+    /// depth that fails only at grazing angles and edges).
+    pub world: World,
+    /// The hand tracker's error model in the hard world.
+    pub tracker: TrackerConfig,
+    /// The sensor's failures in the hard world.
+    pub sensor: SensorConfig,
+    /// Which parts of the hard world are on (all by default): to see what each breaks.
+    pub hard: HardParts,
+}
+
+/// The parts of the hard world, each on or off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HardParts {
+    /// The tracker's hand errors (`[tracker]`).
+    pub hands: bool,
+    /// The D435's failures (`[sensor]`) and the objects' dark, glossy, clear and metal
+    /// surfaces.
+    pub sensor: bool,
+    /// A box touching the object, a second object of its class beside it, and the other
+    /// hand crossing in front of it.
+    pub scene: bool,
+}
+
+impl Default for HardParts {
+    fn default() -> Self {
+        HardParts { hands: true, sensor: true, scene: true }
+    }
+}
+
+impl SimConfig {
+    /// Whether a part of the hard world is on.
+    fn hard_on(&self, part: fn(&HardParts) -> bool) -> bool {
+        self.world == World::Hard && part(&self.hard)
+    }
+}
+
+/// The D435's failures and the colour camera's exposure in the hard world.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorConfig {
+    /// Colour exposure time, seconds: motion blur is the image's motion over it.
+    pub exposure_s: f64,
+    /// RMS of auto-exposure's gain changes (relative, correlated over 1 s).
+    pub gain_rms: f64,
+    /// Probability that a depth-edge pixel with depth is a flying pixel.
+    pub flying_probability: f64,
+    /// RMS of the IR pattern's correlated depth error, as a multiple of the pixel noise.
+    pub ir_pattern: f64,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        let hard = DepthNoise::hard();
+        SensorConfig {
+            exposure_s: 0.02,
+            gain_rms: 0.1,
+            flying_probability: hard.flying_probability,
+            ir_pattern: hard.ir_pattern,
+        }
+    }
+}
+
+/// How hard the simulated world is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum World {
+    /// A lab as it is.
+    Hard,
+    /// The simulator before issue 24.
+    Kind,
 }
 
 impl Default for SimConfig {
@@ -108,6 +182,10 @@ impl Default for SimConfig {
             // The camera sits 6 cm above and 3 cm in front of the eyes, tilted 12° down.
             camera_from_headset: ([0.0, 0.06, -0.03], [-0.21, 0.0, 0.0]),
             interacting_hand: Handedness::Right,
+            world: World::Kind,
+            tracker: TrackerConfig::default(),
+            sensor: SensorConfig::default(),
+            hard: HardParts::default(),
         }
     }
 }
@@ -241,6 +319,9 @@ pub struct Session {
     frame_count: u64,
     last_camera_deliver_ns: i64,
     camera_rng: Rng,
+    /// Auto-exposure's gain changes (hard world).
+    exposure_rng: Rng,
+    gain_error: f64,
     pending_frame: Option<Event>,
     frame: RenderedFrame,
     /// What was dropped or lost, by message type.
@@ -269,6 +350,29 @@ fn ns(s: f64) -> i64 {
     (s * 1e9).round() as i64
 }
 
+/// A tracker's hand as the protocol carries it, in the world the headset reports.
+fn to_protocol(hand: &ReportedHand, reported_from_world: &Iso3) -> Hand {
+    if !hand.tracked {
+        return Hand::default();
+    }
+    let mut out = Hand {
+        tracked: true,
+        confidence: hand.confidence,
+        pinch_strength: hand.pinch_strength,
+        ..Hand::default()
+    };
+    for (joint, r) in out.joints.iter_mut().zip(&hand.joints) {
+        let p = reported_from_world * r.position;
+        *joint = Joint {
+            position: position_to_unity(&p.coords),
+            rotation: rotation_to_unity(&(reported_from_world.rotation * r.rotation)),
+            radius_m: r.radius as f32,
+            flags: r.flags,
+        };
+    }
+    out
+}
+
 fn arr(p: &Point3) -> [f64; 3] {
     [p.x, p.y, p.z]
 }
@@ -277,7 +381,11 @@ impl Session {
     /// An annotation session for `config`, with the host clock reading `host_start_ns` at
     /// its start.
     pub fn new(config: SimConfig, host_start_ns: i64) -> Session {
-        let object = Articulated::generate(config.part_class, config.seed);
+        let mut object = Articulated::generate(config.part_class, config.seed);
+        if config.hard_on(|h| h.sensor) {
+            object.harden(config.seed);
+        }
+        let hard_scene = config.hard_on(|h| h.scene);
         let head_from_camera = config.camera_from_headset().inverse();
         let mut annotator = Annotator::new(
             object,
@@ -288,7 +396,13 @@ impl Session {
             config.seed,
         );
         annotator.head_sway_rad = config.head_sway_deg.to_radians();
-        Self::with_script(config, Script::Annotate(Box::new(annotator)), host_start_ns)
+        annotator.other_hand_crosses = hard_scene;
+        let neighbours =
+            if hard_scene { annotator.object.neighbours(config.seed) } else { Vec::new() };
+        let mut session =
+            Self::with_script(config, Script::Annotate(Box::new(annotator)), host_start_ns);
+        session.surroundings.primitives.extend(neighbours);
+        session
     }
 
     /// A calibration session: the board in view, the headset still at 20 poses.
@@ -298,8 +412,18 @@ impl Session {
     }
 
     fn with_script(config: SimConfig, script: Script, host_start_ns: i64) -> Session {
+        let mut renderer = Renderer::new(crate::d435_colour(config.width, config.height));
+        if config.hard_on(|h| h.sensor) {
+            renderer.noise = DepthNoise {
+                flying_probability: config.sensor.flying_probability,
+                ir_pattern: config.sensor.ir_pattern,
+                ..DepthNoise::hard()
+            };
+        }
         let mut session = Session {
-            renderer: Renderer::new(crate::d435_colour(config.width, config.height)),
+            renderer,
+            exposure_rng: Rng::new(config.seed, 52),
+            gain_error: 0.0,
             surroundings: surroundings(config.seed),
             skin: Material::plain([0.8, 0.6, 0.5]),
             frame_count: (script.duration_s() * f64::from(config.fps)) as u64,
@@ -511,6 +635,9 @@ impl Session {
         let sigma = c.hand_noise_m / 3f64.sqrt();
         let mut error = [Vec3::zeros(); 2];
         let mut lost_hands = 0u32;
+        let mut tracker =
+            c.hard_on(|h| h.hands).then(|| HandTracker::new(c.tracker.clone(), c.hand_hz));
+        let mut tracker_rng = Rng::new(c.seed, 43);
         for j in 0..n_hands {
             let t = f64::from(j) / c.hand_hz;
             for e in &mut error {
@@ -523,7 +650,7 @@ impl Session {
             }
             let seen = self.script.state((t - c.hand_delay_s).max(0.0));
             let reported_from_world = self.reported_from_world(t);
-            let hand = |k: usize| {
+            let shifted = |k: usize| {
                 let pose = &seen.hands[k];
                 let mut out = Hand {
                     tracked: true,
@@ -544,14 +671,29 @@ impl Session {
                 }
                 out
             };
+            let (left, right) = match &mut tracker {
+                None => (shifted(0), shifted(1)),
+                Some(tracker) => {
+                    let eye = Point3::from(seen.world_from_head.translation.vector);
+                    let occluders = self
+                        .script
+                        .object()
+                        .map(|o| o.primitives(seen.joint_q))
+                        .unwrap_or_default();
+                    let [l, r] = tracker.report(
+                        (t - c.hand_delay_s).max(0.0),
+                        &seen.hands,
+                        &eye,
+                        &occluders,
+                        self.skin,
+                        &mut tracker_rng,
+                    );
+                    (to_protocol(&l, &reported_from_world), to_protocol(&r, &reported_from_world))
+                }
+            };
             sends.push((
                 t,
-                Message::Hands(Hands {
-                    headset_ns: self.headset_ns(t),
-                    seq: j,
-                    left: hand(0),
-                    right: hand(1),
-                }),
+                Message::Hands(Hands { headset_ns: self.headset_ns(t), seq: j, left, right }),
             ));
         }
         for _ in 0..lost_poses {
@@ -630,6 +772,29 @@ impl Session {
         }
     }
 
+    /// The colour exposure of the frame at `t_s` (hard world; none in the kind one): the
+    /// blur is the image's motion over the exposure time from the camera's rotation (a
+    /// turn about the camera's y moves the image along x by fx · angle), the gain a slowly
+    /// varying auto-exposure correction.
+    fn exposure(&mut self, t_s: f64) -> Exposure {
+        if !self.config.hard_on(|h| h.sensor) {
+            return Exposure::default();
+        }
+        let s = &self.config.sensor;
+        let alpha = (-1.0 / f64::from(self.config.fps)).exp();
+        self.gain_error = self.gain_error * alpha
+            + self.exposure_rng.normal() * s.gain_rms * (1.0 - alpha * alpha).sqrt();
+        let half = s.exposure_s / 2.0;
+        let before = self.script.state((t_s - half).max(0.0)).world_from_camera;
+        let after = self.script.state(t_s + half).world_from_camera;
+        let turn = (before.rotation.inverse() * after.rotation).scaled_axis();
+        let camera = self.renderer.camera();
+        Exposure {
+            gain: (1.0 + self.gain_error).clamp(0.6, 1.4) as f32,
+            blur_px: [(camera.fx * turn.y) as f32, (camera.fy * turn.x) as f32],
+        }
+    }
+
     /// The next camera frame to deliver, rendering it; skips (and records) dropped frames.
     fn next_camera_event(&mut self) -> Option<Event> {
         while self.next_frame < self.frame_count {
@@ -647,11 +812,13 @@ impl Session {
                 continue;
             }
             let scene = self.state_scene(&state);
+            let exposure = self.exposure(t_s);
             let mut frame = std::mem::take(&mut self.frame);
-            self.renderer.render(
+            self.renderer.render_exposed(
                 &scene,
                 &state.world_from_camera,
                 self.config.seed ^ (k << 20),
+                &exposure,
                 &mut frame,
             );
             let truth = self.truth_of(k, t_s, &state, false, &frame.labels);

@@ -4,8 +4,9 @@
 use vrgps_geometry::{Iso3, Point3, Vec3};
 use vrgps_protocol::PartClass;
 use vrgps_sim::objects::TABLE_TOP_M;
+use vrgps_sim::render::Exposure;
 use vrgps_sim::{
-    Articulated, Label, RenderedFrame, Renderer, Shape, camera_looking_at, d435_colour,
+    Articulated, DepthNoise, Label, RenderedFrame, Renderer, Shape, camera_looking_at, d435_colour,
     framed_scene, surroundings,
 };
 
@@ -209,4 +210,103 @@ fn a_grasping_hand_is_labelled_hand_and_kept_out_of_the_object_mask() {
         }
         assert!(hand_pixels > 150, "{class:?}: the hand is in view ({hand_pixels} px)");
     }
+}
+
+/// A plain wall of one material filling most of the view, rendered with `noise`.
+fn wall_frame(depth_return: f32, noise: DepthNoise, exposure: &Exposure) -> RenderedFrame {
+    let mut scene = surroundings(5);
+    scene.primitives.push(vrgps_sim::Primitive {
+        world_from_shape: Iso3::translation(0.0, -1.0, 1.2),
+        shape: vrgps_sim::Shape::Box { half: Vec3::new(0.6, 0.4, 0.01) },
+        material: vrgps_sim::Material {
+            texture_m: 0.01,
+            contrast: 0.5,
+            depth_return,
+            ..vrgps_sim::Material::plain([0.5, 0.4, 0.3])
+        },
+        label: vrgps_sim::Label::Board,
+    });
+    // The box's upper edge in view, with the room's far wall behind it.
+    let camera = Iso3::translation(0.0, -1.3, 0.0);
+    let mut renderer = Renderer::new(d435_colour(424, 240));
+    renderer.noise = noise;
+    let mut frame = RenderedFrame::default();
+    renderer.render_exposed(&scene, &camera, 7, exposure, &mut frame);
+    frame
+}
+
+fn share_with_depth(frame: &RenderedFrame, label: vrgps_sim::Label) -> f64 {
+    let on: Vec<usize> =
+        (0..frame.labels.len()).filter(|&i| frame.labels[i] == label as u8).collect();
+    on.iter().filter(|&&i| frame.depth_mm[i] > 0).count() as f64 / on.len() as f64
+}
+
+#[test]
+fn dark_glossy_and_clear_surfaces_lose_depth_in_the_hard_world_only() {
+    for depth_return in [0.25f32, 0.55, 1.0] {
+        let hard = wall_frame(depth_return, DepthNoise::hard(), &Exposure::default());
+        let kind = wall_frame(depth_return, DepthNoise::default(), &Exposure::default());
+        let (h, k) = (
+            share_with_depth(&hard, vrgps_sim::Label::Board),
+            share_with_depth(&kind, vrgps_sim::Label::Board),
+        );
+        assert!(k > 0.97, "kind world: {k}");
+        assert!((h - f64::from(depth_return)).abs() < 0.08, "return {depth_return}: {h}");
+    }
+}
+
+#[test]
+fn flying_pixels_lie_between_the_two_sides_of_an_edge() {
+    // The same frame with and without flying pixels: they are the only difference.
+    let flying = DepthNoise { flying_probability: 0.35, ..DepthNoise::default() };
+    let with = wall_frame(1.0, flying, &Exposure::default());
+    let without = wall_frame(1.0, DepthNoise::default(), &Exposure::default());
+    let w = with.width as usize;
+    let mut moved = 0;
+    for i in 0..with.depth_mm.len() {
+        if with.depth_mm[i] == without.depth_mm[i] {
+            continue;
+        }
+        moved += 1;
+        let z = f64::from(with.true_depth_m[i]);
+        let neighbours =
+            [i + 1, i + w].map(|j| with.true_depth_m.get(j).map_or(z, |d| f64::from(*d)));
+        let measured = f64::from(with.depth_mm[i]) / 1000.0;
+        let sigma = 5.0 * DepthNoise::default().sigma_m(z.max(neighbours[0]).max(neighbours[1]));
+        assert!(
+            neighbours.iter().any(|n| (n - z).abs() > 0.03
+                && measured > z.min(*n) - sigma
+                && measured < z.max(*n) + sigma),
+            "pixel {i}: true {z:.3}, neighbours {neighbours:?}, measured {measured:.3}"
+        );
+    }
+    assert!(moved > 100, "{moved} flying pixels");
+}
+
+#[test]
+fn exposure_gain_scales_the_colour_and_blur_smooths_it() {
+    let plain = wall_frame(1.0, DepthNoise::default(), &Exposure::default());
+    let brighter =
+        wall_frame(1.0, DepthNoise::default(), &Exposure { gain: 1.3, blur_px: [0.0; 2] });
+    let blurred =
+        wall_frame(1.0, DepthNoise::default(), &Exposure { gain: 1.0, blur_px: [8.0, 0.0] });
+    let mean =
+        |f: &RenderedFrame| f.rgb.iter().map(|&c| f64::from(c)).sum::<f64>() / f.rgb.len() as f64;
+    assert!(mean(&brighter) > mean(&plain) * 1.08, "{} {}", mean(&brighter), mean(&plain));
+    // Horizontal differences shrink under a horizontal blur; depth is untouched.
+    let roughness = |f: &RenderedFrame| {
+        f.rgb
+            .chunks_exact(3)
+            .collect::<Vec<_>>()
+            .windows(2)
+            .map(|p| (i32::from(p[0][1]) - i32::from(p[1][1])).unsigned_abs() as u64)
+            .sum::<u64>()
+    };
+    assert!(
+        roughness(&blurred) * 2 < roughness(&plain),
+        "{} {}",
+        roughness(&blurred),
+        roughness(&plain)
+    );
+    assert_eq!(blurred.depth_mm, plain.depth_mm);
 }

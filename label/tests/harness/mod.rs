@@ -35,14 +35,28 @@ pub(crate) fn noise_free(part_class: PartClass, seed: u64) -> SimConfig {
 
 /// The simulator's defaults (realistic noise), one take, a small image. The environment
 /// variable `VRGPS_HEAD_SWAY_DEG` sets the head's turning instead of the default (the
-/// README's sensitivity figures).
+/// README's sensitivity figures), `VRGPS_SIM_WORLD` (`hard` or `kind`) the world.
 pub(crate) fn realistic(part_class: PartClass, seed: u64) -> SimConfig {
     let defaults = SimConfig::default();
     let head_sway_deg = std::env::var("VRGPS_HEAD_SWAY_DEG")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(defaults.head_sway_deg);
-    SimConfig { seed, part_class, takes: 1, width: 212, height: 120, head_sway_deg, ..defaults }
+    let world = match std::env::var("VRGPS_SIM_WORLD").as_deref() {
+        Ok("hard") => vrgps_sim::session::World::Hard,
+        Ok("kind") => vrgps_sim::session::World::Kind,
+        _ => defaults.world,
+    };
+    SimConfig {
+        seed,
+        part_class,
+        takes: 1,
+        width: 212,
+        height: 120,
+        head_sway_deg,
+        world,
+        ..defaults
+    }
 }
 
 /// Per-frame errors against the truth.
