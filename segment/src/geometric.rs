@@ -53,6 +53,13 @@ pub struct SegmentConfig {
     /// Margin added to a fitted hand's bones, metres (what is left of the tracking error
     /// after the fit, and the depth's noise).
     pub registered_hand_margin_m: f32,
+    /// After a hand's fit, fit each finger by its own translation (a tracker errs per
+    /// finger; a hidden finger is reported where it was last seen).
+    pub register_fingers: bool,
+    /// Region growing steps over up to this many pixels without depth (at 848 wide) to a
+    /// pixel whose depth continues the surface: black, glossy and clear surfaces lose
+    /// depth in blobs.
+    pub gap_px: u32,
     /// Points within this distance of a seed start the region, metres.
     pub seed_radius_m: f32,
     /// Largest depth step between neighbouring pixels of one surface: this much...
@@ -93,6 +100,8 @@ impl Default for SegmentConfig {
             hand_margin_m: 0.012,
             register_hands: true,
             registered_hand_margin_m: 0.007,
+            register_fingers: true,
+            gap_px: 12,
             seed_radius_m: 0.04,
             step_m: 0.01,
             step_per_m: 0.02,
@@ -121,6 +130,21 @@ const REGISTER_POINTS: usize = 1500;
 const REGISTER_FACING: f64 = 0.2;
 const REGISTER_PRIOR_POINTS: f64 = 3.0;
 const REGISTER_MIN_INLIERS: usize = 40;
+/// How long a lost hand is still removed, in frames: 90 (3 s at 30 fps) while its fit to
+/// the depth keeps finding it, 15 (0.5 s) where it was last when the fit does not.
+const HOLD_FRAMES: u32 = 90;
+/// What a frame without a fit costs a held hand's time.
+const HOLD_MISS: u32 = 6;
+/// A hand of the prior within this distance of a held one (mean joint position) is it.
+const SAME_HAND_M: f64 = 0.12;
+/// The joints of each finger (OpenXR order), for the per-finger fit.
+const FINGER_JOINTS: [std::ops::RangeInclusive<usize>; 5] =
+    [2..=5, 6..=10, 11..=15, 16..=20, 21..=25];
+/// How far from a finger's bones its own fit looks, metres: a finger's error beyond the
+/// hand's (8 mm RMS at the tip on the simulated tracker), well short of the next finger.
+const FINGER_SEARCH_M: f64 = 0.015;
+/// Points that must fit a finger.
+const FINGER_MIN_INLIERS: usize = 12;
 
 const FREE: u8 = 1;
 const REMOVED: u8 = 2;
@@ -168,6 +192,9 @@ pub struct GeometricSegmenter {
     config: SegmentConfig,
     previous: Option<(u32, u32, Vec<u8>)>,
     plane: Option<Plane>,
+    /// The hands removed in recent frames (their bones as removed, and frames since their
+    /// tracking last gave them): a hand the tracker loses for a moment is still there.
+    held_hands: Vec<(Vec<Capsule>, u32)>,
     rng: u64,
     // Scratch, reused from frame to frame.
     z: Vec<f32>,
@@ -200,6 +227,7 @@ impl Segmenter for GeometricSegmenter {
     fn reset(&mut self) {
         self.previous = None;
         self.plane = None;
+        self.held_hands.clear();
     }
 
     fn segment(&mut self, frame: &FrameInput<'_>) -> Segmentation {
@@ -365,7 +393,8 @@ impl GeometricSegmenter {
             seeded += usize::from(self.stack.len() > before);
             iou_prev = Some(());
         }
-        self.grow(roi, w);
+        let gap = (f64::from(cfg.gap_px) * scale_px).round() as usize;
+        self.grow(roi, w, gap);
 
         // 5. Clean-up.
         let close = ((f64::from(cfg.close_px) * scale_px).round() as usize).max(1);
@@ -633,9 +662,21 @@ impl GeometricSegmenter {
     /// bone's camera-facing side count (what the camera can see of a hand); the surface a
     /// finger rests on lies on its far side. `None` when too few points fit.
     fn register_hand(&self, frame: &FrameInput<'_>, roi: Rect, bones: &[Capsule]) -> Option<Vec3> {
+        self.register_bones(frame, roi, bones, REGISTER_SEARCH_M, REGISTER_MIN_INLIERS)
+    }
+
+    /// [`Self::register_hand`] for any set of bones, within `search` of them, needing
+    /// `min_inliers` points that fit.
+    fn register_bones(
+        &self,
+        frame: &FrameInput<'_>,
+        roi: Rect,
+        bones: &[Capsule],
+        search: f64,
+        min_inliers: usize,
+    ) -> Option<Vec3> {
         let camera = frame.camera;
         let w = camera.width as usize;
-        let search = REGISTER_SEARCH_M;
         // The hand's pixel box, grown by the search radius.
         let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
         for bone in bones {
@@ -726,7 +767,32 @@ impl GeometricSegmenter {
                 return None;
             }
         }
-        (inliers >= REGISTER_MIN_INLIERS).then_some(offset)
+        (inliers >= min_inliers).then_some(offset)
+    }
+
+    /// After the whole hand's fit, each finger's own: a tracker errs per finger, most at
+    /// the tips, and a frozen finger is where it was last seen. A finger whose points do
+    /// not fit keeps the hand's offset.
+    fn register_fingers(&self, frame: &FrameInput<'_>, roi: Rect, bones: &mut [Capsule]) {
+        if bones.len() != vrgps_label::HAND_BONES.len() {
+            return;
+        }
+        for joints in FINGER_JOINTS {
+            let members: Vec<usize> = vrgps_label::HAND_BONES
+                .iter()
+                .enumerate()
+                .filter(|(_, (a, b))| joints.contains(a) && joints.contains(b))
+                .map(|(k, _)| k)
+                .collect();
+            let finger: Vec<Capsule> = members.iter().map(|&k| bones[k]).collect();
+            if let Some(offset) =
+                self.register_bones(frame, roi, &finger, FINGER_SEARCH_M, FINGER_MIN_INLIERS)
+            {
+                for &k in &members {
+                    bones[k] = bones[k].translated(&offset);
+                }
+            }
+        }
     }
 
     /// Marks the hands' pixels; returns how many.
@@ -735,21 +801,61 @@ impl GeometricSegmenter {
         let w = camera.width as usize;
         let mut count = 0;
         let mut moved = Vec::with_capacity(frame.prior.hands.len());
+        let centre = |bones: &[Capsule]| {
+            bones.iter().map(|b| b.a.coords).sum::<Vec3>() / bones.len().max(1) as f64
+        };
+        // The hands the tracker lost since: removed where they were last, for a moment.
+        let mut held: Vec<(Vec<Capsule>, u32)> =
+            std::mem::take(&mut self.held_hands)
+                .into_iter()
+                .filter(|(bones, age)| {
+                    *age < HOLD_FRAMES
+                        && frame.prior.hands.iter().all(|h| {
+                            h.is_empty() || (centre(h) - centre(bones)).norm() > SAME_HAND_M
+                        })
+                })
+                .map(|(bones, age)| (bones, age + 1))
+                .collect();
+        let mut hands: Vec<(Vec<Capsule>, bool)> =
+            frame.prior.hands.iter().map(|h| (h.clone(), true)).collect();
+        hands.extend(held.iter().map(|(bones, _)| (bones.clone(), false)));
+        let mut now_held = Vec::new();
+        let mut held_seen = 0usize;
         // Each hand fitted to the depth where it can be, with the smaller margin then.
-        for hand in &frame.prior.hands {
+        for (hand, tracked) in &hands {
             let fitted = if self.config.register_hands {
                 self.register_hand(frame, roi, hand)
             } else {
                 None
             };
-            match fitted {
-                Some(offset) => moved.extend(
-                    hand.iter()
-                        .map(|b| (b.translated(&offset), self.config.registered_hand_margin_m)),
-                ),
-                None => moved.extend(hand.iter().map(|b| (*b, self.config.hand_margin_m))),
+            if !tracked {
+                held[held_seen].1 += if fitted.is_some() { 1 } else { HOLD_MISS };
+            }
+            let bones: Vec<Capsule> = match fitted {
+                Some(offset) => {
+                    let mut bones: Vec<Capsule> =
+                        hand.iter().map(|b| b.translated(&offset)).collect();
+                    if self.config.register_fingers {
+                        self.register_fingers(frame, roi, &mut bones);
+                    }
+                    moved.extend(bones.iter().map(|b| (*b, self.config.registered_hand_margin_m)));
+                    bones
+                }
+                None => {
+                    moved.extend(hand.iter().map(|b| (*b, self.config.hand_margin_m)));
+                    hand.clone()
+                }
+            };
+            if *tracked {
+                now_held.push((bones, 0));
+            } else {
+                // A held hand follows its fit (held hands come after the tracked ones).
+                held[held_seen].0 = bones;
+                held_seen += 1;
             }
         }
+        now_held.extend(held);
+        self.held_hands = now_held;
         for (bone, margin) in &moved {
             let margin = f64::from(*margin);
             let r = bone.radius_m + margin;
@@ -788,33 +894,45 @@ impl GeometricSegmenter {
     }
 
     /// Grows the object from the pixels on the stack across depth-continuous neighbours.
-    fn grow(&mut self, roi: Rect, w: usize) {
+    fn grow(&mut self, roi: Rect, w: usize, gap: usize) {
         let (step, per_m) = (self.config.step_m, self.config.step_per_m);
         for &i in &self.stack {
             self.state[i as usize] = OBJECT;
         }
+        let (x_lo, x_hi, y_lo, y_hi) =
+            (roi.x0 as isize, roi.x1 as isize, roi.y0 as isize, roi.y1 as isize);
         while let Some(i) = self.stack.pop() {
             let i = i as usize;
-            let (x, y) = (i % w, i / w);
+            let (x, y) = ((i % w) as isize, (i / w) as isize);
             let z = self.z[i];
             let tol = step + per_m * z;
-            let mut visit = |j: usize| {
-                if self.state[j] == FREE && (self.z[j] - z).abs() <= tol {
-                    self.state[j] = OBJECT;
-                    self.stack.push(j as u32);
+            for (dx, dy) in [(-1isize, 0isize), (1, 0), (0, -1), (0, 1)] {
+                // Up to `gap` pixels without depth may lie between: the step allowed
+                // grows with the gap (a surface sloping away keeps its slope).
+                for k in 1..=gap as isize + 1 {
+                    let (nx, ny) = (x + dx * k, y + dy * k);
+                    if nx < x_lo || nx >= x_hi || ny < y_lo || ny >= y_hi {
+                        break;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if self.state[j] == FREE && self.z[j] > 0.0 {
+                        if (self.z[j] - z).abs() <= tol * k as f32 {
+                            self.state[j] = OBJECT;
+                            self.stack.push(j as u32);
+                            // The pixels stepped over are the surface's too.
+                            for m in 1..k {
+                                let g = (y + dy * m) as usize * w + (x + dx * m) as usize;
+                                self.state[g] = OBJECT;
+                            }
+                        }
+                        break;
+                    }
+                    // Only pixels without depth that nothing else has claimed are stepped
+                    // over (never a hand's, never the plane's).
+                    if !(self.state[j] == INVALID || (self.state[j] == FREE && self.z[j] <= 0.0)) {
+                        break;
+                    }
                 }
-            };
-            if x > roi.x0 {
-                visit(i - 1);
-            }
-            if x + 1 < roi.x1 {
-                visit(i + 1);
-            }
-            if y > roi.y0 {
-                visit(i - w);
-            }
-            if y + 1 < roi.y1 {
-                visit(i + w);
             }
         }
     }
