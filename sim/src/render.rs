@@ -533,6 +533,7 @@ impl Renderer {
         let flying_p = (noise.flying_probability * 256.0).round() as u32;
         let pattern_k = (noise.ir_pattern * noise.sigma_m(1.0)) as f32;
         let blocks_per_row = (w / 4 + 1) as u32;
+        let hard_failures = material_holes || flying_p > 0 || pattern_k != 0.0;
         let key = {
             let k = mix(noise_key);
             (k ^ (k >> 32)) as u32
@@ -609,43 +610,57 @@ impl Renderer {
             let (ar, ag, ab) = (&ar[..w], &ag[..w], &ab[..w]);
             let [cr, cg, cb] = &mut scratch.colour;
             let (cr, cg, cb) = (&mut cr[..w], &mut cg[..w], &mut cb[..w]);
-            let depth_return = &scratch.depth_return[..w];
-            let block_row = (v / 4) as u32 * blocks_per_row;
-            let pattern_row = (v / 8) as u32 * blocks_per_row;
             for u in 0..w {
                 let z = depth_row[u];
                 let hash = pixel_hash(key, (row + u) as u32);
                 let hash2 = rehash(hash);
-                let hash3 = rehash(hash2);
                 let measured = (z >= min_z) & (z <= max_z) & (cos[u] >= grazing);
-                // The IR pattern's error is shared by a block of pixels.
-                let pattern =
-                    normal_from_bytes(pixel_hash(key ^ 0x2545_f491, pattern_row + (u / 8) as u32));
-                // (The pixel noise's term first, as before the pattern: the kind world's
-                // bytes stay as they were, since adding 0 changes nothing.)
-                let noisy =
-                    z + sigma_k * z * z * normal_from_bytes(hash) + pattern_k * z * z * pattern;
-                let (dr, db) = (right[u] - z, below_row[u] - z);
-                let at_edge = (dr.abs() > edge) | (db.abs() > edge);
-                let hole = at_edge & (hash3 >> 24 < edge_p);
-                // A flying pixel: part way across the edge, towards the farther jump.
-                let across = if dr.abs() > db.abs() { dr } else { db };
-                let flying = at_edge & ((hash3 >> 16) & 0xff < flying_p);
-                let share = (hash3 & 0xffff) as f32 / 65536.0;
-                let noisy = if flying { noisy + across * share } else { noisy };
-                // Materials: three pixels in four follow their 4×4 blob's coin, the rest
-                // their own (each coin uniform, so the share with depth is the return).
-                let blob = pixel_hash(key ^ 0x68e3_1da4, block_row + (u / 4) as u32) >> 24;
-                let own = (hash3 >> 8) & 0xff;
-                let coin = (if hash3 & 3 != 0 { blob } else { own }) as f32 * (1.0 / 256.0);
-                let absorbed = coin >= depth_return[u];
+                let noisy = z + sigma_k * z * z * normal_from_bytes(hash);
                 let depth = round_bits(fmax(noisy * 1000.0, 0.0));
-                out_depth[u] = if measured & !hole & !absorbed { depth as u16 } else { 0 };
+                let at_edge = ((right[u] - z).abs() > edge) | ((below_row[u] - z).abs() > edge);
+                let hole = at_edge & (rehash(hash2) >> 24 < edge_p);
+                out_depth[u] = if measured & !hole { depth as u16 } else { 0 };
                 // One grain sample per pixel: sensor noise is mostly in luminance.
                 let grain = colour_sigma * normal_from_bytes(hash2);
                 cr[u] = encode_colour((ar[u] * shade[u] + grain) * gain);
                 cg[u] = encode_colour((ag[u] * shade[u] + grain) * gain);
                 cb[u] = encode_colour((ab[u] * shade[u] + grain) * gain);
+            }
+            // The hard world's failures, in a pass of their own so that the kind world's
+            // loop stays as fast as it was.
+            if hard_failures {
+                let depth_return = &scratch.depth_return[..w];
+                let block_row = (v / 4) as u32 * blocks_per_row;
+                let pattern_row = (v / 8) as u32 * blocks_per_row;
+                for u in 0..w {
+                    let d = out_depth[u];
+                    if d == 0 {
+                        continue;
+                    }
+                    let z = depth_row[u];
+                    let hash3 = rehash(rehash(pixel_hash(key, (row + u) as u32)));
+                    // The IR pattern's error is shared by a block of 8×8 pixels.
+                    let pattern = normal_from_bytes(pixel_hash(
+                        key ^ 0x2545_f491,
+                        pattern_row + (u / 8) as u32,
+                    ));
+                    let (dr, db) = (right[u] - z, below_row[u] - z);
+                    let at_edge = (dr.abs() > edge) | (db.abs() > edge);
+                    // A flying pixel: part way across the edge, towards the larger jump.
+                    let across = if dr.abs() > db.abs() { dr } else { db };
+                    let flying = at_edge & ((hash3 >> 16) & 0xff < flying_p);
+                    let share = (hash3 & 0xffff) as f32 * (1.0 / 65536.0);
+                    let moved =
+                        pattern_k * z * z * pattern + if flying { across * share } else { 0.0 };
+                    // Materials: three pixels in four follow their 4×4 blob's coin, the
+                    // rest their own (each coin uniform: the share with depth is the
+                    // return).
+                    let blob = pixel_hash(key ^ 0x68e3_1da4, block_row + (u / 4) as u32) >> 24;
+                    let own = (hash3 >> 8) & 0xff;
+                    let coin = (if hash3 & 3 != 0 { blob } else { own }) as f32 * (1.0 / 256.0);
+                    let mm = round_bits(fmax(f32::from(d) + moved * 1000.0, 0.0)) as u16;
+                    out_depth[u] = if coin >= depth_return[u] { 0 } else { mm.max(1) };
+                }
             }
             let rgb_row = &mut rgb[row * 3..(row + w) * 3];
             for (px, ((r, g), b)) in rgb_row.chunks_exact_mut(3).zip(cr.iter().zip(&*cg).zip(&*cb))
@@ -755,44 +770,69 @@ fn motion_blur(out: &mut RenderedFrame, blur_px: [f32; 2]) {
     let taps = |b: f32| (b.abs().round() as usize).min(63);
     let (tx, ty) = (taps(blur_px[0]), taps(blur_px[1]));
     if tx >= 2 {
-        let mut line = vec![0u8; w * 3];
+        // Each row padded with its end pixels, then a sliding sum over it.
+        let before = tx / 2;
+        let inverse = reciprocal(tx);
+        let mut padded = vec![0u8; (w + tx) * 3];
         for v in 0..h {
             let row = &mut out.rgb[v * w * 3..(v + 1) * w * 3];
-            box_line(row, &mut line, w, 3, tx);
-            row.copy_from_slice(&line);
+            for (k, px) in padded.chunks_exact_mut(3).enumerate() {
+                let u = k.saturating_sub(before).min(w - 1);
+                px.copy_from_slice(&row[u * 3..u * 3 + 3]);
+            }
+            let mut sum = [0u32; 3];
+            for k in 0..tx {
+                for c in 0..3 {
+                    sum[c] += u32::from(padded[k * 3 + c]);
+                }
+            }
+            for u in 0..w {
+                for c in 0..3 {
+                    row[u * 3 + c] = mean(sum[c], inverse);
+                    sum[c] += u32::from(padded[(u + tx) * 3 + c]);
+                    sum[c] -= u32::from(padded[u * 3 + c]);
+                }
+            }
         }
     }
     if ty >= 2 {
-        let mut column = vec![0u8; h * 3];
-        let mut gathered = vec![0u8; h * 3];
-        for u in 0..w {
-            for v in 0..h {
-                gathered[v * 3..v * 3 + 3]
-                    .copy_from_slice(&out.rgb[(v * w + u) * 3..(v * w + u) * 3 + 3]);
+        // A sliding sum of whole rows: memory is read in order.
+        let before = ty / 2;
+        let inverse = reciprocal(ty);
+        let source = out.rgb.clone();
+        let row = |v: isize| {
+            let v = v.clamp(0, h as isize - 1) as usize;
+            &source[v * w * 3..(v + 1) * w * 3]
+        };
+        let mut sum = vec![0u32; w * 3];
+        for k in 0..ty as isize {
+            for (s, &b) in sum.iter_mut().zip(row(k - before as isize)) {
+                *s += u32::from(b);
             }
-            box_line(&gathered, &mut column, h, 3, ty);
-            for v in 0..h {
-                out.rgb[(v * w + u) * 3..(v * w + u) * 3 + 3]
-                    .copy_from_slice(&column[v * 3..v * 3 + 3]);
+        }
+        for v in 0..h {
+            let dst = &mut out.rgb[v * w * 3..(v + 1) * w * 3];
+            for (d, s) in dst.iter_mut().zip(&sum) {
+                *d = mean(*s, inverse);
+            }
+            let (add, sub) = (row((v + ty - before) as isize), row(v as isize - before as isize));
+            for ((s, &a), &b) in sum.iter_mut().zip(add).zip(sub) {
+                *s = *s + u32::from(a) - u32::from(b);
             }
         }
     }
 }
 
-/// A centred box filter of `taps` samples over `n` pixels of `channels` interleaved
-/// channels, clamped at the ends (running sums: the cost does not grow with the length).
-fn box_line(src: &[u8], dst: &mut [u8], n: usize, channels: usize, taps: usize) {
-    let before = taps / 2;
-    let at =
-        |i: isize, c: usize| u32::from(src[(i.clamp(0, n as isize - 1) as usize) * channels + c]);
-    for c in 0..channels {
-        let mut sum: u32 = (0..taps as isize).map(|k| at(k - before as isize, c)).sum();
-        for i in 0..n {
-            dst[i * channels + c] = ((sum + taps as u32 / 2) / taps as u32) as u8;
-            sum += at(i as isize + taps as isize - before as isize, c);
-            sum -= at(i as isize - before as isize, c);
-        }
-    }
+/// The mean of 8-bit samples from their sum and `reciprocal(taps)`: a multiply and a
+/// shift, not a division (which would not vectorise). Within one level of the exact mean.
+#[inline(always)]
+fn mean(sum: u32, inverse: u32) -> u8 {
+    ((sum * inverse + (1 << 15)) >> 16).min(255) as u8
+}
+
+/// `2¹⁶ / taps`, for [`mean`].
+fn reciprocal(taps: usize) -> u32 {
+    (65536 + taps as u32 / 2) / taps as u32
 }
 
 /// Linear intensity to an 8-bit level: clamped, then display gamma 2 (a square root, one
