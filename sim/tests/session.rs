@@ -43,3 +43,41 @@ fn one_seed_at_two_start_times_differs_only_by_the_start() {
         );
     }
 }
+
+/// The hard world's messages are what a real headset may send: every one encodes and
+/// decodes to itself (the codec validates: untracked hands, joints valid but not tracked),
+/// hands are lost and fingers frozen at times, and its pinches still start and stop a take.
+#[test]
+fn a_hard_world_session_speaks_the_protocol() {
+    use vrgps_sim::session::World;
+    let config = SimConfig {
+        width: 64,
+        height: 48,
+        takes: 1,
+        world: World::Hard,
+        part_class: vrgps_protocol::PartClass::Door,
+        ..SimConfig::default()
+    };
+    let (messages, _) = Session::new(config, 0).received_messages();
+    let (mut lost, mut frozen, mut pinches) = (0, 0, 0);
+    for (_, message) in &messages {
+        let bytes = vrgps_protocol::encode(message).expect("encodes");
+        assert_eq!(&vrgps_protocol::decode_slice(&bytes).expect("decodes"), message);
+        if let Message::Hands(h) = message {
+            for hand in [&h.left, &h.right] {
+                lost += usize::from(!hand.tracked);
+                frozen += usize::from(
+                    hand.tracked
+                        && hand
+                            .joints
+                            .iter()
+                            .any(|j| j.flags & vrgps_protocol::joint_flags::POSITION_TRACKED == 0),
+                );
+            }
+            // The other (left) hand's pinch as the runtime reports it.
+            pinches += usize::from(h.left.tracked && h.left.pinch_strength >= 0.8);
+        }
+    }
+    assert!(lost > 0 && frozen > 0, "lost {lost}, frozen {frozen}");
+    assert!(pinches >= 4, "{pinches} hands packets with the left hand pinching");
+}
