@@ -130,10 +130,11 @@ const REGISTER_POINTS: usize = 1500;
 const REGISTER_FACING: f64 = 0.2;
 const REGISTER_PRIOR_POINTS: f64 = 3.0;
 const REGISTER_MIN_INLIERS: usize = 40;
-/// How long a lost hand is still removed, in frames: 90 (3 s at 30 fps) while its fit to
-/// the depth keeps finding it, 15 (0.5 s) where it was last when the fit does not.
+/// A lost hand is still removed until its age reaches this. It ages 1 a frame, plus 1
+/// when its fit to the depth finds it and [`HOLD_MISS`] when not: 45 frames (1.5 s at
+/// 30 fps) of fits, or 13 frames (0.4 s) without.
 const HOLD_FRAMES: u32 = 90;
-/// What a frame without a fit costs a held hand's time.
+/// What a frame without a fit adds to a held hand's age.
 const HOLD_MISS: u32 = 6;
 /// A hand of the prior within this distance of a held one (mean joint position) is it.
 const SAME_HAND_M: f64 = 0.12;
