@@ -1,6 +1,8 @@
 //! The simulated D435: ray-cast colour and depth aligned to colour, with Intel's depth-noise
 //! model, 1 mm quantisation, holes at grazing angles, depth edges and the minimum range,
-//! and ground-truth labels per pixel.
+//! and ground-truth labels per pixel. The hard world (issue 24, [`DepthNoise::hard`] and
+//! [`Exposure`]) adds holes on dark, glossy and clear materials, flying pixels, the IR
+//! pattern's correlated error, motion blur and auto-exposure gain.
 //!
 //! Each primitive is cast only over the pixels of its projected bounding box, so a frame
 //! costs about one room intersection per pixel plus the objects' screen area.
