@@ -286,17 +286,20 @@ impl Articulated {
         }
     }
 
+    /// Half the base's footprint along the object's x, metres.
+    fn base_half_width(&self) -> f64 {
+        self.base
+            .iter()
+            .map(|b| b.parent_from_box.translation.vector.x.abs() + b.half.x)
+            .fold(0.0, f64::max)
+    }
+
     /// What stands near the object in a lab (issue 24): a box touching its side on the
     /// table, and a second object of the same class, closed, beside it. All clutter.
     pub fn neighbours(&self, seed: u64) -> Vec<Primitive> {
         let mut rng = Rng::new(seed, self.class as u64 + 300);
         let mut out = Vec::new();
-        // The base's footprint along the object's x.
-        let half_w = self
-            .base
-            .iter()
-            .map(|b| b.parent_from_box.translation.vector.x.abs() + b.half.x)
-            .fold(0.0, f64::max);
+        let half_w = self.base_half_width();
         let side = if rng.unit() < 0.5 { -1.0 } else { 1.0 };
         let size = Vec3::new(rng.range(0.03, 0.06), rng.range(0.04, 0.12), rng.range(0.05, 0.1));
         out.push(Primitive {
@@ -307,11 +310,7 @@ impl Articulated {
             label: Label::Clutter,
         });
         let mut twin = Articulated::generate(self.class, seed.wrapping_add(7919));
-        let twin_w = twin
-            .base
-            .iter()
-            .map(|b| b.parent_from_box.translation.vector.x.abs() + b.half.x)
-            .fold(0.0, f64::max);
+        let twin_w = twin.base_half_width();
         let gap = rng.range(0.06, 0.15);
         twin.world_from_object =
             self.world_from_object * at(-side * (half_w + gap + twin_w), 0.0, rng.range(0.0, 0.1));
