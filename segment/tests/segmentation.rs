@@ -3,8 +3,9 @@
 //! segmented (no depth, object out of view, hand covering it).
 //!
 //! Run with `--nocapture` for the per-class table of the README; `VRGPS_SEGMENT_SIZE=848x480`,
-//! `VRGPS_SEGMENT_CLASS`, `VRGPS_SEGMENT_CONFIG` (TOML) and `VRGPS_SEGMENT_DUMP` (a directory
-//! for PPM pictures of some frames) are for tuning.
+//! `VRGPS_SEGMENT_CLASS`, `VRGPS_SEGMENT_SEEDS` (comma-separated), `VRGPS_SEGMENT_CONFIG`
+//! (TOML) and `VRGPS_SEGMENT_DUMP` (a directory for PPM pictures of some frames: the mask
+//! against the truth, the depth, the colour) are for tuning.
 
 #![allow(clippy::print_stdout)]
 
@@ -256,6 +257,20 @@ fn dump(
         out.extend(px);
     }
     std::fs::write(format!("{dir}/{}-{seed}-{k}.ppm", class.name()), out).expect("dump");
+    // The depth beside it: magenta by depth (near bright, 0.2–1.2 m), black without depth.
+    let depth = depth_of(frame).expect("depth");
+    let mut out = format!("P6 {w} {h} 255\n").into_bytes();
+    for &d in &depth {
+        let z = f32::from(d) * 0.001;
+        let g = if d == 0 { 0 } else { (255.0 * (1.2 - z).clamp(0.0, 1.0)) as u8 };
+        // Green repeats every 5 cm, so a surface's continuity shows.
+        let fine = if d == 0 { 0 } else { ((d % 50) * 5) as u8 };
+        out.extend([g, fine, g]);
+    }
+    std::fs::write(format!("{dir}/{}-{seed}-{k}-depth.ppm", class.name()), out).expect("dump");
+    let mut out = format!("P6 {w} {h} 255\n").into_bytes();
+    out.extend(vrgps_segment::rgb_pixels(&frame.colour).expect("colour").iter());
+    std::fs::write(format!("{dir}/{}-{seed}-{k}-colour.ppm", class.name()), out).expect("dump");
 }
 
 /// Before the hand reaches a drawer, p is in the air and the drawer's axis inside its
@@ -288,8 +303,13 @@ fn check_classes(classes: &[PartClass]) {
     println!("|---|---|---|---|---|---|---|---|---|");
     let mut failures = Vec::new();
     let only = std::env::var("VRGPS_SEGMENT_CLASS").ok();
+    // The test's seeds are 21 and 22; `VRGPS_SEGMENT_SEEDS=101,102` measures on others
+    // (the README's tables use seeds nothing was tuned on).
+    let seeds: Vec<u64> = std::env::var("VRGPS_SEGMENT_SEEDS").map_or(vec![21, 22], |list| {
+        list.split(',').map(|s| s.trim().parse().expect("VRGPS_SEGMENT_SEEDS")).collect()
+    });
     for &class in classes.iter().filter(|c| only.as_deref().is_none_or(|o| o == c.name())) {
-        let r = evaluate(class, &[21, 22], width, height);
+        let r = evaluate(class, &seeds, width, height);
         assert!(r.iou.len() > 50, "{class:?}: {} frames with the hand in view", r.iou.len());
         let mut sorted = r.iou.clone();
         sorted.sort_by(f64::total_cmp);
