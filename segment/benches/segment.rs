@@ -51,14 +51,18 @@ fn bench(c: &mut Criterion) {
     group.sample_size(10);
     let name =
         format!("geometric/{}x{}/{}_frames", info.colour.width, info.colour.height, take.len());
-    group.bench_function(name, |b| {
-        b.iter(|| {
-            let mut s = GeometricSegmenter::new(SegmentConfig::default());
-            take.iter()
-                .map(|(f, p)| segment_frame(&mut s, &camera, f, p, false).pixels)
-                .sum::<usize>()
-        })
-    });
+    // The defaults, and without the 3D clustering, side by side (its cost).
+    let unclustered = SegmentConfig { cluster_voxel_m: 0.0, ..SegmentConfig::default() };
+    for (label, config) in [("", SegmentConfig::default()), ("/unclustered", unclustered)] {
+        group.bench_function(format!("{name}{label}"), |b| {
+            b.iter(|| {
+                let mut s = GeometricSegmenter::new(config);
+                take.iter()
+                    .map(|(f, p)| segment_frame(&mut s, &camera, f, p, false).pixels)
+                    .sum::<usize>()
+            })
+        });
+    }
     group.finish();
 }
 

@@ -10,8 +10,10 @@
 //!    (`GeometricSegmenter::register_hand`; the simulated tracker's error is a shift of the
 //!    whole hand), then every point within its bone's radius plus a margin (smaller for a
 //!    fitted hand), and every pixel without depth whose ray passes that close;
-//! 4. region growing from the seeds and from the previous frame's mask (eroded), across
-//!    neighbours whose depths differ by less than a step that grows with depth;
+//! 4. region growing from the seeds (q1's and q2's only between them along the axis) and
+//!    from the previous frame's mask (eroded), across neighbours whose depths differ by
+//!    less than a step that grows with depth; then the grown points clustered in 3D and
+//!    only the seeds' clusters kept (`GeometricSegmenter::keep_seeded_clusters`);
 //! 5. clean-up: holes without depth enclosed by the mask, and gaps a closing bridges, are
 //!    filled (never with hand pixels or pixels whose depth says "not the object");
 //! 6. optional colour refinement ([`crate::refine`], GrabCut) of pixels without depth;
@@ -60,6 +62,14 @@ pub struct SegmentConfig {
     /// pixel whose depth continues the surface: black, glossy and clear surfaces lose
     /// depth in blobs.
     pub gap_px: u32,
+    /// After growing, the object's points are clustered in 3D (voxels this size, metres,
+    /// touching across faces, edges and corners) and only clusters the seeds are in stay:
+    /// a second object that meets this one in the image, at a depth the noise blurs, is
+    /// centimetres away in space. 0 turns it off.
+    pub cluster_voxel_m: f32,
+    /// Points a voxel needs to join a cluster (sparse voxels, from noise or flying pixels,
+    /// do not bridge a gap; their pixels follow a cluster next to them).
+    pub cluster_min_points: u32,
     /// Points within this distance of a seed start the region, metres.
     pub seed_radius_m: f32,
     /// Largest depth step between neighbouring pixels of one surface: this much...
@@ -102,6 +112,8 @@ impl Default for SegmentConfig {
             registered_hand_margin_m: 0.007,
             register_fingers: true,
             gap_px: 12,
+            cluster_voxel_m: 0.015,
+            cluster_min_points: 2,
             seed_radius_m: 0.04,
             step_m: 0.01,
             step_per_m: 0.02,
@@ -146,6 +158,14 @@ const FINGER_JOINTS: [std::ops::RangeInclusive<usize>; 5] =
 const FINGER_SEARCH_M: f64 = 0.015;
 /// Points that must fit a finger.
 const FINGER_MIN_INLIERS: usize = 12;
+
+/// How far beyond q1 or q2, along the axis, their seeds still start the region, metres.
+const AXIS_END_MARGIN_M: f64 = 0.01;
+/// How near (voxels, a cube) a cluster the previous mask holds must be to a seeded one to
+/// stay: about a finger's width at 15 mm voxels.
+const CLUSTER_BRIDGE_VOXELS: i64 = 2;
+/// Most voxels of the clustering grid (the voxel grows beyond it).
+const CLUSTER_MAX_VOXELS: usize = 1 << 22;
 
 const FREE: u8 = 1;
 const REMOVED: u8 = 2;
@@ -203,6 +223,8 @@ pub struct GeometricSegmenter {
     smooth: Vec<f32>,
     state: Vec<u8>,
     stack: Vec<u32>,
+    /// Points per voxel, then each voxel's cluster (clustering's scratch).
+    voxels: Vec<u32>,
 }
 
 impl GeometricSegmenter {
@@ -335,17 +357,32 @@ impl GeometricSegmenter {
         let mut sources = 0usize;
         let mut seeded = 0usize;
         self.stack.clear();
+        let axis_seeds = prior.seeds.len() - usize::from(prior.p.is_some());
+        let axis = (axis_seeds == 2 && (prior.seeds[1] - prior.seeds[0]).norm() > 0.02)
+            .then(|| (prior.seeds[0], prior.seeds[1]));
         for (s, [u, v]) in &in_view {
             sources += 1;
             let r = f64::from(cfg.seed_radius_m);
             let r_px = (camera.fx * r / s.z).ceil() as usize + 1;
             let before = self.stack.len();
+            // A seed on the axis starts the region only between q1 and q2 along it: what
+            // touches the object beyond the axis' end (a box against the side a lid's hinge
+            // or a handle's pivot ends on) is not the object.
+            let along = axis.filter(|(q1, q2)| s == q1 || s == q2);
             for y in v.saturating_sub(r_px)..(v + r_px + 1).min(h) {
                 for x in u.saturating_sub(r_px)..(u + r_px + 1).min(w) {
                     let i = y * w + x;
-                    if self.state[i] == FREE
-                        && (point(frame.rays.rays[i], self.z[i]) - s).norm() <= r
-                    {
+                    if self.state[i] != FREE {
+                        continue;
+                    }
+                    let x3 = point(frame.rays.rays[i], self.z[i]);
+                    let between = along.is_none_or(|(q1, q2)| {
+                        let axis = q2 - q1;
+                        let t = (x3 - q1).dot(&axis) / axis.norm_squared();
+                        let margin = AXIS_END_MARGIN_M / axis.norm();
+                        (-margin..=1.0 + margin).contains(&t)
+                    });
+                    if (x3 - s).norm() <= r && between {
                         self.stack.push(i as u32);
                     }
                 }
@@ -370,6 +407,8 @@ impl GeometricSegmenter {
             }
             seeded += usize::from(self.stack.len() > before || hidden);
         }
+        // The seeds' own pixels come first on the stack; the previous mask's follow.
+        let from_seeds = self.stack.len();
         let mut iou_prev = None;
         if let Some((pw, ph, prev)) = &self.previous
             && (*pw, *ph) == (width, height)
@@ -395,7 +434,11 @@ impl GeometricSegmenter {
             iou_prev = Some(());
         }
         let gap = (f64::from(cfg.gap_px) * scale_px).round() as usize;
+        let seed_pixels = self.stack[..from_seeds].to_vec();
         self.grow(roi, w, gap);
+        if cfg.cluster_voxel_m > 0.0 {
+            self.keep_seeded_clusters(frame, roi, &seed_pixels);
+        }
 
         // 5. Clean-up.
         let close = ((f64::from(cfg.close_px) * scale_px).round() as usize).max(1);
@@ -936,6 +979,179 @@ impl GeometricSegmenter {
                 }
             }
         }
+    }
+
+    /// Clusters the object's points and the hands' in 3D (a hand holding a part joins it
+    /// to what it holds) and keeps the clusters that `seed_pixels` are in, and those mostly inside the previous mask that are near a kept one
+    /// or border a hand in front of them; the other object pixels with depth are free
+    /// again. Nothing changes when no seed's point is in a cluster, or there is one
+    /// cluster.
+    fn keep_seeded_clusters(&mut self, frame: &FrameInput<'_>, roi: Rect, seed_pixels: &[u32]) {
+        let w = frame.camera.width as usize;
+        let at = |i: usize| {
+            let [rx, ry] = frame.rays.rays[i];
+            let z = self.z[i];
+            [rx * z, ry * z, z]
+        };
+        // The points: object and hand pixels with depth.
+        let mut members: Vec<(u32, u32)> = Vec::new();
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for y in roi.y0..roi.y1 {
+            for x in roi.x0..roi.x1 {
+                let i = y * w + x;
+                if matches!(self.state[i], OBJECT | HAND) && self.z[i] > 0.0 {
+                    let p = at(i);
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(p[k]);
+                        hi[k] = hi[k].max(p[k]);
+                    }
+                    members.push((i as u32, 0));
+                }
+            }
+        }
+        if members.is_empty() {
+            return;
+        }
+        let mut voxel = self.config.cluster_voxel_m;
+        let dims = |voxel: f32| [0, 1, 2].map(|k| ((hi[k] - lo[k]) / voxel) as usize + 1);
+        while dims(voxel).iter().product::<usize>() > CLUSTER_MAX_VOXELS {
+            voxel *= 1.5;
+        }
+        let [nx, ny, nz] = dims(voxel);
+        let cell = |p: [f32; 3]| -> usize {
+            let c = [0, 1, 2].map(|k| (((p[k] - lo[k]) / voxel) as usize).min([nx, ny, nz][k] - 1));
+            (c[2] * ny + c[1]) * nx + c[0]
+        };
+        // Counts first; then a voxel's cluster as u32::MAX - label (counts stay below).
+        self.voxels.clear();
+        self.voxels.resize(nx * ny * nz, 0);
+        for m in &mut members {
+            m.1 = cell(at(m.0 as usize)) as u32;
+            self.voxels[m.1 as usize] += 1;
+        }
+        let neighbours = |c: usize| {
+            let (cx, cy, cz) = ((c % nx) as i64, ((c / nx) % ny) as i64, (c / (nx * ny)) as i64);
+            (0..27).filter_map(move |k| {
+                let (x, y, z) = (cx + k % 3 - 1, cy + (k / 3) % 3 - 1, cz + k / 9 - 1);
+                let inside =
+                    x >= 0 && y >= 0 && z >= 0 && x < nx as i64 && y < ny as i64 && z < nz as i64;
+                inside.then(|| (z as usize * ny + y as usize) * nx + x as usize)
+            })
+        };
+        let min_points = self.config.cluster_min_points.max(1);
+        let unlabelled = |v: u32| v >= min_points && v < u32::MAX / 2;
+        let mut label = 0u32;
+        let mut queue: Vec<usize> = Vec::new();
+        for &(_, start) in &members {
+            let start = start as usize;
+            if !unlabelled(self.voxels[start]) {
+                continue;
+            }
+            label += 1;
+            self.voxels[start] = u32::MAX - label;
+            queue.push(start);
+            while let Some(c) = queue.pop() {
+                for n in neighbours(c) {
+                    if unlabelled(self.voxels[n]) {
+                        self.voxels[n] = u32::MAX - label;
+                        queue.push(n);
+                    }
+                }
+            }
+        }
+        if label <= 1 {
+            return;
+        }
+        // A point's cluster (1-based, 0 none): its voxel's, or (a sparse voxel) a
+        // neighbouring voxel's.
+        let voxels = &self.voxels;
+        let cluster_of = |c: usize| -> usize {
+            let labelled = |v: u32| (v > u32::MAX / 2).then(|| (u32::MAX - v) as usize);
+            labelled(voxels[c])
+                .or_else(|| neighbours(c).find_map(|n| labelled(voxels[n])))
+                .unwrap_or(0)
+        };
+        for m in &mut members {
+            m.1 = cluster_of(m.1 as usize) as u32;
+        }
+        let mut keep = vec![false; label as usize + 1];
+        for &i in seed_pixels {
+            let i = i as usize;
+            if self.z[i] > 0.0 {
+                keep[cluster_of(cell(at(i)))] = true;
+            }
+        }
+        keep[0] = false;
+        if !keep.contains(&true) {
+            return;
+        }
+        // A cluster mostly inside the previous frame's mask stays too when it lies within a
+        // finger's width of a seeded cluster, or when a hand in front of it borders it in
+        // the image: a hand across a part splits its visible surface in space, and the
+        // seeds may all lie on one side. (A second object stands further off, and was not
+        // in the mask.)
+        if let Some((_, _, prev)) = &self.previous
+            && prev.len() == self.state.len()
+        {
+            // Per cluster: object pixels in the previous mask, all its object pixels,
+            // whether a hand in front borders it.
+            let mut inside = vec![(0u32, 0u32, false); label as usize + 1];
+            let h = frame.camera.height as usize;
+            for &(i, c) in &members {
+                let i = i as usize;
+                if self.state[i] != OBJECT {
+                    continue;
+                }
+                let entry = &mut inside[c as usize];
+                entry.0 += u32::from(prev[i] == 1);
+                entry.1 += 1;
+                if !entry.2 {
+                    let (x, y, z) = (i % w, i / w, self.z[i]);
+                    let in_front =
+                        |j: usize| self.state[j] == HAND && self.z[j] > 0.0 && self.z[j] < z - 0.01;
+                    entry.2 = (x >= 2 && in_front(i - 2))
+                        || (x + 2 < w && in_front(i + 2))
+                        || (y >= 2 && in_front(i - 2 * w))
+                        || (y + 2 < h && in_front(i + 2 * w));
+                }
+            }
+            let near = self.near_clusters(&keep, [nx, ny, nz], CLUSTER_BRIDGE_VOXELS);
+            for (k, (was, all, behind_hand)) in inside.into_iter().enumerate().skip(1) {
+                if 2 * was >= all && all > 0 && (near[k] || behind_hand) {
+                    keep[k] = true;
+                }
+            }
+        }
+        for &(i, c) in &members {
+            let i = i as usize;
+            if self.state[i] == OBJECT && !keep[c as usize] {
+                self.state[i] = FREE;
+            }
+        }
+    }
+
+    /// Which clusters have a voxel within `reach` voxels (a cube) of a cluster in `of`.
+    fn near_clusters(&self, of: &[bool], [nx, ny, nz]: [usize; 3], reach: i64) -> Vec<bool> {
+        let cluster = |v: u32| (v > u32::MAX / 2).then(|| (u32::MAX - v) as usize);
+        let mut near = of.to_vec();
+        for (c, &v) in self.voxels.iter().enumerate() {
+            if !cluster(v).is_some_and(|k| of[k]) {
+                continue;
+            }
+            let (cx, cy, cz) = ((c % nx) as i64, ((c / nx) % ny) as i64, (c / (nx * ny)) as i64);
+            for z in (cz - reach).max(0)..=(cz + reach).min(nz as i64 - 1) {
+                for y in (cy - reach).max(0)..=(cy + reach).min(ny as i64 - 1) {
+                    for x in (cx - reach).max(0)..=(cx + reach).min(nx as i64 - 1) {
+                        let n = (z as usize * ny + y as usize) * nx + x as usize;
+                        if let Some(k) = cluster(self.voxels[n]) {
+                            near[k] = true;
+                        }
+                    }
+                }
+            }
+        }
+        near
     }
 
     /// The bounding rectangle of the object's pixels in `roi`.
