@@ -195,18 +195,27 @@ fn evaluate_takes(
                 continue;
             }
             r.iou.push(f64::from(iou(&mask, &object)));
+            let hand_inside = labels
+                .iter()
+                .zip(&mask)
+                .filter(|(l, m)| {
+                    (**l == Label::LeftHand as u8 || **l == Label::RightHand as u8) && **m == 1
+                })
+                .count();
             if let Ok(dir) = std::env::var("VRGPS_SEGMENT_DUMP")
                 && (r.iou.len() % 60 == 30
-                    || (*r.iou.last().expect("pushed") < 0.6 && r.iou.len() % 7 == 0))
+                    || (*r.iou.last().expect("pushed") < 0.6 && r.iou.len() % 7 == 0)
+                    || (hand_inside > 300 && r.iou.len() % 3 == 0))
             {
                 dump(&dir, class, seed, r.iou.len(), width, height, &mask, &labels, frame);
                 println!(
-                    "{} {seed} {}: iou {:.3} flags {:?} conf {:.2}",
+                    "{} {seed} {}: iou {:.3} flags {:?} conf {:.2} hand inside {hand_inside} px, {} hands tracked",
                     class.name(),
                     r.iou.len(),
                     r.iou.last().expect("pushed"),
                     seg.flags,
-                    seg.confidence
+                    seg.confidence,
+                    prior.hands.len()
                 );
             }
             r.confidence.push(f64::from(seg.confidence));

@@ -219,8 +219,10 @@ impl Annotator {
             } else {
                 hand.pinch = bump(tau, 2.4, 2.8).max(bump(tau, 8.4, 8.8));
                 if self.other_hand_crosses {
-                    // Out to a point between the eyes and the object's middle, and back.
-                    let centre = self.object.world_from_object
+                    // Out to a point between the eyes and the moving part's middle where it
+                    // is now (an open drawer or door stands nearer the eyes than a closed
+                    // one: a hand aimed at the closed part's middle went into it), and back.
+                    let centre = self.object.world_from_part(joint_q)
                         * Point3::from(self.object.part_centre)
                         + Vec3::new(0.0, -0.03, 0.0);
                     let eye = Point3::from(world_from_head.translation.vector);
