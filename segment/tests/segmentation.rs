@@ -68,11 +68,13 @@ fn take_of(class: PartClass, seed: u64, takes: u32, width: u32, height: u32) -> 
         Ok("hard") => World::Hard,
         _ => World::Kind,
     };
-    // VRGPS_SIM_HARD: which parts of the hard world, e.g. "hands,sensor".
+    // VRGPS_SIM_HARD: which parts of the hard world, e.g. "hands,sensor" (hands, sensor,
+    // scene, shapes).
     let hard = std::env::var("VRGPS_SIM_HARD").map_or(HardParts::default(), |parts| HardParts {
         hands: parts.contains("hands"),
         sensor: parts.contains("sensor"),
         scene: parts.contains("scene"),
+        shapes: parts.contains("shapes"),
     });
     let config = SimConfig {
         hard,

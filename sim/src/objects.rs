@@ -14,15 +14,46 @@ use crate::scene::{Label, Material, Primitive, Room, Scene, Shape};
 /// Height of the table top above the floor, metres (world y of the top is its negative).
 pub const TABLE_TOP_M: f64 = 0.75;
 
-/// A box in a parent frame.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BoxPart {
-    /// `parent_from_box` (the box's centre and orientation).
-    pub parent_from_box: Iso3,
-    /// Half extents, metres.
-    pub half: Vec3,
+/// A box or a capsule in a parent frame: what objects are built from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Piece {
+    /// `parent_from_piece` (a box's centre and orientation; a capsule's ends are in it).
+    pub parent_from_piece: Iso3,
+    /// A box or a capsule, in the piece's frame.
+    pub shape: Shape,
     /// Appearance.
     pub material: Material,
+}
+
+impl Piece {
+    /// Its volume, cubic metres.
+    fn volume(&self) -> f64 {
+        match self.shape {
+            Shape::Box { half } => 8.0 * half.x * half.y * half.z,
+            Shape::Capsule { a, b, radius } => {
+                std::f64::consts::PI * radius * radius * ((b - a).norm() + 4.0 / 3.0 * radius)
+            }
+        }
+    }
+
+    /// How far it reaches along the parent's x either way, metres.
+    fn half_width(&self, parent_from_frame: &Iso3) -> f64 {
+        let at = parent_from_frame * self.parent_from_piece;
+        match self.shape {
+            Shape::Box { half } => {
+                // The corners (pieces are axis-aligned but for their frame).
+                (0..8)
+                    .map(|i| {
+                        let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
+                        (at * Point3::new(s(1) * half.x, s(2) * half.y, s(4) * half.z)).x.abs()
+                    })
+                    .fold(0.0, f64::max)
+            }
+            Shape::Capsule { a, b, radius } => {
+                (at * Point3::from(a)).x.abs().max((at * Point3::from(b)).x.abs()) + radius
+            }
+        }
+    }
 }
 
 /// How the part moves.
@@ -57,9 +88,9 @@ pub struct Articulated {
     /// `world_from_object`.
     pub world_from_object: Iso3,
     /// The static body, in the object frame.
-    pub base: Vec<BoxPart>,
+    pub base: Vec<Piece>,
     /// The moving part, in the part frame.
-    pub part: Vec<BoxPart>,
+    pub part: Vec<Piece>,
     /// `object_from_part` at joint state 0.
     pub object_from_part0: Iso3,
     /// Revolute or prismatic.
@@ -96,8 +127,45 @@ fn at(x: f64, y: f64, z: f64) -> Iso3 {
     Iso3::translation(x, y, z)
 }
 
-fn boxed(parent_from_box: Iso3, w: f64, h: f64, d: f64, material: Material) -> BoxPart {
-    BoxPart { parent_from_box, half: Vec3::new(w / 2.0, h / 2.0, d / 2.0), material }
+fn boxed(parent_from_box: Iso3, w: f64, h: f64, d: f64, material: Material) -> Piece {
+    Piece {
+        parent_from_piece: parent_from_box,
+        shape: Shape::Box { half: Vec3::new(w / 2.0, h / 2.0, d / 2.0) },
+        material,
+    }
+}
+
+/// A capsule from `a` to `b` (parent frame) of `radius`: a pole, a bar, a rounded edge.
+fn capsule(a: Vec3, b: Vec3, radius: f64, material: Material) -> Piece {
+    Piece { parent_from_piece: Iso3::identity(), shape: Shape::Capsule { a, b, radius }, material }
+}
+
+/// A plate with fully rounded edges (the Minkowski sum of a rectangle and a ball of half its
+/// thickness): a box inset by the radius and a capsule along each of its four edges. `half`
+/// is the plate's half extents, thinnest along y, centred at `centre` (parent frame).
+fn rounded_plate(centre: Vec3, half: Vec3, material: Material) -> Vec<Piece> {
+    let r = half.y;
+    let (x, z) = (half.x - r, half.z - r);
+    let c = |dx: f64, dz: f64| centre + Vec3::new(dx, 0.0, dz);
+    vec![
+        Piece {
+            parent_from_piece: Iso3::translation(centre.x, centre.y, centre.z),
+            shape: Shape::Box { half: Vec3::new(x, r, z) },
+            material,
+        },
+        capsule(c(-x, -z), c(x, -z), r, material),
+        capsule(c(-x, z), c(x, z), r, material),
+        capsule(c(-x, -z), c(-x, z), r, material),
+        capsule(c(x, -z), c(x, z), r, material),
+    ]
+}
+
+/// The centre and half extents of a box piece.
+fn box_of(piece: &Piece) -> Option<(Vec3, Vec3)> {
+    match piece.shape {
+        Shape::Box { half } => Some((piece.parent_from_piece.translation.vector, half)),
+        Shape::Capsule { .. } => None,
+    }
 }
 
 impl Articulated {
@@ -279,24 +347,100 @@ impl Articulated {
         };
         if let Some(r) = part_return {
             // The largest piece of the part is the glossy or clear one.
-            let volume = |b: &BoxPart| b.half.x * b.half.y * b.half.z;
-            if let Some(big) = self.part.iter_mut().max_by(|a, b| volume(a).total_cmp(&volume(b))) {
-                big.material.depth_return = r;
+            // A rounded plate is several pieces of one material: all of them.
+            if let Some(big) =
+                self.part.iter().max_by(|a, b| a.volume().total_cmp(&b.volume())).copied()
+            {
+                for piece in self.part.iter_mut().filter(|p| p.material == big.material) {
+                    piece.material.depth_return = r;
+                }
             }
         }
     }
 
-    /// Half the base's footprint along the object's x, metres.
+    /// The shapes of the paper's objects (issue 24), in place of some boxes: a laptop's lid,
+    /// an iPad's or a book's cover are plates with rounded edges; a stapler's arm is a
+    /// round bar; a bucket's or kettle's handle is an arc (a chain of capsules) from pivot
+    /// to pivot; a door has a round bar pull; a drawer has a round pull and a front wider
+    /// than its opening. The grasp points stay on the surface.
+    pub fn reshape(&mut self) {
+        match self.class {
+            PartClass::Lid | PartClass::LidBook => {
+                // The part is one plate: its box becomes a rounded plate of the same size.
+                if let Some((centre, half)) = self.part.first().and_then(box_of) {
+                    let material = self.part[0].material;
+                    self.part = rounded_plate(centre, half, material);
+                }
+            }
+            PartClass::LidThin => {
+                // The arm: a round bar as thick as the box was tall, the same length.
+                if let Some((centre, half)) = self.part.first().and_then(box_of) {
+                    let material = self.part[0].material;
+                    let r = half.y;
+                    let (front, back) = (centre.z - half.z + r, centre.z + half.z - r);
+                    self.part = vec![capsule(
+                        Vec3::new(centre.x, centre.y, front),
+                        Vec3::new(centre.x, centre.y, back),
+                        r,
+                        material,
+                    )];
+                }
+            }
+            PartClass::Handle => {
+                // Three bars of a U become an arc through the same pivots and top, 12 links:
+                // half a superellipse (exponent 4), so it rises clear of the body's top
+                // edges as a bucket's handle does.
+                let Some((top, top_half)) = self.part.first().and_then(box_of) else { return };
+                let material = self.part[0].material;
+                let (a, b, r) = (top_half.x - top_half.y, -top.y, top_half.y);
+                let at = |k: usize| {
+                    let t = std::f64::consts::PI * k as f64 / 12.0;
+                    let (c, s) = (t.cos(), t.sin());
+                    Vec3::new(-a * c.signum() * c.abs().sqrt(), -b * s.abs().sqrt(), 0.0)
+                };
+                self.part = (0..12).map(|k| capsule(at(k), at(k + 1), r, material)).collect();
+            }
+            PartClass::Door => {
+                // The pull: a vertical round bar where the knob was, its front where the
+                // knob's was.
+                if let Some((c, half)) = self.part.get(1).and_then(box_of) {
+                    let material = self.part[1].material;
+                    let r = half.z;
+                    let (lo, hi) = (c.y - half.y + r, c.y + half.y - r);
+                    self.part[1] =
+                        capsule(Vec3::new(c.x, lo, c.z), Vec3::new(c.x, hi, c.z), r, material);
+                }
+            }
+            PartClass::Drawer => {
+                // A front 3 cm wider than the opening, and a round pull.
+                if let Some(Piece { shape: Shape::Box { half }, .. }) = self.part.first_mut() {
+                    half.x += 0.015;
+                }
+                if let Some((c, half)) = self.part.get(2).and_then(box_of) {
+                    let material = self.part[2].material;
+                    let r = half.z;
+                    let (lo, hi) = (c.x - half.x + r, c.x + half.x - r);
+                    self.part[2] =
+                        capsule(Vec3::new(lo, c.y, c.z), Vec3::new(hi, c.y, c.z), r, material);
+                }
+            }
+        }
+    }
+
+    /// Half the object's footprint along its x (the base, and the part where it is closed),
+    /// metres.
     fn base_half_width(&self) -> f64 {
+        let part_frame = self.object_from_part(self.range.0);
         self.base
             .iter()
-            .map(|b| b.parent_from_box.translation.vector.x.abs() + b.half.x)
+            .map(|b| b.half_width(&Iso3::identity()))
+            .chain(self.part.iter().map(|p| p.half_width(&part_frame)))
             .fold(0.0, f64::max)
     }
 
     /// What stands near the object in a lab (issue 24): a box touching its side on the
     /// table, and a second object of the same class, closed, beside it. All clutter.
-    pub fn neighbours(&self, seed: u64) -> Vec<Primitive> {
+    pub fn neighbours(&self, seed: u64, shapes: bool) -> Vec<Primitive> {
         let mut rng = Rng::new(seed, self.class as u64 + 300);
         let mut out = Vec::new();
         let half_w = self.base_half_width();
@@ -310,6 +454,9 @@ impl Articulated {
             label: Label::Clutter,
         });
         let mut twin = Articulated::generate(self.class, seed.wrapping_add(7919));
+        if shapes {
+            twin.reshape();
+        }
         let twin_w = twin.base_half_width();
         let gap = rng.range(0.06, 0.15);
         twin.world_from_object =
@@ -377,9 +524,9 @@ impl Articulated {
     /// The object's primitives at joint state `q`.
     pub fn primitives(&self, q: f64) -> Vec<Primitive> {
         let world_from_part = self.world_from_part(q);
-        let place = |frame: &Iso3, b: &BoxPart, label| Primitive {
-            world_from_shape: frame * b.parent_from_box,
-            shape: Shape::Box { half: b.half },
+        let place = |frame: &Iso3, b: &Piece, label| Primitive {
+            world_from_shape: frame * b.parent_from_piece,
+            shape: b.shape,
             material: b.material,
             label,
         };

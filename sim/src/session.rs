@@ -104,11 +104,14 @@ pub struct HardParts {
     /// A box touching the object, a second object of its class beside it, and the other
     /// hand crossing in front of it.
     pub scene: bool,
+    /// The objects built from rounded plates, bars and arcs where the kind world has boxes
+    /// (`Articulated::reshape`).
+    pub shapes: bool,
 }
 
 impl Default for HardParts {
     fn default() -> Self {
-        HardParts { hands: true, sensor: true, scene: true }
+        HardParts { hands: true, sensor: true, scene: true, shapes: true }
     }
 }
 
@@ -382,6 +385,10 @@ impl Session {
     /// its start.
     pub fn new(config: SimConfig, host_start_ns: i64) -> Session {
         let mut object = Articulated::generate(config.part_class, config.seed);
+        let shapes = config.hard_on(|h| h.shapes);
+        if shapes {
+            object.reshape();
+        }
         if config.hard_on(|h| h.sensor) {
             object.harden(config.seed);
         }
@@ -398,7 +405,7 @@ impl Session {
         annotator.head_sway_rad = config.head_sway_deg.to_radians();
         annotator.other_hand_crosses = hard_scene;
         let neighbours =
-            if hard_scene { annotator.object.neighbours(config.seed) } else { Vec::new() };
+            if hard_scene { annotator.object.neighbours(config.seed, shapes) } else { Vec::new() };
         let mut session =
             Self::with_script(config, Script::Annotate(Box::new(annotator)), host_start_ns);
         session.surroundings.primitives.extend(neighbours);
