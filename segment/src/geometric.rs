@@ -70,6 +70,11 @@ pub struct SegmentConfig {
     /// Points a voxel needs to join a cluster (sparse voxels, from noise or flying pixels,
     /// do not bridge a gap; their pixels follow a cluster next to them).
     pub cluster_min_points: u32,
+    /// A revolute part's object lies between the planes through q1 and q2 across the
+    /// axis, to within this margin, metres: annotators place q1 and q2 at the hinge's ends
+    /// (a lid's, a handle's pivots), and what lies beyond them (a box against the side) is
+    /// not the object. 0 turns it off (for axis points placed anywhere along the axis).
+    pub axis_end_margin_m: f32,
     /// Points within this distance of a seed start the region, metres.
     pub seed_radius_m: f32,
     /// Largest depth step between neighbouring pixels of one surface: this much...
@@ -114,6 +119,7 @@ impl Default for SegmentConfig {
             gap_px: 12,
             cluster_voxel_m: 0.015,
             cluster_min_points: 2,
+            axis_end_margin_m: 0.02,
             seed_radius_m: 0.04,
             step_m: 0.01,
             step_per_m: 0.02,
@@ -159,6 +165,9 @@ const FINGER_SEARCH_M: f64 = 0.015;
 /// Points that must fit a finger.
 const FINGER_MIN_INLIERS: usize = 12;
 
+/// How far an annotator may misplace q1 or q2, metres (about the simulator's 3-D RMS
+/// placement error): the axis' direction is known to within twice this over its length.
+const AXIS_PLACEMENT_M: f64 = 0.01;
 /// How far beyond q1 or q2, along the axis, their seeds still start the region, metres.
 const AXIS_END_MARGIN_M: f64 = 0.01;
 /// How near (voxels, a cube) a cluster the previous mask holds must be to a seeded one to
@@ -438,6 +447,12 @@ impl GeometricSegmenter {
         self.grow(roi, w, gap);
         if cfg.cluster_voxel_m > 0.0 {
             self.keep_seeded_clusters(frame, roi, &seed_pixels);
+        }
+        if cfg.axis_end_margin_m > 0.0
+            && prior.motion_dir.is_none()
+            && let Some((q1, q2)) = axis
+        {
+            self.cut_beyond_axis_ends(frame, roi, &q1, &q2, f64::from(cfg.axis_end_margin_m));
         }
 
         // 5. Clean-up.
@@ -1127,6 +1142,46 @@ impl GeometricSegmenter {
             let i = i as usize;
             if self.state[i] == OBJECT && !keep[c as usize] {
                 self.state[i] = FREE;
+            }
+        }
+    }
+
+    /// Frees the object's pixels with depth that lie beyond q1 or q2 along the axis by more
+    /// than `margin` plus what the axis' direction error allows at their distance from it
+    /// (q1 and q2 each misplaced by `AXIS_PLACEMENT_M`: a short axis bounds little).
+    fn cut_beyond_axis_ends(
+        &mut self,
+        frame: &FrameInput<'_>,
+        roi: Rect,
+        q1: &Point3,
+        q2: &Point3,
+        margin: f64,
+    ) {
+        let w = frame.camera.width as usize;
+        let axis = q2 - q1;
+        let length = axis.norm();
+        let dir = axis / length;
+        let [dx, dy, dz] = [dir.x as f32, dir.y as f32, dir.z as f32];
+        let from = q1.coords.dot(&dir);
+        let (lo, hi) = ((from - margin) as f32, (from + length + margin) as f32);
+        let tilt = (2.0 * AXIS_PLACEMENT_M / length) as f32;
+        let q = [q1.x as f32, q1.y as f32, q1.z as f32];
+        for y in roi.y0..roi.y1 {
+            for x in roi.x0..roi.x1 {
+                let i = y * w + x;
+                let z = self.z[i];
+                if self.state[i] != OBJECT || z <= 0.0 {
+                    continue;
+                }
+                let [rx, ry] = frame.rays.rays[i];
+                let p = [rx * z - q[0], ry * z - q[1], z - q[2]];
+                let t = p[0] * dx + p[1] * dy + p[2] * dz;
+                let along = t + from as f32;
+                let off_axis = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2] - t * t).max(0.0).sqrt();
+                let slack = tilt * off_axis;
+                if along < lo - slack || along > hi + slack {
+                    self.state[i] = FREE;
+                }
             }
         }
     }
