@@ -13,7 +13,8 @@
 //! 4. region growing from the seeds (q1's and q2's only between them along the axis) and
 //!    from the previous frame's mask (eroded), across neighbours whose depths differ by
 //!    less than a step that grows with depth; then the grown points clustered in 3D and
-//!    only the seeds' clusters kept (`GeometricSegmenter::keep_seeded_clusters`);
+//!    only the seeds' clusters kept (`GeometricSegmenter::keep_seeded_clusters`), and for a
+//!    revolute part what lies beyond the axis' ends cut;
 //! 5. clean-up: holes without depth enclosed by the mask, and gaps a closing bridges, are
 //!    filled (never with hand pixels or pixels whose depth says "not the object");
 //! 6. optional colour refinement ([`crate::refine`], GrabCut) of pixels without depth;
