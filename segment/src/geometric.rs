@@ -170,7 +170,7 @@ const FINGER_MIN_INLIERS: usize = 12;
 /// placement error): the axis' direction is known to within twice this over its length.
 const AXIS_PLACEMENT_M: f64 = 0.01;
 /// How far beyond q1 or q2, along the axis, their seeds still start the region, metres.
-const AXIS_END_MARGIN_M: f64 = 0.01;
+const SEED_AXIS_END_M: f64 = 0.01;
 /// How near (voxels, a cube) a cluster the previous mask holds must be to a seeded one to
 /// stay: about a finger's width at 15 mm voxels.
 const CLUSTER_BRIDGE_VOXELS: i64 = 2;
@@ -389,7 +389,7 @@ impl GeometricSegmenter {
                     let between = along.is_none_or(|(q1, q2)| {
                         let axis = q2 - q1;
                         let t = (x3 - q1).dot(&axis) / axis.norm_squared();
-                        let margin = AXIS_END_MARGIN_M / axis.norm();
+                        let margin = SEED_AXIS_END_M / axis.norm();
                         (-margin..=1.0 + margin).contains(&t)
                     });
                     if (x3 - s).norm() <= r && between {
@@ -998,10 +998,10 @@ impl GeometricSegmenter {
     }
 
     /// Clusters the object's points and the hands' in 3D (a hand holding a part joins it
-    /// to what it holds) and keeps the clusters that `seed_pixels` are in, and those mostly inside the previous mask that are near a kept one
-    /// or border a hand in front of them; the other object pixels with depth are free
-    /// again. Nothing changes when no seed's point is in a cluster, or there is one
-    /// cluster.
+    /// to what it holds) and keeps the clusters that `seed_pixels` are in, and those
+    /// mostly inside the previous mask that are near a kept one or border a hand in front
+    /// of them; the other object pixels with depth are free again. Nothing changes when
+    /// no seed's point is in a cluster, or there is one cluster.
     fn keep_seeded_clusters(&mut self, frame: &FrameInput<'_>, roi: Rect, seed_pixels: &[u32]) {
         let w = frame.camera.width as usize;
         let at = |i: usize| {

@@ -64,18 +64,34 @@ fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
 
 /// The recorded frames of a session of `takes` takes.
 fn take_of(class: PartClass, seed: u64, takes: u32, width: u32, height: u32) -> Take {
+    take_in(world_from_env(), class, seed, takes, width, height)
+}
+
+/// The world `VRGPS_SIM_WORLD` (`hard` or `kind`) and `VRGPS_SIM_HARD` (which parts of the
+/// hard world, e.g. "hands,sensor": hands, sensor, scene, shapes) ask for.
+fn world_from_env() -> (World, HardParts) {
     let world = match std::env::var("VRGPS_SIM_WORLD").as_deref() {
         Ok("hard") => World::Hard,
         _ => World::Kind,
     };
-    // VRGPS_SIM_HARD: which parts of the hard world, e.g. "hands,sensor" (hands, sensor,
-    // scene, shapes).
     let hard = std::env::var("VRGPS_SIM_HARD").map_or(HardParts::default(), |parts| HardParts {
         hands: parts.contains("hands"),
         sensor: parts.contains("sensor"),
         scene: parts.contains("scene"),
         shapes: parts.contains("shapes"),
     });
+    (world, hard)
+}
+
+/// The recorded frames of a session of `takes` takes in `world`.
+fn take_in(
+    (world, hard): (World, HardParts),
+    class: PartClass,
+    seed: u64,
+    takes: u32,
+    width: u32,
+    height: u32,
+) -> Take {
     let config = SimConfig {
         hard,
         seed,
@@ -169,9 +185,22 @@ fn evaluate_takes(
     width: u32,
     height: u32,
 ) -> ClassResult {
+    evaluate_in(world_from_env(), config(), class, seeds, takes, width, height)
+}
+
+fn evaluate_in(
+    world: (World, HardParts),
+    settings: SegmentConfig,
+    class: PartClass,
+    seeds: &[u64],
+    takes: u32,
+    width: u32,
+    height: u32,
+) -> ClassResult {
+    let config = || settings;
     let mut r = ClassResult::default();
     for &seed in seeds {
-        let take = take_of(class, seed, takes, width, height);
+        let take = take_in(world, class, seed, takes, width, height);
         let mut segmenter = GeometricSegmenter::new(config());
         let mut last_frame = None;
         for (frame, prior, truth) in &take.frames {
@@ -355,6 +384,27 @@ fn check_classes(classes: &[PartClass]) {
         assert!(median(&r.confidence) > 0.5, "{class:?}: confidence {}", median(&r.confidence));
     }
     assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// The hard world's scene alone: a second object of the class beside the object, a box
+/// touching its side, the other hand crossing. The 3D clustering keeps the second object
+/// out, and the cut at a revolute axis' ends the box beside a lid's hinge or a handle's
+/// pivot; without the two the mask takes them in (seed 21: lid 0.886 with them, 0.610
+/// without; handle 0.884 and 0.486).
+#[test]
+fn a_second_object_and_a_box_beside_the_hinge_stay_out_of_the_mask() {
+    let scene =
+        (World::Hard, HardParts { hands: false, sensor: false, scene: true, shapes: false });
+    let without =
+        SegmentConfig { cluster_voxel_m: 0.0, axis_end_margin_m: 0.0, ..SegmentConfig::default() };
+    for class in [PartClass::Lid, PartClass::Handle] {
+        let with = evaluate_in(scene, SegmentConfig::default(), class, &[21], 1, 424, 240);
+        let before = evaluate_in(scene, without, class, &[21], 1, 424, 240);
+        let (now, then) = (median(&with.all_iou), median(&before.all_iou));
+        println!("{class:?}: median IoU {now:.3} (without {then:.3})");
+        assert!(now >= 0.85, "{class:?}: median IoU {now:.3}");
+        assert!(then < 0.75, "{class:?}: without them {then:.3}");
+    }
 }
 
 /// One frame of a take with the hand in view, for the bad-frame cases.
