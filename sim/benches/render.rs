@@ -5,7 +5,9 @@ use std::hint::black_box;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use vrgps_protocol::PartClass;
 use vrgps_sim::render::Exposure;
-use vrgps_sim::{DepthNoise, RenderedFrame, Renderer, d435_colour, framed_scene};
+use vrgps_sim::{
+    DepthNoise, RenderedFrame, Renderer, d435_colour, framed_hard_scene, framed_scene,
+};
 
 fn render(c: &mut Criterion) {
     let renderer = Renderer::new(d435_colour(848, 480));
@@ -40,6 +42,16 @@ fn render(c: &mut Criterion) {
         b.iter(|| {
             key += 1;
             hard.render_exposed(black_box(&scene), &world_from_camera, key, &exposure, &mut frame);
+            black_box(frame.depth_mm[1000])
+        })
+    });
+    // The hard world's whole frame: the same sensor on a hard scene (the handle's arc of
+    // capsule links, its box and its twin, whose arc doubles the links).
+    let (hard_scene, hard_view) = framed_hard_scene(PartClass::Handle, 1, -0.6).expect("a view");
+    group.bench_function("render/rgbd_frame/848x480/hard_scene", |b| {
+        b.iter(|| {
+            key += 1;
+            hard.render_exposed(black_box(&hard_scene), &hard_view, key, &exposure, &mut frame);
             black_box(frame.depth_mm[1000])
         })
     });

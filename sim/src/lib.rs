@@ -69,3 +69,20 @@ pub fn framed_scene(
     let (eye, target) = object.framing_view(0.17, 0.45);
     Some((scene, camera_looking_at(&eye, &target)?))
 }
+
+/// [`framed_scene`] in the hard world: the object reshaped and hardened, with the box
+/// touching it and its twin beside it (no hands), for benchmarks.
+pub fn framed_hard_scene(
+    class: vrgps_protocol::PartClass,
+    seed: u64,
+    q: f64,
+) -> Option<(Scene, vrgps_geometry::Iso3)> {
+    let mut object = Articulated::generate(class, seed);
+    object.reshape();
+    object.harden(seed);
+    let mut scene = surroundings(seed);
+    scene.primitives.extend(object.primitives(q));
+    scene.primitives.extend(object.neighbours(seed, true));
+    let (eye, target) = object.framing_view(0.17, 0.45);
+    Some((scene, camera_looking_at(&eye, &target)?))
+}
