@@ -197,16 +197,15 @@ fn evaluate_in(
     width: u32,
     height: u32,
 ) -> ClassResult {
-    let config = || settings;
     let mut r = ClassResult::default();
     for &seed in seeds {
         let take = take_in(world, class, seed, takes, width, height);
-        let mut segmenter = GeometricSegmenter::new(config());
+        let mut segmenter = GeometricSegmenter::new(settings);
         let mut last_frame = None;
         for (frame, prior, truth) in &take.frames {
             // Each take is its own episode, segmented afresh (no mask carried over).
             if last_frame.is_some_and(|n| frame.colour_frame_number > n + 15) {
-                segmenter = GeometricSegmenter::new(config());
+                segmenter = GeometricSegmenter::new(settings);
             }
             last_frame = Some(frame.colour_frame_number);
             let seg = segment_frame(&mut segmenter, &take.camera, frame, prior, false);

@@ -41,7 +41,7 @@ impl Piece {
         let at = parent_from_frame * self.parent_from_piece;
         match self.shape {
             Shape::Box { half } => {
-                // The corners (pieces are axis-aligned but for their frame).
+                // The farthest of its eight corners.
                 (0..8)
                     .map(|i| {
                         let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
@@ -346,8 +346,9 @@ impl Articulated {
             None
         };
         if let Some(r) = part_return {
-            // The largest piece of the part is the glossy or clear one.
-            // A rounded plate is several pieces of one material: all of them.
+            // The largest piece's material is the glossy or clear one, on every piece made
+            // of it (a rounded plate is five pieces, a handle's arc twelve, a drawer's front
+            // and box one material).
             if let Some(big) =
                 self.part.iter().max_by(|a, b| a.volume().total_cmp(&b.volume())).copied()
             {
@@ -362,7 +363,7 @@ impl Articulated {
     /// an iPad's or a book's cover are plates with rounded edges; a stapler's arm is a
     /// round bar; a bucket's or kettle's handle is an arc (a chain of capsules) from pivot
     /// to pivot; a door has a round bar pull; a drawer has a round pull and a front wider
-    /// than its opening. The grasp points stay on the surface.
+    /// than its cabinet. The grasp points stay on the surface.
     pub fn reshape(&mut self) {
         match self.class {
             PartClass::Lid | PartClass::LidBook => {
@@ -412,7 +413,8 @@ impl Articulated {
                 }
             }
             PartClass::Drawer => {
-                // A front 3 cm wider than the opening, and a round pull.
+                // A front 2 cm wider than the cabinet (1 cm over each side), and a round
+                // pull.
                 if let Some(Piece { shape: Shape::Box { half }, .. }) = self.part.first_mut() {
                     half.x += 0.015;
                 }
