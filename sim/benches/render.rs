@@ -45,8 +45,8 @@ fn render(c: &mut Criterion) {
             black_box(frame.depth_mm[1000])
         })
     });
-    // The hard world's whole frame: the same sensor on a hard scene (the handle's arc of
-    // capsule links, its box and its twin, whose arc doubles the links).
+    // The hard world's whole frame: the same sensor on a hard scene (a bucket: a cylinder
+    // body and an arc of capsule links, its box, and its twin with its own).
     let (hard_scene, hard_view) = framed_hard_scene(PartClass::Handle, 1, -0.6).expect("a view");
     group.bench_function("render/rgbd_frame/848x480/hard_scene", |b| {
         b.iter(|| {

@@ -33,14 +33,23 @@ impl Piece {
             Shape::Capsule { a, b, radius } => {
                 std::f64::consts::PI * radius * radius * ((b - a).norm() + 4.0 / 3.0 * radius)
             }
+            Shape::Cylinder { half_height, radius } => {
+                std::f64::consts::PI * radius * radius * 2.0 * half_height
+            }
         }
     }
 
     /// How far it reaches along the parent's x either way, metres.
     fn half_width(&self, parent_from_frame: &Iso3) -> f64 {
         let at = parent_from_frame * self.parent_from_piece;
-        match self.shape {
-            Shape::Box { half } => {
+        // A cylinder reaches as far as the box about it, along the frame's axes.
+        let half = match self.shape {
+            Shape::Box { half } => Some(half),
+            Shape::Cylinder { half_height, radius } => Some(Vec3::new(radius, half_height, radius)),
+            Shape::Capsule { .. } => None,
+        };
+        match (self.shape, half) {
+            (_, Some(half)) => {
                 // The farthest of its eight corners.
                 (0..8)
                     .map(|i| {
@@ -49,9 +58,10 @@ impl Piece {
                     })
                     .fold(0.0, f64::max)
             }
-            Shape::Capsule { a, b, radius } => {
+            (Shape::Capsule { a, b, radius }, None) => {
                 (at * Point3::from(a)).x.abs().max((at * Point3::from(b)).x.abs()) + radius
             }
+            (_, None) => 0.0,
         }
     }
 }
@@ -164,7 +174,7 @@ fn rounded_plate(centre: Vec3, half: Vec3, material: Material) -> Vec<Piece> {
 fn box_of(piece: &Piece) -> Option<(Vec3, Vec3)> {
     match piece.shape {
         Shape::Box { half } => Some((piece.parent_from_piece.translation.vector, half)),
-        Shape::Capsule { .. } => None,
+        Shape::Capsule { .. } | Shape::Cylinder { .. } => None,
     }
 }
 
@@ -361,8 +371,8 @@ impl Articulated {
 
     /// The shapes of the paper's objects (issue 24), in place of some boxes: a laptop's lid,
     /// an iPad's or a book's cover are plates with rounded edges; a stapler's arm is a
-    /// round bar; a bucket's or kettle's handle is an arc (a chain of capsules) from pivot
-    /// to pivot; a door has a round bar pull; a drawer has a round pull and a front wider
+    /// round bar; a bucket's or kettle's body is a cylinder and its handle an arc (a chain
+    /// of capsules) from pivot to pivot; a door has a round bar pull; a drawer has a round pull and a front wider
     /// than its cabinet. The grasp points stay on the surface.
     pub fn reshape(&mut self) {
         match self.class {
@@ -388,6 +398,14 @@ impl Articulated {
                 }
             }
             PartClass::Handle => {
+                // The body: a cylinder as wide and tall as its box (a bucket, a kettle).
+                if let Some((centre, half)) = self.base.first().and_then(box_of) {
+                    self.base[0] = Piece {
+                        parent_from_piece: Iso3::translation(centre.x, centre.y, centre.z),
+                        shape: Shape::Cylinder { half_height: half.y, radius: half.x },
+                        material: self.base[0].material,
+                    };
+                }
                 // Three bars of a U become an arc through the same pivots and top, 12 links:
                 // half a superellipse (exponent 4), so it rises clear of the body's top
                 // edges as a bucket's handle does.

@@ -309,6 +309,14 @@ impl Renderer {
                     self.cast_capsule(&a, &b, radius, id, out);
                     Some((a.coords.cast::<f32>(), b.coords.cast::<f32>(), radius as f32))
                 }
+                Shape::Cylinder { half_height, radius } => {
+                    self.cast_cylinder(&camera_from_shape, half_height, radius, id, out);
+                    // The side's normals are the capsule's along the axis; the caps are
+                    // faces ±y.
+                    let a = camera_from_shape * Point3::new(0.0, -half_height, 0.0);
+                    let b = camera_from_shape * Point3::new(0.0, half_height, 0.0);
+                    Some((a.coords.cast::<f32>(), b.coords.cast::<f32>(), radius as f32))
+                }
             };
             surfaces.push(surface_info(
                 &camera_from_shape,
@@ -446,6 +454,66 @@ impl Renderer {
                 };
                 depth[j] = if seen { t_near } else { best };
                 hit[j] = if seen { id | face } else { hit[j] };
+            }
+        }
+    }
+
+    /// A cylinder about its frame's y axis: the side is [`CURVED`], the caps faces ±y.
+    fn cast_cylinder(
+        &self,
+        camera_from_shape: &Iso3,
+        half_height: f64,
+        radius: f64,
+        id: u32,
+        out: &mut RenderedFrame,
+    ) {
+        let corners: [Point3; 8] = std::array::from_fn(|i| {
+            let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
+            camera_from_shape * Point3::new(s(1) * radius, s(2) * half_height, s(4) * radius)
+        });
+        let Some((u0, v0, u1, v1)) = self.bbox(&corners) else { return };
+        let shape_from_camera = camera_from_shape.inverse();
+        let r = shape_from_camera.rotation.to_rotation_matrix().matrix().cast::<f32>();
+        let (ca, cb, cc) =
+            (r.column(0).into_owned(), r.column(1).into_owned(), r.column(2).into_owned());
+        let o = shape_from_camera.translation.vector.cast::<f32>();
+        let (hh, rr) = (half_height as f32, (radius * radius) as f32);
+        let w = self.camera.width as usize;
+        let (side, top, bottom) = (id << 8 | CURVED, id << 8 | 3, id << 8 | 2);
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let i = v * w + u;
+                let (x, y) = (self.ray_x[i], self.ray_y[i]);
+                let d = ca * x + cb * y + cc;
+                let mut best = out.true_depth_m[i];
+                let mut code = None;
+                let a = d.x * d.x + d.z * d.z;
+                if a > 1e-12 {
+                    let b = o.x * d.x + o.z * d.z;
+                    let c = o.x * o.x + o.z * o.z - rr;
+                    let disc = b * b - a * c;
+                    if disc >= 0.0 {
+                        let t = (-b - disc.sqrt()) / a;
+                        if t > 0.0 && t < best && (o.y + t * d.y).abs() <= hh {
+                            best = t;
+                            code = Some(side);
+                        }
+                    }
+                }
+                if d.y.abs() > 1e-12 {
+                    for (cap, face) in [(hh, top), (-hh, bottom)] {
+                        let t = (cap - o.y) / d.y;
+                        let (px, pz) = (o.x + t * d.x, o.z + t * d.z);
+                        if t > 0.0 && t < best && px * px + pz * pz <= rr {
+                            best = t;
+                            code = Some(face);
+                        }
+                    }
+                }
+                if let Some(code) = code {
+                    out.true_depth_m[i] = best;
+                    out.hit[i] = code;
+                }
             }
         }
     }

@@ -72,6 +72,14 @@ pub enum Shape {
         /// Half extents along x, y, z.
         half: Vec3,
     },
+    /// A cylinder with flat caps about the frame's y axis, centred on the origin (a
+    /// bucket's or a kettle's body).
+    Cylinder {
+        /// Half its height along y, metres.
+        half_height: f64,
+        /// Its radius, metres.
+        radius: f64,
+    },
     /// A capsule: the segment from `a` to `b` (in the parent frame) swept by a sphere.
     Capsule {
         /// Segment start.
@@ -154,8 +162,49 @@ impl Primitive {
                 (near <= far && far > 0.0).then_some(near.max(0.0))
             }
             Shape::Capsule { a, b, radius } => capsule_distance(&o, &d, &a, &b, radius),
+            Shape::Cylinder { half_height, radius } => {
+                cylinder_distance(&o, &d, half_height, radius)
+            }
         }
     }
+}
+
+/// The nearest `t ≥ 0` where `o + t·d` (cylinder frame) meets a cylinder about y of
+/// `half_height` and `radius` (side or caps); 0 from inside.
+fn cylinder_distance(o: &Point3, d: &Vec3, half_height: f64, radius: f64) -> Option<f64> {
+    let inside = |p: &Point3| p.x * p.x + p.z * p.z <= radius * radius && p.y.abs() <= half_height;
+    if inside(o) {
+        return Some(0.0);
+    }
+    let mut best: Option<f64> = None;
+    let mut keep = |t: f64| {
+        if t >= 0.0 && best.is_none_or(|b| t < b) {
+            best = Some(t);
+        }
+    };
+    // The side: (ox + t dx)² + (oz + t dz)² = r², within the height.
+    let (a, b, c) =
+        (d.x * d.x + d.z * d.z, o.x * d.x + o.z * d.z, o.x * o.x + o.z * o.z - radius * radius);
+    if a > 1e-12 {
+        let disc = b * b - a * c;
+        if disc >= 0.0 {
+            let t = (-b - disc.sqrt()) / a;
+            if (o.y + t * d.y).abs() <= half_height {
+                keep(t);
+            }
+        }
+    }
+    // The caps.
+    if d.y.abs() > 1e-12 {
+        for y in [-half_height, half_height] {
+            let t = (y - o.y) / d.y;
+            let (x, z) = (o.x + t * d.x, o.z + t * d.z);
+            if x * x + z * z <= radius * radius {
+                keep(t);
+            }
+        }
+    }
+    best
 }
 
 /// Ray (unit `d`) against the capsule `a`–`b` of `radius`: the body, then the end spheres.
@@ -216,7 +265,7 @@ mod tests {
     }
 
     #[test]
-    fn rays_meet_boxes_and_capsules_where_they_are() {
+    fn rays_meet_boxes_capsules_and_cylinders_where_they_are() {
         let z = Vec3::z();
         let b =
             prim(Shape::Box { half: Vec3::new(0.1, 0.1, 0.1) }, Iso3::translation(0.0, 0.0, 1.0));
@@ -237,5 +286,20 @@ mod tests {
         let cap = c.ray_distance(&Point3::new(0.23, 0.0, 0.0), &z).expect("cap");
         assert!((cap - (1.0 - (0.05f64.powi(2) - 0.03f64.powi(2)).sqrt())).abs() < 1e-12);
         assert!(c.ray_distance(&Point3::new(0.0, 0.06, 0.0), &z).is_none());
+        // A cylinder about y, 0.2 tall, radius 0.1, at z = 1: the side from the front, the
+        // top cap from above, nothing beside it or past its height.
+        let cyl = prim(
+            Shape::Cylinder { half_height: 0.1, radius: 0.1 },
+            Iso3::translation(0.0, 0.0, 1.0),
+        );
+        assert!((cyl.ray_distance(&Point3::origin(), &z).expect("side") - 0.9).abs() < 1e-12);
+        let off = cyl.ray_distance(&Point3::new(0.06, 0.0, 0.0), &z).expect("side, off centre");
+        assert!((off - (1.0 - (0.01f64 - 0.0036).sqrt())).abs() < 1e-12);
+        let down = -Vec3::y();
+        let top = cyl.ray_distance(&Point3::new(0.05, 1.0, 1.0), &down).expect("cap");
+        assert!((top - 0.9).abs() < 1e-12);
+        assert!(cyl.ray_distance(&Point3::new(0.11, 0.0, 0.0), &z).is_none(), "beside");
+        assert!(cyl.ray_distance(&Point3::new(0.0, 0.11, 0.0), &z).is_none(), "above");
+        assert_eq!(cyl.ray_distance(&Point3::new(0.0, 0.0, 1.0), &z), Some(0.0), "inside");
     }
 }

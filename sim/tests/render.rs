@@ -7,7 +7,7 @@ use vrgps_sim::objects::TABLE_TOP_M;
 use vrgps_sim::render::Exposure;
 use vrgps_sim::{
     Articulated, DepthNoise, Label, RenderedFrame, Renderer, Shape, camera_looking_at, d435_colour,
-    framed_scene, surroundings,
+    framed_hard_scene, framed_scene, surroundings,
 };
 
 fn view_of(object: &Articulated, offset: Vec3) -> Iso3 {
@@ -68,12 +68,33 @@ fn on_a_box_surface(p: &Point3, world_from_box: &Iso3, half: &Vec3, tol: f64) ->
     inside && on_face
 }
 
+/// Whether `p` (world) lies on the surface of `prim`, within `tol`.
+fn on_surface(p: &Point3, prim: &vrgps_sim::Primitive, tol: f64) -> bool {
+    match prim.shape {
+        Shape::Box { half } => on_a_box_surface(p, &prim.world_from_shape, &half, tol),
+        Shape::Capsule { a, b, radius } => {
+            let q = prim.world_from_shape.inverse() * p;
+            (distance_to_segment(&q, &a, &b) - radius).abs() <= tol
+        }
+        Shape::Cylinder { half_height, radius } => {
+            let q = prim.world_from_shape.inverse() * p;
+            let r = (q.x * q.x + q.z * q.z).sqrt();
+            let inside = r <= radius + tol && q.y.abs() <= half_height + tol;
+            inside && ((r - radius).abs() <= tol || (q.y.abs() - half_height).abs() <= tol)
+        }
+    }
+}
+
 #[test]
 fn every_class_renders_its_object_and_only_its_object_is_labelled_so() {
     let renderer = Renderer::new(d435_colour(424, 240));
     let cam = renderer.camera().clone();
-    for class in PartClass::ALL {
-        let object = Articulated::generate(class, 11);
+    // Each class built of boxes (the kind world) and of the hard world's shapes.
+    for (class, shaped) in PartClass::ALL.into_iter().flat_map(|c| [(c, false), (c, true)]) {
+        let mut object = Articulated::generate(class, 11);
+        if shaped {
+            object.reshape();
+        }
         let q = 0.5 * (object.range.0 + object.range.1);
         let mut scene = surroundings(11);
         scene.primitives.extend(object.primitives(q));
@@ -95,13 +116,16 @@ fn every_class_renders_its_object_and_only_its_object_is_labelled_so() {
             part_pixels += usize::from(*label == Label::ObjectPart as u8);
             let (u, v) = ((i as u32 % frame.width) as f64, (i as u32 / frame.width) as f64);
             let p = world_from_camera * cam.deproject([u, v], f64::from(frame.true_depth_m[i]));
-            let on_surface = object_prims.iter().any(|prim| match prim.shape {
-                Shape::Box { half } => on_a_box_surface(&p, &prim.world_from_shape, &half, 1e-3),
-                Shape::Capsule { .. } => false,
-            });
-            assert!(on_surface, "{class:?}: object pixel ({u}, {v}) is not on the object");
+            let on_surface = object_prims.iter().any(|prim| on_surface(&p, prim, 1e-3));
+            assert!(
+                on_surface,
+                "{class:?} (shaped {shaped}): object pixel ({u}, {v}) is not on the object"
+            );
         }
-        assert!(object_pixels > 2000, "{class:?}: object visible ({object_pixels} px)");
+        // The stapler's round arm shows less than its box did (1944 pixels at seed 11, 424
+        // wide), so the shaped objects are held to 1500.
+        let least = if shaped { 1500 } else { 2000 };
+        assert!(object_pixels > least, "{class:?}: object visible ({object_pixels} px)");
         assert!(part_pixels > 100, "{class:?}: moving part visible ({part_pixels} px)");
 
         // The true GPS points project into the image.
@@ -139,12 +163,16 @@ fn every_instruction_set_gives_the_same_bytes() {
     // bit (exactly rounded arithmetic only), or recordings would depend on the machine.
     let renderer = Renderer::new(d435_colour(424, 240));
     for (k, class) in PartClass::ALL.into_iter().enumerate() {
-        let (scene, pose) = framed_scene(class, k as u64 + 11, 0.5).expect("a view");
-        let (mut wide, mut baseline) = (RenderedFrame::default(), RenderedFrame::default());
-        renderer.render(&scene, &pose, 7, &mut wide);
-        renderer.render_baseline(&scene, &pose, 7, &mut baseline);
-        assert!(wide.labels.contains(&(Label::ObjectPart as u8)), "{class:?} part in view");
-        assert_eq!(wide, baseline, "{class:?}");
+        // The kind world's scene, and the hard world's (rounded plates, arcs, cylinders).
+        for hard in [false, true] {
+            let framed = if hard { framed_hard_scene } else { framed_scene };
+            let (scene, pose) = framed(class, k as u64 + 11, 0.5).expect("a view");
+            let (mut wide, mut baseline) = (RenderedFrame::default(), RenderedFrame::default());
+            renderer.render(&scene, &pose, 7, &mut wide);
+            renderer.render_baseline(&scene, &pose, 7, &mut baseline);
+            assert!(wide.labels.contains(&(Label::ObjectPart as u8)), "{class:?} part in view");
+            assert_eq!(wide, baseline, "{class:?} (hard {hard})");
+        }
     }
 }
 
@@ -187,7 +215,7 @@ fn a_grasping_hand_is_labelled_hand_and_kept_out_of_the_object_mask() {
                 Shape::Capsule { a, b, radius } => {
                     (distance_to_segment(&p, &a, &b) - radius).abs() < 1e-3
                 }
-                Shape::Box { .. } => false,
+                Shape::Box { .. } | Shape::Cylinder { .. } => false,
             });
             if *label == Label::RightHand as u8 {
                 hand_pixels += 1;
@@ -196,12 +224,7 @@ fn a_grasping_hand_is_labelled_hand_and_kept_out_of_the_object_mask() {
                 // Where skin touches the part a point can be on both; an object pixel must
                 // at least be on the object.
                 let on_object =
-                    object.primitives(state.joint_q).iter().any(|prim| match prim.shape {
-                        Shape::Box { half } => {
-                            on_a_box_surface(&p, &prim.world_from_shape, &half, 1e-3)
-                        }
-                        Shape::Capsule { .. } => false,
-                    });
+                    object.primitives(state.joint_q).iter().any(|prim| on_surface(&p, prim, 1e-3));
                 assert!(
                     on_object,
                     "{class:?}: object pixel ({u}, {v}) is not on the object (on the hand: {on_hand})"
