@@ -198,6 +198,12 @@ impl Plane {
     }
 }
 
+/// A voxel's cluster (1-based) once labelled: clustering stores `u32::MAX - label` over
+/// the voxel's point count, which stays far below.
+fn voxel_cluster(v: u32) -> Option<usize> {
+    (v > u32::MAX / 2).then(|| (u32::MAX - v) as usize)
+}
+
 /// A pixel rectangle `[x0, x1) × [y0, y1)`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Rect {
@@ -1056,7 +1062,7 @@ impl GeometricSegmenter {
             })
         };
         let min_points = self.config.cluster_min_points.max(1);
-        let unlabelled = |v: u32| v >= min_points && v < u32::MAX / 2;
+        let unlabelled = |v: u32| v >= min_points && voxel_cluster(v).is_none();
         let mut label = 0u32;
         let mut queue: Vec<usize> = Vec::new();
         for &(_, start) in &members {
@@ -1083,9 +1089,8 @@ impl GeometricSegmenter {
         // neighbouring voxel's.
         let voxels = &self.voxels;
         let cluster_of = |c: usize| -> usize {
-            let labelled = |v: u32| (v > u32::MAX / 2).then(|| (u32::MAX - v) as usize);
-            labelled(voxels[c])
-                .or_else(|| neighbours(c).find_map(|n| labelled(voxels[n])))
+            voxel_cluster(voxels[c])
+                .or_else(|| neighbours(c).find_map(|n| voxel_cluster(voxels[n])))
                 .unwrap_or(0)
         };
         for m in &mut members {
@@ -1189,10 +1194,9 @@ impl GeometricSegmenter {
 
     /// Which clusters have a voxel within `reach` voxels (a cube) of a cluster in `of`.
     fn near_clusters(&self, of: &[bool], [nx, ny, nz]: [usize; 3], reach: i64) -> Vec<bool> {
-        let cluster = |v: u32| (v > u32::MAX / 2).then(|| (u32::MAX - v) as usize);
         let mut near = of.to_vec();
         for (c, &v) in self.voxels.iter().enumerate() {
-            if !cluster(v).is_some_and(|k| of[k]) {
+            if !voxel_cluster(v).is_some_and(|k| of[k]) {
                 continue;
             }
             let (cx, cy, cz) = ((c % nx) as i64, ((c / nx) % ny) as i64, (c / (nx * ny)) as i64);
@@ -1200,7 +1204,7 @@ impl GeometricSegmenter {
                 for y in (cy - reach).max(0)..=(cy + reach).min(ny as i64 - 1) {
                     for x in (cx - reach).max(0)..=(cx + reach).min(nx as i64 - 1) {
                         let n = (z as usize * ny + y as usize) * nx + x as usize;
-                        if let Some(k) = cluster(self.voxels[n]) {
+                        if let Some(k) = voxel_cluster(self.voxels[n]) {
                             near[k] = true;
                         }
                     }

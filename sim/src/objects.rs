@@ -170,6 +170,16 @@ fn rounded_plate(centre: Vec3, half: Vec3, material: Material) -> Vec<Piece> {
     ]
 }
 
+/// A box piece as a round bar along its axis `along`, as thick as its extent along
+/// `across` (the radius is that half extent), the same length; `None` for other pieces.
+fn round_bar(piece: &Piece, along: usize, across: usize) -> Option<Piece> {
+    let (centre, half) = box_of(piece)?;
+    let r = half[across];
+    let mut end = Vec3::zeros();
+    end[along] = half[along] - r;
+    Some(capsule(centre - end, centre + end, r, piece.material))
+}
+
 /// The centre and half extents of a box piece.
 fn box_of(piece: &Piece) -> Option<(Vec3, Vec3)> {
     match piece.shape {
@@ -385,16 +395,8 @@ impl Articulated {
             }
             PartClass::LidThin => {
                 // The arm: a round bar as thick as the box was tall, the same length.
-                if let Some((centre, half)) = self.part.first().and_then(box_of) {
-                    let material = self.part[0].material;
-                    let r = half.y;
-                    let (front, back) = (centre.z - half.z + r, centre.z + half.z - r);
-                    self.part = vec![capsule(
-                        Vec3::new(centre.x, centre.y, front),
-                        Vec3::new(centre.x, centre.y, back),
-                        r,
-                        material,
-                    )];
+                if let Some(arm) = self.part.first().and_then(|p| round_bar(p, 2, 1)) {
+                    self.part = vec![arm];
                 }
             }
             PartClass::Handle => {
@@ -422,12 +424,8 @@ impl Articulated {
             PartClass::Door => {
                 // The pull: a vertical round bar where the knob was, its front where the
                 // knob's was.
-                if let Some((c, half)) = self.part.get(1).and_then(box_of) {
-                    let material = self.part[1].material;
-                    let r = half.z;
-                    let (lo, hi) = (c.y - half.y + r, c.y + half.y - r);
-                    self.part[1] =
-                        capsule(Vec3::new(c.x, lo, c.z), Vec3::new(c.x, hi, c.z), r, material);
+                if let Some(pull) = self.part.get(1).and_then(|p| round_bar(p, 1, 2)) {
+                    self.part[1] = pull;
                 }
             }
             PartClass::Drawer => {
@@ -436,12 +434,8 @@ impl Articulated {
                 if let Some(Piece { shape: Shape::Box { half }, .. }) = self.part.first_mut() {
                     half.x += 0.015;
                 }
-                if let Some((c, half)) = self.part.get(2).and_then(box_of) {
-                    let material = self.part[2].material;
-                    let r = half.z;
-                    let (lo, hi) = (c.x - half.x + r, c.x + half.x - r);
-                    self.part[2] =
-                        capsule(Vec3::new(lo, c.y, c.z), Vec3::new(hi, c.y, c.z), r, material);
+                if let Some(pull) = self.part.get(2).and_then(|p| round_bar(p, 0, 2)) {
+                    self.part[2] = pull;
                 }
             }
         }

@@ -123,6 +123,16 @@ pub struct RenderedFrame {
     hit: Vec<u32>,
 }
 
+/// The eight corners, in the camera frame, of the box of half extents `half` centred in
+/// the frame `camera_from_box` (corner `i` has bit 0, 1, 2 for its x, y, z side), as
+/// [`Renderer::bbox`] takes them.
+fn box_corners(camera_from_box: &Iso3, half: &Vec3) -> [Point3; 8] {
+    std::array::from_fn(|i| {
+        let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
+        camera_from_box * Point3::new(s(1) * half.x, s(2) * half.y, s(4) * half.z)
+    })
+}
+
 /// Face code of a curved surface, whose normal is computed per pixel.
 const CURVED: u32 = 255;
 
@@ -403,11 +413,9 @@ impl Renderer {
 
     #[inline(always)]
     fn cast_box(&self, camera_from_box: &Iso3, half: &Vec3, id: u32, out: &mut RenderedFrame) {
-        let corners: [Point3; 8] = std::array::from_fn(|i| {
-            let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
-            camera_from_box * Point3::new(s(1) * half.x, s(2) * half.y, s(4) * half.z)
-        });
-        let Some((u0, v0, u1, v1)) = self.bbox(&corners) else { return };
+        let Some((u0, v0, u1, v1)) = self.bbox(&box_corners(camera_from_box, half)) else {
+            return;
+        };
         let box_from_camera = camera_from_box.inverse();
         let r = box_from_camera.rotation.to_rotation_matrix().matrix().cast::<f32>();
         let (ca, cb, cc) =
@@ -467,11 +475,10 @@ impl Renderer {
         id: u32,
         out: &mut RenderedFrame,
     ) {
-        let corners: [Point3; 8] = std::array::from_fn(|i| {
-            let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
-            camera_from_shape * Point3::new(s(1) * radius, s(2) * half_height, s(4) * radius)
-        });
-        let Some((u0, v0, u1, v1)) = self.bbox(&corners) else { return };
+        let around = Vec3::new(radius, half_height, radius);
+        let Some((u0, v0, u1, v1)) = self.bbox(&box_corners(camera_from_shape, &around)) else {
+            return;
+        };
         let shape_from_camera = camera_from_shape.inverse();
         let r = shape_from_camera.rotation.to_rotation_matrix().matrix().cast::<f32>();
         let (ca, cb, cc) =
