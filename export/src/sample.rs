@@ -787,8 +787,16 @@ pub fn make_sample(
     if label.pose_degraded {
         frame_flags.push("pose:degraded".into());
     }
+    if label.hand.as_deref() == Some("interpolated")
+        && label.hand_confidence < vrgps_label::LOW_HAND_CONFIDENCE
+    {
+        frame_flags.push("hand:low_confidence".into());
+    }
     if label.p_in_image == Some(false) {
         frame_flags.push("p_outside_image".into());
+    }
+    if seg.confidence < vrgps_label::LOW_SEGMENT_CONFIDENCE {
+        frame_flags.push("segment:low_confidence".into());
     }
     let json = SampleJson {
         key: &key,

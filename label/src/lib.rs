@@ -21,4 +21,6 @@ pub use motion::{
     Contact, ContactEvidence, MotionConfig, MotionSummary, NoPartPoint, PartPointSource,
 };
 pub use prior::{AxisCentre, FramePrior, FrameSegment, HAND_BONES, apply_segments};
-pub use qa::{QaCheck, QaLimits, QaReport, assess};
+pub use qa::{
+    LOW_HAND_CONFIDENCE, LOW_SEGMENT_CONFIDENCE, QaCheck, QaLimits, QaReport, assess, frame_doubts,
+};

@@ -54,6 +54,9 @@ pub const HAND_BONES: [(usize, usize); 31] = [
     (23, 24),
 ];
 
+/// How long a hold must have lasted, and will last, for p to be on the part, nanoseconds.
+pub const SETTLED_HOLD_NS: i64 = 200_000_000;
+
 /// What is known about one frame before segmenting it, camera frame, metres.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FramePrior {
@@ -64,6 +67,12 @@ pub struct FramePrior {
     pub seeds: Vec<Point3>,
     /// The part point, when known.
     pub p: Option<Point3>,
+    /// A point on the moving part: p while the interacting hand holds it
+    /// ([`crate::qa::holds`]) and has for [`SETTLED_HOLD_NS`] either side, then where it was
+    /// held last so (a part stays where it is let go); none before, when p is the hand's,
+    /// in the air. A hand closing on the part or letting go already pinches while its
+    /// fingers are still centimetres off it.
+    pub part_point: Option<Point3>,
     /// Each tracked hand's bones (`HAND_BONES`, the joints' own radii), one list per hand.
     pub hands: Vec<Vec<Capsule>>,
     /// Against gravity (the headset world's up), unit.
@@ -146,6 +155,8 @@ impl Labeller {
             )
         };
         let hand_tracks = [track(true), track(false)];
+        let settled = settled_holds(labels);
+        let mut held_world: Option<Point3> = None;
         let limits = Limits {
             max_gap_ns: self.config.max_hand_gap_ns,
             max_extrapolation_ns: self.config.max_extrapolation_ns,
@@ -179,6 +190,13 @@ impl Labeller {
                 }
                 let axis = f.q_placed.map(|q| q.map(Point3::from));
                 let p = f.p.map(Point3::from);
+                let world_from_camera = f.world_from_camera.as_ref().map(iso_from_parts);
+                if let (Some(p), Some(w)) = (p, world_from_camera)
+                    && settled(f.host_ns)
+                {
+                    held_world = Some(w * p);
+                }
+                let part_point = camera_from_world.zip(held_world).map(|(c, w)| c * w);
                 let seeds = axis.iter().flatten().copied().chain(p).collect();
                 let motion_dir = match (labels.prismatic, axis) {
                     (true, [Some(a), Some(b)]) => (b - a).try_normalize(1e-9),
@@ -188,6 +206,7 @@ impl Labeller {
                     frame_number: f.frame_number,
                     seeds,
                     p,
+                    part_point,
                     hands,
                     up: camera_from_world.map(|c| c.rotation * -Vec3::y()),
                     motion_dir,
@@ -195,6 +214,23 @@ impl Labeller {
             })
             .collect()
     }
+}
+
+/// Whether the interacting hand holds the part at a host time and has held it for
+/// [`SETTLED_HOLD_NS`] before and after (frames with p, in their order; a hold's frame in
+/// a dip of the pinch counts as held).
+fn settled_holds(labels: &TakeLabels) -> impl Fn(i64) -> bool + use<> {
+    // A tracker's pinch strength dips below the holding threshold now and then while the
+    // hand holds on (fingertip errors of a centimetre): dips shorter than the settling time
+    // do not end a hold.
+    let mut runs: Vec<(i64, i64)> = Vec::new();
+    for f in labels.frames.iter().filter(|f| crate::qa::holds(f) && f.p.is_some()) {
+        match runs.last_mut() {
+            Some((_, end)) if f.host_ns - *end <= SETTLED_HOLD_NS => *end = f.host_ns,
+            _ => runs.push((f.host_ns, f.host_ns)),
+        }
+    }
+    move |t| runs.iter().any(|(a, b)| t >= a + SETTLED_HOLD_NS && t <= b - SETTLED_HOLD_NS)
 }
 
 /// Puts what segmentation found into the labels: a prismatic axis moved through the

@@ -27,6 +27,48 @@ pub fn holds(f: &FrameLabel) -> bool {
     }
 }
 
+/// Hand confidence below which a frame's p is doubtful (the default of
+/// [`QaLimits::low_confidence`]).
+pub const LOW_HAND_CONFIDENCE: f32 = 0.5;
+
+/// Mask confidence below which a frame's segmentation is doubtful (the default of
+/// [`QaLimits::low_segment_confidence`]).
+pub const LOW_SEGMENT_CONFIDENCE: f32 = 0.5;
+
+/// Why one frame's labels or segmentation cannot be trusted, each as `what:why` (the
+/// names a dataset's samples carry): the head pose or the interacting hand not
+/// interpolated between samples (`pose:gap`, `hand:missing`, …) or not fully tracked
+/// (`pose:degraded`), the hand of low confidence, p outside the image while held, the
+/// object's mask empty or of low confidence. Empty when nothing is in doubt.
+pub fn frame_doubts(f: &FrameLabel, limits: &QaLimits) -> Vec<&'static str> {
+    let mut doubts = Vec::new();
+    doubts.extend(match f.pose {
+        Fill::Interpolated => None,
+        Fill::Extrapolated => Some("pose:extrapolated"),
+        Fill::Gap => Some("pose:gap"),
+        Fill::Missing => Some("pose:missing"),
+    });
+    if f.pose_degraded {
+        doubts.push("pose:degraded");
+    }
+    doubts.extend(match f.hand {
+        Fill::Interpolated => None,
+        Fill::Extrapolated => Some("hand:extrapolated"),
+        Fill::Gap => Some("hand:gap"),
+        Fill::Missing => Some("hand:missing"),
+    });
+    if f.hand == Fill::Interpolated && f.hand_confidence < limits.low_confidence {
+        doubts.push("hand:low_confidence");
+    }
+    if holds(f) && f.p.is_some() && f.p_in_image != Some(true) {
+        doubts.push("p_outside_image");
+    }
+    if f.segment_confidence.is_some_and(|c| c < limits.low_segment_confidence) {
+        doubts.push("segment:low_confidence");
+    }
+    doubts
+}
+
 /// Limits of the checks (the `[qa]` settings).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct QaLimits {
@@ -63,13 +105,15 @@ pub struct QaLimits {
     pub max_bad_segment_share: f64,
     /// Mask confidence below this is low.
     pub low_segment_confidence: f32,
+    /// Largest share of frames with any doubt ([`frame_doubts`]).
+    pub max_doubtful_share: f64,
 }
 
 impl Default for QaLimits {
     fn default() -> Self {
         QaLimits {
             max_bad_hand_share: 0.2,
-            low_confidence: 0.5,
+            low_confidence: LOW_HAND_CONFIDENCE,
             max_p_outside_share: 0.1,
             max_clock_uncertainty_ms: 10.0,
             max_radius_spread_mm: 15.0,
@@ -83,7 +127,8 @@ impl Default for QaLimits {
             max_head_untracked_share: 0.02,
             min_axis_mm: 50.0,
             max_bad_segment_share: 0.2,
-            low_segment_confidence: 0.5,
+            low_segment_confidence: LOW_SEGMENT_CONFIDENCE,
+            max_doubtful_share: 0.3,
         }
     }
 }
@@ -237,6 +282,19 @@ pub fn assess(labels: &TakeLabels, limits: &QaLimits) -> QaReport {
                 .into(),
         ));
     }
+    let doubtful = frames.iter().filter(|f| !frame_doubts(f, limits).is_empty()).count() as f64;
+    checks.push(check(
+        "doubtful_frames",
+        doubtful / n,
+        "share of frames",
+        limits.max_doubtful_share,
+        true,
+        "frames with any doubt (the head pose or the hand not tracked or in a gap, the hand \
+         of low confidence, p outside the image while held, the object's mask empty or \
+         doubtful; each sample of a dataset names its own): too many, and the take teaches \
+         little that can be trusted"
+            .into(),
+    ));
     let held: Vec<&FrameLabel> = frames.iter().filter(|f| holds(f) && f.p.is_some()).collect();
     let outside = held.iter().filter(|f| f.p_in_image != Some(true)).count() as f64;
     checks.push(check(

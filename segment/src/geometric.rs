@@ -76,6 +76,17 @@ pub struct SegmentConfig {
     /// (a lid's, a handle's pivots), and what lies beyond them (a box against the side) is
     /// not the object. 0 turns it off (for axis points placed anywhere along the axis).
     pub axis_end_margin_m: f32,
+    /// A revolute part about a lying axis (a lid's, a cover's, a stapler's, a handle's):
+    /// its object rises at most this far above the axis, metres, but for the part, which
+    /// lies within `part_plane_m` of the half-plane from the axis through p (where the hand
+    /// holds it, or last held it; before the first hold nothing is cut). A lid's base,
+    /// a book, a stapler lie below their hinge; a bucket's rim is 3 cm above its pivots.
+    /// What rises higher beside them (a box against a book) is not the object. 0 turns it
+    /// off.
+    pub above_axis_m: f32,
+    /// How far the part may lie from the half-plane through its axis and p, metres: a
+    /// plate's thickness, a knob's depth, p's and the axis' errors.
+    pub part_plane_m: f32,
     /// Points within this distance of a seed start the region, metres.
     pub seed_radius_m: f32,
     /// Largest depth step between neighbouring pixels of one surface: this much...
@@ -121,6 +132,8 @@ impl Default for SegmentConfig {
             cluster_voxel_m: 0.015,
             cluster_min_points: 2,
             axis_end_margin_m: 0.02,
+            above_axis_m: 0.04,
+            part_plane_m: 0.03,
             seed_radius_m: 0.04,
             step_m: 0.01,
             step_per_m: 0.02,
@@ -460,6 +473,12 @@ impl GeometricSegmenter {
             && let Some((q1, q2)) = axis
         {
             self.cut_beyond_axis_ends(frame, roi, &q1, &q2, f64::from(cfg.axis_end_margin_m));
+        }
+        if cfg.above_axis_m > 0.0
+            && prior.motion_dir.is_none()
+            && let (Some((q1, q2)), Some(p), Some(up)) = (axis, prior.part_point, prior.up)
+        {
+            self.cut_above_lying_axis(frame, roi, [&q1, &q2, &p], &up);
         }
 
         // 5. Clean-up.
@@ -1186,6 +1205,56 @@ impl GeometricSegmenter {
                 let off_axis = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2] - t * t).max(0.0).sqrt();
                 let slack = tilt * off_axis;
                 if along < lo - slack || along > hi + slack {
+                    self.state[i] = FREE;
+                }
+            }
+        }
+    }
+
+    /// Cuts what rises more than `above_axis_m` above a lying revolute axis (at most 60°
+    /// from horizontal) unless it lies on the part: within `part_plane_m` of the half-plane
+    /// from the axis through p, and no further from the axis than p by that much.
+    fn cut_above_lying_axis(
+        &mut self,
+        frame: &FrameInput<'_>,
+        roi: Rect,
+        [q1, q2, p]: [&Point3; 3],
+        up: &Vec3,
+    ) {
+        let (above, plane) = (self.config.above_axis_m, self.config.part_plane_m);
+        let dir = (q2 - q1).normalize();
+        if dir.dot(up).abs() > 0.5 {
+            return;
+        }
+        let off = (p - q1) - dir * (p - q1).dot(&dir);
+        let radius = off.norm();
+        if radius < 0.02 {
+            return;
+        }
+        let e = off / radius;
+        let n = dir.cross(&e);
+        let mid = Point3::from((q1.coords + q2.coords) / 2.0);
+        let f = |v: &Vec3| [v.x as f32, v.y as f32, v.z as f32];
+        let ([ux, uy, uz], [ex, ey, ez], [nx, ny, nz]) = (f(up), f(&e), f(&n));
+        let m = f(&mid.coords);
+        let reach = radius as f32 + plane;
+        let w = frame.camera.width as usize;
+        for y in roi.y0..roi.y1 {
+            for x in roi.x0..roi.x1 {
+                let i = y * w + x;
+                let z = self.z[i];
+                if self.state[i] != OBJECT || z <= 0.0 {
+                    continue;
+                }
+                let [rx, ry] = frame.rays.rays[i];
+                let d = [rx * z - m[0], ry * z - m[1], z - m[2]];
+                let height = d[0] * ux + d[1] * uy + d[2] * uz;
+                if height <= above {
+                    continue;
+                }
+                let across = d[0] * ex + d[1] * ey + d[2] * ez;
+                let from_plane = (d[0] * nx + d[1] * ny + d[2] * nz).abs();
+                if from_plane > plane || across < -plane || across > reach {
                     self.state[i] = FREE;
                 }
             }

@@ -34,6 +34,30 @@ struct ClassResult {
     hand_px: u64,
     hand_in_mask_px: u64,
     confidence: Vec<f64>,
+    /// Every recorded frame with the object in view: IoU below 0.8 (the tenth
+    /// percentile's target), and whether its mask is in doubt (empty, flagged, or below
+    /// `LOW_SEGMENT_CONFIDENCE`).
+    trust: Vec<(bool, bool)>,
+}
+
+impl ClassResult {
+    /// Of the frames whose IoU is below 0.8, the share in doubt; of the rest, the share in
+    /// doubt.
+    fn doubts(&self) -> (f64, f64) {
+        let share = |bad: bool| {
+            let frames: Vec<bool> =
+                self.trust.iter().filter(|(b, _)| *b == bad).map(|(_, d)| *d).collect();
+            if frames.is_empty() {
+                return if bad { 1.0 } else { 0.0 };
+            }
+            frames.iter().filter(|d| **d).count() as f64 / frames.len() as f64
+        };
+        (share(true), share(false))
+    }
+
+    fn bad_frames(&self) -> usize {
+        self.trust.iter().filter(|(b, _)| *b).count()
+    }
 }
 
 fn median(v: &[f64]) -> f64 {
@@ -62,25 +86,26 @@ fn take(class: PartClass, seed: u64, width: u32, height: u32) -> Take {
     take_of(class, seed, 1, width, height)
 }
 
-/// The recorded frames of a session of `takes` takes.
+/// The kind world (the simulator before issue 24), where the single-frame cases below are
+/// about the segmenter's own logic, not the world's difficulty.
+const KIND: (World, HardParts) =
+    (World::Kind, HardParts { hands: false, sensor: false, scene: false, shapes: false });
+
+/// The recorded frames of a session of `takes` takes in the kind world.
 fn take_of(class: PartClass, seed: u64, takes: u32, width: u32, height: u32) -> Take {
-    take_in(world_from_env(), class, seed, takes, width, height)
+    take_in(KIND, class, seed, takes, width, height)
 }
 
-/// The world `VRGPS_SIM_WORLD` (`hard` or `kind`) and `VRGPS_SIM_HARD` (which parts of the
-/// hard world, e.g. "hands,sensor": hands, sensor, scene, shapes) ask for.
-fn world_from_env() -> (World, HardParts) {
-    let world = match std::env::var("VRGPS_SIM_WORLD").as_deref() {
-        Ok("hard") => World::Hard,
-        _ => World::Kind,
-    };
+/// The hard world, with only the parts `VRGPS_SIM_HARD` names (e.g. "hands,sensor": hands,
+/// sensor, scene, shapes) when it is set.
+fn hard_world() -> (World, HardParts) {
     let hard = std::env::var("VRGPS_SIM_HARD").map_or(HardParts::default(), |parts| HardParts {
         hands: parts.contains("hands"),
         sensor: parts.contains("sensor"),
         scene: parts.contains("scene"),
         shapes: parts.contains("shapes"),
     });
-    (world, hard)
+    (World::Hard, hard)
 }
 
 /// The recorded frames of a session of `takes` takes in `world`.
@@ -174,10 +199,6 @@ fn config() -> SegmentConfig {
         .unwrap_or_default()
 }
 
-fn evaluate(class: PartClass, seeds: &[u64], width: u32, height: u32) -> ClassResult {
-    evaluate_takes(class, seeds, 1, width, height)
-}
-
 fn evaluate_takes(
     class: PartClass,
     seeds: &[u64],
@@ -185,7 +206,7 @@ fn evaluate_takes(
     width: u32,
     height: u32,
 ) -> ClassResult {
-    evaluate_in(world_from_env(), config(), class, seeds, takes, width, height)
+    evaluate_in(KIND, config(), class, seeds, takes, width, height)
 }
 
 fn evaluate_in(
@@ -221,6 +242,22 @@ fn evaluate_in(
             }
             let mask = if seg.mask.is_empty() { vec![0; object.len()] } else { seg.mask.clone() };
             r.all_iou.push(f64::from(iou(&mask, &object)));
+            let doubt = seg.mask.is_empty()
+                || !seg.flags.is_empty()
+                || seg.confidence < vrgps_label::LOW_SEGMENT_CONFIDENCE;
+            r.trust.push((iou(&mask, &object) < 0.8, doubt));
+            if std::env::var_os("VRGPS_SEGMENT_UNTRUSTED").is_some()
+                && iou(&mask, &object) < 0.8
+                && !doubt
+            {
+                println!(
+                    "{} {seed} frame {}: iou {:.3}, confidence {:.2}, hand in view {hand_in_view}",
+                    class.name(),
+                    frame.colour_frame_number,
+                    iou(&mask, &object),
+                    seg.confidence
+                );
+            }
             if !hand_in_view {
                 continue;
             }
@@ -325,21 +362,33 @@ fn a_drawer_is_segmented_before_the_hand_arrives() {
     assert!(all >= 0.9, "median IoU over every frame {all:.3}");
 }
 
+/// The kind world: every class meets the targets.
 #[test]
 fn masks_match_the_true_object_with_the_hand_taken_out() {
-    check_classes(&PartClass::ALL);
+    check_classes(KIND, &PartClass::ALL);
 }
 
-fn check_classes(classes: &[PartClass]) {
+/// The hard world (the simulator's default) against the issue's targets, which it does not
+/// meet yet for every class (README, "Segmentation"): run with `--ignored` to measure it.
+#[test]
+#[ignore = "the hard world's targets are not all met yet (README, Segmentation)"]
+fn masks_on_the_hard_world_meet_the_targets() {
+    check_classes(hard_world(), &PartClass::ALL);
+}
+
+/// Every class's table row in `world`, and the targets held: median IoU ≥ 0.9 (frames with
+/// the hand in view, and all frames), 10th percentile ≥ 0.8, at most 2 % of the hand's
+/// pixels inside the mask, and every frame below 0.8 in doubt.
+fn check_classes(world: (World, HardParts), classes: &[PartClass]) {
     // 424×240 keeps the debug test quick; the README's table is this test's output.
     let (width, height) = match std::env::var("VRGPS_SEGMENT_SIZE").as_deref() {
         Ok("848x480") => (848, 480),
         _ => (424, 240),
     };
     println!(
-        "| class | frames | median IoU | p10 IoU | hand inside | baseline median IoU | all frames | all median IoU | all p10 IoU |"
+        "| class | frames | median IoU | p10 IoU | hand inside | baseline median IoU | all frames | all median IoU | all p10 IoU | IoU < 0.8: frames, in doubt | IoU ≥ 0.8: in doubt |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let mut failures = Vec::new();
     let only = std::env::var("VRGPS_SEGMENT_CLASS").ok();
     // The test's seeds are 21 and 22; `VRGPS_SEGMENT_SEEDS=101,102` measures on others
@@ -348,15 +397,16 @@ fn check_classes(classes: &[PartClass]) {
         list.split(',').map(|s| s.trim().parse().expect("VRGPS_SEGMENT_SEEDS")).collect()
     });
     for &class in classes.iter().filter(|c| only.as_deref().is_none_or(|o| o == c.name())) {
-        let r = evaluate(class, &seeds, width, height);
+        let r = evaluate_in(world, config(), class, &seeds, 1, width, height);
         assert!(r.iou.len() > 50, "{class:?}: {} frames with the hand in view", r.iou.len());
         let mut sorted = r.iou.clone();
         sorted.sort_by(f64::total_cmp);
         let hand_share = r.hand_in_mask_px as f64 / r.hand_px.max(1) as f64;
         let mut all = r.all_iou.clone();
         all.sort_by(f64::total_cmp);
+        let (bad_doubted, good_doubted) = r.doubts();
         println!(
-            "| {} | {} | {:.3} | {:.3} | {:.2} % | {:.3} | {} | {:.3} | {:.3} |",
+            "| {} | {} | {:.3} | {:.3} | {:.2} % | {:.3} | {} | {:.3} | {:.3} | {}, {:.0} % | {:.0} % |",
             class.name(),
             r.iou.len(),
             median(&r.iou),
@@ -366,6 +416,9 @@ fn check_classes(classes: &[PartClass]) {
             all.len(),
             median(&all),
             all[all.len() / 10],
+            r.bad_frames(),
+            100.0 * bad_doubted,
+            100.0 * good_doubted,
         );
         if median(&all) < 0.9 {
             failures
@@ -374,10 +427,20 @@ fn check_classes(classes: &[PartClass]) {
         if median(&r.iou) < 0.9 {
             failures.push(format!("{class:?}: median IoU {:.3} < 0.9", median(&r.iou)));
         }
+        if sorted[sorted.len() / 10] < 0.8 {
+            failures.push(format!("{class:?}: p10 IoU {:.3} < 0.8", sorted[sorted.len() / 10]));
+        }
         if hand_share > 0.02 {
             failures.push(format!(
                 "{class:?}: {:.2} % of the hand inside the mask",
                 100.0 * hand_share
+            ));
+        }
+        if bad_doubted < 1.0 {
+            failures.push(format!(
+                "{class:?}: {:.0} % of {} frames below 0.8 not in doubt",
+                100.0 * (1.0 - bad_doubted),
+                r.bad_frames()
             ));
         }
         assert!(median(&r.confidence) > 0.5, "{class:?}: confidence {}", median(&r.confidence));

@@ -4,6 +4,8 @@
 //! Object frame: origin at the centre of the object's footprint on the table top, axes as
 //! the world's (+x right, +y down, +z away from the default viewer). Its front faces −z.
 
+use std::f64::consts::FRAC_PI_2;
+
 use nalgebra::{Translation3, Unit};
 use vrgps_geometry::{Iso3, Point3, UnitQuat, Vec3};
 use vrgps_protocol::PartClass;
@@ -13,6 +15,12 @@ use crate::scene::{Label, Material, Primitive, Room, Scene, Shape};
 
 /// Height of the table top above the floor, metres (world y of the top is its negative).
 pub const TABLE_TOP_M: f64 = 0.75;
+
+/// A door knob's radius in the hard world's shapes, metres.
+const KNOB_RADIUS_M: f64 = 0.018;
+
+/// How wide the frame around a door is, metres (the knob stays clear of it).
+const DOOR_FRAME_M: f64 = 0.02;
 
 /// A box or a capsule in a parent frame: what objects are built from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -382,8 +390,9 @@ impl Articulated {
     /// The shapes of the paper's objects (issue 24), in place of some boxes: a laptop's lid,
     /// an iPad's or a book's cover are plates with rounded edges; a stapler's arm is a
     /// round bar; a bucket's or kettle's body is a cylinder and its handle an arc (a chain
-    /// of capsules) from pivot to pivot; a door has a round bar pull; a drawer has a round pull and a front wider
-    /// than its cabinet. The grasp points stay on the surface.
+    /// of capsules) from pivot to pivot; a door has a round knob and sits in a frame; a
+    /// drawer has a round pull and a front wider than its cabinet. The grasp points stay on
+    /// the surface.
     pub fn reshape(&mut self) {
         match self.class {
             PartClass::Lid | PartClass::LidBook => {
@@ -422,10 +431,43 @@ impl Articulated {
                 self.part = (0..12).map(|k| capsule(at(k), at(k + 1), r, material)).collect();
             }
             PartClass::Door => {
-                // The pull: a vertical round bar where the knob was, its front where the
-                // knob's was.
-                if let Some(pull) = self.part.get(1).and_then(|p| round_bar(p, 1, 2)) {
-                    self.part[1] = pull;
+                // A round knob (a cylinder across the door, its front face where the box's
+                // was) in place of the box.
+                if let Some((centre, half)) = self.part.get(1).and_then(box_of) {
+                    let across = UnitQuat::from_axis_angle(&Vec3::x_axis(), FRAC_PI_2);
+                    self.part[1] = Piece {
+                        parent_from_piece: Iso3::from_parts(Translation3::from(centre), across),
+                        shape: Shape::Cylinder { half_height: half.z, radius: KNOB_RADIUS_M },
+                        material: self.part[1].material,
+                    };
+                }
+                // A frame the door sits in, flush with its front: a strip along the
+                // cabinet's top and one down its side away from the hinge. The door is
+                // narrower and shorter by the strips (on its free side and its top), so it
+                // swings clear of them; its hinge, knob and grasp stay.
+                if let (
+                    Some((body, size)),
+                    Some(Piece { shape: Shape::Box { half }, parent_from_piece, .. }),
+                ) = (self.base.first().and_then(box_of), self.part.first_mut())
+                {
+                    let f = DOOR_FRAME_M;
+                    let door_t = 2.0 * half.z;
+                    half.x -= f / 2.0;
+                    half.y -= f / 2.0;
+                    parent_from_piece.translation.vector += Vec3::new(-f / 2.0, f / 2.0, 0.0);
+                    let material = self.base[0].material;
+                    let front = body.z - size.z - door_t / 2.0;
+                    let (right, top, bottom) = (body.x + size.x, body.y - size.y, body.y + size.y);
+                    self.base.extend([
+                        boxed(at(body.x, top + f / 2.0, front), 2.0 * size.x, f, door_t, material),
+                        boxed(
+                            at(right - f / 2.0, (top + f + bottom) / 2.0, front),
+                            f,
+                            bottom - top - f,
+                            door_t,
+                            material,
+                        ),
+                    ]);
                 }
             }
             PartClass::Drawer => {

@@ -185,7 +185,7 @@ impl Default for SimConfig {
             // The camera sits 6 cm above and 3 cm in front of the eyes, tilted 12° down.
             camera_from_headset: ([0.0, 0.06, -0.03], [-0.21, 0.0, 0.0]),
             interacting_hand: Handedness::Right,
-            world: World::Kind,
+            world: World::Hard,
             tracker: TrackerConfig::default(),
             sensor: SensorConfig::default(),
             hard: HardParts::default(),

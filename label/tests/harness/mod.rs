@@ -29,6 +29,7 @@ pub(crate) fn noise_free(part_class: PartClass, seed: u64) -> SimConfig {
         wifi_latency_s: (0.005, 0.005),
         wifi_loss: 0.0,
         camera_drop: 0.0,
+        world: vrgps_sim::session::World::Kind,
         ..SimConfig::default()
     }
 }
