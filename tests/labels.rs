@@ -129,8 +129,11 @@ fn quantile(values: &[f64], q: f64) -> f64 {
     v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
 }
 
-const NOISE_FREE: &str = "hand_noise_m = 0.0\nslam_jitter_m = 0.0\nslam_jitter_rad = 0.0\n\
-placement_error_m = 0.0\nwifi_latency_s = [0.005, 0.005]\nwifi_loss = 0.0\ncamera_drop = 0.0\n";
+/// Every source of error off: the kind world (the hard world's tracker and sensor errors
+/// are noise too) with its noise settings at zero.
+const NOISE_FREE: &str = "world = \"kind\"\nhand_noise_m = 0.0\nslam_jitter_m = 0.0\n\
+slam_jitter_rad = 0.0\nplacement_error_m = 0.0\nwifi_latency_s = [0.005, 0.005]\n\
+wifi_loss = 0.0\ncamera_drop = 0.0\n";
 
 /// Without noise, what the real server adds is below 0.1 mm and 0.01°, as the labeller
 /// alone gives (`label/tests/accuracy.rs`): the clock exchanges run over the real

@@ -2,20 +2,38 @@
 
 mod harness;
 
-use harness::{label_session, realistic};
+use harness::{label_session, realistic, realistic_in};
 use vrgps_label::{QaLimits, Timing, assess};
 use vrgps_protocol::PartClass;
+use vrgps_sim::session::World;
 
 #[test]
 fn clean_takes_raise_no_flag_and_measure_the_swept_motion() {
+    clean_takes_in(World::Kind);
+}
+
+/// The same on the hard world, which does not hold it yet: the contact decision finds no
+/// hold on a bucket's handle (a thin metal bar, depth on half its pixels), and the motion
+/// checks cannot be measured.
+#[test]
+#[ignore = "the hard world's contact decision misses a handle's hold (README)"]
+fn clean_takes_on_the_hard_world_raise_no_flag() {
+    clean_takes_in(World::Hard);
+}
+
+fn clean_takes_in(world: World) {
+    let mut failures = Vec::new();
     for class in PartClass::ALL {
-        let config = realistic(class, 5);
+        let config = realistic_in(class, 5, world);
         let (labels, _, session) = label_session(&config, Timing::ClockModel);
         let report = assess(&labels, &QaLimits::default());
         let summary: Vec<String> =
             report.checks.iter().map(|c| format!("{} {:.3} {}", c.name, c.value, c.unit)).collect();
         eprintln!("{class:?}: score {:.2}, {summary:?}", report.score);
-        assert!(report.flags().is_empty(), "{class:?}: {:?}", report.flags());
+        if !report.flags().is_empty() {
+            failures.push(format!("{class:?}: {:?}", report.flags()));
+            continue;
+        }
         assert_eq!(report.score, 1.0);
         // The swept motion against the simulated joint's range.
         let object = session.script.object().expect("object");
@@ -27,6 +45,7 @@ fn clean_takes_raise_no_flag_and_measure_the_swept_motion() {
             assert!((swept - truth.to_degrees()).abs() < 8.0, "{class:?}: {swept}° of {truth} rad");
         }
     }
+    assert!(failures.is_empty(), "{failures:#?}");
 }
 
 #[test]

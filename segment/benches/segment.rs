@@ -1,5 +1,6 @@
 //! Segmenting 848×480 frames of a simulated take (door, hand in view) on one core, against
-//! the 60 frames per second target.
+//! the 60 frames per second target; and a lid's frames where the hand holds it, with and
+//! without the cut above its hinge (its cost).
 
 use std::collections::{HashMap, HashSet};
 
@@ -10,9 +11,14 @@ use vrgps_protocol::{Message, PartClass, RgbdFrame};
 use vrgps_segment::{GeometricSegmenter, SegmentConfig, TakeCamera, segment_frame};
 use vrgps_sim::session::{Session, SimConfig};
 
-fn bench(c: &mut Criterion) {
-    let config =
-        SimConfig { seed: 31, part_class: PartClass::Door, takes: 1, ..SimConfig::default() };
+/// 60 recorded frames of a simulated take of `class` (hard world) with their priors, from
+/// the first where `keep` holds, and the take's camera.
+fn take_of(
+    class: PartClass,
+    seed: u64,
+    keep: impl Fn(&vrgps_label::FramePrior) -> bool,
+) -> (Vec<(RgbdFrame, vrgps_label::FramePrior)>, TakeCamera, (u32, u32)) {
+    let config = SimConfig { seed, part_class: class, takes: 1, ..SimConfig::default() };
     let mut session = Session::new(config.clone(), 1_800_000_000_000_000_000);
     let (messages, truths) = session.received_messages();
     let mut labeller = Labeller::new(LabelConfig::default());
@@ -40,25 +46,37 @@ fn bench(c: &mut Criterion) {
         .frame_priors(&labels)
         .into_iter()
         .filter(|p| recording.contains(&p.frame_number))
+        .skip_while(|p| !keep(p))
         .filter_map(|p| Some((frames.remove(&p.frame_number)?, p)))
         .take(60)
         .collect();
     let info = camera.expect("CameraInfo");
     let model = CameraModel::from_intrinsics(&info.colour).expect("camera model");
-    let camera = TakeCamera::new(model, info.depth_scale_m);
+    (take, TakeCamera::new(model, info.depth_scale_m), (info.colour.width, info.colour.height))
+}
+
+fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("segment");
-    group.throughput(Throughput::Elements(take.len() as u64));
     group.sample_size(10);
-    let name =
-        format!("geometric/{}x{}/{}_frames", info.colour.width, info.colour.height, take.len());
-    // The defaults, and without the 3D clustering, side by side (its cost).
+    // The door: the defaults, and without the 3D clustering, side by side (its cost).
+    let (take, camera, (w, h)) = take_of(PartClass::Door, 31, |_| true);
+    let name = format!("geometric/{w}x{h}/{}_frames", take.len());
     let unclustered = SegmentConfig { cluster_voxel_m: 0.0, ..SegmentConfig::default() };
-    for (label, config) in [("", SegmentConfig::default()), ("/unclustered", unclustered)] {
-        group.bench_function(format!("{name}{label}"), |b| {
+    let mut runs = vec![(name.clone(), SegmentConfig::default(), &take, &camera)];
+    runs.push((format!("{name}/unclustered"), unclustered, &take, &camera));
+    // A lid while the hand holds it: the cut above its hinge, and without it.
+    let (lid, lid_camera, _) = take_of(PartClass::Lid, 31, |p| p.part_point.is_some());
+    let uncut = SegmentConfig { above_axis_m: 0.0, ..SegmentConfig::default() };
+    let lid_name = format!("geometric/{w}x{h}/lid_held_{}_frames", lid.len());
+    runs.push((lid_name.clone(), SegmentConfig::default(), &lid, &lid_camera));
+    runs.push((format!("{lid_name}/no_cut_above_axis"), uncut, &lid, &lid_camera));
+    for (label, config, take, camera) in runs {
+        group.throughput(Throughput::Elements(take.len() as u64));
+        group.bench_function(label, |b| {
             b.iter(|| {
                 let mut s = GeometricSegmenter::new(config);
                 take.iter()
-                    .map(|(f, p)| segment_frame(&mut s, &camera, f, p, false).pixels)
+                    .map(|(f, p)| segment_frame(&mut s, camera, f, p, false).pixels)
                     .sum::<usize>()
             })
         });

@@ -290,6 +290,11 @@ impl Segmenter for GeometricSegmenter {
 }
 
 /// A point from a pixel's ray and depth.
+/// A vector's components as `f32`, for the per-pixel loops.
+fn f32s(v: &Vec3) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
 #[inline]
 fn point(ray: [f32; 2], z: f32) -> Point3 {
     Point3::new(f64::from(ray[0] * z), f64::from(ray[1] * z), f64::from(z))
@@ -1171,6 +1176,32 @@ impl GeometricSegmenter {
         }
     }
 
+    /// Frees the object's pixels with depth whose point, relative to `origin` (camera
+    /// frame), `cut` says are not the object's.
+    fn cut_object_points(
+        &mut self,
+        frame: &FrameInput<'_>,
+        roi: Rect,
+        origin: &Point3,
+        cut: impl Fn([f32; 3]) -> bool,
+    ) {
+        let w = frame.camera.width as usize;
+        let o = [origin.x as f32, origin.y as f32, origin.z as f32];
+        for y in roi.y0..roi.y1 {
+            for x in roi.x0..roi.x1 {
+                let i = y * w + x;
+                let z = self.z[i];
+                if self.state[i] != OBJECT || z <= 0.0 {
+                    continue;
+                }
+                let [rx, ry] = frame.rays.rays[i];
+                if cut([rx * z - o[0], ry * z - o[1], z - o[2]]) {
+                    self.state[i] = FREE;
+                }
+            }
+        }
+    }
+
     /// Frees the object's pixels with depth that lie beyond q1 or q2 along the axis by more
     /// than `margin` plus what the axis' direction error allows at their distance from it
     /// (q1 and q2 each misplaced by `AXIS_PLACEMENT_M`: a short axis bounds little).
@@ -1182,38 +1213,23 @@ impl GeometricSegmenter {
         q2: &Point3,
         margin: f64,
     ) {
-        let w = frame.camera.width as usize;
         let axis = q2 - q1;
         let length = axis.norm();
-        let dir = axis / length;
-        let [dx, dy, dz] = [dir.x as f32, dir.y as f32, dir.z as f32];
-        let from = q1.coords.dot(&dir);
-        let (lo, hi) = ((from - margin) as f32, (from + length + margin) as f32);
+        let [dx, dy, dz] = f32s(&(axis / length));
+        let (lo, hi) = (-margin as f32, (length + margin) as f32);
         let tilt = (2.0 * AXIS_PLACEMENT_M / length) as f32;
-        let q = [q1.x as f32, q1.y as f32, q1.z as f32];
-        for y in roi.y0..roi.y1 {
-            for x in roi.x0..roi.x1 {
-                let i = y * w + x;
-                let z = self.z[i];
-                if self.state[i] != OBJECT || z <= 0.0 {
-                    continue;
-                }
-                let [rx, ry] = frame.rays.rays[i];
-                let p = [rx * z - q[0], ry * z - q[1], z - q[2]];
-                let t = p[0] * dx + p[1] * dy + p[2] * dz;
-                let along = t + from as f32;
-                let off_axis = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2] - t * t).max(0.0).sqrt();
-                let slack = tilt * off_axis;
-                if along < lo - slack || along > hi + slack {
-                    self.state[i] = FREE;
-                }
-            }
-        }
+        self.cut_object_points(frame, roi, q1, |p| {
+            let t = p[0] * dx + p[1] * dy + p[2] * dz;
+            let off_axis = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2] - t * t).max(0.0).sqrt();
+            let slack = tilt * off_axis;
+            t < lo - slack || t > hi + slack
+        });
     }
 
     /// Cuts what rises more than `above_axis_m` above a lying revolute axis (at most 60°
     /// from horizontal) unless it lies on the part: within `part_plane_m` of the half-plane
-    /// from the axis through p, and no further from the axis than p by that much.
+    /// from the axis through p, no further from the axis than p by that much, and between
+    /// q1 and q2 along it by that much (a part is as wide as its hinge).
     fn cut_above_lying_axis(
         &mut self,
         frame: &FrameInput<'_>,
@@ -1232,33 +1248,19 @@ impl GeometricSegmenter {
             return;
         }
         let e = off / radius;
-        let n = dir.cross(&e);
         let mid = Point3::from((q1.coords + q2.coords) / 2.0);
-        let f = |v: &Vec3| [v.x as f32, v.y as f32, v.z as f32];
-        let ([ux, uy, uz], [ex, ey, ez], [nx, ny, nz]) = (f(up), f(&e), f(&n));
-        let m = f(&mid.coords);
+        let half_length = ((q2 - q1).norm() / 2.0) as f32 + plane;
+        let ([ux, uy, uz], [ex, ey, ez]) = (f32s(up), f32s(&e));
+        let ([nx, ny, nz], [ax, ay, az]) = (f32s(&dir.cross(&e)), f32s(&dir));
         let reach = radius as f32 + plane;
-        let w = frame.camera.width as usize;
-        for y in roi.y0..roi.y1 {
-            for x in roi.x0..roi.x1 {
-                let i = y * w + x;
-                let z = self.z[i];
-                if self.state[i] != OBJECT || z <= 0.0 {
-                    continue;
-                }
-                let [rx, ry] = frame.rays.rays[i];
-                let d = [rx * z - m[0], ry * z - m[1], z - m[2]];
-                let height = d[0] * ux + d[1] * uy + d[2] * uz;
-                if height <= above {
-                    continue;
-                }
-                let across = d[0] * ex + d[1] * ey + d[2] * ez;
-                let from_plane = (d[0] * nx + d[1] * ny + d[2] * nz).abs();
-                if from_plane > plane || across < -plane || across > reach {
-                    self.state[i] = FREE;
-                }
-            }
-        }
+        self.cut_object_points(frame, roi, &mid, |d| {
+            let height = d[0] * ux + d[1] * uy + d[2] * uz;
+            let across = d[0] * ex + d[1] * ey + d[2] * ez;
+            let from_plane = (d[0] * nx + d[1] * ny + d[2] * nz).abs();
+            let along = (d[0] * ax + d[1] * ay + d[2] * az).abs();
+            height > above
+                && (from_plane > plane || across < -plane || across > reach || along > half_length)
+        });
     }
 
     /// Which clusters have a voxel within `reach` voxels (a cube) of a cluster in `of`.

@@ -457,15 +457,33 @@ fn check_classes(world: (World, HardParts), classes: &[PartClass]) {
 fn a_second_object_and_a_box_beside_the_hinge_stay_out_of_the_mask() {
     let scene =
         (World::Hard, HardParts { hands: false, sensor: false, scene: true, shapes: false });
-    let without =
-        SegmentConfig { cluster_voxel_m: 0.0, axis_end_margin_m: 0.0, ..SegmentConfig::default() };
+    // The cut above a lying hinge (the next test) off in both, to see these two alone.
+    let base = SegmentConfig { above_axis_m: 0.0, ..SegmentConfig::default() };
+    let without = SegmentConfig { cluster_voxel_m: 0.0, axis_end_margin_m: 0.0, ..base };
     for class in [PartClass::Lid, PartClass::Handle] {
-        let with = evaluate_in(scene, SegmentConfig::default(), class, &[21], 1, 424, 240);
+        let with = evaluate_in(scene, base, class, &[21], 1, 424, 240);
         let before = evaluate_in(scene, without, class, &[21], 1, 424, 240);
         let (now, then) = (median(&with.all_iou), median(&before.all_iou));
         println!("{class:?}: median IoU {now:.3} (without {then:.3})");
         assert!(now >= 0.85, "{class:?}: median IoU {now:.3}");
         assert!(then < 0.75, "{class:?}: without them {then:.3}");
+    }
+}
+
+/// The same scene with a box standing against a book or a stapler: what rises above the
+/// hinge but for the part is cut (seed 21: lid-book 0.764, 0.634 without the cut; lid-thin
+/// 0.575 and 0.448). Below the hinge's height the box still joins the object.
+#[test]
+fn a_box_against_a_book_or_a_stapler_is_cut_above_the_hinge() {
+    let scene =
+        (World::Hard, HardParts { hands: false, sensor: false, scene: true, shapes: false });
+    let without = SegmentConfig { above_axis_m: 0.0, ..SegmentConfig::default() };
+    for class in [PartClass::LidBook, PartClass::LidThin] {
+        let with = evaluate_in(scene, SegmentConfig::default(), class, &[21], 1, 424, 240);
+        let before = evaluate_in(scene, without, class, &[21], 1, 424, 240);
+        let (now, then) = (median(&with.all_iou), median(&before.all_iou));
+        println!("{class:?}: median IoU {now:.3} (without the cut {then:.3})");
+        assert!(now >= then + 0.1, "{class:?}: median IoU {now:.3}, without the cut {then:.3}");
     }
 }
 

@@ -58,6 +58,12 @@ fn a_hard_world_session_speaks_the_protocol() {
         part_class: vrgps_protocol::PartClass::Door,
         ..SimConfig::default()
     };
+    // Dropouts often enough that a take surely has some (at the default rate, 0.05 per
+    // second and hand, a take may have none).
+    let config = SimConfig {
+        tracker: vrgps_sim::tracker::TrackerConfig { dropout_per_s: 1.0, ..config.tracker },
+        ..config
+    };
     let (messages, _) = Session::new(config, 0).received_messages();
     let (mut lost, mut frozen, mut pinches) = (0, 0, 0);
     for (_, message) in &messages {

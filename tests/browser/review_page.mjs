@@ -35,8 +35,10 @@ try {
   await page.locator("#queue tr.row").first().click();
   await page.waitForSelector("#episode:not([hidden])");
   result.episode = await page.textContent("#ep-title");
-  // Move the scrubber to a frame with the hand on the part, and wait for its preview.
-  await page.locator("#scrub").evaluate((el) => { el.value = Math.floor(el.max * 0.6); el.dispatchEvent(new Event("input")); });
+  // Move the scrubber to a frame with the hand on the part, and wait for its preview: 30 %
+  // into the take (about 4.7 s into the simulated take), when the part opens and before
+  // the hard world's other hand crosses in front of it (5.0–6.4 s) and covers the mask.
+  await page.locator("#scrub").evaluate((el) => { el.value = Math.floor(el.max * 0.3); el.dispatchEvent(new Event("input")); });
   await page.waitForFunction(() => {
     const img = document.getElementById("frame");
     return img.complete && img.naturalWidth > 0 && img.src.startsWith("blob:");

@@ -38,16 +38,25 @@ pub(crate) fn noise_free(part_class: PartClass, seed: u64) -> SimConfig {
 /// variable `VRGPS_HEAD_SWAY_DEG` sets the head's turning instead of the default (the
 /// README's sensitivity figures), `VRGPS_SIM_WORLD` (`hard` or `kind`) the world.
 pub(crate) fn realistic(part_class: PartClass, seed: u64) -> SimConfig {
+    let world = match std::env::var("VRGPS_SIM_WORLD").as_deref() {
+        Ok("hard") => vrgps_sim::session::World::Hard,
+        Ok("kind") => vrgps_sim::session::World::Kind,
+        _ => SimConfig::default().world,
+    };
+    realistic_in(part_class, seed, world)
+}
+
+/// [`realistic`] in `world`, whatever the environment says.
+pub(crate) fn realistic_in(
+    part_class: PartClass,
+    seed: u64,
+    world: vrgps_sim::session::World,
+) -> SimConfig {
     let defaults = SimConfig::default();
     let head_sway_deg = std::env::var("VRGPS_HEAD_SWAY_DEG")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(defaults.head_sway_deg);
-    let world = match std::env::var("VRGPS_SIM_WORLD").as_deref() {
-        Ok("hard") => vrgps_sim::session::World::Hard,
-        Ok("kind") => vrgps_sim::session::World::Kind,
-        _ => defaults.world,
-    };
     SimConfig {
         seed,
         part_class,
