@@ -52,7 +52,11 @@ fn take_of(
         .collect();
     let info = camera.expect("CameraInfo");
     let model = CameraModel::from_intrinsics(&info.colour).expect("camera model");
-    (take, TakeCamera::new(model, info.depth_scale_m), (info.colour.width, info.colour.height))
+    (
+        take,
+        TakeCamera::new(model, info.depth_scale_m),
+        (info.colour.width.into(), info.colour.height.into()),
+    )
 }
 
 fn bench(c: &mut Criterion) {
