@@ -12,9 +12,9 @@ fn clean_takes_raise_no_flag_and_measure_the_swept_motion() {
     clean_takes_in(World::Kind);
 }
 
-/// The same on the hard world, which does not hold it yet: the contact decision finds no
-/// hold on a bucket's handle (a thin metal bar, depth on half its pixels), and the motion
-/// checks cannot be measured.
+/// The same on the hard world, which does not hold it yet: on the handle's take the
+/// contact decision finds no hold, so the motion checks cannot be measured (why is not
+/// found yet: README, "p on the part in every frame").
 #[test]
 #[ignore = "the hard world's contact decision misses a handle's hold (README)"]
 fn clean_takes_on_the_hard_world_raise_no_flag() {

@@ -289,12 +289,12 @@ impl Segmenter for GeometricSegmenter {
     }
 }
 
-/// A point from a pixel's ray and depth.
 /// A vector's components as `f32`, for the per-pixel loops.
 fn f32s(v: &Vec3) -> [f32; 3] {
     [v.x as f32, v.y as f32, v.z as f32]
 }
 
+/// A point from a pixel's ray and depth.
 #[inline]
 fn point(ray: [f32; 2], z: f32) -> Point3 {
     Point3::new(f64::from(ray[0] * z), f64::from(ray[1] * z), f64::from(z))
