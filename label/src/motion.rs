@@ -557,16 +557,15 @@ impl Labeller {
             .find(|(_, m)| m.len() >= 30);
         let (Some(axis), Some(camera), Some((r, first_view))) = (axis, camera.as_ref(), reference)
         else {
-            // No grasp to model the part from: no contact point to carry.
-            for f in &mut labels.frames {
-                let reason = if f.world_from_camera.is_none() {
-                    NoPartPoint::NoPose
-                } else {
-                    NoPartPoint::NoGrasp
-                };
+            // No model of the part (no grasp, or too few of its points in view at the grasp:
+            // a bucket's metal handle under the fingers): the part is tracked in no frame,
+            // so the pinch alone decides, as where a tracked part is out of view. Held, p is
+            // the pinch point; else there is no contact point to carry.
+            for (i, f) in labels.frames.iter_mut().enumerate() {
+                let held = grasping[i];
                 f.contact = Some(Contact {
-                    held: false,
-                    confidence: 0.0,
+                    held,
+                    confidence: if held { 0.5 } else { 0.0 },
                     evidence: if f.p.is_some() {
                         ContactEvidence::PinchOnly
                     } else {
@@ -575,8 +574,22 @@ impl Labeller {
                     distance_mm: None,
                     pinch: f.hand_pinch,
                 });
+                if held {
+                    f.m = f.p;
+                    f.p_source = Some(PartPointSource::Hand);
+                    f.p_missing = None;
+                    continue;
+                }
+                let reason = if f.world_from_camera.is_none() {
+                    NoPartPoint::NoPose
+                } else if candidates.is_empty() {
+                    NoPartPoint::NoGrasp
+                } else {
+                    NoPartPoint::PartNotTracked
+                };
                 f.p = None;
                 f.m = None;
+                f.p_in_image = None;
                 f.p_source = None;
                 f.p_missing = Some(reason);
                 *summary.no_p.entry(name_of(reason)).or_default() += 1;

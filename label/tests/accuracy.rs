@@ -124,8 +124,8 @@ fn p_is_on_the_part_in_every_frame_held_or_not() {
 }
 
 /// The same on the hard world (the simulator's default), which does not hold it yet: the
-/// contact decision agrees with the truth in 72–97 % of frames, and the handle has no
-/// part point in 40 % of them (README, "p on the part in every frame").
+/// contact decision agrees with the truth in 86–97 % of frames, and the handle has no
+/// part point in a quarter of them (README, "p on the part in every frame").
 #[test]
 #[ignore = "the hard world's contact decision is not good enough yet (README)"]
 fn p_is_on_the_part_in_every_frame_on_the_hard_world() {

@@ -12,11 +12,10 @@ fn clean_takes_raise_no_flag_and_measure_the_swept_motion() {
     clean_takes_in(World::Kind);
 }
 
-/// The same on the hard world, which does not hold it yet: on the handle's take the
-/// contact decision finds no hold, so the motion checks cannot be measured (why is not
-/// found yet: README, "p on the part in every frame").
+/// The same on the hard world. A bucket's metal handle under the fingers once left too
+/// few depth points to model the part at the grasp, and the contact decision then found
+/// no hold at all: the pinch alone now decides there.
 #[test]
-#[ignore = "the hard world's contact decision misses a handle's hold (README)"]
 fn clean_takes_on_the_hard_world_raise_no_flag() {
     clean_takes_in(World::Hard);
 }
