@@ -285,9 +285,15 @@ impl Labeller {
                 .iter()
                 .filter_map(|(h, r, left, rh)| {
                     let hand = if right { rh } else { left };
+                    // A hand the runtime does not track has no joints worth the name (the
+                    // simulator's are at the origin, a runtime's are stale or invalid): it is
+                    // a gap in the track, not a sample, so no p is interpolated towards it.
+                    if !hand.tracked {
+                        return None;
+                    }
                     let tip = |j: usize| Point3::from(position_from_unity(hand.joints[j].position));
                     let mid = Point3::from((tip(THUMB_TIP).coords + tip(INDEX_TIP).coords) / 2.0);
-                    let confidence = if hand.tracked { f64::from(hand.confidence) } else { 0.0 };
+                    let confidence = f64::from(hand.confidence);
                     let pinch = f64::from(hand.pinch_strength);
                     Some((host(*h, *r)? - hand_shift, (mid, (confidence, pinch))))
                 })

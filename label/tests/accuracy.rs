@@ -173,3 +173,30 @@ fn p_on_the_part_in(world: World) {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// A hand the runtime stops tracking is a gap in the hand track, not a sample: its joints
+/// (the simulator's at the origin) once pulled p a metre off while the hard world's door
+/// hid the holding hand (seed 22; labelled by arrival, before the part is tracked, so p is
+/// the pinch point itself). Where the hand holds the part, p is the pinch point or none.
+#[test]
+fn a_lost_hand_pulls_no_p_off_the_part() {
+    let config = harness::realistic_in(PartClass::Door, 22, World::Hard);
+    let (labels, truths, _) = harness::label_session(&config, Timing::Arrival);
+    let truth: std::collections::HashMap<u64, _> =
+        truths.iter().map(|t| (t.frame_number, t)).collect();
+    let mut held = 0;
+    let far: Vec<String> = labels
+        .frames
+        .iter()
+        .filter_map(|f| {
+            let t = truth.get(&f.frame_number).filter(|t| t.contact)?;
+            held += 1;
+            let (p, tp) = (f.p?, t.p?);
+            let d =
+                ((p[0] - tp[0]).powi(2) + (p[1] - tp[1]).powi(2) + (p[2] - tp[2]).powi(2)).sqrt();
+            (d > 0.1).then(|| format!("frame {}: {:.0} mm", f.frame_number, d * 1e3))
+        })
+        .collect();
+    assert!(held > 100, "{held} held frames");
+    assert!(far.is_empty(), "p more than 100 mm off while held: {far:?}");
+}
