@@ -35,17 +35,11 @@ try {
   await page.locator("#queue tr.row").first().click();
   await page.waitForSelector("#episode:not([hidden])");
   result.episode = await page.textContent("#ep-title");
-  // Move the scrubber to a frame with the hand on the part, and wait for its preview: 30 %
-  // into the take (about 4.7 s into the simulated take), when the part opens and before
-  // the hard world's other hand crosses in front of it (5.0–6.4 s) and covers the mask.
-  await page.locator("#scrub").evaluate((el) => { el.value = Math.floor(el.max * 0.3); el.dispatchEvent(new Event("input")); });
-  await page.waitForFunction(() => {
-    const img = document.getElementById("frame");
-    return img.complete && img.naturalWidth > 0 && img.src.startsWith("blob:");
-  });
-  result.frame_size = await page.locator("#frame").evaluate((img) => [img.naturalWidth, img.naturalHeight]);
-  // The overlay: the preview has strongly red and yellow pixels (axis, outline) in it.
-  result.overlay_pixels = await page.locator("#frame").evaluate((img) => {
+  // Move the scrubber to a frame with the hand on the part and a mask, and wait for its
+  // preview. The hard world's frames vary from run to run (the demo plays in real time), and
+  // some held frames have no mask (the other hand crosses the part, black surfaces lose
+  // depth): try positions through the opening until one shows both.
+  const overlayOf = () => page.locator("#frame").evaluate((img) => {
     const c = document.createElement("canvas");
     c.width = img.naturalWidth; c.height = img.naturalHeight;
     const g = c.getContext("2d"); g.drawImage(img, 0, 0);
@@ -57,6 +51,23 @@ try {
     }
     return { red, yellow };
   });
+  result.overlay_tries = [];
+  for (const at of [0.3, 0.35, 0.4, 0.25, 0.45, 0.5, 0.55, 0.6, 0.65, 0.7]) {
+    const before = await page.locator("#frame").evaluate((img) => img.src);
+    await page.locator("#scrub").evaluate((el, at) => { el.value = Math.floor(el.max * at); el.dispatchEvent(new Event("input")); }, at);
+    await page.waitForFunction((before) => {
+      const img = document.getElementById("frame");
+      return img.complete && img.naturalWidth > 0 && img.src.startsWith("blob:") && img.src !== before;
+    }, before);
+    // The preview and the frame's state are both in: the state names the frame's contact.
+    await page.waitForFunction(() => document.getElementById("frame-state").textContent.length > 0);
+    const overlay = await overlayOf();
+    const state = await page.textContent("#frame-state");
+    result.overlay_tries.push({ at, ...overlay, state });
+    result.overlay_pixels = overlay;
+    if (overlay.yellow > 50 && state.startsWith("held (confidence")) break;
+  }
+  result.frame_size = await page.locator("#frame").evaluate((img) => [img.naturalWidth, img.naturalHeight]);
   result.checks = await page.locator("#checks li").count();
   result.check_texts = await page.locator("#checks li").allTextContents();
   // The contact strip under the thumbnails: one cell per frame, coloured by its state.
