@@ -155,6 +155,12 @@ impl FrameLabel {
     }
 }
 
+/// Whether a part class is a lid: hinged on an edge of its body, which it covers closed
+/// (laptops, boxes, staplers, booklets), so the body lies on one side of the hinge.
+pub fn is_lid(class: PartClass) -> bool {
+    matches!(class, PartClass::Lid | PartClass::LidThin | PartClass::LidBook)
+}
+
 /// A take's labels.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TakeLabels {
@@ -167,6 +173,9 @@ pub struct TakeLabels {
     pub frames: Vec<FrameLabel>,
     /// The axis is prismatic (moved through the part's centre).
     pub prismatic: bool,
+    /// The part is a lid ([`is_lid`]): its body lies on one side of its hinge.
+    #[serde(skip)]
+    pub lid: bool,
     /// Consecutive head poses further apart than a tracking jump (0.3 m or 30°).
     pub pose_jumps: usize,
     /// Recentres of the headset's tracking origin during the take: how far its
@@ -412,7 +421,15 @@ impl Labeller {
         // which is not a recentre): the rises between consecutive statuses.
         let recentres =
             self.recentre_counts.windows(2).map(|w| w[1].saturating_sub(w[0])).sum::<u32>();
-        TakeLabels { timing, clock, frames, prismatic, pose_jumps, recentres }
+        TakeLabels {
+            timing,
+            clock,
+            frames,
+            prismatic,
+            lid: is_lid(facts.part_class),
+            pose_jumps,
+            recentres,
+        }
     }
 }
 

@@ -18,9 +18,11 @@ pub use align::{Fill, Limits, Track};
 pub use clock::{ClockConfig, ClockFit, ClockModel, ClockSample};
 pub use gps::{FrameLabel, LabelConfig, Labeller, TakeFacts, TakeLabels, Timing};
 pub use motion::{
-    Contact, ContactEvidence, MotionConfig, MotionSummary, NoPartPoint, PartPointSource,
+    Contact, ContactEvidence, MAX_LOST_HOLD_NS, MotionConfig, MotionSummary, NoPartPoint,
+    PartPointSource,
 };
 pub use prior::{AxisCentre, FramePrior, FrameSegment, HAND_BONES, apply_segments};
 pub use qa::{
-    LOW_HAND_CONFIDENCE, LOW_SEGMENT_CONFIDENCE, QaCheck, QaLimits, QaReport, assess, frame_doubts,
+    HOLDING_PINCH, LOW_HAND_CONFIDENCE, LOW_SEGMENT_CONFIDENCE, QaCheck, QaLimits, QaReport,
+    RELEASE_PINCH, assess, frame_doubts,
 };

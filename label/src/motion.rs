@@ -31,7 +31,11 @@
 //!    `contact_m` of the contact point carried to the frame by the frame's joint value
 //!    (the fingers are on the part, and the part moves with them) and the pinch is at least
 //!    `min_pinch` closed. Where the part is not tracked in a frame, the pinch alone decides
-//!    (`pinch_only` evidence, half the confidence).
+//!    (`pinch_only` evidence, half the confidence). The pinch is closed from
+//!    [`crate::qa::HOLDING_PINCH`], and between two such frames while it stays at
+//!    [`crate::qa::RELEASE_PINCH`] or more (a tracker's fingertip error makes it dip). A
+//!    hand lost between two held frames, the part tracked throughout and at most
+//!    [`MAX_LOST_HOLD_NS`] apart, held on (`held_while_lost`; p is carried there).
 //! 5. **p and m.** Held: p = m = the pinch point. Not held: m is null, and p is the carried
 //!    contact point when the frame is tracked and the take's tracking is accurate (the
 //!    median distance, over the held frames, between the carried contact point and the
@@ -104,7 +108,15 @@ pub enum ContactEvidence {
     PinchOnly,
     /// No hand at this frame.
     NoHand,
+    /// No hand at this frame, but it held the part just before and just after the tracker
+    /// lost it (within [`MAX_LOST_HOLD_NS`]), and the part was tracked: a hand hidden
+    /// behind the door it holds. p is the carried contact point.
+    HeldWhileLost,
 }
+
+/// The longest stretch without the hand, between two held frames, that counts as held,
+/// nanoseconds.
+pub const MAX_LOST_HOLD_NS: i64 = 2_000_000_000;
 
 /// One frame's contact decision.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -461,15 +473,36 @@ impl Labeller {
             Some(Axis { q: a, u: (b - a).try_normalize(1e-9)?, prismatic: labels.prismatic })
         });
         let pinch: Vec<f32> = labels.frames.iter().map(|f| f.hand_pinch).collect();
-        let grasping: Vec<bool> = (0..n)
+        // A hold is a pinch of HOLDING_PINCH or more; between two such frames, a pinch
+        // that stays at RELEASE_PINCH or more is the same hold (a tracker's fingertip
+        // error of a centimetre moves the reported pinch of a hand that holds on by ±0.1).
+        // A pinch falling away after the hold's last strong frame is the hand letting go.
+        let seen: Vec<bool> = (0..n)
             .map(|i| {
                 let f = &labels.frames[i];
                 pinch_world[i].is_some()
-                    && f.hand_pinch >= 0.9
                     && f.hand_confidence >= self.config.low_confidence
                     && f.p_in_image == Some(true)
             })
             .collect();
+        let mut grasping: Vec<bool> = (0..n)
+            .map(|i| seen[i] && labels.frames[i].hand_pinch >= crate::qa::HOLDING_PINCH)
+            .collect();
+        let mut last_strong: Option<usize> = None;
+        for i in 0..n {
+            if !grasping[i] {
+                if seen[i] && labels.frames[i].hand_pinch < crate::qa::RELEASE_PINCH {
+                    last_strong = None;
+                }
+                continue;
+            }
+            if let Some(a) = last_strong {
+                for k in a + 1..i {
+                    grasping[k] = seen[k];
+                }
+            }
+            last_strong = Some(i);
+        }
 
         // 1. The model: the part's depth points near p, at the grasp.
         let model_of = |i: usize| -> Option<Vec<Point3>> {
@@ -795,8 +828,8 @@ impl Labeller {
 
         // 4 and 5. Contact, p and m.
         let first_value = values.iter().flatten().next().map(|(v, _)| *v);
+        let mut contacts: Vec<Contact> = Vec::with_capacity(n);
         for i in 0..n {
-            let f = &mut labels.frames[i];
             let carried_world = carried[i];
             let distance = carried_world.zip(pinch_world[i]).map(|(c, p)| (c - p).norm());
             let contact = match (distance, pinch_world[i]) {
@@ -828,6 +861,35 @@ impl Labeller {
                     pinch: pinch[i],
                 },
             };
+            contacts.push(contact);
+        }
+        // A hand lost between two held frames, the part tracked all along, held on.
+        let mut i = 0;
+        while i < n {
+            if contacts[i].evidence != ContactEvidence::NoHand {
+                i += 1;
+                continue;
+            }
+            let start = i;
+            while i < n && contacts[i].evidence == ContactEvidence::NoHand {
+                i += 1;
+            }
+            let held_around = start > 0 && i < n && contacts[start - 1].held && contacts[i].held;
+            let time = |k: usize| labels.frames[k].host_ns;
+            if held_around
+                && time(i) - time(start - 1) <= MAX_LOST_HOLD_NS
+                && (start..i).all(|k| carried[k].is_some())
+            {
+                for c in &mut contacts[start..i] {
+                    c.held = true;
+                    c.confidence = 0.5;
+                    c.evidence = ContactEvidence::HeldWhileLost;
+                }
+            }
+        }
+        for (i, contact) in contacts.into_iter().enumerate() {
+            let f = &mut labels.frames[i];
+            let carried_world = carried[i];
             f.contact = Some(contact);
             let relative = values[i].zip(first_value).map(|((v, _), v0)| v - v0);
             if axis.prismatic {
@@ -836,7 +898,8 @@ impl Labeller {
                 f.joint_deg = relative.map(f64::to_degrees);
             }
             let camera_from_world = world_from_camera[i].map(|w| w.inverse());
-            let (p, source, missing) = if contact.held {
+            let lost = contact.evidence == ContactEvidence::HeldWhileLost;
+            let (p, source, missing) = if contact.held && !lost {
                 (f.p, Some(PartPointSource::Hand), None)
             } else if camera_from_world.is_none() {
                 (None, None, Some(NoPartPoint::NoPose))

@@ -69,10 +69,15 @@ pub struct FramePrior {
     pub p: Option<Point3>,
     /// A point on the moving part: p while the interacting hand holds it
     /// ([`crate::qa::holds`]) and has for [`SETTLED_HOLD_NS`] either side, then where it was
-    /// held last so (a part stays where it is let go); none before, when p is the hand's,
-    /// in the air. A hand closing on the part or letting go already pinches while its
+    /// held last so (a part stays where it is let go); before the first such hold, where
+    /// that hold found it (a part does not move before it is touched); none in a take
+    /// without one. A hand closing on the part or letting go already pinches while its
     /// fingers are still centimetres off it.
     pub part_point: Option<Point3>,
+    /// Lids ([`crate::gps::is_lid`]): where the first settled hold found the
+    /// part, at rest over its body, before it opened. The body lies between the hinge and
+    /// this point.
+    pub lid_rest: Option<Point3>,
     /// Each tracked hand's bones (`HAND_BONES`, the joints' own radii), one list per hand.
     pub hands: Vec<Vec<Capsule>>,
     /// Against gravity (the headset world's up), unit.
@@ -156,7 +161,12 @@ impl Labeller {
         };
         let hand_tracks = [track(true), track(false)];
         let settled = settled_holds(labels);
-        let mut held_world: Option<Point3> = None;
+        // The part where the first settled hold found it, world frame.
+        let rest_world = labels.frames.iter().find_map(|f| {
+            let world_from_camera = iso_from_parts(f.world_from_camera.as_ref()?);
+            settled(f.host_ns).then_some(world_from_camera * Point3::from(f.p?))
+        });
+        let mut held_world = rest_world;
         let limits = Limits {
             max_gap_ns: self.config.max_hand_gap_ns,
             max_extrapolation_ns: self.config.max_extrapolation_ns,
@@ -207,6 +217,10 @@ impl Labeller {
                     seeds,
                     p,
                     part_point,
+                    lid_rest: camera_from_world
+                        .zip(rest_world)
+                        .filter(|_| labels.lid)
+                        .map(|(c, w)| c * w),
                     hands,
                     up: camera_from_world.map(|c| c.rotation * -Vec3::y()),
                     motion_dir,

@@ -17,6 +17,10 @@ use crate::gps::{FrameLabel, TakeLabels};
 /// Pinch strength at which the interacting hand counts as holding the part.
 pub const HOLDING_PINCH: f32 = 0.9;
 
+/// Pinch strength below which a hand that holds the part lets go (the labeller's contact
+/// decision holds from [`HOLDING_PINCH`] down to this).
+pub const RELEASE_PINCH: f32 = 0.7;
+
 /// Whether the interacting hand holds the part in a frame: the contact decision once the
 /// part is tracked ([`crate::Labeller::track_part`]), else a pinch of at least
 /// [`HOLDING_PINCH`].

@@ -120,19 +120,45 @@ fn realistic_labels_against_arrival_stamping() {
 /// realistic noise, every recorded frame against the truth. Prints the README's table.
 #[test]
 fn p_is_on_the_part_in_every_frame_held_or_not() {
-    p_on_the_part_in(World::Kind);
+    let failures = p_on_the_part_in(World::Kind);
+    assert!(failures.is_empty(), "{failures:#?}");
 }
 
-/// The same on the hard world (the simulator's default), which does not hold it yet: the
-/// contact decision agrees with the truth in 86–97 % of frames, and the handle has no
-/// part point in a quarter of them (README, "p on the part in every frame").
+/// The same on the hard world (the simulator's default), which does not hold it all yet:
+/// the handle (no model of its metal bar at the grasp) and the door (the hand hidden
+/// behind it) lack p in more than 5 % of frames (README, "p on the part in every frame").
 #[test]
-#[ignore = "the hard world's contact decision is not good enough yet (README)"]
+#[ignore = "the hard world's handle and door lack p in too many frames (README)"]
 fn p_is_on_the_part_in_every_frame_on_the_hard_world() {
-    p_on_the_part_in(World::Hard);
+    let failures = p_on_the_part_in(World::Hard);
+    assert!(failures.is_empty(), "{failures:#?}");
 }
 
-fn p_on_the_part_in(world: World) {
+/// What of it holds on the hard world: the contact decision agrees with the truth in at
+/// least 95 % of frames for every class, and no p is more than 100 mm off, through the
+/// tracker's pinch dips (it holds from a pinch of 0.9 down to 0.7 between strong frames)
+/// and the hand lost behind a door it holds (86–93 % for four classes before both).
+#[test]
+fn the_contact_decision_holds_on_the_hard_world() {
+    let failures: Vec<(Check, String)> = p_on_the_part_in(World::Hard)
+        .into_iter()
+        .filter(|(check, _)| matches!(check, Check::Contact | Check::Far))
+        .collect();
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// Which of `p_on_the_part_in`'s checks failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Check {
+    /// The contact decision against the truth.
+    Contact,
+    /// p more than 100 mm off.
+    Far,
+    /// Everything else.
+    Other,
+}
+
+fn p_on_the_part_in(world: World) -> Vec<(Check, String)> {
     let mm = |v: &[f64], q: f64| quantile(v, q) * 1e3;
     eprintln!(
         "| class | p mm, all frames (median / p95) | p mm, hand not holding | frames without p | contact decided as the truth | joint value error (median / p95) |"
@@ -140,8 +166,12 @@ fn p_on_the_part_in(world: World) {
     eprintln!("|---|---|---|---|---|---|");
     let mut failures = Vec::new();
     for class in PartClass::ALL {
+        // `VRGPS_LABEL_SEED_OFFSET=500` measures on seeds no test uses (521–524).
+        let offset: u64 =
+            std::env::var("VRGPS_LABEL_SEED_OFFSET").map_or(0, |o| o.parse().expect("offset"));
         let e = harness::merge(
-            (21..=24).map(|s| run(&harness::realistic_in(class, s, world), Timing::ClockModel)),
+            (21 + offset..=24 + offset)
+                .map(|s| run(&harness::realistic_in(class, s, world), Timing::ClockModel)),
         );
         let unit = if class.is_prismatic() { "mm" } else { "°" };
         eprintln!(
@@ -159,19 +189,26 @@ fn p_on_the_part_in(world: World) {
             quantile(&e.joint_err, 0.95),
             e.joint_err.len(),
         );
-        let mut check = |ok: bool, what: String| {
+        let mut check = |kind: Check, ok: bool, what: String| {
             if !ok {
-                failures.push(format!("{class:?}: {what}"));
+                failures.push((kind, format!("{class:?}: {what}")));
             }
         };
-        check(mm(&e.p_all_m, 0.5) <= 25.0 && mm(&e.p_all_m, 0.95) <= 50.0, "p".into());
-        check(mm(&e.p_unheld_m, 0.5) <= 25.0 && mm(&e.p_unheld_m, 0.95) <= 50.0, "p unheld".into());
-        check(e.p_unheld_m.len() * 5 >= e.frames, "frames before and after the hold".into());
-        check(e.p_far == 0, format!("{} frames with p more than 100 mm off", e.p_far));
-        check(e.p_missing * 20 <= e.frames, format!("{} frames without p", e.p_missing));
-        check(e.contact_agrees * 100 >= e.contact_decided * 95, "contact".into());
+        let other = Check::Other;
+        check(other, mm(&e.p_all_m, 0.5) <= 25.0 && mm(&e.p_all_m, 0.95) <= 50.0, "p".into());
+        let unheld = mm(&e.p_unheld_m, 0.5) <= 25.0 && mm(&e.p_unheld_m, 0.95) <= 50.0;
+        check(other, unheld, "p unheld".into());
+        check(other, e.p_unheld_m.len() * 5 >= e.frames, "frames before and after the hold".into());
+        check(Check::Far, e.p_far == 0, format!("{} frames with p more than 100 mm off", e.p_far));
+        check(other, e.p_missing * 20 <= e.frames, format!("{} frames without p", e.p_missing));
+        let agrees = 100.0 * e.contact_agrees as f64 / e.contact_decided.max(1) as f64;
+        check(
+            Check::Contact,
+            e.contact_agrees * 100 >= e.contact_decided * 95,
+            format!("contact {agrees:.1} %"),
+        );
     }
-    assert!(failures.is_empty(), "{failures:#?}");
+    failures
 }
 
 /// A hand the runtime stops tracking is a gap in the hand track, not a sample: its joints

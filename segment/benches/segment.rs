@@ -6,7 +6,7 @@ use std::collections::{HashMap, HashSet};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use vrgps_geometry::CameraModel;
-use vrgps_label::{LabelConfig, Labeller, TakeFacts, Timing};
+use vrgps_label::{FramePrior, LabelConfig, Labeller, TakeFacts, Timing};
 use vrgps_protocol::{Message, PartClass, RgbdFrame};
 use vrgps_segment::{GeometricSegmenter, SegmentConfig, TakeCamera, segment_frame};
 use vrgps_sim::session::{Session, SimConfig};
@@ -68,8 +68,13 @@ fn bench(c: &mut Criterion) {
     let unclustered = SegmentConfig { cluster_voxel_m: 0.0, ..SegmentConfig::default() };
     let mut runs = vec![(name.clone(), SegmentConfig::default(), &take, &camera)];
     runs.push((format!("{name}/unclustered"), unclustered, &take, &camera));
-    // A lid while the hand holds it: the cut above its hinge, and without it.
-    let (lid, lid_camera, _) = take_of(PartClass::Lid, 31, |p| p.part_point.is_some());
+    // Without the check of the mask's rim for missing depth (its cost).
+    let no_rim = SegmentConfig { max_rim_without_depth: 1.0, ..SegmentConfig::default() };
+    runs.push((format!("{name}/no_rim_check"), no_rim, &take, &camera));
+    // A lid while the hand holds it (its part point is p): the cut above its hinge, and
+    // without it.
+    let held = |p: &FramePrior| p.part_point.zip(p.p).is_some_and(|(a, b)| (a - b).norm() < 0.005);
+    let (lid, lid_camera, _) = take_of(PartClass::Lid, 31, held);
     let uncut = SegmentConfig { above_axis_m: 0.0, ..SegmentConfig::default() };
     let lid_name = format!("geometric/{w}x{h}/lid_held_{}_frames", lid.len());
     runs.push((lid_name.clone(), SegmentConfig::default(), &lid, &lid_camera));

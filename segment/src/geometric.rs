@@ -79,10 +79,13 @@ pub struct SegmentConfig {
     /// A revolute part about a lying axis (a lid's, a cover's, a stapler's, a handle's):
     /// its object rises at most this far above the axis, metres, but for the part, which
     /// lies within `part_plane_m` of the half-plane from the axis through p (where the hand
-    /// holds it, or last held it; before the first hold nothing is cut). A lid's base,
-    /// a book, a stapler lie below their hinge; a bucket's rim is 3 cm above its pivots.
-    /// What rises higher beside them (a box against a book) is not the object. 0 turns it
-    /// off.
+    /// holds it, last held it, or first holds it). A lid's base, a book, a stapler lie
+    /// below their hinge; a bucket's rim is 3 cm above its pivots. What rises higher
+    /// beside them (a box against a book) is not the object. A lid's body, further, lies
+    /// on one side of its hinge, no further from it than the part's rest point
+    /// ([`vrgps_label::FramePrior::lid_rest`]) by `part_plane_m`: what lies behind the
+    /// hinge or beyond the body (a box against a book's spine) is not the object either,
+    /// at any height. 0 turns both off.
     pub above_axis_m: f32,
     /// How far the part may lie from the half-plane through its axis and p, metres: a
     /// plate's thickness, a knob's depth, p's and the axis' errors.
@@ -111,6 +114,12 @@ pub struct SegmentConfig {
     /// Refine only when pixels without depth next to the mask are at least this share of
     /// the mask.
     pub refine_min_share: f32,
+    /// The mask's rim: the pixels outside it within this distance (a square), pixels at 848
+    /// wide.
+    pub rim_px: u32,
+    /// A mask whose rim has more than this share of pixels without depth is flagged
+    /// [`SegmentFlag::DepthHoles`] and its confidence halved. 1 turns it off.
+    pub max_rim_without_depth: f32,
 }
 
 impl Default for SegmentConfig {
@@ -144,6 +153,8 @@ impl Default for SegmentConfig {
             max_points: 8000,
             colour_refine: false,
             refine_min_share: 0.01,
+            rim_px: 6,
+            max_rim_without_depth: 0.35,
         }
     }
 }
@@ -483,7 +494,7 @@ impl GeometricSegmenter {
             && prior.motion_dir.is_none()
             && let (Some((q1, q2)), Some(p), Some(up)) = (axis, prior.part_point, prior.up)
         {
-            self.cut_above_lying_axis(frame, roi, [&q1, &q2, &p], &up);
+            self.cut_above_lying_axis(frame, roi, [&q1, &q2, &p], prior.lid_rest.as_ref(), &up);
         }
 
         // 5. Clean-up.
@@ -553,6 +564,13 @@ impl GeometricSegmenter {
         // A hand bigger than the object in view hides much of it.
         if hand_px > pixels {
             flags.push(SegmentFlag::HandCovers);
+            confidence *= 0.5;
+        }
+        let rim = ((f64::from(cfg.rim_px) * scale_px).round() as usize).max(1);
+        if cfg.max_rim_without_depth < 1.0
+            && self.rim_without_depth(roi, w, rim) > cfg.max_rim_without_depth
+        {
+            flags.push(SegmentFlag::DepthHoles);
             confidence *= 0.5;
         }
         let part_centre = match (prior.motion_dir, prior.p) {
@@ -1229,12 +1247,15 @@ impl GeometricSegmenter {
     /// Cuts what rises more than `above_axis_m` above a lying revolute axis (at most 60°
     /// from horizontal) unless it lies on the part: within `part_plane_m` of the half-plane
     /// from the axis through p, no further from the axis than p by that much, and between
-    /// q1 and q2 along it by that much (a part is as wide as its hinge).
+    /// q1 and q2 along it by that much (a part is as wide as its hinge). For a lid
+    /// (`rest`, the part point at rest), what is not on the part and lies, across the
+    /// axis and level, behind the hinge or beyond the rest point by that much goes too.
     fn cut_above_lying_axis(
         &mut self,
         frame: &FrameInput<'_>,
         roi: Rect,
         [q1, q2, p]: [&Point3; 3],
+        rest: Option<&Point3>,
         up: &Vec3,
     ) {
         let (above, plane) = (self.config.above_axis_m, self.config.part_plane_m);
@@ -1253,13 +1274,25 @@ impl GeometricSegmenter {
         let ([ux, uy, uz], [ex, ey, ez]) = (f32s(up), f32s(&e));
         let ([nx, ny, nz], [ax, ay, az]) = (f32s(&dir.cross(&e)), f32s(&dir));
         let reach = radius as f32 + plane;
+        // A lid's body: level and across the axis, from the hinge to the rest point.
+        let body = rest.and_then(|rest| {
+            let off = rest - q1;
+            let level = off - dir * off.dot(&dir) - up * off.dot(up);
+            let extent = level.norm();
+            (extent >= 0.02).then(|| (f32s(&(level / extent)), extent as f32 + plane))
+        });
         self.cut_object_points(frame, roi, &mid, |d| {
             let height = d[0] * ux + d[1] * uy + d[2] * uz;
             let across = d[0] * ex + d[1] * ey + d[2] * ez;
             let from_plane = (d[0] * nx + d[1] * ny + d[2] * nz).abs();
             let along = (d[0] * ax + d[1] * ay + d[2] * az).abs();
-            height > above
-                && (from_plane > plane || across < -plane || across > reach || along > half_length)
+            let on_part =
+                from_plane <= plane && across >= -plane && across <= reach && along <= half_length;
+            let off_body = body.is_some_and(|([sx, sy, sz], extent)| {
+                let side = d[0] * sx + d[1] * sy + d[2] * sz;
+                side < -plane || side > extent
+            });
+            !on_part && (height > above || off_body)
         });
     }
 
@@ -1283,6 +1316,61 @@ impl GeometricSegmenter {
             }
         }
         near
+    }
+
+    /// The share of the mask's rim (pixels outside it within `rim` pixels, a square, in
+    /// `roi`) that has no depth.
+    fn rim_without_depth(&mut self, roi: Rect, w: usize, rim: usize) -> f32 {
+        let Some(b) = self.object_bounds(roi, w) else { return 0.0 };
+        let grown = Rect {
+            x0: b.x0.saturating_sub(rim).max(roi.x0),
+            y0: b.y0.saturating_sub(rim).max(roi.y0),
+            x1: (b.x1 + rim).min(roi.x1),
+            y1: (b.y1 + rim).min(roi.y1),
+        };
+        let (gw, gh) = (grown.width(), grown.height());
+        // Separable: within `rim` of the mask along the row, then along the column.
+        let mut across = vec![false; gw * gh];
+        for y in 0..gh {
+            let row = &self.state[(grown.y0 + y) * w + grown.x0..(grown.y0 + y) * w + grown.x1];
+            let mut last: Option<usize> = None;
+            for x in 0..gw {
+                if row[x] == OBJECT {
+                    last = Some(x);
+                }
+                across[y * gw + x] = last.is_some_and(|l| x - l <= rim);
+            }
+            last = None;
+            for x in (0..gw).rev() {
+                if row[x] == OBJECT {
+                    last = Some(x);
+                }
+                across[y * gw + x] |= last.is_some_and(|l| l - x <= rim);
+            }
+        }
+        let (mut rim_px, mut without) = (0usize, 0usize);
+        for x in 0..gw {
+            let mut last: Option<usize> = None;
+            let mut near = vec![false; gh];
+            for (y, n) in near.iter_mut().enumerate() {
+                if across[y * gw + x] {
+                    last = Some(y);
+                }
+                *n = last.is_some_and(|l| y - l <= rim);
+            }
+            last = None;
+            for y in (0..gh).rev() {
+                if across[y * gw + x] {
+                    last = Some(y);
+                }
+                let i = (grown.y0 + y) * w + grown.x0 + x;
+                if (near[y] || last.is_some_and(|l| l - y <= rim)) && self.state[i] != OBJECT {
+                    rim_px += 1;
+                    without += usize::from(self.z[i] <= 0.0);
+                }
+            }
+        }
+        without as f32 / rim_px.max(1) as f32
     }
 
     /// The bounding rectangle of the object's pixels in `roi`.

@@ -41,6 +41,10 @@ pub enum SegmentFlag {
     TooSmall,
     /// No supporting surface was found under the object (the mask may include it).
     NoSupport,
+    /// Much of the mask's edge runs along pixels without depth: the object may go on where
+    /// the camera saw nothing (a black, glossy or clear surface), and the mask may stop
+    /// short of it.
+    DepthHoles,
 }
 
 /// One frame's segmentation, camera frame, metres.

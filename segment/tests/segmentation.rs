@@ -218,6 +218,18 @@ fn evaluate_in(
     width: u32,
     height: u32,
 ) -> ClassResult {
+    evaluate_with(world, settings, class, seeds, (takes, width, height), |_| {})
+}
+
+/// [`evaluate_in`] with every frame's prior changed by `change` first.
+fn evaluate_with(
+    world: (World, HardParts),
+    settings: SegmentConfig,
+    class: PartClass,
+    seeds: &[u64],
+    (takes, width, height): (u32, u32, u32),
+    change: impl Fn(&mut FramePrior),
+) -> ClassResult {
     let mut r = ClassResult::default();
     for &seed in seeds {
         let take = take_in(world, class, seed, takes, width, height);
@@ -229,6 +241,9 @@ fn evaluate_in(
                 segmenter = GeometricSegmenter::new(settings);
             }
             last_frame = Some(frame.colour_frame_number);
+            let mut prior = prior.clone();
+            change(&mut prior);
+            let prior = &prior;
             let seg = segment_frame(&mut segmenter, &take.camera, frame, prior, false);
             let labels = truth_labels(truth);
             let hand_in_view =
@@ -471,8 +486,8 @@ fn a_second_object_and_a_box_beside_the_hinge_stay_out_of_the_mask() {
 }
 
 /// The same scene with a box standing against a book or a stapler: what rises above the
-/// hinge but for the part is cut (seed 21: lid-book 0.764, 0.634 without the cut; lid-thin
-/// 0.575 and 0.448). Below the hinge's height the box still joins the object.
+/// hinge but for the part is cut (seed 21: lid-book 0.869, 0.634 without the cut; lid-thin
+/// 0.631 and 0.448; with the lid's body off too, the next test, 0.764 and 0.575).
 #[test]
 fn a_box_against_a_book_or_a_stapler_is_cut_above_the_hinge() {
     let scene =
@@ -485,6 +500,35 @@ fn a_box_against_a_book_or_a_stapler_is_cut_above_the_hinge() {
         println!("{class:?}: median IoU {now:.3} (without the cut {then:.3})");
         assert!(now >= then + 0.1, "{class:?}: median IoU {now:.3}, without the cut {then:.3}");
     }
+}
+
+/// A box standing against a booklet's spine touches it below the hinge, where the cut
+/// above the axis cannot reach; a lid's body lies on one side of its hinge, out to where
+/// the part rested, so what lies behind the spine goes (seed 22, scene alone: the box on
+/// the spine's side).
+#[test]
+fn a_box_behind_a_books_spine_is_cut_at_any_height() {
+    let scene =
+        (World::Hard, HardParts { hands: false, sensor: false, scene: true, shapes: false });
+    let run = |strip: bool| {
+        let r = evaluate_with(
+            scene,
+            SegmentConfig::default(),
+            PartClass::LidBook,
+            &[22],
+            (1, 424, 240),
+            |p| {
+                if strip {
+                    p.lid_rest = None;
+                }
+            },
+        );
+        median(&r.all_iou)
+    };
+    let (now, then) = (run(false), run(true));
+    println!("median IoU {now:.3} (without the lid's body {then:.3})");
+    assert!(now >= 0.85, "median IoU {now:.3}");
+    assert!(now >= then + 0.05, "median IoU {now:.3}, without the lid's body {then:.3}");
 }
 
 /// One frame of a take with the hand in view, for the bad-frame cases.
@@ -563,6 +607,56 @@ fn colour_refinement_recovers_object_pixels_without_depth() {
     let (a, b) = (iou(&without.mask, &object), iou(&with.mask, &object));
     println!("IoU without colour {a:.3}, with GrabCut {b:.3}");
     assert!(b > a + 0.02, "GrabCut should recover pixels: {a:.3} → {b:.3}");
+}
+
+/// A mask that stops where the depth does is not trusted: knock the depth out of the
+/// object's right side (as a black surface does) and the mask's rim runs along pixels
+/// without depth, so the frame is flagged `depth_holes` and its confidence is low; the
+/// same frame whole is not.
+#[test]
+fn a_mask_that_ends_at_missing_depth_is_flagged() {
+    let mut t = take(PartClass::Door, 24, 424, 240);
+    let k = t.frames.len() / 3;
+    let (mut frame, prior, truth) = t.frames.swap_remove(k);
+    let labels = truth_labels(&truth);
+    let object: Vec<u8> = labels.iter().map(|&l| u8::from(l == 3 || l == 4)).collect();
+    let w = 424usize;
+    let whole = segment_frame(
+        &mut GeometricSegmenter::new(SegmentConfig::default()),
+        &t.camera,
+        &frame,
+        &prior,
+        false,
+    );
+    assert!(!whole.flags.contains(&SegmentFlag::DepthHoles), "{:?}", whole.flags);
+    assert!(whole.confidence >= vrgps_label::LOW_SEGMENT_CONFIDENCE, "{}", whole.confidence);
+    let cols: Vec<usize> = (0..w).filter(|x| (0..240).any(|y| object[y * w + x] == 1)).collect();
+    let (left, right) = (cols[0], *cols.last().expect("object in view"));
+    let mut data = frame.depth.data.to_vec();
+    for y in 0..240 {
+        for x in (left + right) / 2 + 20..w {
+            data[(y * w + x) * 2] = 0;
+            data[(y * w + x) * 2 + 1] = 0;
+        }
+    }
+    frame.depth.data = data.into();
+    let holed = segment_frame(
+        &mut GeometricSegmenter::new(SegmentConfig::default()),
+        &t.camera,
+        &frame,
+        &prior,
+        false,
+    );
+    println!(
+        "IoU whole {:.3}, holed {:.3}; flags {:?}, confidence {:.2}",
+        iou(&whole.mask, &object),
+        iou(&holed.mask, &object),
+        holed.flags,
+        holed.confidence
+    );
+    assert!(iou(&holed.mask, &object) < 0.8, "the hole should cost the mask");
+    assert!(holed.flags.contains(&SegmentFlag::DepthHoles), "{:?}", holed.flags);
+    assert!(holed.confidence < vrgps_label::LOW_SEGMENT_CONFIDENCE, "{}", holed.confidence);
 }
 
 /// Distance between the line through `a`, `b` and the point `c`, metres.

@@ -878,7 +878,7 @@ pub struct FrameState {
     held: Option<bool>,
     /// How sure the contact decision is, 0–1.
     confidence: Option<f64>,
-    /// What decided it: `part_motion`, `pinch_only` or `no_hand`.
+    /// What decided it: `part_motion`, `pinch_only`, `no_hand` or `held_while_lost`.
     evidence: Option<String>,
     /// Distance from the pinch point to the part's carried contact point, mm.
     distance_mm: Option<f64>,

@@ -22,7 +22,7 @@ const GPS_LABEL_JSON_SCHEMA: &str = r#"{"type":"object","properties":{
 "object_box":{"type":["object","null"]},"normalised":{"type":["object","null"]},
 "hand_pinch":{"type":"number"},
 "contact":{"type":["object","null"],"properties":{"held":{"type":"boolean"},"confidence":{"type":"number"},
-"evidence":{"enum":["part_motion","pinch_only","no_hand"]},"distance_mm":{"type":["number","null"]},"pinch":{"type":"number"}}},
+"evidence":{"enum":["part_motion","pinch_only","no_hand","held_while_lost"]},"distance_mm":{"type":["number","null"]},"pinch":{"type":"number"}}},
 "p_source":{"enum":["hand","carried",null]},
 "p_missing":{"enum":["no_grasp","part_not_tracked","tracking_inaccurate","no_pose",null]},
 "joint_deg":{"type":["number","null"]},"joint_mm":{"type":["number","null"]}}}"#;

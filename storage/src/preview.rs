@@ -41,7 +41,7 @@ pub struct FrameContact {
     pub held: bool,
     /// How sure, 0–1.
     pub confidence: f64,
-    /// What decided it: `part_motion`, `pinch_only` or `no_hand`.
+    /// What decided it: `part_motion`, `pinch_only`, `no_hand` or `held_while_lost`.
     pub evidence: String,
     /// Distance from the pinch point to the part's carried contact point, mm.
     pub distance_mm: Option<f64>,
