@@ -19,6 +19,9 @@ done
 for dep in axum prometheus-client figment; do
   forbid vrgps-transport "$dep" "transport is keys and session settings only"
 done
+for dep in tokio zenoh axum rusqlite; do
+  forbid vrgps-credentials "$dep" "credentials writes a lab's CA and certificates to files, nothing more"
+done
 if grep -rnE 'std::(fs|net)|tokio' protocol/src geometry/src; then
   echo "architecture: protocol/src or geometry/src does IO"
   fail=1

@@ -81,7 +81,14 @@ enum Command {
         /// peers do not forward for one another): `tcp/127.0.0.1:PORT`.
         #[arg(long = "zenoh-listen")]
         zenoh_listen: Vec<String>,
+        #[command(flatten)]
+        tls: ZenohTlsArgs,
     },
+    /// Make a lab's zenoh credentials in a folder (mode 0700, every file 0600): the lab's
+    /// CA on first use, then a certificate and key for each rig and server named
+    /// (docs/security.md). Prints what it wrote, as JSON.
+    #[command(subcommand)]
+    Credentials(CredentialsCommand),
     /// Calibrate a rig's headset and camera from a recorded session of still poses with a
     /// chessboard in view (see README): print the report, and store the calibration in the
     /// catalog when it meets the limits (exit 0), or give the reason (exit 1).
@@ -392,6 +399,8 @@ struct SimulateArgs {
     /// The rig's WebSocket token.
     #[arg(long, env = "VRGPS_RIG_TOKEN", default_value = "rig-1-dev-token")]
     token: String,
+    #[command(flatten)]
+    tls: ZenohTlsArgs,
 }
 
 #[derive(Debug, clap::Args)]
@@ -408,6 +417,99 @@ struct ImportArgs {
     /// Pace frames by their timestamps instead of as fast as the server takes them.
     #[arg(long)]
     realtime: bool,
+    #[command(flatten)]
+    tls: ZenohTlsArgs,
+}
+
+/// A rig's or tool's zenoh credentials (`vrgps credentials`), for `tls/` endpoints. With
+/// them, endpoints off loopback are allowed (they must be `tls/`).
+#[derive(Debug, Clone, Default, clap::Args)]
+struct ZenohTlsArgs {
+    /// The lab's CA certificate.
+    #[arg(long = "zenoh-ca", requires_all = ["zenoh_cert", "zenoh_key"])]
+    zenoh_ca: Option<PathBuf>,
+    /// This rig's (or tool's) certificate.
+    #[arg(long = "zenoh-cert", requires = "zenoh_ca")]
+    zenoh_cert: Option<PathBuf>,
+    /// Its private key.
+    #[arg(long = "zenoh-key", requires = "zenoh_ca")]
+    zenoh_key: Option<PathBuf>,
+}
+
+impl ZenohTlsArgs {
+    /// Zenoh settings with these endpoints and, when given, these credentials.
+    fn settings(
+        &self,
+        listen: Vec<String>,
+        connect: Vec<String>,
+    ) -> vrgps_transport::ZenohSettings {
+        let tls = match (&self.zenoh_ca, &self.zenoh_cert, &self.zenoh_key) {
+            (Some(ca), Some(certificate), Some(key)) => Some(vrgps_transport::ZenohTls {
+                ca: ca.clone(),
+                certificate: certificate.clone(),
+                key: key.clone(),
+                trusted_servers: Vec::new(),
+            }),
+            _ => None,
+        };
+        vrgps_transport::ZenohSettings {
+            listen,
+            connect,
+            allow_remote: tls.is_some(),
+            tls,
+            ..Default::default()
+        }
+    }
+}
+
+/// `vrgps credentials …`.
+#[derive(Debug, Subcommand)]
+enum CredentialsCommand {
+    /// A rig's certificate (common name `rig/<id>/<generation>`), for its camera node,
+    /// simulator and tools.
+    Rig {
+        /// The rig id.
+        rig: String,
+        /// The credentials' generation: 1 first, the next one to rotate them (then set
+        /// `zenoh_generation` in the server's `[rigs.<id>]`).
+        #[arg(long, default_value_t = 1)]
+        generation: u32,
+        /// The credentials folder.
+        #[arg(long, default_value = "credentials")]
+        dir: PathBuf,
+    },
+    /// A server's certificate (common name `server/<name>`): a rig's server, a hub, the
+    /// lab's tools.
+    Server {
+        /// Its name.
+        name: String,
+        /// A DNS name or IP address rigs reach it by; repeat for several.
+        #[arg(long = "host", required = true)]
+        hosts: Vec<String>,
+        /// The credentials folder.
+        #[arg(long, default_value = "credentials")]
+        dir: PathBuf,
+    },
+}
+
+fn credentials(command: CredentialsCommand) -> anyhow::Result<()> {
+    use vrgps_credentials::{Lab, Role};
+    let (dir, role) = match command {
+        CredentialsCommand::Rig { rig, generation, dir } => {
+            vrgps_transport::validate_rig_id(&rig)?;
+            anyhow::ensure!(generation >= 1, "generations start at 1");
+            (dir, Role::Rig { rig, generation })
+        }
+        CredentialsCommand::Server { name, hosts, dir } => (dir, Role::Server { name, hosts }),
+    };
+    let lab = Lab::open(&dir)?;
+    let issued = lab.issue(&role)?;
+    println_json(&serde_json::json!({
+        "ca": lab.ca_certificate(),
+        "certificate": issued.certificate,
+        "key": issued.key,
+        "common_name": issued.common_name,
+    }))
 }
 
 #[derive(Debug, clap::Args)]
@@ -487,10 +589,11 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Export(args) => export(*args),
-        Command::RecordSession { out, rig, seconds, idle_s, zenoh_connect, zenoh_listen } => {
-            let zenoh = (zenoh_listen, zenoh_connect);
+        Command::RecordSession { out, rig, seconds, idle_s, zenoh_connect, zenoh_listen, tls } => {
+            let zenoh = tls.settings(zenoh_listen, zenoh_connect);
             runtime.block_on(record_session(&out, &rig, seconds, idle_s, zenoh))
         }
+        Command::Credentials(command) => credentials(command),
         Command::Calibrate { session, rig, board, square_mm, data_dir, config, dry_run } => {
             calibrate(&session, &rig, &board, square_mm, data_dir, config, dry_run)
         }
@@ -514,17 +617,13 @@ fn rig_options(
     rig: String,
     token: String,
     server: SocketAddr,
-    zenoh_connect: Vec<String>,
+    zenoh: vrgps_transport::ZenohSettings,
 ) -> vrgps_sim::rig::RigOptions {
     vrgps_sim::rig::RigOptions {
         rig,
         token,
         server,
-        zenoh: vrgps_transport::ZenohSettings {
-            listen: Vec::new(),
-            connect: zenoh_connect,
-            ..Default::default()
-        },
+        zenoh,
         real_time: !session.fast,
         truth_dir: session.truth.clone(),
         headset: !session.camera_only,
@@ -532,7 +631,8 @@ fn rig_options(
 }
 
 async fn simulate(args: SimulateArgs) -> anyhow::Result<()> {
-    let options = rig_options(&args.session, args.rig, args.token, args.server, args.zenoh_connect);
+    let zenoh = args.tls.settings(Vec::new(), args.zenoh_connect.clone());
+    let options = rig_options(&args.session, args.rig, args.token, args.server, zenoh);
     tracing::info!(
         class = args.session.class.name(),
         seed = args.session.seed,
@@ -556,11 +656,7 @@ async fn import_realsense(args: ImportArgs) -> anyhow::Result<()> {
         eprintln!("vrgps import-realsense: {}: {e}", args.file.display());
         std::process::exit(2);
     }
-    let settings = vrgps_transport::ZenohSettings {
-        listen: Vec::new(),
-        connect: args.zenoh_connect.clone(),
-        ..Default::default()
-    };
+    let settings = args.tls.settings(Vec::new(), args.zenoh_connect.clone());
     let session = vrgps_transport::open(&settings).await?;
     let wait = std::time::Duration::from_secs(15);
     let key = |kind| stream_key(&args.rig, Source::Camera, kind);
@@ -604,7 +700,7 @@ async fn record_session(
     rig: &str,
     seconds: f64,
     idle_s: f64,
-    (listen, connect): (Vec<String>, Vec<String>),
+    settings: vrgps_transport::ZenohSettings,
 ) -> anyhow::Result<()> {
     vrgps_transport::validate_rig_id(rig)?;
     let stem = out
@@ -614,7 +710,6 @@ async fn record_session(
         .context("the output must be a .mcap file")?;
     let dir =
         out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
-    let settings = vrgps_transport::ZenohSettings { listen, connect, ..Default::default() };
     let session = vrgps_transport::open(&settings).await?;
     let key = format!("vrgps/rig/{rig}/**");
     let subscriber = session
@@ -1124,7 +1219,8 @@ async fn demo(args: DemoArgs) -> anyhow::Result<()> {
             () = stopped.notified() => {}
         }
     }));
-    let options = rig_options(&args.session, rig, token, http, zenoh_connect);
+    let zenoh = ZenohTlsArgs::default().settings(Vec::new(), zenoh_connect);
+    let options = rig_options(&args.session, rig, token, http, zenoh);
     let report = vrgps_sim::rig::run(args.session.config()?, args.session.kind(), options)
         .await
         .context("simulated rig")?;

@@ -497,9 +497,7 @@ impl Labeller {
                 continue;
             }
             if let Some(a) = last_strong {
-                for k in a + 1..i {
-                    grasping[k] = seen[k];
-                }
+                grasping[a + 1..i].copy_from_slice(&seen[a + 1..i]);
             }
             last_strong = Some(i);
         }

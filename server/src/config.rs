@@ -161,6 +161,33 @@ pub struct CalibrationConfig {
 pub struct RigConfig {
     /// The token a headset presents on the WebSocket (`Authorization: Bearer`, or `?token=`).
     pub token: String,
+    /// The generation of the rig's zenoh certificate that access control accepts
+    /// (`vrgps credentials rig <id> --generation N`; the next one rotates them). With
+    /// `[zenoh.tls]` only.
+    #[serde(default = "first_generation")]
+    pub zenoh_generation: u32,
+}
+
+fn first_generation() -> u32 {
+    1
+}
+
+impl Config {
+    /// Zenoh's access control for this server: each configured rig by its certificate's
+    /// current common name, and the trusted servers of `[zenoh.tls]`.
+    pub fn zenoh_access(&self) -> vrgps_transport::AccessControl {
+        let rigs = self
+            .rigs
+            .iter()
+            .map(|(rig, c)| vrgps_transport::RigIdentity {
+                rig: rig.clone(),
+                common_name: vrgps_credentials::rig_common_name(rig, c.zenoh_generation),
+            })
+            .collect();
+        let trusted =
+            self.zenoh.tls.as_ref().map(|t| t.trusted_servers.clone()).unwrap_or_default();
+        vrgps_transport::AccessControl::new(rigs, trusted)
+    }
 }
 
 /// Values given on the command line; `None` leaves the layer below in force.

@@ -103,7 +103,8 @@ impl Server {
         // Torn episodes are recovered before anything new arrives.
         let outbox = Arc::new(outbox::HeadsetOutbox::default());
         let (recorder, writer) = recorder::Recorder::start(&config, outbox.clone())?;
-        let zenoh = vrgps_transport::open(&config.zenoh)
+        // With [zenoh.tls], zenoh itself enforces which rig may put and query what.
+        let zenoh = vrgps_transport::open_with_access(&config.zenoh, &config.zenoh_access())
             .await
             .map_err(|e| ServerError::Zenoh(e.to_string()))?;
         let listener = TcpListener::bind(config.http.listen)

@@ -75,6 +75,19 @@ impl RunningServer {
         http_port: u16,
         zenoh_port: u16,
     ) -> RunningServer {
+        let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
+        Self::start_configured(data_dir, data, http_port, (&endpoint, zenoh_port), &[])
+    }
+
+    /// Starts the binary on `data`, listening for zenoh on `endpoint` (its port beside it),
+    /// with `extra` arguments (`--config FILE`).
+    pub fn start_configured(
+        data_dir: tempfile::TempDir,
+        data: &Path,
+        http_port: u16,
+        (endpoint, zenoh_port): (&str, u16),
+        extra: &[&std::ffi::OsStr],
+    ) -> RunningServer {
         let mut child = Command::new(env!("CARGO_BIN_EXE_vrgps"))
             .arg("serve")
             .arg("--http")
@@ -82,7 +95,8 @@ impl RunningServer {
             .arg("--data-dir")
             .arg(data)
             .arg("--zenoh-listen")
-            .arg(format!("tcp/127.0.0.1:{zenoh_port}"))
+            .arg(endpoint)
+            .args(extra)
             .env("VRGPS_LOG", "info,zenoh=warn")
             .env("RUST_BACKTRACE", "0")
             .stdout(Stdio::null())

@@ -29,12 +29,38 @@ pub enum TransportError {
         /// The key published on.
         key: String,
     },
-    /// An endpoint is not of the form `tcp/HOST:PORT`.
-    #[error("endpoint {endpoint:?} is not of the form tcp/HOST:PORT")]
+    /// An endpoint is not of the form `tcp/HOST:PORT` or `tls/HOST:PORT`.
+    #[error("endpoint {endpoint:?} is not of the form tcp/HOST:PORT or tls/HOST:PORT")]
     BadEndpoint {
         /// The endpoint.
         endpoint: String,
     },
+    /// An endpoint off loopback without TLS: the streams and the rig's identity would
+    /// cross the network readable.
+    #[error(
+        "endpoint {endpoint:?} is not on loopback and not tls/: use tls/HOST:PORT with [zenoh.tls]"
+    )]
+    RemoteWithoutTls {
+        /// The endpoint.
+        endpoint: String,
+    },
+    /// A `tls/` endpoint with no `[zenoh.tls]` credentials.
+    #[error(
+        "endpoint {endpoint:?} is tls/ but [zenoh.tls] gives no certificate (see `vrgps credentials`)"
+    )]
+    TlsWithoutCredentials {
+        /// The endpoint.
+        endpoint: String,
+    },
+    /// A credential file named in `[zenoh.tls]` is not there.
+    #[error("{}: no such file (make it with `vrgps credentials`)", path.display())]
+    MissingCredential {
+        /// The file.
+        path: std::path::PathBuf,
+    },
+    /// Access control names peers by their certificates, so it needs `[zenoh.tls]`.
+    #[error("zenoh access control needs [zenoh.tls]: peers are known by their certificates")]
+    AccessWithoutTls,
     /// Zenoh refused the configuration or failed to open.
     #[error("zenoh: {0}")]
     Zenoh(String),
