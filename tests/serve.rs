@@ -211,11 +211,13 @@ async fn the_headset_websocket_needs_its_token_answers_and_republishes_on_zenoh(
     let server = RunningServer::start();
     let url = format!("ws://{}/v1/rigs/{RIG}/headset", server.http);
 
-    // No token, a wrong token, an unknown rig.
-    for (url, bearer, status) in [
-        (url.clone(), None, 401),
-        (url.clone(), Some("wrong-token"), 401),
-        (format!("ws://{}/v1/rigs/rig-zz/headset", server.http), Some(TOKEN), 404),
+    // No token, a wrong token, an unknown rig. The last two get one answer, so rig ids
+    // cannot be probed, and count as failed checks.
+    let mut answers = Vec::new();
+    for (url, bearer) in [
+        (url.clone(), None),
+        (url.clone(), Some("wrong-token")),
+        (format!("ws://{}/v1/rigs/rig-zz/headset", server.http), Some(TOKEN)),
     ] {
         let mut request = url.into_client_request().expect("request");
         if let Some(token) = bearer {
@@ -225,11 +227,15 @@ async fn the_headset_websocket_needs_its_token_answers_and_republishes_on_zenoh(
         }
         match tokio_tungstenite::connect_async(request).await {
             Err(tungstenite::Error::Http(response)) => {
-                assert_eq!(response.status().as_u16(), status)
+                assert_eq!(response.status().as_u16(), 401);
+                answers.push(response.body().clone().unwrap_or_default());
             }
-            other => panic!("expected HTTP {status}, got {other:?}"),
+            other => panic!("expected HTTP 401, got {other:?}"),
         }
     }
+    assert_eq!(answers[1], answers[2], "a wrong token and an unknown rig differ");
+    let (_, text) = server.get("/metrics");
+    assert_eq!(common::metric(&text, r#"vrgps_auth_failures_total{surface="websocket"}"#), 2.0);
 
     // Another zenoh participant sees what the headset sends over the WebSocket.
     let session = zenoh_client(&server).await;

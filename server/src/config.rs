@@ -69,6 +69,11 @@ pub struct HttpConfig {
     pub max_body_bytes: usize,
     /// Largest WebSocket message from a headset, bytes.
     pub max_ws_message_bytes: usize,
+    /// A file holding the token that a scraper presents for `/metrics` and
+    /// `/api/v1/rigs` from beyond loopback (a reviewer's token works too). A path, never
+    /// the token itself.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub metrics_token_file: Option<PathBuf>,
 }
 
 /// `[ingest]`.

@@ -4,7 +4,7 @@
 use axum::Json;
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, State};
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use serde::Serialize;
@@ -210,19 +210,71 @@ async fn healthz() -> Json<Health> {
     })
 }
 
-async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
+/// The client's address where the server knows it (none in in-process tests, which count
+/// as beyond loopback).
+#[derive(Debug, Clone, Copy)]
+pub struct Peer(pub Option<std::net::IpAddr>);
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Peer {
+    type Rejection = std::convert::Infallible;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        _state: &S,
+    ) -> Result<Self, Self::Rejection> {
+        Ok(Peer(crate::review::client_of(parts)))
+    }
+}
+
+/// Whether a request may read `/metrics` and `/api/v1/rigs`: from loopback always; from
+/// elsewhere with the metrics token or a reviewer's token. Failures are rate-limited per
+/// address and counted (`surface="metrics"`); an unknown and a wrong token get one answer.
+async fn may_read(state: &AppState, peer: Peer, headers: &HeaderMap) -> Result<(), ApiError> {
+    if peer.0.is_some_and(|ip| ip.is_loopback()) {
+        return Ok(());
+    }
+    state.review.check_not_blocked(peer.0)?;
+    let Some(token) = crate::review::bearer(headers) else {
+        return Err(ApiError::unauthorized(
+            "beyond loopback this needs a token (Authorization: Bearer): the metrics token or a reviewer's",
+        ));
+    };
+    if let Some(expected) = &state.metrics_token
+        && crate::ws::constant_time_eq(token.as_bytes(), expected.as_bytes())
+    {
+        return Ok(());
+    }
+    match state.review.authenticate(token, peer.0, "metrics").await {
+        Ok(_) => Ok(()),
+        Err(e) if e.status() == StatusCode::TOO_MANY_REQUESTS => Err(e),
+        Err(e) if e.status().is_server_error() => Err(e),
+        Err(_) => Err(ApiError::unauthorized("unknown token")),
+    }
+}
+
+async fn metrics(
+    State(state): State<AppState>,
+    peer: Peer,
+    headers: HeaderMap,
+) -> Result<impl IntoResponse, ApiError> {
+    may_read(&state, peer, &headers).await?;
     let metrics = state.ingest.metrics();
     // Ages are as of this scrape, not of the last watchdog tick.
     for t in state.ingest.rigs().tick(host_now_ns(), metrics) {
         crate::ingest::log_transition(&t);
     }
     metrics.queue_depth.set((state.pipeline.max_capacity() - state.pipeline.capacity()) as i64);
-    (
+    Ok((
         [(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")],
         metrics.render(),
-    )
+    ))
 }
 
-async fn rigs(State(state): State<AppState>) -> Json<Vec<crate::rigs::RigState>> {
-    Json(state.ingest.rigs().snapshot())
+async fn rigs(
+    State(state): State<AppState>,
+    peer: Peer,
+    headers: HeaderMap,
+) -> Result<Json<Vec<crate::rigs::RigState>>, ApiError> {
+    may_read(&state, peer, &headers).await?;
+    Ok(Json(state.ingest.rigs().snapshot()))
 }

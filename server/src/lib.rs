@@ -59,6 +59,14 @@ pub enum ServerError {
         /// Why.
         source: std::io::Error,
     },
+    /// The metrics token file (`[http] metrics_token_file`) could not be read.
+    #[error("metrics token file {path}: {source}")]
+    MetricsToken {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
     /// Serving HTTP failed.
     #[error("http: {0}")]
     Http(std::io::Error),
@@ -84,6 +92,9 @@ pub struct AppState {
     pub shutdown: CancellationToken,
     /// The review API's catalog connection and token cache.
     pub review: Arc<review::Review>,
+    /// The token a scraper presents for `/metrics` and `/api/v1/rigs` beyond loopback
+    /// (`[http] metrics_token_file`).
+    pub metrics_token: Option<String>,
 }
 
 /// A bound, not yet serving server.
@@ -111,6 +122,15 @@ impl Server {
             .await
             .map_err(|source| ServerError::Bind { addr: config.http.listen, source })?;
         let metrics = Arc::new(Metrics::new());
+        let metrics_token = match &config.http.metrics_token_file {
+            Some(path) => Some(
+                std::fs::read_to_string(path)
+                    .map_err(|source| ServerError::MetricsToken { path: path.clone(), source })?
+                    .trim()
+                    .to_owned(),
+            ),
+            None => None,
+        };
         let rigs = Arc::new(rigs::RigRegistry::new(&config));
         let data_dir_for_review = config.data_dir.clone();
         let (pipeline, pipeline_rx) = mpsc::channel(config.ingest.pipeline_capacity);
@@ -122,7 +142,9 @@ impl Server {
             outbox,
             shutdown: CancellationToken::new(),
             review: Arc::new(review::Review::open(&data_dir_for_review)?),
+            metrics_token,
         };
+        state.review.count_failures_in(state.ingest.metrics().auth_failures.clone());
         check_audit(&state.review);
         Ok(Server { state, listener, pipeline_rx, recorder, writer })
     }

@@ -93,6 +93,16 @@ pub struct Metrics {
     pub last_seen_age: Family<RigSourceLabels, Gauge<f64, std::sync::atomic::AtomicU64>>,
     /// `vrgps_websocket_connections`: open headset WebSockets.
     pub websocket_connections: Family<RigLabels, Gauge>,
+    /// `vrgps_auth_failures_total`: wrong, unknown or missing tokens, by surface.
+    pub auth_failures: Family<SurfaceLabels, Counter>,
+}
+
+/// Where an authentication failed: `api` (the review API), `websocket` (a headset's rig
+/// token), `metrics` (`/metrics` and `/api/v1/rigs`).
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct SurfaceLabels {
+    /// The surface.
+    pub surface: String,
 }
 
 impl Default for Metrics {
@@ -117,6 +127,7 @@ impl Metrics {
             connected: Family::default(),
             last_seen_age: Family::default(),
             websocket_connections: Family::default(),
+            auth_failures: Family::default(),
             registry: Registry::default(),
         };
         registry.register("messages_received", "Messages accepted by intake", m.received.clone());
@@ -161,6 +172,11 @@ impl Metrics {
             "websocket_connections",
             "Open headset WebSockets",
             m.websocket_connections.clone(),
+        );
+        registry.register(
+            "auth_failures",
+            "Failed authentications (a wrong, unknown or missing token), by surface",
+            m.auth_failures.clone(),
         );
         Metrics { registry, ..m }
     }

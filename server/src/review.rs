@@ -35,7 +35,11 @@ use vrgps_storage::{
     StorageError, User,
 };
 
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+
 use crate::http::ApiError;
+use crate::metrics::SurfaceLabels;
 
 /// Argon2 verifications at once (worker threads): each costs ~19 MiB and ~25 ms of a core.
 pub const MAX_CONCURRENT_VERIFICATIONS: usize = 2;
@@ -127,6 +131,8 @@ pub struct Review {
     verified: Mutex<HashMap<[u8; 32], (String, String)>>,
     verifier: Verifier,
     failures: Mutex<HashMap<std::net::IpAddr, Failures>>,
+    /// Where failed authentications are counted for `/metrics`, once the server sets it.
+    failure_counter: std::sync::OnceLock<Family<SurfaceLabels, Counter>>,
     /// The previews of the episodes looked at last, newest last.
     previews: Mutex<Vec<(String, Arc<Preview>)>>,
 }
@@ -144,6 +150,7 @@ impl Review {
             verified: Mutex::new(HashMap::new()),
             verifier: Verifier::start(),
             failures: Mutex::new(HashMap::new()),
+            failure_counter: std::sync::OnceLock::new(),
             previews: Mutex::new(Vec::new()),
         })
     }
@@ -375,6 +382,20 @@ impl Caller {
     }
 }
 
+/// The bearer token of a request's `Authorization` header, if any.
+pub(crate) fn bearer(headers: &axum::http::HeaderMap) -> Option<String> {
+    headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .map(|t| t.trim().to_owned())
+}
+
+/// The client's address, where the server knows it (not in in-process tests).
+pub(crate) fn client_of(parts: &Parts) -> Option<std::net::IpAddr> {
+    parts.extensions.get::<axum::extract::ConnectInfo<std::net::SocketAddr>>().map(|c| c.0.ip())
+}
+
 impl FromRequestParts<SharedReview> for Caller {
     type Rejection = ApiError;
 
@@ -382,32 +403,58 @@ impl FromRequestParts<SharedReview> for Caller {
         parts: &mut Parts,
         state: &SharedReview,
     ) -> Result<Self, Self::Rejection> {
-        let token = parts
-            .headers
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "))
-            .ok_or_else(|| {
-                ApiError::unauthorized("an Authorization: Bearer <token> header is needed")
-            })?
-            .trim()
-            .to_owned();
-        let client = parts
-            .extensions
-            .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
-            .map(|c| c.0.ip());
-        if let Some(wait_s) = state.blocked(client) {
-            return Err(ApiError::too_many(
+        let token = bearer(&parts.headers).ok_or_else(|| {
+            ApiError::unauthorized("an Authorization: Bearer <token> header is needed")
+        })?;
+        state.authenticate(token, client_of(parts), "api").await
+    }
+}
+
+impl Review {
+    /// Counts failed authentications in `counter` too (`vrgps_auth_failures_total`).
+    pub fn count_failures_in(&self, counter: Family<SurfaceLabels, Counter>) {
+        let _ = self.failure_counter.set(counter);
+    }
+
+    /// 429 while `client` has had [`MAX_FAILURES`] failed checks within [`FAILURE_WINDOW`].
+    pub(crate) fn check_not_blocked(
+        &self,
+        client: Option<std::net::IpAddr>,
+    ) -> Result<(), ApiError> {
+        match self.blocked(client) {
+            Some(wait_s) => Err(ApiError::too_many(
                 format!(
                     "{MAX_FAILURES} failed token checks from this address within {} s: wait \
                      {wait_s} s",
                     FAILURE_WINDOW.as_secs()
                 ),
                 wait_s,
-            ));
+            )),
+            None => Ok(()),
         }
+    }
+
+    /// Counts a failed authentication of `client` on `surface` (`api`, `websocket`,
+    /// `metrics`): towards its rate limit, and in `/metrics`.
+    pub(crate) fn failed_on(&self, client: Option<std::net::IpAddr>, surface: &str) {
+        self.failed(client);
+        if let Some(c) = self.failure_counter.get() {
+            c.get_or_create(&SurfaceLabels { surface: surface.to_owned() }).inc();
+        }
+    }
+
+    /// The reviewer whose token this is, checked against the catalog, rate-limited per
+    /// client address; failures counted on `surface`.
+    pub(crate) async fn authenticate(
+        self: &Arc<Self>,
+        token: String,
+        client: Option<std::net::IpAddr>,
+        surface: &'static str,
+    ) -> Result<Caller, ApiError> {
+        let state = self;
+        state.check_not_blocked(client)?;
         let refuse = |why: &str| {
-            state.failed(client);
+            state.failed_on(client, surface);
             ApiError::unauthorized(why)
         };
         let key: [u8; 32] = Sha256::digest(token.as_bytes()).into();

@@ -34,31 +34,33 @@ pub(crate) async fn headset_socket(
     Path(rig): Path<String>,
     Query(query): Query<TokenQuery>,
     headers: HeaderMap,
+    peer: crate::http::Peer,
     upgrade: WebSocketUpgrade,
 ) -> Result<Response, ApiError> {
-    validate_rig_id(&rig).map_err(|e| ApiError::bad_request(e.to_string()))?;
-    let expected = state
-        .config
-        .rigs
-        .get(&rig)
-        .map(|r| r.token.clone())
-        .ok_or_else(|| ApiError::not_found(format!("rig {rig:?} is not configured")))?;
-    let presented = headers
-        .get(axum::http::header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .map(str::to_owned)
-        .or(query.token);
-    match presented {
+    let client = peer.0;
+    state.review.check_not_blocked(client)?;
+    let presented = crate::review::bearer(&headers).or(query.token);
+    let Some(presented) = presented else {
+        return Err(ApiError::unauthorized(
+            "a rig token is required (Authorization: Bearer, or ?token=)",
+        ));
+    };
+    // An unknown rig and a wrong token get the same answer, after the same work: rig ids
+    // cannot be probed.
+    let expected = validate_rig_id(&rig)
+        .ok()
+        .and_then(|()| state.config.rigs.get(&rig))
+        .map(|r| r.token.as_bytes().to_vec());
+    let matches = match &expected {
+        Some(expected) => constant_time_eq(presented.as_bytes(), expected),
         None => {
-            return Err(ApiError::unauthorized(
-                "a rig token is required (Authorization: Bearer, or ?token=)",
-            ));
+            let _ = constant_time_eq(presented.as_bytes(), presented.as_bytes());
+            false
         }
-        Some(token) if !constant_time_eq(token.as_bytes(), expected.as_bytes()) => {
-            return Err(ApiError::unauthorized("wrong token for this rig"));
-        }
-        Some(_) => {}
+    };
+    if !matches {
+        state.review.failed_on(client, "websocket");
+        return Err(ApiError::unauthorized("no such rig, or not its token"));
     }
     let max = state.config.http.max_ws_message_bytes;
     Ok(upgrade
@@ -68,7 +70,7 @@ pub(crate) async fn headset_socket(
 }
 
 /// Compares without an early exit, so the time taken does not reveal the matching prefix.
-fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+pub(crate) fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
