@@ -175,3 +175,157 @@ fn only_a_rigs_own_certificate_drives_that_rig() {
     let (_, last) = server.get("/metrics");
     assert_eq!(metric(&last, &frames_series("rig-1")), sent, "{last}");
 }
+
+/// A TLS client that trusts exactly one certificate: the one whose SHA-256 fingerprint it
+/// was given (the pin, as the headset client keeps it), whoever signed it.
+#[derive(Debug)]
+struct Pinned {
+    fingerprint: String,
+    provider: std::sync::Arc<rustls::crypto::CryptoProvider>,
+}
+
+impl rustls::client::danger::ServerCertVerifier for Pinned {
+    fn verify_server_cert(
+        &self,
+        end_entity: &rustls_pki_types::CertificateDer<'_>,
+        _intermediates: &[rustls_pki_types::CertificateDer<'_>],
+        _server_name: &rustls_pki_types::ServerName<'_>,
+        _ocsp: &[u8],
+        _now: rustls_pki_types::UnixTime,
+    ) -> Result<rustls::client::danger::ServerCertVerified, rustls::Error> {
+        let seen = vrgps_server::tls::fingerprint(end_entity.as_ref());
+        if seen.eq_ignore_ascii_case(&self.fingerprint) {
+            Ok(rustls::client::danger::ServerCertVerified::assertion())
+        } else {
+            Err(rustls::Error::General(format!(
+                "the server's certificate {seen} is not the pinned {}",
+                self.fingerprint
+            )))
+        }
+    }
+
+    fn verify_tls12_signature(
+        &self,
+        message: &[u8],
+        cert: &rustls_pki_types::CertificateDer<'_>,
+        dss: &rustls::DigitallySignedStruct,
+    ) -> Result<rustls::client::danger::HandshakeSignatureValid, rustls::Error> {
+        rustls::crypto::verify_tls12_signature(
+            message,
+            cert,
+            dss,
+            &self.provider.signature_verification_algorithms,
+        )
+    }
+
+    fn verify_tls13_signature(
+        &self,
+        message: &[u8],
+        cert: &rustls_pki_types::CertificateDer<'_>,
+        dss: &rustls::DigitallySignedStruct,
+    ) -> Result<rustls::client::danger::HandshakeSignatureValid, rustls::Error> {
+        rustls::crypto::verify_tls13_signature(
+            message,
+            cert,
+            dss,
+            &self.provider.signature_verification_algorithms,
+        )
+    }
+
+    fn supported_verify_schemes(&self) -> Vec<rustls::SignatureScheme> {
+        self.provider.signature_verification_algorithms.supported_schemes()
+    }
+}
+
+/// A TLS stream to `addr` that accepts only the certificate with `fingerprint`.
+async fn pinned_tls(
+    addr: std::net::SocketAddr,
+    fingerprint: &str,
+) -> std::io::Result<tokio_rustls::client::TlsStream<tokio::net::TcpStream>> {
+    #[allow(deprecated)]
+    let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+    let config = rustls::ClientConfig::builder_with_provider(provider.clone())
+        .with_safe_default_protocol_versions()
+        .expect("versions")
+        .dangerous()
+        .with_custom_certificate_verifier(std::sync::Arc::new(Pinned {
+            fingerprint: fingerprint.to_owned(),
+            provider,
+        }))
+        .with_no_client_auth();
+    let tcp = tokio::net::TcpStream::connect(addr).await?;
+    let name = rustls_pki_types::ServerName::try_from("localhost").expect("name");
+    tokio_rustls::TlsConnector::from(std::sync::Arc::new(config)).connect(name, tcp).await
+}
+
+/// `openssl x509 -fingerprint -sha256` of a PEM certificate: the judge of our fingerprint.
+fn openssl_fingerprint(pem: &Path) -> String {
+    let out = Command::new("openssl")
+        .args(["x509", "-noout", "-fingerprint", "-sha256", "-in"])
+        .arg(pem)
+        .output()
+        .expect("run openssl");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    text.trim().rsplit('=').next().expect("fingerprint").to_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_headset_websocket_is_wss_with_a_pinned_certificate() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("server.toml");
+    std::fs::write(&config, "[http.tls]\nself_signed = true\n").expect("config");
+    let zenoh_port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
+    let data = dir.path().join("data");
+    let server = RunningServer::start_configured(
+        tempfile::tempdir().expect("tempdir"),
+        &data,
+        0,
+        (&endpoint, zenoh_port),
+        &[OsStr::new("--config"), config.as_os_str()],
+    );
+    // The fingerprint in the log and in /healthz is openssl's for the file it made.
+    let expected = openssl_fingerprint(&data.join("tls/http.pem"));
+    assert!(server.log().contains(&expected), "{}", server.log());
+    let mut tls = pinned_tls(server.http, &expected).await.expect("pinned TLS");
+    tls.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
+        .await
+        .expect("write");
+    let mut reply = String::new();
+    tls.read_to_string(&mut reply).await.expect("read");
+    assert!(reply.starts_with("HTTP/1.1 200"), "{reply}");
+    assert!(reply.contains(&format!("\"tls_fingerprint_sha256\":\"{expected}\"")), "{reply}");
+
+    // The headset's WebSocket over the pinned TLS: upgraded with the rig's token.
+    let url = format!("wss://localhost:{}/v1/rigs/rig-1/headset", server.http.port());
+    let mut request = url.as_str().into_client_request().expect("request");
+    request.headers_mut().insert("Authorization", "Bearer rig-1-dev-token".parse().expect("h"));
+    let stream = pinned_tls(server.http, &expected).await.expect("pinned TLS");
+    let (mut socket, response) =
+        tokio_tungstenite::client_async(request, stream).await.expect("wss upgrade");
+    assert_eq!(response.status().as_u16(), 101);
+    socket.close(None).await.expect("close");
+
+    // Another certificate's pin: the client refuses the server, and says why.
+    let wrong = expected.replace(&expected[..2], if &expected[..2] == "00" { "11" } else { "00" });
+    let refused = pinned_tls(server.http, &wrong).await.expect_err("a wrong pin connected");
+    assert!(refused.to_string().contains("is not the pinned"), "{refused}");
+    // Plain ws:// to the HTTPS port gets no WebSocket.
+    let plain = format!("ws://{}/v1/rigs/rig-1/headset", server.http);
+    assert!(tokio_tungstenite::connect_async(plain).await.is_err());
+    // Restarted, the server keeps its certificate: the pin still holds.
+    let (status, _) = server.terminate();
+    assert!(status.success());
+    let again = RunningServer::start_configured(
+        tempfile::tempdir().expect("tempdir"),
+        &data,
+        0,
+        (&endpoint, zenoh_port),
+        &[OsStr::new("--config"), config.as_os_str()],
+    );
+    assert!(pinned_tls(again.http, &expected).await.is_ok());
+}

@@ -209,6 +209,35 @@ impl Lab {
     }
 }
 
+/// A self-signed certificate for `hosts` (a server's HTTPS, pinned by its clients), as
+/// `<dir>/<stem>.pem` and `.key`: made once, then reused, so its fingerprint stays the
+/// same across restarts.
+pub fn self_signed(dir: &Path, stem: &str, hosts: &[String]) -> Result<Issued, CredentialsError> {
+    check_name(stem)?;
+    create_private_dir(dir)?;
+    let issued = Issued {
+        certificate: dir.join(format!("{stem}.pem")),
+        key: dir.join(format!("{stem}.key")),
+        common_name: format!("server/{stem}"),
+    };
+    if issued.certificate.is_file() && issued.key.is_file() {
+        return Ok(issued);
+    }
+    let mut params =
+        CertificateParams::new(hosts.to_vec()).map_err(|e| cert_error("the host names", e))?;
+    params.distinguished_name = name(&issued.common_name);
+    params.is_ca = IsCa::ExplicitNoCa;
+    params.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth];
+    let now = time::OffsetDateTime::now_utc();
+    params.not_before = now - time::Duration::minutes(5);
+    params.not_after = now + time::Duration::days(CA_DAYS);
+    let key = KeyPair::generate().map_err(|e| cert_error("a key", e))?;
+    let cert = params.self_signed(&key).map_err(|e| cert_error(&issued.common_name, e))?;
+    write_private(&issued.key, key.serialize_pem().as_bytes())?;
+    write_private(&issued.certificate, cert.pem().as_bytes())?;
+    Ok(issued)
+}
+
 fn name(common_name: &str) -> DistinguishedName {
     let mut dn = DistinguishedName::new();
     dn.push(DnType::CommonName, common_name);

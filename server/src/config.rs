@@ -74,6 +74,33 @@ pub struct HttpConfig {
     /// the token itself.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub metrics_token_file: Option<PathBuf>,
+    /// HTTPS for everything on `listen` (`[http.tls]`); plain HTTP without it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tls: Option<HttpTlsConfig>,
+    /// Without TLS, a headset WebSocket from beyond loopback is refused (its rig token
+    /// would cross the network readable) unless this is true.
+    #[serde(default)]
+    pub allow_plain_websocket: bool,
+}
+
+/// `[http.tls]`: a certificate and key (paths), or `self_signed = true`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HttpTlsConfig {
+    /// The certificate chain (PEM).
+    #[serde(default)]
+    pub certificate: Option<PathBuf>,
+    /// Its private key (PEM).
+    #[serde(default)]
+    pub key: Option<PathBuf>,
+    /// Make a self-signed certificate on first start (`<data dir>/tls/http.pem`), and keep
+    /// it: clients pin its fingerprint.
+    #[serde(default)]
+    pub self_signed: bool,
+    /// More names and addresses for the self-signed certificate (besides localhost,
+    /// 127.0.0.1 and `listen`'s address).
+    #[serde(default)]
+    pub hosts: Vec<String>,
 }
 
 /// `[ingest]`.

@@ -171,7 +171,13 @@ pub fn app(state: AppState) -> Router {
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
         .route("/api/v1/rigs", get(rigs))
-        .route("/v1/rigs/{rig}/headset", get(crate::ws::headset_socket))
+        .route(
+            "/v1/rigs/{rig}/headset",
+            get(crate::ws::headset_socket).layer(axum::middleware::from_fn_with_state(
+                state.clone(),
+                no_plain_websocket_from_the_network,
+            )),
+        )
         .merge(crate::review::router().with_state(state.review.clone()))
         .fallback(|| async { ApiError::not_found("no such route") })
         .layer(axum::middleware::from_fn(json_errors))
@@ -200,14 +206,37 @@ struct Health {
     status: &'static str,
     version: &'static str,
     protocol_version: u16,
+    /// The HTTPS certificate's SHA-256 fingerprint (what clients pin), or null without TLS.
+    tls_fingerprint_sha256: Option<String>,
 }
 
-async fn healthz() -> Json<Health> {
+async fn healthz(State(state): State<AppState>) -> Json<Health> {
     Json(Health {
         status: "ok",
         version: env!("CARGO_PKG_VERSION"),
         protocol_version: vrgps_protocol::PROTOCOL_VERSION,
+        tls_fingerprint_sha256: state.http_tls.as_ref().map(|t| t.fingerprint.clone()),
     })
+}
+
+/// Without TLS, a headset WebSocket from beyond loopback would carry its rig token in
+/// clear over the Wi-Fi: refused (403, before any token is looked at) unless
+/// `[http] allow_plain_websocket`.
+async fn no_plain_websocket_from_the_network(
+    State(state): State<AppState>,
+    peer: Peer,
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let plain = state.http_tls.is_none() && !state.config.http.allow_plain_websocket;
+    if plain && !peer.0.is_some_and(|ip| ip.is_loopback()) {
+        return ApiError::forbidden(
+            "ws:// from the network would carry the rig token in clear: use wss:// (set [http.tls]), \
+             or allow it with [http] allow_plain_websocket = true",
+        )
+        .into_response();
+    }
+    next.run(request).await
 }
 
 /// The client's address where the server knows it (none in in-process tests, which count

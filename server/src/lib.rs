@@ -16,6 +16,7 @@ mod pipeline;
 mod recorder;
 pub mod review;
 pub mod rigs;
+pub mod tls;
 mod ws;
 pub mod zenoh_edge;
 
@@ -67,6 +68,9 @@ pub enum ServerError {
         /// Why.
         source: std::io::Error,
     },
+    /// `[http.tls]` could not be loaded.
+    #[error("[http.tls]: {0}")]
+    Tls(String),
     /// Serving HTTP failed.
     #[error("http: {0}")]
     Http(std::io::Error),
@@ -95,6 +99,8 @@ pub struct AppState {
     /// The token a scraper presents for `/metrics` and `/api/v1/rigs` beyond loopback
     /// (`[http] metrics_token_file`).
     pub metrics_token: Option<String>,
+    /// HTTPS, when `[http.tls]` asks for it.
+    pub http_tls: Option<tls::HttpTls>,
 }
 
 /// A bound, not yet serving server.
@@ -121,6 +127,7 @@ impl Server {
         let listener = TcpListener::bind(config.http.listen)
             .await
             .map_err(|source| ServerError::Bind { addr: config.http.listen, source })?;
+        let http_tls = tls::load(&config.http, &config.data_dir)?;
         let metrics = Arc::new(Metrics::new());
         let metrics_token = match &config.http.metrics_token_file {
             Some(path) => Some(
@@ -143,7 +150,11 @@ impl Server {
             shutdown: CancellationToken::new(),
             review: Arc::new(review::Review::open(&data_dir_for_review)?),
             metrics_token,
+            http_tls,
         };
+        if let Some(t) = &state.http_tls {
+            tracing::info!("https certificate SHA-256 fingerprint {}", t.fingerprint);
+        }
         state.review.count_failures_in(state.ingest.metrics().auth_failures.clone());
         check_audit(&state.review);
         Ok(Server { state, listener, pipeline_rx, recorder, writer })
@@ -200,20 +211,43 @@ impl Server {
             http_cancel.cancel();
         });
         let router = app(state.clone());
-        // No Nagle delay: clock pongs and acks are small and their latency is the clock
-        // fit's uncertainty.
-        let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
-            if let Err(e) = tcp.set_nodelay(true) {
-                tracing::debug!("TCP_NODELAY: {e}");
-            }
-        });
         // The peer's address reaches the handlers: failed token checks are limited per
         // client.
-        let served =
-            axum::serve(listener, router.into_make_service_with_connect_info::<SocketAddr>())
-                .with_graceful_shutdown(cancel.clone().cancelled_owned())
-                .await
-                .map_err(ServerError::Http);
+        let served = match state.http_tls.clone() {
+            Some(tls) => {
+                let handle = axum_server::Handle::new();
+                let stopping = handle.clone();
+                let stop = cancel.clone();
+                tokio::spawn(async move {
+                    stop.cancelled().await;
+                    stopping.graceful_shutdown(Some(std::time::Duration::from_secs(5)));
+                });
+                let std_listener = listener.into_std().map_err(ServerError::Http)?;
+                let mut server = axum_server::tls_rustls::from_tcp_rustls(std_listener, tls.config)
+                    .map_err(ServerError::Http)?
+                    .handle(handle);
+                // No Nagle delay: clock pongs and acks are small and their latency is the
+                // clock fit's uncertainty.
+                server.http_builder().http1().keep_alive(true);
+                server
+                    .serve(router.into_make_service_with_connect_info::<SocketAddr>())
+                    .await
+                    .map_err(ServerError::Http)
+            }
+            None => {
+                // No Nagle delay: clock pongs and acks are small and their latency is the
+                // clock fit's uncertainty.
+                let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+                    if let Err(e) = tcp.set_nodelay(true) {
+                        tracing::debug!("TCP_NODELAY: {e}");
+                    }
+                });
+                axum::serve(listener, router.into_make_service_with_connect_info::<SocketAddr>())
+                    .with_graceful_shutdown(cancel.clone().cancelled_owned())
+                    .await
+                    .map_err(ServerError::Http)
+            }
+        };
         cancel.cancel();
         let mut first_error = served.err();
         while let Some(joined) = intake.join_next().await {

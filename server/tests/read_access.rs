@@ -93,3 +93,36 @@ async fn failed_checks_from_one_address_are_rate_limited() {
     assert_eq!(status, StatusCode::TOO_MANY_REQUESTS, "{body}");
     assert_eq!(get(&f, "/metrics", [10, 0, 0, 6], Some(METRICS_TOKEN)).await.0, StatusCode::OK);
 }
+
+/// Without TLS, a headset WebSocket from beyond loopback would carry its rig token in
+/// clear: refused before any token is looked at. From loopback (the laptop, or the
+/// headset through `adb reverse`) it goes on to the upgrade.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plain_websockets_from_the_network_are_refused() {
+    let f = fixture().await;
+    let upgrade = |peer: [u8; 4]| {
+        let mut request = Request::get("/v1/rigs/rig-1/headset")
+            .header(header::AUTHORIZATION, "Bearer rig-1-dev-token")
+            .header(header::CONNECTION, "upgrade")
+            .header(header::UPGRADE, "websocket")
+            .header(header::SEC_WEBSOCKET_VERSION, "13")
+            .header(header::SEC_WEBSOCKET_KEY, "dGhlIHNhbXBsZSBub25jZQ==")
+            .body(Body::empty())
+            .expect("request");
+        request.extensions_mut().insert(ConnectInfo(SocketAddr::from((peer, 40_001))));
+        request
+    };
+    let answer = |request: Request<Body>| async {
+        let response = app(f.server.state().clone()).oneshot(request).await.expect("response");
+        let status = response.status();
+        let body = response.into_body().collect().await.expect("body").to_bytes();
+        (status, String::from_utf8_lossy(&body).into_owned())
+    };
+    let (status, body) = answer(upgrade(LAB)).await;
+    assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+    assert!(body.contains("wss://"), "{body}");
+    // From loopback the request reaches the upgrade (which an in-process request cannot
+    // make: 426).
+    let (status, body) = answer(upgrade(LOOPBACK)).await;
+    assert_eq!(status, StatusCode::UPGRADE_REQUIRED, "{body}");
+}
