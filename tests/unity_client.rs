@@ -49,9 +49,19 @@ fn camera(server: &RunningServer) -> Killed {
 
 /// The headless headset (`mono HeadlessHeadset.exe ARGS`) and its stdout, line by line.
 fn client(exe: &Path, args: &[&str]) -> (Killed, mpsc::Receiver<String>) {
+    client_with(exe, args, &[])
+}
+
+/// [`client`] with environment variables (`VRGPS_PIN`).
+fn client_with(
+    exe: &Path,
+    args: &[&str],
+    envs: &[(&str, &str)],
+) -> (Killed, mpsc::Receiver<String>) {
     let child = Command::new("mono")
         .arg(exe)
         .args(args)
+        .envs(envs.iter().copied())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -247,4 +257,65 @@ fn a_restarted_csharp_core_records_its_take_too() {
         assert_eq!((got.as_str(), state.as_str()), (object, "complete"));
         assert!(frames >= 80, "{frames} frames");
     }
+}
+
+/// The headset's link over TLS (issue 25): the server makes a self-signed certificate, the
+/// C# core pins its fingerprint (the rig's setting; `VRGPS_PIN` here) and records a take
+/// over `wss://`. With another fingerprint it refuses the server and says why, and no take
+/// is recorded. Mono's ClientWebSocket cannot pin (it ignores both certificate callbacks),
+/// so the core's `PinnedSocket` does the TLS and the upgrade itself.
+#[test]
+fn the_csharp_core_records_over_wss_with_a_pinned_certificate() {
+    use std::ffi::OsStr;
+    let exe = headless();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("server.toml");
+    std::fs::write(&config, "[http.tls]\nself_signed = true\n").expect("config");
+    let data = dir.path().join("data");
+    let zenoh_port = common::free_port();
+    let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
+    let server = RunningServer::start_configured(
+        tempfile::tempdir().expect("tempdir"),
+        &data,
+        0,
+        (&endpoint, zenoh_port),
+        &[OsStr::new("--config"), config.as_os_str()],
+    );
+    let log = server.log();
+    let pin = log
+        .split("https certificate SHA-256 fingerprint ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .expect("the fingerprint in the log")
+        .to_owned();
+    let _cam = camera(&server);
+    let url = format!("wss://localhost:{}/v1/rigs/rig-1/headset", server.http.port());
+    let args = [url.as_str(), "rig-1-dev-token", "door-0701", "door-0701", "3", "once"];
+
+    let wrong = format!("{}{}", if pin.starts_with('0') { "1" } else { "0" }, &pin[1..]);
+    let (refused, lines) = client_with(&exe, &args, &[("VRGPS_PIN", wrong.as_str())]);
+    let mut seen = Vec::new();
+    let why =
+        expect(&lines, &mut seen, "refused: the server's certificate", Duration::from_secs(30));
+    assert!(why.contains(&pin) && why.contains(&wrong), "{why}");
+    drop(refused);
+
+    let (mut pinned, lines) = client_with(&exe, &args, &[("VRGPS_PIN", pin.as_str())]);
+    let mut seen = Vec::new();
+    expect(&lines, &mut seen, &format!("log connected to {url}"), Duration::from_secs(30));
+    let stopped = expect(&lines, &mut seen, "take1 stopped", Duration::from_secs(60));
+    expect(&lines, &mut seen, "done", Duration::from_secs(10));
+    assert!(pinned.0.wait().expect("wait").success(), "{}", seen.join("\n"));
+    let id = stopped.rsplit("episode=").next().unwrap_or_default().to_owned();
+    let conn = rusqlite::Connection::open(data.join("catalog.sqlite")).expect("catalog");
+    let (object, frames): (String, u64) = conn
+        .query_row("SELECT object_id, frames FROM episodes WHERE id = ?1", [&id], |r| {
+            Ok((r.get(0)?, r.get(1)?))
+        })
+        .unwrap_or_else(|e| panic!("episode {id}: {e}\n{}", seen.join("\n")));
+    assert_eq!(object, "door-0701");
+    assert!(frames >= 80, "{frames} frames");
+    let episodes: i64 =
+        conn.query_row("SELECT COUNT(*) FROM episodes", [], |r| r.get(0)).expect("count");
+    assert_eq!(episodes, 1, "the refused client recorded something");
 }

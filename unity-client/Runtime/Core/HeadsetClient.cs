@@ -83,6 +83,14 @@ namespace Vrgps.Core
             System.Net.ServicePointManager.UseNagleAlgorithm = false;
         }
 
+        /// <summary>The server's certificate's SHA-256 fingerprint ("AB:CD:…", as its log and
+        /// /healthz show it) for a wss:// URL: only that certificate is accepted. Null or
+        /// empty: the URL's own rules (ws://, or wss:// with the platform's trust).</summary>
+        public string PinnedCertificateSha256;
+
+        /// <summary>Why the last pinned connection was refused, if one was.</summary>
+        public string LastPinRefusal { get; private set; }
+
         /// <summary>What the headset believes: a take is recording. Repeated in every pose.</summary>
         public bool Recording { get { return recording; } set { recording = value; } }
 
@@ -197,25 +205,37 @@ namespace Vrgps.Core
             {
                 SetState(ConnectionState.Connecting);
                 var started = DateTime.UtcNow;
-                using (var ws = new ClientWebSocket())
+                WebSocket ws = null;
+                try
                 {
-                    try
+                    ws = await Open(cancel).ConfigureAwait(false);
+                    Connections++;
+                    SetState(ConnectionState.Connected);
+                    Say("connected to " + url);
+                    await Connected(ws, cancel).ConfigureAwait(false);
+                }
+                catch (OperationCanceledException)
+                {
+                    break;
+                }
+                catch (PinMismatchException e)
+                {
+                    LastPinRefusal = e.Message;
+                    Say("refused: " + e.Message);
+                }
+                catch (Exception e)
+                {
+                    var pin = Inner<PinMismatchException>(e);
+                    if (pin != null)
                     {
-                        ws.Options.SetRequestHeader("Authorization", "Bearer " + token);
-                        await ws.ConnectAsync(url, cancel).ConfigureAwait(false);
-                        Connections++;
-                        SetState(ConnectionState.Connected);
-                        Say("connected to " + url);
-                        await Connected(ws, cancel).ConfigureAwait(false);
+                        LastPinRefusal = pin.Message;
+                        Say("refused: " + pin.Message);
                     }
-                    catch (OperationCanceledException)
-                    {
-                        break;
-                    }
-                    catch (Exception e)
-                    {
-                        Say("connection: " + e.GetType().Name + ": " + e.Message);
-                    }
+                    else Say("connection: " + e.GetType().Name + ": " + e.Message);
+                }
+                finally
+                {
+                    if (ws != null) ws.Dispose();
                 }
                 if (cancel.IsCancellationRequested || closing) break;
                 SetState(ConnectionState.Disconnected);
@@ -228,7 +248,34 @@ namespace Vrgps.Core
             }
         }
 
-        async Task Connected(ClientWebSocket ws, CancellationToken cancel)
+        /// <summary>A ws:// or wss:// connection; with <see cref="PinnedCertificateSha256"/>,
+        /// a wss:// one that accepts only that certificate.</summary>
+        async Task<WebSocket> Open(CancellationToken cancel)
+        {
+            if (!string.IsNullOrEmpty(PinnedCertificateSha256))
+                return await PinnedSocket.ConnectAsync(url, token, PinnedCertificateSha256, cancel).ConfigureAwait(false);
+            var ws = new ClientWebSocket();
+            try
+            {
+                ws.Options.SetRequestHeader("Authorization", "Bearer " + token);
+                await ws.ConnectAsync(url, cancel).ConfigureAwait(false);
+                return ws;
+            }
+            catch
+            {
+                ws.Dispose();
+                throw;
+            }
+        }
+
+        static T Inner<T>(Exception e) where T : Exception
+        {
+            for (var x = e; x != null; x = x.InnerException)
+                if (x is T t) return t;
+            return null;
+        }
+
+        async Task Connected(WebSocket ws, CancellationToken cancel)
         {
             lock (gate) Clock.Reset();
             // Old pings, pongs and points are replaced by this connection's.
@@ -290,13 +337,13 @@ namespace Vrgps.Core
             }
         }
 
-        async Task Send(ClientWebSocket ws, Message m, CancellationToken cancel)
+        async Task Send(WebSocket ws, Message m, CancellationToken cancel)
         {
             var frame = Codec.Encode(m);
             await ws.SendAsync(new ArraySegment<byte>(frame), WebSocketMessageType.Binary, true, cancel).ConfigureAwait(false);
         }
 
-        async Task Receive(ClientWebSocket ws, CancellationToken cancel)
+        async Task Receive(WebSocket ws, CancellationToken cancel)
         {
             var buffer = new byte[64 * 1024];
             var message = new MemoryStream();

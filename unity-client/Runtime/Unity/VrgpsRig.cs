@@ -25,6 +25,8 @@ namespace Vrgps.Unity
         [Tooltip("ws://LAPTOP:8080/v1/rigs/RIG/headset")]
         public string serverUrl = "ws://192.168.1.10:8080/v1/rigs/rig-1/headset";
         public string rigToken = "rig-1-dev-token";
+        [Tooltip("For a wss:// Server Url: the server's certificate SHA-256 fingerprint (its log and /healthz show it). Only that certificate is accepted.")]
+        public string serverCertificateSha256 = "";
 
         [Header("Take")]
         public string objectId = "box-001";
@@ -79,6 +81,7 @@ namespace Vrgps.Unity
                 InteractingHand = interactingHand,
             };
             Client = new HeadsetClient(new Uri(serverUrl), rigToken, hello, new MonotonicClock());
+            Client.PinnedCertificateSha256 = serverCertificateSha256;
             Client.Log += line => Debug.Log("[vrgps] " + line);
             Client.Start();
             Client.SelectObject(objectId, partClass);

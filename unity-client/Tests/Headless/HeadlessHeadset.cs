@@ -148,6 +148,8 @@ public static class HeadlessHeadset
         loseHead = args.Length > 6 && args[6] == "lost";
         var hello = new Hello { DeviceId = "headless-mono", AppVersion = "0.1.0", TrackingOrigin = TrackingOrigin.Stage, InteractingHand = Handedness.Right };
         var client = new HeadsetClient(new Uri(args[0]), args[1], hello, new MonotonicClock());
+        // A wss:// server's certificate fingerprint to pin, as the rig's setting does.
+        client.PinnedCertificateSha256 = Environment.GetEnvironmentVariable("VRGPS_PIN");
         client.ConnectionChanged += s => Say("connection " + s);
         client.Acked += id => Say("ack " + id);
         client.Rejected += r => Say("reject " + r.RequestId + " " + r.Code + " " + r.Reason);
