@@ -5,7 +5,8 @@
 #                                   opencv crate)
 #   bash scripts/prereqs.sh test    that, and what the tests need (python3-venv, libusb for
 #                                   pyrealsense2, Chromium and npm for the review page's
-#                                   browser test, Mono for the headset client's C# core)
+#                                   browser test, Mono for the headset client's C# core,
+#                                   iproute2 and tcpdump for the multi-host transport test)
 #
 # Debian's packages, installed with apt-get as root (or through sudo without a password).
 # Where it cannot install, it prints the exact command to run and exits 1. With
@@ -36,6 +37,9 @@ if [ "$what" = test ]; then
   # The headset client's C# core: Mono's compiler and runtime (unity-client/build.sh).
   command -v mcs >/dev/null || need mono-mcs mono-devel
   command -v mono >/dev/null || need mono-runtime
+  # The multi-host transport test: network namespaces (iproute2) and a capture (tcpdump).
+  command -v ip >/dev/null || need iproute2
+  command -v tcpdump >/dev/null || need tcpdump
 elif [ "$what" != build ]; then
   echo "usage: bash scripts/prereqs.sh [build|test]" >&2
   exit 2

@@ -329,3 +329,294 @@ async fn the_headset_websocket_is_wss_with_a_pinned_certificate() {
     );
     assert!(pinned_tls(again.http, &expected).await.is_ok());
 }
+
+/// Two network namespaces joined by a veth pair: the server's host and the rig's, each
+/// removed (with its processes gone first) when this drops.
+struct Hosts {
+    server_ns: String,
+    rig_ns: String,
+    server_if: String,
+    server_ip: String,
+}
+
+impl Hosts {
+    /// The namespaces, or why they cannot be made here (not root, no `ip`).
+    fn create() -> Result<Hosts, String> {
+        let n = std::process::id() % 10_000;
+        let subnet = std::process::id() % 200 + 20;
+        let hosts = Hosts {
+            server_ns: format!("vrgps-srv-{n}"),
+            rig_ns: format!("vrgps-rig-{n}"),
+            server_if: format!("vgs{n}"),
+            server_ip: format!("10.77.{subnet}.1"),
+        };
+        let rig_if = format!("vgr{n}");
+        let rig_ip = format!("10.77.{subnet}.2");
+        let ip = |args: &[&str]| -> Result<(), String> {
+            let out = Command::new("ip").args(args).output().map_err(|e| format!("ip: {e}"))?;
+            if out.status.success() {
+                Ok(())
+            } else {
+                Err(format!(
+                    "ip {}: {}",
+                    args.join(" "),
+                    String::from_utf8_lossy(&out.stderr).trim()
+                ))
+            }
+        };
+        ip(&["netns", "add", &hosts.server_ns])?;
+        ip(&["netns", "add", &hosts.rig_ns])?;
+        let (s, r) = (hosts.server_ns.as_str(), hosts.rig_ns.as_str());
+        let steps: Vec<Vec<String>> = vec![
+            vec!["link", "add", &hosts.server_if, "type", "veth", "peer", "name", &rig_if],
+            vec!["link", "set", &hosts.server_if, "netns", s],
+            vec!["link", "set", &rig_if, "netns", r],
+            vec![
+                "-n",
+                s,
+                "addr",
+                "add",
+                &format!("{}/24", hosts.server_ip),
+                "dev",
+                &hosts.server_if,
+            ],
+            vec!["-n", r, "addr", "add", &format!("{rig_ip}/24"), "dev", &rig_if],
+            vec!["-n", s, "link", "set", &hosts.server_if, "up"],
+            vec!["-n", r, "link", "set", &rig_if, "up"],
+            vec!["-n", s, "link", "set", "lo", "up"],
+            vec!["-n", r, "link", "set", "lo", "up"],
+        ]
+        .into_iter()
+        .map(|v| v.into_iter().map(str::to_owned).collect())
+        .collect();
+        for step in &steps {
+            let args: Vec<&str> = step.iter().map(String::as_str).collect();
+            ip(&args)?;
+        }
+        Ok(hosts)
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for ns in [&self.server_ns, &self.rig_ns] {
+            let _ = Command::new("ip").args(["netns", "del", ns]).status();
+        }
+    }
+}
+
+/// A child process killed when this drops.
+struct Killed(std::process::Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The issue's multi-host test: the server in one network namespace, a rig's camera (the
+/// simulator) and headset (the C# core) in another, over TLS: zenoh on mutual TLS with
+/// access control, the headset on `wss://` with the pinned certificate. With the rig's
+/// credentials a take is recorded; with rig-2's, zenoh refuses every put on rig-1's keys
+/// before the server sees it; another lab's certificate opens no session. A capture on the
+/// veth holds neither the protocol's magic `VRGP` nor any token, while a control sent in
+/// clear shows it would have.
+#[test]
+fn a_rig_on_another_host_records_over_tls_and_nothing_readable_crosses() {
+    let hosts = match Hosts::create() {
+        Ok(h) => h,
+        Err(why) => {
+            eprintln!("SKIPPED: no network namespaces here ({why}); CI runs this as root");
+            return;
+        }
+    };
+    if Command::new("tcpdump").arg("--version").output().is_err() {
+        eprintln!("SKIPPED: no tcpdump (scripts/prereqs.sh test installs it)");
+        return;
+    }
+    let headless =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("target/unity-client/HeadlessHeadset.exe");
+    assert!(headless.exists(), "run scripts/test.sh: it builds the C# core");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let creds = dir.path().join("credentials");
+    let server_creds = credentials(&creds, &["server", "rig-server", "--host", &hosts.server_ip]);
+    let rig1 = credentials(&creds, &["rig", "rig-1"]);
+    let rig2 = credentials(&creds, &["rig", "rig-2"]);
+    let other_lab = credentials(&dir.path().join("other-lab"), &["rig", "rig-1"]);
+    let (rig1_token, rig2_token) = ("rig-1-lab-token-5f3a9c", "rig-2-lab-token-8e1b2d");
+    let config = dir.path().join("server.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[http.tls]\nself_signed = true\nhosts = [{ip:?}]\n\n\
+             [zenoh]\nallow_remote = true\n\n\
+             [zenoh.tls]\nca = {:?}\ncertificate = {:?}\nkey = {:?}\n\n\
+             [rigs.rig-1]\ntoken = {rig1_token:?}\n\n[rigs.rig-2]\ntoken = {rig2_token:?}\n",
+            server_creds.0,
+            server_creds.1,
+            server_creds.2,
+            ip = hosts.server_ip,
+        ),
+    )
+    .expect("config");
+    let capture = dir.path().join("veth.pcap");
+    let tcpdump = Killed(
+        Command::new("ip")
+            .args([
+                "netns",
+                "exec",
+                &hosts.server_ns,
+                "tcpdump",
+                "-i",
+                &hosts.server_if,
+                "-U",
+                "-s",
+                "0",
+                "-w",
+            ])
+            .arg(&capture)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("tcpdump"),
+    );
+    let http_port = free_port();
+    let endpoint = format!("tls/{}:7447", hosts.server_ip);
+    let data = dir.path().join("data");
+    let server = RunningServer::start_wrapped(
+        &["ip", "netns", "exec", &hosts.server_ns],
+        tempfile::tempdir().expect("tempdir"),
+        &data,
+        (&format!("0.0.0.0:{http_port}"), &endpoint, 7447),
+        &[OsStr::new("--config"), config.as_os_str()],
+    );
+    let pin = server
+        .log()
+        .split("https certificate SHA-256 fingerprint ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .expect("the fingerprint in the log")
+        .to_owned();
+    // The server's metrics, read on its own host (loopback answers without a token).
+    let metrics = || -> String {
+        let out = Command::new("ip")
+            .args(["netns", "exec", &hosts.server_ns, "curl", "-sk"])
+            .arg(format!("https://127.0.0.1:{http_port}/metrics"))
+            .output()
+            .expect("curl");
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let in_rig = |program: &str| {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &hosts.rig_ns, program]);
+        c
+    };
+    let camera = |(ca, cert, key): &(String, String, String), rig: &str, takes: &str| {
+        let mut c = in_rig(env!("CARGO_BIN_EXE_vrgps"));
+        c.args([
+            "simulate",
+            "--camera-only",
+            "--takes",
+            takes,
+            "--width",
+            "212",
+            "--height",
+            "120",
+        ])
+        .args(["--rig", rig, "--server", &format!("{}:{http_port}", hosts.server_ip)])
+        .args([
+            "--zenoh-connect",
+            &endpoint,
+            "--zenoh-ca",
+            ca,
+            "--zenoh-cert",
+            cert,
+            "--zenoh-key",
+            key,
+        ])
+        .env("VRGPS_LOG", "warn,zenoh=error");
+        // One take only to try the doors: as fast as the server takes it.
+        if takes == "1" {
+            c.arg("--fast");
+        }
+        c
+    };
+
+    // rig-1: its camera over zenoh's mutual TLS, its headset over wss:// with the pin.
+    let _cam = Killed(
+        camera(&rig1, "rig-1", "4")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("camera"),
+    );
+    let url = format!("wss://{}:{http_port}/v1/rigs/rig-1/headset", hosts.server_ip);
+    let headset = in_rig("mono")
+        .arg(&headless)
+        .args([url.as_str(), rig1_token, "door-0801", "door-0801", "3", "once"])
+        .env("VRGPS_PIN", &pin)
+        .output()
+        .expect("headless headset");
+    let said = String::from_utf8_lossy(&headset.stdout);
+    assert!(headset.status.success(), "{said}\nserver:\n{}", server.log());
+    let stopped = said.lines().find(|l| l.starts_with("take1 stopped")).expect("a take");
+    let id = stopped.rsplit("episode=").next().unwrap_or_default().to_owned();
+    let conn = rusqlite::Connection::open(data.join("catalog.sqlite")).expect("catalog");
+    let frames: u64 = conn
+        .query_row("SELECT frames FROM episodes WHERE id = ?1", [&id], |r| r.get(0))
+        .expect("the episode");
+    assert!(frames >= 80, "{frames} frames");
+    drop(_cam);
+    std::thread::sleep(Duration::from_millis(500));
+
+    // rig-2's certificate on rig-1's keys: refused by zenoh, nothing counted or rejected.
+    let before = metrics();
+    let forged = camera(&rig2, "rig-1", "1").output().expect("forging camera");
+    assert!(forged.status.success(), "{}", String::from_utf8_lossy(&forged.stderr));
+    std::thread::sleep(Duration::from_secs(2));
+    let after = metrics();
+    let frames_series = frames_series("rig-1");
+    assert!(metric(&before, &frames_series) > 0.0, "{before}");
+    assert_eq!(metric(&after, &frames_series), metric(&before, &frames_series), "{after}");
+    let rejected = |t: &str| {
+        t.lines()
+            .filter(|l| l.starts_with("vrgps_messages_rejected_total"))
+            .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+            .sum::<f64>()
+    };
+    assert_eq!(rejected(&after), rejected(&before));
+    // Another lab's certificate: no session, so the camera finds no subscriber.
+    let outsider =
+        camera(&(rig1.0.clone(), other_lab.1.clone(), other_lab.2.clone()), "rig-1", "1")
+            .output()
+            .expect("outsider");
+    assert!(!outsider.status.success(), "another lab's certificate got through");
+    assert_eq!(metric(&metrics(), &frames_series), metric(&before, &frames_series));
+
+    // A control in clear: the capture sees payloads.
+    let control = "control-plaintext-7c4e";
+    let _ = in_rig("curl")
+        .args(["-s", "-m", "3", "-H", &format!("X-Control: {control}")])
+        .arg(format!("http://{}:{http_port}/healthz", hosts.server_ip))
+        .output();
+    std::thread::sleep(Duration::from_secs(1));
+    // SIGINT: tcpdump writes out what it holds and exits.
+    let mut tcpdump = tcpdump;
+    let _ = Command::new("kill").args(["-INT", &tcpdump.0.id().to_string()]).status();
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while tcpdump.0.try_wait().expect("wait").is_none() && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let (status, _) = server.terminate();
+    assert!(status.success());
+    let bytes = std::fs::read(&capture).expect("the capture");
+    let has = |needle: &[u8]| bytes.windows(needle.len()).any(|w| w == needle);
+    assert!(bytes.len() > 500_000, "the take's frames crossed the veth: {} bytes", bytes.len());
+    assert!(has(control.as_bytes()), "the capture does not show payloads");
+    assert!(!has(b"VRGP"), "the protocol's magic crossed in clear");
+    for token in [rig1_token, rig2_token] {
+        assert!(!has(token.as_bytes()), "a rig token crossed in clear");
+    }
+    eprintln!("capture: {} bytes, no VRGP, no token", bytes.len());
+}

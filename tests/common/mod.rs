@@ -88,10 +88,36 @@ impl RunningServer {
         (endpoint, zenoh_port): (&str, u16),
         extra: &[&std::ffi::OsStr],
     ) -> RunningServer {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        Self::start_wrapped(
+            &[],
+            data_dir,
+            data,
+            (&format!("127.0.0.1:{http_port}"), endpoint, zenoh_port),
+            extra,
+        )
+    }
+
+    /// Starts the binary through `wrapper` (`ip netns exec NS`; empty: directly), its HTTP
+    /// on `http` (`HOST:PORT`), zenoh on `endpoint`.
+    pub fn start_wrapped(
+        wrapper: &[&str],
+        data_dir: tempfile::TempDir,
+        data: &Path,
+        (http, endpoint, zenoh_port): (&str, &str, u16),
+        extra: &[&std::ffi::OsStr],
+    ) -> RunningServer {
+        let mut command = match wrapper.split_first() {
+            Some((program, args)) => {
+                let mut c = Command::new(program);
+                c.args(args).arg(env!("CARGO_BIN_EXE_vrgps"));
+                c
+            }
+            None => Command::new(env!("CARGO_BIN_EXE_vrgps")),
+        };
+        let mut child = command
             .arg("serve")
             .arg("--http")
-            .arg(format!("127.0.0.1:{http_port}"))
+            .arg(http)
             .arg("--data-dir")
             .arg(data)
             .arg("--zenoh-listen")
