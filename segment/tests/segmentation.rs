@@ -579,31 +579,44 @@ fn bad_frames_give_an_empty_mask_a_low_confidence_and_a_flag() {
     assert_eq!(seg.flags, vec![SegmentFlag::BadInput]);
 }
 
-#[test]
-fn colour_refinement_recovers_object_pixels_without_depth() {
-    // Knock the depth out of a band across the object: the depth-only mask loses what is
-    // not enclosed; GrabCut gets much of it back from colour.
+/// A door frame of seed 24 at 424×240 (a third into the take), its true object mask, and
+/// the object's first and last image columns.
+fn door_frame() -> (RgbdFrame, FramePrior, TakeCamera, Vec<u8>, (usize, usize)) {
     let mut t = take(PartClass::Door, 24, 424, 240);
     let k = t.frames.len() / 3;
-    let (mut frame, prior, truth) = t.frames.swap_remove(k);
-    let labels = truth_labels(&truth);
-    let object: Vec<u8> = labels.iter().map(|&l| u8::from(l == 3 || l == 4)).collect();
-    let (w, _) = (424usize, 240usize);
+    let (frame, prior, truth) = t.frames.swap_remove(k);
+    let object: Vec<u8> =
+        truth_labels(&truth).iter().map(|&l| u8::from(l == 3 || l == 4)).collect();
+    let w = 424usize;
     let cols: Vec<usize> = (0..w).filter(|x| (0..240).any(|y| object[y * w + x] == 1)).collect();
-    let right = *cols.last().expect("object in view");
+    let columns = (cols[0], *cols.last().expect("object in view"));
+    (frame, prior, t.camera, object, columns)
+}
+
+/// `frame` with no depth from column `from` to the right edge (424 wide).
+fn without_depth_from(frame: &mut RgbdFrame, from: usize) {
+    let w = 424usize;
     let mut data = frame.depth.data.to_vec();
     for y in 0..240 {
-        for x in right.saturating_sub(25)..w {
+        for x in from..w {
             data[(y * w + x) * 2] = 0;
             data[(y * w + x) * 2 + 1] = 0;
         }
     }
     frame.depth.data = data.into();
+}
+
+#[test]
+fn colour_refinement_recovers_object_pixels_without_depth() {
+    // Knock the depth out of a band across the object: the depth-only mask loses what is
+    // not enclosed; GrabCut gets much of it back from colour.
+    let (mut frame, prior, camera, object, (_, right)) = door_frame();
+    without_depth_from(&mut frame, right.saturating_sub(25));
     let mut plain = GeometricSegmenter::new(SegmentConfig::default());
-    let without = segment_frame(&mut plain, &t.camera, &frame, &prior, false);
+    let without = segment_frame(&mut plain, &camera, &frame, &prior, false);
     let mut refined =
         GeometricSegmenter::new(SegmentConfig { colour_refine: true, ..SegmentConfig::default() });
-    let with = segment_frame(&mut refined, &t.camera, &frame, &prior, true);
+    let with = segment_frame(&mut refined, &camera, &frame, &prior, true);
     let (a, b) = (iou(&without.mask, &object), iou(&with.mask, &object));
     println!("IoU without colour {a:.3}, with GrabCut {b:.3}");
     assert!(b > a + 0.02, "GrabCut should recover pixels: {a:.3} → {b:.3}");
@@ -615,34 +628,20 @@ fn colour_refinement_recovers_object_pixels_without_depth() {
 /// same frame whole is not.
 #[test]
 fn a_mask_that_ends_at_missing_depth_is_flagged() {
-    let mut t = take(PartClass::Door, 24, 424, 240);
-    let k = t.frames.len() / 3;
-    let (mut frame, prior, truth) = t.frames.swap_remove(k);
-    let labels = truth_labels(&truth);
-    let object: Vec<u8> = labels.iter().map(|&l| u8::from(l == 3 || l == 4)).collect();
-    let w = 424usize;
+    let (mut frame, prior, camera, object, (left, right)) = door_frame();
     let whole = segment_frame(
         &mut GeometricSegmenter::new(SegmentConfig::default()),
-        &t.camera,
+        &camera,
         &frame,
         &prior,
         false,
     );
     assert!(!whole.flags.contains(&SegmentFlag::DepthHoles), "{:?}", whole.flags);
     assert!(whole.confidence >= vrgps_label::LOW_SEGMENT_CONFIDENCE, "{}", whole.confidence);
-    let cols: Vec<usize> = (0..w).filter(|x| (0..240).any(|y| object[y * w + x] == 1)).collect();
-    let (left, right) = (cols[0], *cols.last().expect("object in view"));
-    let mut data = frame.depth.data.to_vec();
-    for y in 0..240 {
-        for x in (left + right) / 2 + 20..w {
-            data[(y * w + x) * 2] = 0;
-            data[(y * w + x) * 2 + 1] = 0;
-        }
-    }
-    frame.depth.data = data.into();
+    without_depth_from(&mut frame, (left + right) / 2 + 20);
     let holed = segment_frame(
         &mut GeometricSegmenter::new(SegmentConfig::default()),
-        &t.camera,
+        &camera,
         &frame,
         &prior,
         false,
