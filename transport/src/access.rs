@@ -41,72 +41,51 @@ impl AccessControl {
 
     /// Zenoh's `access_control` configuration.
     pub fn to_json(&self) -> Value {
-        let mut rules = vec![json!({
-            "id": "server-declarations",
-            "messages": ["declare_subscriber", "declare_queryable"],
-            "flows": ["egress"],
-            "permission": "allow",
-            "key_exprs": ["vrgps/rig/*/headset/*", "vrgps/rig/*/camera/*", "vrgps/rig/*/clock"],
-        })];
+        let mut rules = vec![rule(
+            "server-declarations",
+            &["declare_subscriber", "declare_queryable"],
+            "egress",
+            &["vrgps/rig/*/headset/*", "vrgps/rig/*/camera/*", "vrgps/rig/*/clock"],
+        )];
         let mut subjects = Vec::new();
         let mut policies = Vec::new();
         for (k, identity) in self.rigs.iter().enumerate() {
             let rig = &identity.rig;
             let id = |what: &str| format!("rig{k}-{what}");
-            rules.push(json!({
-                "id": id("put"),
-                "messages": ["put"],
-                "flows": ["ingress"],
-                "permission": "allow",
-                "key_exprs": [format!("vrgps/rig/{rig}/headset/**"), format!("vrgps/rig/{rig}/camera/**")],
-            }));
-            rules.push(json!({
-                "id": id("clock"),
-                "messages": ["query"],
-                "flows": ["ingress"],
-                "permission": "allow",
-                "key_exprs": [format!("vrgps/rig/{rig}/clock")],
-            }));
-            rules.push(json!({
-                "id": id("clock-reply"),
-                "messages": ["reply"],
-                "flows": ["egress"],
-                "permission": "allow",
-                "key_exprs": [format!("vrgps/rig/{rig}/clock")],
-            }));
-            rules.push(json!({
-                "id": id("answers"),
-                "messages": ["declare_subscriber"],
-                "flows": ["ingress"],
-                "permission": "allow",
-                "key_exprs": [format!("vrgps/rig/{rig}/server/**")],
-            }));
-            rules.push(json!({
-                "id": id("answers-out"),
-                "messages": ["put"],
-                "flows": ["egress"],
-                "permission": "allow",
-                "key_exprs": [format!("vrgps/rig/{rig}/server/**")],
-            }));
+            let (headset, camera) =
+                (format!("vrgps/rig/{rig}/headset/**"), format!("vrgps/rig/{rig}/camera/**"));
+            let (clock, answers) =
+                (format!("vrgps/rig/{rig}/clock"), format!("vrgps/rig/{rig}/server/**"));
+            let own = [
+                rule(&id("put"), &["put"], "ingress", &[&headset, &camera]),
+                rule(&id("clock"), &["query"], "ingress", &[&clock]),
+                rule(&id("clock-reply"), &["reply"], "egress", &[&clock]),
+                rule(&id("answers"), &["declare_subscriber"], "ingress", &[&answers]),
+                rule(&id("answers-out"), &["put"], "egress", &[&answers]),
+            ];
+            let mut names = vec![Value::from("server-declarations")];
+            names.extend(own.iter().map(|r| r["id"].clone()));
+            rules.extend(own);
             subjects
                 .push(json!({ "id": id("subject"), "cert_common_names": [identity.common_name] }));
-            policies.push(json!({
-                "id": id("policy"),
-                "rules": ["server-declarations", id("put"), id("clock"), id("clock-reply"), id("answers"), id("answers-out")],
-                "subjects": [id("subject")],
-            }));
+            policies
+                .push(json!({ "id": id("policy"), "rules": names, "subjects": [id("subject")] }));
         }
         if !self.trusted_servers.is_empty() {
-            rules.push(json!({
-                "id": "trusted-all",
-                "messages": [
-                    "put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
-                    "liveliness_token", "liveliness_query", "declare_liveliness_subscriber",
-                ],
-                "flows": ["ingress", "egress"],
-                "permission": "allow",
-                "key_exprs": ["**"],
-            }));
+            let everything = [
+                "put",
+                "delete",
+                "declare_subscriber",
+                "query",
+                "reply",
+                "declare_queryable",
+                "liveliness_token",
+                "liveliness_query",
+                "declare_liveliness_subscriber",
+            ];
+            let mut all = rule("trusted-all", &everything, "ingress", &["**"]);
+            all["flows"] = json!(["ingress", "egress"]);
+            rules.push(all);
             subjects.push(json!({ "id": "trusted", "cert_common_names": self.trusted_servers }));
             policies.push(json!({ "id": "trusted-policy", "rules": ["trusted-all"], "subjects": ["trusted"] }));
         }
@@ -118,6 +97,17 @@ impl AccessControl {
             "policies": policies,
         })
     }
+}
+
+/// One allow rule of zenoh's ACL: these messages, in this flow, on these keys.
+fn rule(id: &str, messages: &[&str], flow: &str, key_exprs: &[&str]) -> Value {
+    json!({
+        "id": id,
+        "messages": messages,
+        "flows": [flow],
+        "permission": "allow",
+        "key_exprs": key_exprs,
+    })
 }
 
 #[cfg(test)]
