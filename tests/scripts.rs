@@ -64,6 +64,8 @@ fn a_bare_machine_is_told_every_package_it_lacks() {
         "mono-mcs",
         "mono-devel",
         "mono-runtime",
+        "iproute2",
+        "tcpdump",
     ] {
         assert!(command.split(' ').any(|w| w == package), "{package} missing from: {command}");
     }
