@@ -223,13 +223,14 @@ impl Server {
                     stopping.graceful_shutdown(Some(std::time::Duration::from_secs(5)));
                 });
                 let std_listener = listener.into_std().map_err(ServerError::Http)?;
-                let mut server = axum_server::tls_rustls::from_tcp_rustls(std_listener, tls.config)
-                    .map_err(ServerError::Http)?
-                    .handle(handle);
                 // No Nagle delay: clock pongs and acks are small and their latency is the
-                // clock fit's uncertainty.
-                server.http_builder().http1().keep_alive(true);
-                server
+                // clock fit's uncertainty (TCP_NODELAY under the TLS layer).
+                let acceptor = axum_server::tls_rustls::RustlsAcceptor::new(tls.config)
+                    .acceptor(axum_server::accept::NoDelayAcceptor::new());
+                axum_server::from_tcp(std_listener)
+                    .map_err(ServerError::Http)?
+                    .acceptor(acceptor)
+                    .handle(handle)
                     .serve(router.into_make_service_with_connect_info::<SocketAddr>())
                     .await
                     .map_err(ServerError::Http)
