@@ -245,6 +245,16 @@ impl Rect {
     fn height(&self) -> usize {
         self.y1 - self.y0
     }
+
+    /// This rectangle grown by `by` pixels on every side, kept within `within`.
+    fn grown(&self, by: usize, within: Rect) -> Rect {
+        Rect {
+            x0: self.x0.saturating_sub(by).max(within.x0),
+            y0: self.y0.saturating_sub(by).max(within.y0),
+            x1: (self.x1 + by).min(within.x1),
+            y1: (self.y1 + by).min(within.y1),
+        }
+    }
 }
 
 /// The geometric segmenter; keeps the previous frame's mask and plane.
@@ -501,12 +511,7 @@ impl GeometricSegmenter {
         let close = ((f64::from(cfg.close_px) * scale_px).round() as usize).max(1);
         // Only the mask's box (grown by the closing's radius) can change.
         if let Some(b) = self.object_bounds(roi, w) {
-            let grown = Rect {
-                x0: b.x0.saturating_sub(close + 1).max(roi.x0),
-                y0: b.y0.saturating_sub(close + 1).max(roi.y0),
-                x1: (b.x1 + close + 1).min(roi.x1),
-                y1: (b.y1 + close + 1).min(roi.y1),
-            };
+            let grown = b.grown(close + 1, roi);
             self.fill_enclosed(grown, w);
             self.close_gaps(grown, w, close);
             self.fill_edge_holes(grown, w);
@@ -1320,54 +1325,21 @@ impl GeometricSegmenter {
 
     /// The share of the mask's rim (pixels outside it within `rim` pixels, a square, in
     /// `roi`) that has no depth.
-    fn rim_without_depth(&mut self, roi: Rect, w: usize, rim: usize) -> f32 {
+    fn rim_without_depth(&self, roi: Rect, w: usize, rim: usize) -> f32 {
         let Some(b) = self.object_bounds(roi, w) else { return 0.0 };
-        let grown = Rect {
-            x0: b.x0.saturating_sub(rim).max(roi.x0),
-            y0: b.y0.saturating_sub(rim).max(roi.y0),
-            x1: (b.x1 + rim).min(roi.x1),
-            y1: (b.y1 + rim).min(roi.y1),
-        };
+        let grown = b.grown(rim, roi);
         let (gw, gh) = (grown.width(), grown.height());
-        // Separable: within `rim` of the mask along the row, then along the column.
-        let mut across = vec![false; gw * gh];
-        for y in 0..gh {
-            let row = &self.state[(grown.y0 + y) * w + grown.x0..(grown.y0 + y) * w + grown.x1];
-            let mut last: Option<usize> = None;
-            for x in 0..gw {
-                if row[x] == OBJECT {
-                    last = Some(x);
-                }
-                across[y * gw + x] = last.is_some_and(|l| x - l <= rim);
-            }
-            last = None;
-            for x in (0..gw).rev() {
-                if row[x] == OBJECT {
-                    last = Some(x);
-                }
-                across[y * gw + x] |= last.is_some_and(|l| l - x <= rim);
-            }
-        }
+        let at = |x: usize, y: usize| (grown.y0 + y) * w + grown.x0 + x;
+        let mask: Vec<f32> = (0..gw * gh)
+            .map(|k| f32::from(u8::from(self.state[at(k % gw, k / gw)] == OBJECT)))
+            .collect();
+        // A pixel is on the rim when the mask has a pixel within `rim` of it (a square).
+        let near = box_sums(&mask, gw, gh, rim);
         let (mut rim_px, mut without) = (0usize, 0usize);
-        for x in 0..gw {
-            let mut last: Option<usize> = None;
-            let mut near = vec![false; gh];
-            for (y, n) in near.iter_mut().enumerate() {
-                if across[y * gw + x] {
-                    last = Some(y);
-                }
-                *n = last.is_some_and(|l| y - l <= rim);
-            }
-            last = None;
-            for y in (0..gh).rev() {
-                if across[y * gw + x] {
-                    last = Some(y);
-                }
-                let i = (grown.y0 + y) * w + grown.x0 + x;
-                if (near[y] || last.is_some_and(|l| l - y <= rim)) && self.state[i] != OBJECT {
-                    rim_px += 1;
-                    without += usize::from(self.z[i] <= 0.0);
-                }
+        for (k, (&m, &n)) in mask.iter().zip(&near).enumerate() {
+            if m == 0.0 && n > 0.0 {
+                rim_px += 1;
+                without += usize::from(self.z[at(k % gw, k / gw)] <= 0.0);
             }
         }
         without as f32 / rim_px.max(1) as f32
