@@ -34,10 +34,28 @@ fi
 for dep in tokio zenoh axum opencv; do
   forbid vrgps-realsense "$dep" "realsense reads files into protocol messages, nothing more"
 done
+# A crate whose only way to tokio is the synchronous `postgres` client (which runs its
+# own small runtime inside): no async code and no network of its own.
+tokio_only_inside_postgres() { # crate, reason
+  local dependents
+  for dep in tokio tokio-util; do
+    dependents=$(cargo tree --locked -p "$1" -e normal -i "$dep" --depth 1 --prefix none 2>/dev/null |
+      awk 'NR > 1 {print $1}' | sort -u)
+    for via in $dependents; do
+      case "$dep:$via" in
+        tokio:postgres | tokio:tokio-postgres | tokio:tokio-util | tokio-util:tokio-postgres) ;;
+        *) echo "architecture: $1 reaches $dep through $via ($2)"; fail=1 ;;
+      esac
+    done
+  done
+}
 for dep in tokio zenoh axum opencv; do
   forbid vrgps-record "$dep" "record is the sans-IO pinch detector and episode state machine"
+done
+for dep in zenoh axum opencv; do
   forbid vrgps-storage "$dep" "storage writes files and the catalog; it knows no network"
 done
+tokio_only_inside_postgres vrgps-storage "storage writes files and the catalog; its one connection is the catalog's"
 # OpenCV is linked by vrgps-segment alone: no other crate depends on it directly (the
 # server and the binary reach it only through vrgps-segment).
 for crate in vrgps-label vrgps-storage vrgps-sim vrgps-transport vrgps-record vrgps-realsense; do
@@ -50,9 +68,10 @@ for crate in vrgps-server vrgps-export vrgps; do
   fi
 done
 # Export reads the catalog and episode files and writes a dataset: no network, no server.
-for dep in tokio zenoh axum vrgps-server vrgps-transport vrgps-sim; do
+for dep in zenoh axum vrgps-server vrgps-transport vrgps-sim; do
   forbid vrgps-export "$dep" "export is files in, files out"
 done
+tokio_only_inside_postgres vrgps-export "export is files in, files out (and the catalog's rows)"
 # The headset core is plain C#: no UnityEngine in Runtime/Core.
 if grep -rn 'UnityEngine' unity-client/Runtime/Core; then
   echo "architecture: unity-client/Runtime/Core references UnityEngine"

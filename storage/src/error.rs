@@ -23,6 +23,20 @@ pub enum StorageError {
     /// The catalog database failed.
     #[error("catalog: {0}")]
     Catalog(#[from] rusqlite::Error),
+    /// The PostgreSQL catalog failed.
+    #[error("catalog (PostgreSQL): {}", crate::catalog::postgres_reason(.0))]
+    Postgres(#[from] postgres::Error),
+    /// A catalog value is not what its column holds (a catalog edited by hand).
+    #[error("catalog: {0}")]
+    CatalogValue(String),
+    /// The catalog cannot be opened as configured (its URL, its password, its server).
+    #[error("catalog {url}: {reason}")]
+    CatalogConfig {
+        /// The catalog's URL (never its password).
+        url: String,
+        /// Why.
+        reason: String,
+    },
     /// A file has nothing readable.
     #[error("{path}: nothing readable: {reason}")]
     Unreadable {

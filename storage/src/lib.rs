@@ -24,10 +24,13 @@ mod read;
 mod recover;
 mod review;
 mod segments;
+mod sql;
 mod stream;
 
 pub use audit_chain::{AuditHead, AuditProblem, AuditReport, credential_digest};
-pub use catalog::{Catalog, EpisodeRow, LabelRecord, StoredCalibration};
+pub use catalog::{
+    Catalog, CatalogLocation, EpisodeRow, LabelRecord, PostgresCatalog, StoredCalibration,
+};
 pub use check::Limits;
 pub use episode::{
     EpisodeFacts, EpisodeStats, EpisodeWriter, FRAME_INDEX_SCHEMA, Finished, RAW_ENCODING,

@@ -3,13 +3,13 @@
 //! and counts. Every change is one transaction that checks the expected version, makes
 //! the change and appends its audit entry, so a stale write changes nothing.
 
-use rusqlite::{OptionalExtension, TransactionBehavior, params};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::StorageError;
 use crate::audit_chain::{self, AuditHead, AuditReport, AuditRow};
 use crate::catalog::Catalog;
+use crate::sql::{Dialect, Row, Sql, Tx, TxKind, Value, params};
 
 /// Where an episode is in review.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
@@ -331,7 +331,7 @@ pub struct EpisodeSummary {
 const SUMMARY_COLUMNS: &str = "id, rig, take, object_id, part_class, annotator, started_ns, state, \
     frames, qa_score, qa_flags, review_state, review_version, review_reason, notes";
 
-fn summary_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<EpisodeSummary> {
+fn summary_of(r: &Row) -> Result<EpisodeSummary, StorageError> {
     let flags: Option<String> = r.get(10)?;
     let review: String = r.get(11)?;
     Ok(EpisodeSummary {
@@ -433,14 +433,13 @@ impl Catalog {
         limit: usize,
     ) -> Result<(Vec<EpisodeSummary>, Option<Cursor>), StorageError> {
         let limit = limit.clamp(1, 1000);
-        let (sql, values) = listing_query(filter, sort, after, limit);
-        let mut stmt = self.conn().prepare_cached(&sql)?;
-        let mut keys = Vec::new();
-        let mut rows = Vec::new();
-        let mut q = stmt.query(rusqlite::params_from_iter(values))?;
-        while let Some(r) = q.next()? {
+        let (sql, values) = listing_query(self.dialect(), filter, sort, after, limit);
+        let found = self.conn().query(&sql, &values)?;
+        let mut keys = Vec::with_capacity(found.len());
+        let mut rows = Vec::with_capacity(found.len());
+        for r in &found {
             rows.push(summary_of(r)?);
-            keys.push(r.get::<_, f64>(15)?);
+            keys.push(r.get::<f64>(15)?);
         }
         let next = (rows.len() > limit).then(|| {
             rows.truncate(limit);
@@ -451,27 +450,22 @@ impl Catalog {
 
     /// One episode's review summary.
     pub fn episode_summary(&self, id: &str) -> Result<Option<EpisodeSummary>, StorageError> {
-        Ok(self
-            .conn()
-            .query_row(
-                &format!("SELECT {SUMMARY_COLUMNS} FROM episodes WHERE id = ?1"),
-                params![id],
-                summary_of,
-            )
-            .optional()?)
+        let row = self.conn().query_opt(
+            &format!("SELECT {SUMMARY_COLUMNS} FROM episodes WHERE id = ?1"),
+            params![id],
+        )?;
+        row.as_ref().map(summary_of).transpose()
     }
 
     /// The stored label summary and calibration id of an episode.
     pub fn episode_extras(&self, id: &str) -> Result<Option<EpisodeExtras>, StorageError> {
-        Ok(self
-            .conn()
-            .query_row(
-                "SELECT (SELECT summary FROM episode_labels WHERE episode_id = e.id), \
-                 calibration_id FROM episodes e WHERE id = ?1",
-                params![id],
-                |r| Ok(EpisodeExtras { label_summary: r.get(0)?, calibration_id: r.get(1)? }),
-            )
-            .optional()?)
+        let row = self.conn().query_opt(
+            "SELECT (SELECT summary FROM episode_labels WHERE episode_id = e.id), \
+             calibration_id FROM episodes e WHERE id = ?1",
+            params![id],
+        )?;
+        row.map(|r| Ok(EpisodeExtras { label_summary: r.get(0)?, calibration_id: r.get(1)? }))
+            .transpose()
     }
 
     /// Moves an episode's review state, checking its version; appends the audit entry in
@@ -481,42 +475,41 @@ impl Catalog {
         id: &str,
         d: &Decision<'_>,
     ) -> Result<Result<i64, ReviewError>, StorageError> {
-        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let Some((state, version)): Option<(String, i64)> = tx
-            .query_row(
+        self.in_tx(TxKind::Serialized, |tx| {
+            let Some(row) = tx.query_opt(
                 "SELECT review_state, review_version FROM episodes WHERE id = ?1",
                 params![id],
-                |r| Ok((r.get(0)?, r.get(1)?)),
-            )
-            .optional()?
-        else {
-            return Ok(Err(ReviewError::NotFound(id.into())));
-        };
-        if version != d.expected_version {
-            return Ok(Err(ReviewError::Stale {
-                id: id.into(),
-                current: version,
-                expected: d.expected_version,
-            }));
-        }
-        let from = ReviewState::from_name(&state).unwrap_or(ReviewState::New);
-        if !from.can_become(d.to) {
-            return Ok(Err(ReviewError::Transition { from: from.name(), to: d.to.name() }));
-        }
-        let reason = d.reason.map(str::trim).filter(|r| !r.is_empty());
-        if d.to.needs_reason() && reason.is_none() {
-            return Ok(Err(ReviewError::ReasonRequired(d.to.name())));
-        }
-        tx.execute(
-            "UPDATE episodes SET review_state = ?2, review_version = review_version + 1, \
-             review_reason = CASE WHEN ?3 IS NULL AND ?2 = 'in_review' THEN review_reason \
-             ELSE ?3 END WHERE id = ?1",
-            params![id, d.to.name(), reason],
-        )?;
-        let detail = serde_json::json!({"from": from.name(), "to": d.to.name(), "reason": reason});
-        append_audit(&tx, d.at_ns, d.user, "review", Some(id), &detail)?;
-        tx.commit()?;
-        Ok(Ok(version + 1))
+            )?
+            else {
+                return Ok(Err(ReviewError::NotFound(id.into())));
+            };
+            let (state, version): (String, i64) = (row.get(0)?, row.get(1)?);
+            if version != d.expected_version {
+                return Ok(Err(ReviewError::Stale {
+                    id: id.into(),
+                    current: version,
+                    expected: d.expected_version,
+                }));
+            }
+            let from = ReviewState::from_name(&state).unwrap_or(ReviewState::New);
+            if !from.can_become(d.to) {
+                return Ok(Err(ReviewError::Transition { from: from.name(), to: d.to.name() }));
+            }
+            let reason = d.reason.map(str::trim).filter(|r| !r.is_empty());
+            if d.to.needs_reason() && reason.is_none() {
+                return Ok(Err(ReviewError::ReasonRequired(d.to.name())));
+            }
+            tx.execute(
+                "UPDATE episodes SET review_state = ?2, review_version = review_version + 1, \
+                 review_reason = CASE WHEN ?3 IS NULL AND ?2 = 'in_review' THEN review_reason \
+                 ELSE ?3 END WHERE id = ?1",
+                params![id, d.to.name(), reason],
+            )?;
+            let detail =
+                serde_json::json!({"from": from.name(), "to": d.to.name(), "reason": reason});
+            append_audit(tx, d.at_ns, d.user, "review", Some(id), &detail)?;
+            Ok(Ok(version + 1))
+        })
     }
 
     /// Adds a frame range (an issue, or a trim left out of exports); bumps the version and
@@ -532,59 +525,64 @@ impl Catalog {
         user: &str,
         at_ns: i64,
     ) -> Result<Result<FrameRange, ReviewError>, StorageError> {
-        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let Some(frames): Option<i64> = tx
-            .query_row("SELECT frames FROM episodes WHERE id = ?1", params![id], |r| r.get(0))
-            .optional()?
-        else {
-            return Ok(Err(ReviewError::NotFound(id.into())));
-        };
-        if first < 0 || last < first || last >= frames {
-            return Ok(Err(ReviewError::BadRange { first, last, frames }));
-        }
-        tx.execute(
-            "INSERT INTO frame_ranges (episode_id, kind, first_frame, last_frame, comment, user, \
-             at_ns) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-            params![id, kind, first, last, comment, user, at_ns],
-        )?;
-        let range_id = tx.last_insert_rowid();
-        tx.execute(
-            "UPDATE episodes SET review_version = review_version + 1 WHERE id = ?1",
-            params![id],
-        )?;
-        let detail = serde_json::json!({"kind": kind, "first_frame": first, "last_frame": last,
-            "comment": comment});
-        append_audit(&tx, at_ns, user, "frame_range", Some(id), &detail)?;
-        tx.commit()?;
-        Ok(Ok(FrameRange {
-            id: range_id,
-            kind: kind.into(),
-            first_frame: first,
-            last_frame: last,
-            comment: comment.into(),
-            user: user.into(),
-            at_ns,
-        }))
+        self.in_tx(TxKind::Serialized, |tx| {
+            let Some(row) =
+                tx.query_opt("SELECT frames FROM episodes WHERE id = ?1", params![id])?
+            else {
+                return Ok(Err(ReviewError::NotFound(id.into())));
+            };
+            let frames: i64 = row.get(0)?;
+            if first < 0 || last < first || last >= frames {
+                return Ok(Err(ReviewError::BadRange { first, last, frames }));
+            }
+            let inserted = tx.query(
+                "INSERT INTO frame_ranges (episode_id, kind, first_frame, last_frame, comment, \
+                 \"user\", at_ns) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7) RETURNING id",
+                params![id, kind, first, last, comment, user, at_ns],
+            )?;
+            let range_id: i64 = match inserted.first() {
+                Some(r) => r.get(0)?,
+                None => return Err(StorageError::CatalogValue("no frame range id".into())),
+            };
+            tx.execute(
+                "UPDATE episodes SET review_version = review_version + 1 WHERE id = ?1",
+                params![id],
+            )?;
+            let detail = serde_json::json!({"kind": kind, "first_frame": first,
+                "last_frame": last, "comment": comment});
+            append_audit(tx, at_ns, user, "frame_range", Some(id), &detail)?;
+            Ok(Ok(FrameRange {
+                id: range_id,
+                kind: kind.into(),
+                first_frame: first,
+                last_frame: last,
+                comment: comment.into(),
+                user: user.into(),
+                at_ns,
+            }))
+        })
     }
 
     /// An episode's frame ranges, oldest first.
     pub fn frame_ranges(&self, id: &str) -> Result<Vec<FrameRange>, StorageError> {
-        let mut stmt = self.conn().prepare_cached(
-            "SELECT id, kind, first_frame, last_frame, comment, user, at_ns FROM frame_ranges \
+        let rows = self.conn().query(
+            "SELECT id, kind, first_frame, last_frame, comment, \"user\", at_ns FROM frame_ranges \
              WHERE episode_id = ?1 ORDER BY id",
+            params![id],
         )?;
-        let rows = stmt.query_map(params![id], |r| {
-            Ok(FrameRange {
-                id: r.get(0)?,
-                kind: r.get(1)?,
-                first_frame: r.get(2)?,
-                last_frame: r.get(3)?,
-                comment: r.get(4)?,
-                user: r.get(5)?,
-                at_ns: r.get(6)?,
+        rows.iter()
+            .map(|r| {
+                Ok(FrameRange {
+                    id: r.get(0)?,
+                    kind: r.get(1)?,
+                    first_frame: r.get(2)?,
+                    last_frame: r.get(3)?,
+                    comment: r.get(4)?,
+                    user: r.get(5)?,
+                    at_ns: r.get(6)?,
+                })
             })
-        })?;
-        Ok(rows.collect::<Result<_, _>>()?)
+            .collect()
     }
 
     /// The audit log, oldest first, optionally of one episode, after `after_seq`, at most
@@ -595,12 +593,13 @@ impl Catalog {
         after_seq: i64,
         limit: usize,
     ) -> Result<Vec<AuditEntry>, StorageError> {
-        let mut stmt = self.conn().prepare_cached(
-            "SELECT seq, at_ns, user, action, episode_id, detail, hash FROM audit WHERE seq > ?1 AND \
-             (?2 IS NULL OR episode_id = ?2) ORDER BY seq LIMIT ?3",
+        let rows = self.conn().query(
+            "SELECT seq, at_ns, \"user\", action, episode_id, detail, hash FROM audit \
+             WHERE seq > ?1 AND (?2 IS NULL OR episode_id = ?2) ORDER BY seq LIMIT ?3",
+            params![after_seq, episode, limit.clamp(1, 1000) as i64],
         )?;
-        let rows =
-            stmt.query_map(params![after_seq, episode, limit.clamp(1, 1000) as i64], |r| {
+        rows.iter()
+            .map(|r| {
                 let detail: String = r.get(5)?;
                 Ok(AuditEntry {
                     seq: r.get(0)?,
@@ -609,10 +608,10 @@ impl Catalog {
                     action: r.get(3)?,
                     episode_id: r.get(4)?,
                     detail: serde_json::from_str(&detail).unwrap_or(serde_json::Value::Null),
-                    hash: r.get::<_, Option<String>>(6)?.unwrap_or_default(),
+                    hash: r.get::<Option<String>>(6)?.unwrap_or_default(),
                 })
-            })?;
-        Ok(rows.collect::<Result<_, _>>()?)
+            })
+            .collect()
     }
 
     /// Adds a user (its token already hashed); refused if the name exists. Logged with the
@@ -622,23 +621,27 @@ impl Catalog {
         user: &User,
         by: &str,
     ) -> Result<Result<(), ReviewError>, StorageError> {
-        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let exists: bool = tx.query_row(
-            "SELECT EXISTS (SELECT 1 FROM users WHERE name = ?1)",
-            [&user.name],
-            |r| r.get(0),
-        )?;
-        if exists {
-            return Ok(Err(ReviewError::UserExists(user.name.clone())));
-        }
-        tx.execute(
-            "INSERT INTO users (name, role, token_hash, created_ns, expires_ns) \
-             VALUES (?1, ?2, ?3, ?4, ?5)",
-            params![user.name, user.role.name(), user.token_hash, user.created_ns, user.expires_ns],
-        )?;
-        append_audit(&tx, user.created_ns, by, "user_add", None, &user_detail(user))?;
-        tx.commit()?;
-        Ok(Ok(()))
+        self.in_tx(TxKind::Serialized, |tx| {
+            let exists = tx
+                .query_opt("SELECT 1 FROM users WHERE name = ?1", params![user.name.as_str()])?
+                .is_some();
+            if exists {
+                return Ok(Err(ReviewError::UserExists(user.name.clone())));
+            }
+            tx.execute(
+                "INSERT INTO users (name, role, token_hash, created_ns, expires_ns) \
+                 VALUES (?1, ?2, ?3, ?4, ?5)",
+                params![
+                    user.name.as_str(),
+                    user.role.name(),
+                    user.token_hash.as_str(),
+                    user.created_ns,
+                    user.expires_ns
+                ],
+            )?;
+            append_audit(tx, user.created_ns, by, "user_add", None, &user_detail(user))?;
+            Ok(Ok(()))
+        })
     }
 
     /// Gives an existing user a new token (and role, and expiry): the old token stops
@@ -648,18 +651,24 @@ impl Catalog {
         user: &User,
         by: &str,
     ) -> Result<Result<(), ReviewError>, StorageError> {
-        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
-        let changed = tx.execute(
-            "UPDATE users SET role = ?2, token_hash = ?3, created_ns = ?4, expires_ns = ?5 \
-             WHERE name = ?1",
-            params![user.name, user.role.name(), user.token_hash, user.created_ns, user.expires_ns],
-        )?;
-        if changed == 0 {
-            return Ok(Err(ReviewError::NoUser(user.name.clone())));
-        }
-        append_audit(&tx, user.created_ns, by, "user_rekey", None, &user_detail(user))?;
-        tx.commit()?;
-        Ok(Ok(()))
+        self.in_tx(TxKind::Serialized, |tx| {
+            let changed = tx.execute(
+                "UPDATE users SET role = ?2, token_hash = ?3, created_ns = ?4, expires_ns = ?5 \
+                 WHERE name = ?1",
+                params![
+                    user.name.as_str(),
+                    user.role.name(),
+                    user.token_hash.as_str(),
+                    user.created_ns,
+                    user.expires_ns
+                ],
+            )?;
+            if changed == 0 {
+                return Ok(Err(ReviewError::NoUser(user.name.clone())));
+            }
+            append_audit(tx, user.created_ns, by, "user_rekey", None, &user_detail(user))?;
+            Ok(Ok(()))
+        })
     }
 
     /// Removes a user: their token stops working at the next request.
@@ -669,48 +678,46 @@ impl Catalog {
         at_ns: i64,
         by: &str,
     ) -> Result<Result<(), ReviewError>, StorageError> {
-        let tx = self.conn_mut().transaction_with_behavior(TransactionBehavior::Immediate)?;
-        if tx.execute("DELETE FROM users WHERE name = ?1", [name])? == 0 {
-            return Ok(Err(ReviewError::NoUser(name.into())));
-        }
-        let detail = serde_json::json!({ "name": name });
-        append_audit(&tx, at_ns, by, "user_remove", None, &detail)?;
-        tx.commit()?;
-        Ok(Ok(()))
+        self.in_tx(TxKind::Serialized, |tx| {
+            if tx.execute("DELETE FROM users WHERE name = ?1", params![name])? == 0 {
+                return Ok(Err(ReviewError::NoUser(name.into())));
+            }
+            let detail = serde_json::json!({ "name": name });
+            append_audit(tx, at_ns, by, "user_remove", None, &detail)?;
+            Ok(Ok(()))
+        })
     }
 
     /// A user by name.
     pub fn user(&self, name: &str) -> Result<Option<User>, StorageError> {
-        Ok(self
-            .conn()
-            .query_row(
-                "SELECT name, role, token_hash, created_ns, expires_ns FROM users WHERE name = ?1",
-                params![name],
-                user_of,
-            )
-            .optional()?)
+        let row = self.conn().query_opt(
+            "SELECT name, role, token_hash, created_ns, expires_ns FROM users WHERE name = ?1",
+            params![name],
+        )?;
+        row.as_ref().map(user_of).transpose()
     }
 
     /// Every user, by name.
     pub fn users(&self) -> Result<Vec<User>, StorageError> {
-        let mut stmt = self.conn().prepare_cached(
+        let rows = self.conn().query(
             "SELECT name, role, token_hash, created_ns, expires_ns FROM users ORDER BY name",
+            &[],
         )?;
-        let rows = stmt.query_map([], user_of)?;
-        Ok(rows.collect::<Result<_, _>>()?)
+        rows.iter().map(user_of).collect()
     }
 
     /// The audit log's newest row.
     pub fn audit_head(&self) -> Result<AuditHead, StorageError> {
         let head = self
             .conn()
-            .query_row("SELECT seq, hash FROM audit ORDER BY seq DESC LIMIT 1", [], |r| {
+            .query_opt("SELECT seq, hash FROM audit ORDER BY seq DESC LIMIT 1", &[])?
+            .map(|r| -> Result<AuditHead, StorageError> {
                 Ok(AuditHead {
                     seq: r.get(0)?,
-                    hash: r.get::<_, Option<String>>(1)?.unwrap_or_default(),
+                    hash: r.get::<Option<String>>(1)?.unwrap_or_default(),
                 })
             })
-            .optional()?;
+            .transpose()?;
         Ok(head.unwrap_or(AuditHead { seq: 0, hash: audit_chain::hex(&audit_chain::GENESIS) }))
     }
 
@@ -722,74 +729,78 @@ impl Catalog {
         &mut self,
         expected: Option<&AuditHead>,
     ) -> Result<AuditReport, StorageError> {
-        let tx = self.conn_mut().transaction()?;
-        let assigned: i64 = tx
-            .query_row("SELECT seq FROM sqlite_sequence WHERE name = 'audit'", [], |r| r.get(0))
-            .optional()?
-            .unwrap_or(0);
-        let rows = {
-            let mut stmt = tx.prepare(
-                "SELECT seq, at_ns, user, action, episode_id, detail, hash FROM audit ORDER BY seq",
-            )?;
-            let rows = stmt.query_map([], audit_row_of)?;
-            rows.collect::<Result<Vec<_>, _>>()?
-        };
-        let episodes = {
-            let mut stmt = tx.prepare(
-                "SELECT id, review_state, review_version, review_reason, \
-                 (SELECT COUNT(*) FROM frame_ranges f WHERE f.episode_id = e.id) FROM episodes e",
-            )?;
-            let rows = stmt.query_map([], |r| {
-                Ok(audit_chain::EpisodeReview {
-                    id: r.get(0)?,
-                    state: r.get(1)?,
-                    version: r.get(2)?,
-                    reason: r.get(3)?,
-                    frame_ranges: r.get(4)?,
+        let (rows, assigned, episodes, users) = self.in_tx(TxKind::Snapshot, |tx| {
+            let assigned = assigned_seq(tx)?;
+            let rows = tx
+                .query(
+                    "SELECT seq, at_ns, \"user\", action, episode_id, detail, hash FROM audit \
+                     ORDER BY seq",
+                    &[],
+                )?
+                .iter()
+                .map(audit_row_of)
+                .collect::<Result<Vec<_>, _>>()?;
+            let episodes = tx
+                .query(
+                    "SELECT id, review_state, review_version, review_reason, \
+                     (SELECT COUNT(*) FROM frame_ranges f WHERE f.episode_id = e.id) \
+                     FROM episodes e",
+                    &[],
+                )?
+                .iter()
+                .map(|r| {
+                    Ok(audit_chain::EpisodeReview {
+                        id: r.get(0)?,
+                        state: r.get(1)?,
+                        version: r.get(2)?,
+                        reason: r.get(3)?,
+                        frame_ranges: r.get(4)?,
+                    })
                 })
-            })?;
-            rows.collect::<Result<Vec<_>, _>>()?
-        };
-        let users = {
-            let mut stmt = tx.prepare("SELECT name, role, token_hash FROM users")?;
-            let rows = stmt.query_map([], |r| {
-                Ok(audit_chain::UserRow { name: r.get(0)?, role: r.get(1)?, token_hash: r.get(2)? })
-            })?;
-            rows.collect::<Result<Vec<_>, _>>()?
-        };
-        tx.commit()?;
+                .collect::<Result<Vec<_>, StorageError>>()?;
+            let users = tx
+                .query("SELECT name, role, token_hash FROM users", &[])?
+                .iter()
+                .map(|r| {
+                    Ok(audit_chain::UserRow {
+                        name: r.get(0)?,
+                        role: r.get(1)?,
+                        token_hash: r.get(2)?,
+                    })
+                })
+                .collect::<Result<Vec<_>, StorageError>>()?;
+            Ok((rows, assigned, episodes, users))
+        })?;
         Ok(audit_chain::verify(rows, assigned, &episodes, &users, expected))
     }
 
     /// Counts per class and state, takes per annotator per day, rejection reasons.
     pub fn review_stats(&self) -> Result<ReviewStats, StorageError> {
-        let mut stats = ReviewStats {
-            by_class_and_state: Vec::new(),
-            per_annotator_per_day: Vec::new(),
-            rejection_reasons: Vec::new(),
-            audit_head: self.audit_head()?,
-        };
-        let mut stmt = self.conn().prepare_cached(STATS_BY_CLASS_AND_STATE)?;
-        stats.by_class_and_state = stmt
-            .query_map([], |r| {
+        let audit_head = self.audit_head()?;
+        let dialect = self.dialect();
+        let mut conn = self.conn();
+        let by_class_and_state = conn
+            .query(STATS_BY_CLASS_AND_STATE, &[])?
+            .iter()
+            .map(|r| {
                 Ok(ClassStateCount {
                     part_class: r.get(0)?,
                     review: r.get(1)?,
                     episodes: r.get(2)?,
                 })
-            })?
-            .collect::<Result<_, _>>()?;
-        let mut stmt = self.conn().prepare_cached(STATS_PER_ANNOTATOR_PER_DAY)?;
-        stats.per_annotator_per_day = stmt
-            .query_map([], |r| {
-                Ok(AnnotatorDay { annotator: r.get(0)?, day: r.get(1)?, takes: r.get(2)? })
-            })?
-            .collect::<Result<_, _>>()?;
-        let mut stmt = self.conn().prepare_cached(STATS_REJECTION_REASONS)?;
-        stats.rejection_reasons = stmt
-            .query_map([], |r| Ok(ReasonCount { reason: r.get(0)?, episodes: r.get(1)? }))?
-            .collect::<Result<_, _>>()?;
-        Ok(stats)
+            })
+            .collect::<Result<_, StorageError>>()?;
+        let per_annotator_per_day = conn
+            .query(&stats_per_annotator_per_day(dialect), &[])?
+            .iter()
+            .map(|r| Ok(AnnotatorDay { annotator: r.get(0)?, day: r.get(1)?, takes: r.get(2)? }))
+            .collect::<Result<_, StorageError>>()?;
+        let rejection_reasons = conn
+            .query(STATS_REJECTION_REASONS, &[])?
+            .iter()
+            .map(|r| Ok(ReasonCount { reason: r.get(0)?, episodes: r.get(1)? }))
+            .collect::<Result<_, StorageError>>()?;
+        Ok(ReviewStats { by_class_and_state, per_annotator_per_day, rejection_reasons, audit_head })
     }
 }
 
@@ -798,10 +809,15 @@ impl Catalog {
 const STATS_BY_CLASS_AND_STATE: &str = "SELECT part_class, review_state, COUNT(*) FROM episodes \
     WHERE state IN ('complete', 'incomplete', 'recovered') GROUP BY part_class, review_state \
     ORDER BY part_class, review_state";
-const STATS_PER_ANNOTATOR_PER_DAY: &str = "SELECT annotator, date(d * 86400, 'unixepoch'), n \
-    FROM (SELECT annotator, started_ns / 86400000000000 AS d, COUNT(*) AS n FROM episodes \
-    WHERE state IN ('complete', 'incomplete', 'recovered') GROUP BY annotator, d) \
-    ORDER BY d, annotator";
+fn stats_per_annotator_per_day(dialect: Dialect) -> String {
+    format!(
+        "SELECT annotator, {}, n \
+         FROM (SELECT annotator, started_ns / 86400000000000 AS d, COUNT(*) AS n FROM episodes \
+         WHERE state IN ('complete', 'incomplete', 'recovered') GROUP BY annotator, d) AS days \
+         ORDER BY d, annotator",
+        dialect.day_of("d")
+    )
+}
 const STATS_REJECTION_REASONS: &str = "SELECT review_reason, COUNT(*) FROM episodes WHERE \
     review_state IN ('rejected', 'needs_rerecord') AND review_reason IS NOT NULL \
     GROUP BY review_reason ORDER BY COUNT(*) DESC, review_reason";
@@ -809,14 +825,15 @@ const STATS_REJECTION_REASONS: &str = "SELECT review_reason, COUNT(*) FROM episo
 /// The listing's SQL and its parameters (one more row than `limit`, to know whether there
 /// is a next page).
 pub(crate) fn listing_query(
+    dialect: Dialect,
     filter: &EpisodeFilter,
     sort: EpisodeSort,
     after: Option<&Cursor>,
     limit: usize,
-) -> (String, Vec<rusqlite::types::Value>) {
+) -> (String, Vec<Value>) {
     let mut clauses = vec!["state IN ('complete', 'incomplete', 'recovered')".to_owned()];
-    let mut values: Vec<rusqlite::types::Value> = Vec::new();
-    let mut eq = |column: &str, v: &Option<String>, values: &mut Vec<rusqlite::types::Value>| {
+    let mut values: Vec<Value> = Vec::new();
+    let mut eq = |column: &str, v: &Option<String>, values: &mut Vec<Value>| {
         if let Some(v) = v {
             values.push(v.clone().into());
             clauses.push(format!("{column} = ?{}", values.len()));
@@ -828,7 +845,7 @@ pub(crate) fn listing_query(
     eq("object_id", &filter.object, &mut values);
     eq("annotator", &filter.annotator, &mut values);
     eq("rig", &filter.rig, &mut values);
-    let mut push = |sql: &str, v: rusqlite::types::Value| {
+    let mut push = |sql: &str, v: Value| {
         values.push(v);
         clauses.push(sql.replace('?', &format!("?{}", values.len())));
     };
@@ -844,20 +861,26 @@ pub(crate) fn listing_query(
     if let Some(v) = filter.max_qa {
         push("qa_score <= ?", v.into());
     }
-    // Literal matches (instr, not LIKE): `%` and `_` in a filter are themselves, and no
-    // filter is a pattern SQLite could find too complex.
+    // Literal matches (instr or strpos, not LIKE): `%` and `_` in a filter are themselves,
+    // and no filter is a pattern the engine could find too complex.
     if let Some(f) = &filter.flag {
-        push("instr(',' || IFNULL(qa_flags, '') || ',', ',' || ? || ',') > 0", f.clone().into());
+        push(
+            &dialect.contains("',' || COALESCE(qa_flags, '') || ','", "',' || ? || ','"),
+            f.clone().into(),
+        );
     }
     if let Some(t) = &filter.text {
         push(
-            "instr(lower(IFNULL(notes, '') || ' ' || IFNULL(review_reason, '')), lower(?)) > 0",
+            &dialect.contains(
+                "lower(COALESCE(notes, '') || ' ' || COALESCE(review_reason, ''))",
+                "lower(?)",
+            ),
             t.clone().into(),
         );
     }
     let key = match sort {
-        EpisodeSort::QaScore => "IFNULL(qa_score, 2.0)",
-        EpisodeSort::Newest => "CAST(started_ns AS REAL)",
+        EpisodeSort::QaScore => dialect.queue_key(),
+        EpisodeSort::Newest => dialect.newest_key(),
     };
     let (cmp, order) = match sort {
         EpisodeSort::QaScore => (">", "ASC"),
@@ -879,7 +902,7 @@ pub(crate) fn listing_query(
     (sql, values)
 }
 
-fn user_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<User> {
+fn user_of(r: &Row) -> Result<User, StorageError> {
     let role: String = r.get(1)?;
     Ok(User {
         name: r.get(0)?,
@@ -899,7 +922,7 @@ fn user_detail(user: &User) -> serde_json::Value {
     })
 }
 
-fn audit_row_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<AuditRow> {
+fn audit_row_of(r: &Row) -> Result<AuditRow, StorageError> {
     Ok(AuditRow {
         seq: r.get(0)?,
         at_ns: r.get(1)?,
@@ -911,30 +934,34 @@ fn audit_row_of(r: &rusqlite::Row<'_>) -> rusqlite::Result<AuditRow> {
     })
 }
 
+/// The highest audit sequence number ever assigned (0 before the first).
+fn assigned_seq(tx: &mut Tx<'_>) -> Result<i64, StorageError> {
+    let sql = tx.dialect().audit_assigned();
+    Ok(tx.query_opt(sql, &[])?.map(|r| r.get::<i64>(0)).transpose()?.unwrap_or(0))
+}
+
 /// The newest row's sequence number and hash, and the next number to assign: one past the
 /// highest ever assigned, so a deleted newest row leaves its number missing.
-fn chain_tail(tx: &rusqlite::Transaction<'_>) -> Result<(i64, [u8; 32]), StorageError> {
-    let last: Option<(i64, Option<String>)> = tx
-        .query_row("SELECT seq, hash FROM audit ORDER BY seq DESC LIMIT 1", [], |r| {
-            Ok((r.get(0)?, r.get(1)?))
-        })
-        .optional()?;
-    let assigned: i64 = tx
-        .query_row("SELECT seq FROM sqlite_sequence WHERE name = 'audit'", [], |r| r.get(0))
-        .optional()?
-        .unwrap_or(0);
+fn chain_tail(tx: &mut Tx<'_>) -> Result<(i64, [u8; 32]), StorageError> {
+    let last = tx.query_opt("SELECT seq, hash FROM audit ORDER BY seq DESC LIMIT 1", &[])?;
+    let assigned = assigned_seq(tx)?;
     let (last_seq, prev) = match last {
-        Some((seq, Some(hash))) => (seq, audit_chain::parse_hex(&hash).unwrap_or_default()),
-        Some((seq, None)) => (seq, audit_chain::GENESIS),
+        Some(r) => {
+            let seq: i64 = r.get(0)?;
+            match r.get::<Option<String>>(1)? {
+                Some(hash) => (seq, audit_chain::parse_hex(&hash).unwrap_or_default()),
+                None => (seq, audit_chain::GENESIS),
+            }
+        }
         None => (0, audit_chain::GENESIS),
     };
     Ok((last_seq.max(assigned) + 1, prev))
 }
 
-/// Appends an audit row, chained to the newest one. Runs inside the caller's (immediate)
+/// Appends an audit row, chained to the newest one. Runs inside the caller's (serialized)
 /// transaction, so two writers never chain to the same row.
 fn append_audit(
-    tx: &rusqlite::Transaction<'_>,
+    tx: &mut Tx<'_>,
     at_ns: i64,
     user: &str,
     action: &str,
@@ -953,23 +980,32 @@ fn append_audit(
     };
     let hash = audit_chain::hex(&audit_chain::row_hash(&prev, &row));
     tx.execute(
-        "INSERT INTO audit (seq, at_ns, user, action, episode_id, detail, hash) \
+        "INSERT INTO audit (seq, at_ns, \"user\", action, episode_id, detail, hash) \
          VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-        params![row.seq, row.at_ns, row.user, row.action, row.episode_id, row.detail, hash],
+        params![
+            row.seq,
+            row.at_ns,
+            row.user.as_str(),
+            row.action.as_str(),
+            &row.episode_id,
+            row.detail.as_str(),
+            hash
+        ],
     )?;
     Ok(())
 }
 
 /// Seals the rows written before the chain existed (a migration step: the update trigger
 /// is off while it runs).
-pub(crate) fn seal_audit(tx: &rusqlite::Transaction<'_>) -> Result<(), StorageError> {
-    let rows = {
-        let mut stmt = tx.prepare(
-            "SELECT seq, at_ns, user, action, episode_id, detail, hash FROM audit ORDER BY seq",
-        )?;
-        let rows = stmt.query_map([], audit_row_of)?;
-        rows.collect::<Result<Vec<_>, _>>()?
-    };
+pub(crate) fn seal_audit(tx: &mut Tx<'_>) -> Result<(), StorageError> {
+    let rows = tx
+        .query(
+            "SELECT seq, at_ns, \"user\", action, episode_id, detail, hash FROM audit ORDER BY seq",
+            &[],
+        )?
+        .iter()
+        .map(audit_row_of)
+        .collect::<Result<Vec<_>, _>>()?;
     let mut prev = audit_chain::GENESIS;
     for row in rows {
         prev = audit_chain::row_hash(&prev, &row);
@@ -984,13 +1020,52 @@ pub(crate) fn seal_audit(tx: &rusqlite::Transaction<'_>) -> Result<(), StorageEr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{EpisodeFacts, EpisodeStats, Finished, LabelRecord};
+    use crate::{
+        CatalogLocation, EpisodeFacts, EpisodeStats, Finished, LabelRecord, PostgresCatalog,
+    };
+
+    /// The two engines every catalog test runs on.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    enum Engine {
+        Sqlite,
+        Postgres,
+    }
+    const ENGINES: [Engine; 2] = [Engine::Sqlite, Engine::Postgres];
+
+    /// What keeps a test's catalog alive: its folder, or its PostgreSQL server.
+    enum Keep {
+        Dir(#[allow(dead_code)] tempfile::TempDir),
+        Server(#[allow(dead_code)] vrgps_testkit::Postgres),
+    }
+
+    fn postgres_location(pg: &vrgps_testkit::Postgres) -> CatalogLocation {
+        CatalogLocation::Postgres(PostgresCatalog {
+            url: pg.url(),
+            password: Some(pg.password().into()),
+            connect_timeout_s: 5,
+        })
+    }
+
+    /// An empty catalog on `engine`.
+    fn empty(engine: Engine) -> (Keep, Catalog) {
+        match engine {
+            Engine::Sqlite => {
+                let dir = tempfile::tempdir().expect("tempdir");
+                let c = Catalog::open(&dir.path().join("catalog.sqlite")).expect("open");
+                (Keep::Dir(dir), c)
+            }
+            Engine::Postgres => {
+                let pg = vrgps_testkit::Postgres::start();
+                let c = Catalog::connect(&postgres_location(&pg)).expect("connect");
+                (Keep::Server(pg), c)
+            }
+        }
+    }
 
     /// A catalog with `n` finished episodes: scores 0, 0.1, …; class alternating lid and
     /// drawer; annotator `ann-0` or `ann-1`; started a day apart.
-    fn catalog(n: usize) -> (tempfile::TempDir, Catalog) {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let mut c = Catalog::open(&dir.path().join("catalog.sqlite")).expect("open");
+    fn catalog(engine: Engine, n: usize) -> (Keep, Catalog) {
+        let (dir, mut c) = empty(engine);
         for i in 0..n {
             let id = format!("ep-{i:03}");
             let facts = EpisodeFacts {
@@ -1039,7 +1114,13 @@ mod tests {
 
     #[test]
     fn listing_filters_sorts_worst_first_and_pages_with_cursors() {
-        let (_dir, c) = catalog(9);
+        for engine in ENGINES {
+            listing_on(engine);
+        }
+    }
+
+    fn listing_on(engine: Engine) {
+        let (_dir, c) = catalog(engine, 9);
         let all = EpisodeFilter::default();
         let (page, next) = c.list_episodes(&all, EpisodeSort::QaScore, None, 4).expect("list");
         assert_eq!(
@@ -1074,7 +1155,13 @@ mod tests {
 
     #[test]
     fn decisions_check_the_version_the_state_machine_and_the_reason_and_are_audited() {
-        let (_dir, mut c) = catalog(2);
+        for engine in ENGINES {
+            decisions_on(engine);
+        }
+    }
+
+    fn decisions_on(engine: Engine) {
+        let (_dir, mut c) = catalog(engine, 2);
         let at =
             |to, v, reason| Decision { to, expected_version: v, user: "rev", reason, at_ns: 5 };
         assert_eq!(c.decide("ep-000", &at(ReviewState::InReview, 1, None)).expect("db"), Ok(2));
@@ -1107,12 +1194,19 @@ mod tests {
         let log = c.audit(Some("ep-000"), 0, 100).expect("audit");
         assert_eq!(log.len(), 2, "only the changes that happened: {log:?}");
         assert_eq!(log[1].detail["to"], "rejected");
-        // Plain SQL cannot edit, delete or replace a row (REPLACE fires no delete trigger).
-        assert!(c.conn().execute("UPDATE audit SET user = 'x'", []).is_err());
-        assert!(c.conn().execute("DELETE FROM audit", []).is_err());
-        let replace = "REPLACE INTO audit (seq, at_ns, user, action, episode_id, detail, hash) \
-            SELECT seq, at_ns, 'mallory', action, episode_id, detail, hash FROM audit WHERE seq = 1";
-        assert!(c.conn().execute(replace, []).is_err(), "REPLACE is refused");
+        // Plain SQL cannot edit, delete or replace a row (REPLACE fires no delete trigger;
+        // an upsert is an update).
+        let refused = |c: &Catalog, sql: &str| {
+            let r = c.conn().batch(sql);
+            assert!(r.is_err(), "{engine:?}: {sql} is refused");
+        };
+        refused(&c, "UPDATE audit SET \"user\" = 'x'");
+        refused(&c, "DELETE FROM audit");
+        refused(&c, UPSERT);
+        match engine {
+            Engine::Sqlite => refused(&c, REPLACE),
+            Engine::Postgres => refused(&c, "TRUNCATE audit"),
+        }
         assert_eq!(c.audit(None, 0, 10).expect("audit")[0].user, "rev");
         assert!(c.verify_audit(None).expect("verify").ok());
         let stats = c.review_stats().expect("stats");
@@ -1124,8 +1218,8 @@ mod tests {
 
     /// A catalog with a reviewed history: ep-000 in review then rejected, a trim on
     /// ep-001, two users, one re-keyed.
-    fn reviewed() -> (tempfile::TempDir, Catalog) {
-        let (dir, mut c) = catalog(3);
+    fn reviewed(engine: Engine) -> (Keep, Catalog) {
+        let (dir, mut c) = catalog(engine, 3);
         let at =
             |to, v, reason| Decision { to, expected_version: v, user: "rev", reason, at_ns: 5 };
         c.decide("ep-000", &at(ReviewState::InReview, 1, None)).expect("db").expect("move");
@@ -1151,14 +1245,30 @@ mod tests {
         (dir, c)
     }
 
-    /// Runs `sql` with the audit log's triggers dropped, as someone with the file would.
+    /// SQLite's replace: a delete and an insert, without the delete trigger.
+    const REPLACE: &str = "REPLACE INTO audit (seq, at_ns, \"user\", action, episode_id, detail, \
+        hash) SELECT seq, at_ns, 'mallory', action, episode_id, detail, hash FROM audit \
+        WHERE seq = 2";
+    /// An insert that becomes an update on conflict (both engines).
+    const UPSERT: &str = "INSERT INTO audit (seq, at_ns, \"user\", action, episode_id, detail, \
+        hash) SELECT seq, at_ns, 'mallory', action, episode_id, detail, hash FROM audit \
+        WHERE seq = 2 ON CONFLICT (seq) DO UPDATE SET \"user\" = 'mallory'";
+
+    /// Runs `sql` with the audit log's triggers dropped, as someone with the database's
+    /// owner credentials would.
     fn tamper(c: &Catalog, sql: &str) {
-        c.conn()
-            .execute_batch(&format!(
+        let drop = match c.dialect() {
+            Dialect::Sqlite => {
                 "DROP TRIGGER audit_is_append_only_update; DROP TRIGGER \
-                 audit_is_append_only_delete; DROP TRIGGER audit_is_never_replaced; {sql}"
-            ))
-            .expect("tamper");
+                 audit_is_append_only_delete; DROP TRIGGER audit_is_never_replaced;"
+            }
+            Dialect::Postgres => {
+                "DROP TRIGGER audit_is_append_only_update ON audit; DROP TRIGGER \
+                 audit_is_append_only_delete ON audit; DROP TRIGGER audit_is_never_truncated \
+                 ON audit;"
+            }
+        };
+        c.conn().batch(&format!("{drop} {sql}")).expect("tamper");
     }
 
     fn problems(c: &mut Catalog) -> Vec<(Option<i64>, String)> {
@@ -1168,7 +1278,13 @@ mod tests {
 
     #[test]
     fn verify_finds_each_kind_of_tampering_and_names_the_row() {
-        let (_dir, mut c) = reviewed();
+        for engine in ENGINES {
+            verify_on(engine);
+        }
+    }
+
+    fn verify_on(engine: Engine) {
+        let (_dir, mut c) = reviewed(engine);
         let report = c.verify_audit(None).expect("verify");
         assert!(report.ok(), "{report:?}");
         assert_eq!((report.rows, report.head.seq), (6, 6));
@@ -1176,16 +1292,13 @@ mod tests {
 
         // Each edit on a fresh copy: (with the triggers dropped?, the SQL, the row named,
         // words of the problem).
+        let replace = match engine {
+            Engine::Sqlite => REPLACE,
+            Engine::Postgres => UPSERT,
+        };
         let cases = [
-            // A REPLACE: the row no longer matches its hash.
-            (
-                true,
-                "REPLACE INTO audit (seq, at_ns, user, action, episode_id, detail, hash) \
-                 SELECT seq, at_ns, 'mallory', action, episode_id, detail, hash FROM audit \
-                 WHERE seq = 2;",
-                2,
-                "edited or replaced",
-            ),
+            // A REPLACE (or an upsert): the row no longer matches its hash.
+            (true, replace, 2, "edited or replaced"),
             (
                 true,
                 "UPDATE audit SET detail = replace(detail, 'hand lost', 'fine') WHERE seq = 2;",
@@ -1203,62 +1316,85 @@ mod tests {
             ),
         ];
         for (drop_triggers, sql, seq, words) in cases {
-            let (_d, mut c) = reviewed();
+            let (_d, mut c) = reviewed(engine);
             if drop_triggers {
                 tamper(&c, sql);
             } else {
-                c.conn().execute_batch(sql).expect("edit");
+                c.conn().batch(sql).expect("edit");
             }
             let p = problems(&mut c);
             assert!(p.iter().any(|(s, w)| *s == Some(seq) && w.contains(words)), "{sql}: {p:?}");
         }
 
         // A user made admin behind the log's back, and a swapped token hash.
-        let (_d, mut c) = reviewed();
-        c.conn().execute("UPDATE users SET role = 'admin' WHERE name = 'ann'", []).expect("edit");
-        c.conn()
-            .execute("UPDATE users SET token_hash = 'h9' WHERE name = 'rev'", [])
-            .expect("edit");
+        let (_d, mut c) = reviewed(engine);
+        c.conn().batch("UPDATE users SET role = 'admin' WHERE name = 'ann'").expect("edit");
+        c.conn().batch("UPDATE users SET token_hash = 'h9' WHERE name = 'rev'").expect("edit");
         let p = problems(&mut c);
         assert!(p.iter().any(|(s, w)| *s == Some(5) && w.contains("user ann: role")), "{p:?}");
         assert!(p.iter().any(|(s, w)| *s == Some(6) && w.contains("user rev: the token")), "{p:?}");
 
         // A rewritten chain (every hash recomputed) no longer holds a head seen before.
-        let (_d, mut c) = reviewed();
+        let (_d, mut c) = reviewed(engine);
         let head = c.audit_head().expect("head");
         tamper(&c, "DELETE FROM audit;");
         let report = c.verify_audit(Some(&head)).expect("verify");
         assert!(report.problems.iter().any(|p| p.what.contains("not in the chain")), "{report:?}");
     }
 
+    /// The rows an old catalog (schema version 4) holds: a label summary, two audit rows
+    /// without their hashes, a user.
+    const VERSION_4_ROWS: &str = "INSERT INTO rigs VALUES ('r', 0); \
+        INSERT INTO objects VALUES ('o', 'o', 'lid'); INSERT INTO annotators VALUES ('a', 'a'); \
+        INSERT INTO episodes (id, rig, take, object_id, part_class, view_index, annotator, \
+        started_ns, state, file_path, label_summary, review_state, review_version) VALUES \
+        ('ep', 'r', 1, 'o', 'lid', 0, 'a', 0, 'complete', 'f', '{\"frames\":3}', 'in_review', 2); \
+        INSERT INTO audit (seq, at_ns, \"user\", action, episode_id, detail) VALUES \
+        (1, 1, 'cli', 'user_add', NULL, '{\"name\":\"rev\",\"role\":\"reviewer\"}'), \
+        (2, 2, 'rev', 'review', 'ep', '{\"from\":\"new\",\"to\":\"in_review\",\"reason\":null}'); \
+        INSERT INTO users VALUES ('rev', 'reviewer', 'h', 1);";
+
+    #[test]
+    fn both_engines_have_the_same_migrations() {
+        assert_eq!(crate::catalog::MIGRATIONS.len(), crate::catalog::POSTGRES_MIGRATIONS.len());
+    }
+
     #[test]
     fn an_old_catalog_is_migrated_and_its_log_sealed() {
+        // SQLite: the file as version 4 left it.
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("catalog.sqlite");
         {
-            // The catalog as version 4 left it, with a label summary and two audit rows.
             let mut conn = rusqlite::Connection::open(&path).expect("open");
             let tx = conn.transaction().expect("tx");
             for sql in &crate::catalog::MIGRATIONS[..4] {
                 tx.execute_batch(sql).expect("migration");
             }
             tx.pragma_update(None, "user_version", 4).expect("version");
-            tx.execute_batch(
-                "INSERT INTO rigs VALUES ('r', 0); INSERT INTO objects VALUES ('o', 'o', 'lid');
-                 INSERT INTO annotators VALUES ('a', 'a');
-                 INSERT INTO episodes (id, rig, take, object_id, part_class, view_index, \
-                 annotator, started_ns, state, file_path, label_summary, review_state, \
-                 review_version) VALUES ('ep', 'r', 1, 'o', 'lid', 0, 'a', 0, 'complete', 'f', \
-                 '{\"frames\":3}', 'in_review', 2);
-                 INSERT INTO audit (at_ns, user, action, episode_id, detail) VALUES \
-                 (1, 'cli', 'user_add', NULL, '{\"name\":\"rev\",\"role\":\"reviewer\"}'),
-                 (2, 'rev', 'review', 'ep', '{\"from\":\"new\",\"to\":\"in_review\",\"reason\":null}');
-                 INSERT INTO users VALUES ('rev', 'reviewer', 'h', 1);",
-            )
-            .expect("rows");
+            tx.execute_batch(VERSION_4_ROWS).expect("rows");
             tx.commit().expect("commit");
         }
-        let mut c = Catalog::open(&path).expect("migrate");
+        migrated_and_sealed(Catalog::open(&path).expect("migrate"));
+        // PostgreSQL: the database as version 4 left it.
+        let pg = vrgps_testkit::Postgres::start();
+        {
+            let mut client = pg.connect().expect("connect");
+            let mut tx = client.transaction().expect("tx");
+            for sql in &crate::catalog::POSTGRES_MIGRATIONS[..4] {
+                tx.batch_execute(sql).expect("migration");
+            }
+            tx.batch_execute(
+                "CREATE TABLE schema_version (version BIGINT NOT NULL); \
+                 INSERT INTO schema_version VALUES (4);",
+            )
+            .expect("version");
+            tx.batch_execute(VERSION_4_ROWS).expect("rows");
+            tx.commit().expect("commit");
+        }
+        migrated_and_sealed(Catalog::connect(&postgres_location(&pg)).expect("migrate"));
+    }
+
+    fn migrated_and_sealed(mut c: Catalog) {
         let extras = c.episode_extras("ep").expect("db").expect("row");
         assert_eq!(extras.label_summary.as_deref(), Some("{\"frames\":3}"));
         let report = c.verify_audit(None).expect("verify");
@@ -1275,50 +1411,55 @@ mod tests {
         assert!(report.ok() && report.head.seq == 3, "{report:?}");
     }
 
+    /// SQLite's plans (PostgreSQL's are measured by the review benchmark instead: its
+    /// planner picks by table size, and 300 rows are read fastest in sequence).
     #[test]
     fn the_queue_and_the_stats_read_indexes_in_their_orders() {
-        let (dir, c) = catalog(300);
+        let (_dir, c) = catalog(Engine::Sqlite, 300);
+        let Keep::Dir(dir) = _dir else { unreachable!() };
         drop(c);
         // Opened again, as the server does: the planner's statistics are fresh.
         let c = Catalog::open(&dir.path().join("catalog.sqlite")).expect("open");
-        let plan = |sql: &str, values: Vec<rusqlite::types::Value>| -> String {
-            let mut stmt = c.conn().prepare(&format!("EXPLAIN QUERY PLAN {sql}")).expect("sql");
-            let rows = stmt
-                .query_map(rusqlite::params_from_iter(values), |r| r.get::<_, String>(3))
-                .expect("plan");
-            rows.collect::<Result<Vec<_>, _>>().expect("rows").join("; ")
+        let plan = |sql: &str, values: Vec<Value>| -> String {
+            let rows = c.conn().query(&format!("EXPLAIN QUERY PLAN {sql}"), &values).expect("plan");
+            rows.iter().map(|r| r.get::<String>(3).expect("detail")).collect::<Vec<_>>().join("; ")
         };
         let all = EpisodeFilter::default();
         for (sort, index) in
             [(EpisodeSort::QaScore, "episodes_queue"), (EpisodeSort::Newest, "episodes_newest")]
         {
-            let (sql, values) = listing_query(&all, sort, None, 50);
+            let (sql, values) = listing_query(Dialect::Sqlite, &all, sort, None, 50);
             let p = plan(&sql, values);
             assert!(p.contains(index) && !p.contains("TEMP B-TREE"), "{sort:?}: {p}");
             let cursor = Cursor { key: 0.5, id: "ep-100".into() };
-            let (sql, values) = listing_query(&all, sort, Some(&cursor), 50);
+            let (sql, values) = listing_query(Dialect::Sqlite, &all, sort, Some(&cursor), 50);
             let p = plan(&sql, values);
             assert!(p.contains(index) && !p.contains("TEMP B-TREE"), "{sort:?} paged: {p}");
         }
         let p = plan(STATS_BY_CLASS_AND_STATE, Vec::new());
         assert!(p.contains("COVERING INDEX episodes_by_class_review"), "{p}");
-        let p = plan(STATS_PER_ANNOTATOR_PER_DAY, Vec::new());
+        let p = plan(&stats_per_annotator_per_day(Dialect::Sqlite), Vec::new());
         assert!(p.contains("COVERING INDEX episodes_by_annotator"), "{p}");
         // The label summaries are not in the listing's rows.
         let columns: Vec<String> = c
             .conn()
-            .prepare("SELECT name FROM pragma_table_info('episodes')")
-            .expect("sql")
-            .query_map([], |r| r.get(0))
+            .query("SELECT name FROM pragma_table_info('episodes')", &[])
             .expect("columns")
-            .collect::<Result<_, _>>()
-            .expect("names");
+            .iter()
+            .map(|r| r.get(0).expect("name"))
+            .collect();
         assert!(!columns.iter().any(|n| n == "label_summary"), "{columns:?}");
     }
 
     #[test]
     fn frame_ranges_stay_inside_the_episode() {
-        let (_dir, mut c) = catalog(1);
+        for engine in ENGINES {
+            frame_ranges_on(engine);
+        }
+    }
+
+    fn frame_ranges_on(engine: Engine) {
+        let (_dir, mut c) = catalog(engine, 1);
         let r = c.add_frame_range("ep-000", "trim", 90, 99, "hand leaves", "rev", 7).expect("db");
         assert_eq!(r.as_ref().map(|r| (r.first_frame, r.last_frame)), Ok((90, 99)));
         assert!(matches!(

@@ -1,0 +1,17 @@
+//! Real servers for tests, each started by the test that needs it and stopped when the
+//! test's handle drops: no mock stands in for an engine the tests can run.
+//!
+//! - [`Postgres`]: a throwaway cluster of the machine's PostgreSQL (Debian's
+//!   `postgresql-15`: `initdb` once per test process into a template, then per server a
+//!   copy of it on a free loopback port, password authentication on, run as `nobody`
+//!   when the tests run as root, since PostgreSQL refuses root).
+
+mod postgres_cluster;
+
+pub use postgres_cluster::Postgres;
+
+/// A free TCP port on loopback (bound, then released for the server to take).
+pub fn free_port() -> u16 {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a free port");
+    listener.local_addr().expect("local address").port()
+}
