@@ -50,7 +50,13 @@ fn run(data: &Path, out: &Path, label: &str) {
     sync_tree(data);
     let options = vrgps_export::ExportOptions::default();
     let started = Instant::now();
-    let report = vrgps_export::export(data, out, &options, &mut |_| {}).expect("export");
+    let report = vrgps_export::export(
+        &vrgps_storage::CatalogLocation::in_data_dir(data),
+        data,
+        out,
+        &options,
+        &mut |_| {},
+    ).expect("export");
     let s = started.elapsed().as_secs_f64();
     let m = &report.manifest;
     let bytes: u64 = m.shards.iter().map(|(_, r)| r.bytes).sum();

@@ -294,7 +294,7 @@ impl CatalogArgs {
     fn open(self) -> anyhow::Result<vrgps_storage::Catalog> {
         let overrides = vrgps_server::Overrides { data_dir: self.data_dir, ..Default::default() };
         let config = Config::load(self.config.as_deref(), &overrides)?;
-        Ok(vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?)
+        Ok(vrgps_storage::Catalog::connect(&config.catalog_location()?)?)
     }
 }
 
@@ -824,8 +824,7 @@ fn calibrate(
         })).collect::<Vec<_>>(),
     });
     if !dry_run {
-        let mut catalog =
-            vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?;
+        let mut catalog = vrgps_storage::Catalog::connect(&config.catalog_location()?)?;
         catalog.add_calibration(&vrgps_storage::StoredCalibration {
             id: id.clone(),
             rig: rig.to_owned(),
@@ -954,7 +953,7 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
     let format = match args.format.as_str() {
         "webdataset" => vrgps_export::Format::Webdataset,
         "folder" => vrgps_export::Format::Folder,
-        "rerun" => return export_rerun(&config.data_dir, args.episode.as_deref(), &args.out),
+        "rerun" => return export_rerun(&config, args.episode.as_deref(), &args.out),
         other => anyhow::bail!("unknown export format {other:?}: webdataset, folder or rerun"),
     };
     anyhow::ensure!(args.episode.is_none(), "an episode is given only with --format rerun");
@@ -999,7 +998,8 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let report = vrgps_export::export(&config.data_dir, &args.out, &options, &mut |p| {
+    let catalog = config.catalog_location()?;
+    let report = vrgps_export::export(&catalog, &config.data_dir, &args.out, &options, &mut |p| {
         bar.set_length(p.frames_total);
         bar.set_position(p.frames_done);
         bar.set_message(format!(
@@ -1031,7 +1031,8 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
 }
 
 #[cfg(feature = "rerun")]
-fn export_rerun(data_dir: &Path, episode: Option<&str>, out: &Path) -> anyhow::Result<()> {
+fn export_rerun(config: &Config, episode: Option<&str>, out: &Path) -> anyhow::Result<()> {
+    let data_dir = &config.data_dir;
     let episode = episode.context("--format rerun needs an episode: an id or an .mcap file")?;
     let as_file = PathBuf::from(episode);
     let (path, source) = if as_file.is_file() {
@@ -1054,7 +1055,7 @@ fn export_rerun(data_dir: &Path, episode: Option<&str>, out: &Path) -> anyhow::R
             filter: vrgps_storage::EpisodeFilter::default(),
             ..Default::default()
         };
-        let source = vrgps_export::source_episodes(data_dir, &options)?
+        let source = vrgps_export::source_episodes(&config.catalog_location()?, &options)?
             .into_iter()
             .find(|e| e.id == episode)
             .with_context(|| format!("no episode {episode} in {}", data_dir.display()))?;
@@ -1073,7 +1074,7 @@ fn export_rerun(data_dir: &Path, episode: Option<&str>, out: &Path) -> anyhow::R
 }
 
 #[cfg(not(feature = "rerun"))]
-fn export_rerun(_: &Path, _: Option<&str>, _: &Path) -> anyhow::Result<()> {
+fn export_rerun(_: &Config, _: Option<&str>, _: &Path) -> anyhow::Result<()> {
     anyhow::bail!(
         "this vrgps was built without Rerun: build it with `cargo build --features rerun`"
     )
@@ -1093,7 +1094,7 @@ fn relabel(
         anyhow::ensure!(!latest_calibration, "--latest-calibration needs an episode id");
         (as_file, None)
     } else {
-        let catalog = vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(&config.data_dir))?;
+        let catalog = vrgps_storage::Catalog::connect(&config.catalog_location()?)?;
         let row = catalog
             .episode(episode)?
             .with_context(|| format!("no file {episode} and no such episode in the catalog"))?;

@@ -11,7 +11,7 @@ use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
 
 use serde::{Deserialize, Serialize};
-use vrgps_storage::{Catalog, EpisodeSort, catalog_path, stream_frames};
+use vrgps_storage::{Catalog, CatalogLocation, EpisodeSort, stream_frames};
 
 use crate::ExportError;
 use crate::files::{ShardRecord, ShardWriter, remove_any, sync_shard, verify_shard, write_atomic};
@@ -126,12 +126,12 @@ pub struct ExportReport {
     pub resumed: usize,
 }
 
-/// The episodes of `data_dir`'s catalog that `options` selects, with their trims.
+/// The episodes of the catalog at `catalog` that `options` selects, with their trims.
 pub fn source_episodes(
-    data_dir: &Path,
+    catalog: &CatalogLocation,
     options: &ExportOptions,
 ) -> Result<Vec<SourceEpisode>, ExportError> {
-    let catalog = Catalog::open(&catalog_path(data_dir))?;
+    let catalog = Catalog::connect(catalog)?;
     let mut out = Vec::new();
     let mut after = None;
     loop {
@@ -166,16 +166,18 @@ pub fn source_episodes(
     Ok(out)
 }
 
-/// Exports the episodes of `data_dir` that `options` selects into `out`, resuming an
-/// interrupted export of the same plan there; `progress` is called after every frame.
+/// Exports the episodes that `options` selects from the catalog at `catalog` (their files
+/// under `data_dir`) into `out`, resuming an interrupted export of the same plan there;
+/// `progress` is called after every frame.
 pub fn export(
+    catalog: &CatalogLocation,
     data_dir: &Path,
     out: &Path,
     options: &ExportOptions,
     progress: &mut (dyn FnMut(&Progress) + Send),
 ) -> Result<ExportReport, ExportError> {
     options.check()?;
-    let plan = Plan::new(source_episodes(data_dir, options)?, options);
+    let plan = Plan::new(source_episodes(catalog, options)?, options);
     let state = out.join(PROGRESS_DIR);
     std::fs::create_dir_all(&state).map_err(ExportError::io(&state))?;
     let plan_file = state.join("plan.json");

@@ -37,7 +37,27 @@ pub struct Config {
     pub segment: SegmentSettings,
     /// Rigs allowed to send, by id.
     pub rigs: BTreeMap<String, RigConfig>,
+    /// `[catalog]`: where the catalog is.
+    pub catalog: CatalogConfig,
 }
+
+/// `[catalog]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CatalogConfig {
+    /// Empty: the SQLite file `<data_dir>/catalog.sqlite`. Otherwise a PostgreSQL URL,
+    /// `postgres://USER@HOST:PORT/DATABASE`, without the password.
+    #[serde(default)]
+    pub url: String,
+    /// A file holding the PostgreSQL password (else `VRGPS_CATALOG_PASSWORD`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub password_file: Option<PathBuf>,
+    /// How long to wait for the PostgreSQL server when connecting, seconds.
+    pub connect_timeout_s: u64,
+}
+
+/// The environment variable a PostgreSQL catalog's password may come from.
+pub const CATALOG_PASSWORD_ENV: &str = "VRGPS_CATALOG_PASSWORD";
 
 /// `[recording]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -255,8 +275,18 @@ impl Overrides {
 
 /// The configuration's top-level keys; only `VRGPS_<KEY>...` variables are read, so other
 /// `VRGPS_` variables (`VRGPS_LOG`, `VRGPS_CONFIG`) do not trip the unknown-key check.
-const TOP_LEVEL_KEYS: [&str; 8] =
-    ["data_dir", "http", "zenoh", "ingest", "recording", "labels", "calibration", "rigs"];
+const TOP_LEVEL_KEYS: [&str; 10] = [
+    "data_dir",
+    "http",
+    "zenoh",
+    "ingest",
+    "recording",
+    "labels",
+    "calibration",
+    "segment",
+    "rigs",
+    "catalog",
+];
 
 impl Config {
     /// Loads the layers and checks the result.
@@ -293,7 +323,42 @@ impl Config {
         Ok(config)
     }
 
+    /// Where the catalog is: the data directory's SQLite file, or the PostgreSQL database
+    /// of `[catalog] url` with its password from `password_file` or the environment.
+    pub fn catalog_location(&self) -> Result<vrgps_storage::CatalogLocation, ServerError> {
+        let c = &self.catalog;
+        if c.url.is_empty() {
+            return Ok(vrgps_storage::CatalogLocation::in_data_dir(&self.data_dir));
+        }
+        let password = match &c.password_file {
+            Some(path) => Some(
+                std::fs::read_to_string(path)
+                    .map_err(|e| {
+                        ServerError::Config(format!(
+                            "catalog.password_file {}: {e}",
+                            path.display()
+                        ))
+                    })?
+                    .trim_end_matches(['\r', '\n'])
+                    .to_owned(),
+            ),
+            None => std::env::var(CATALOG_PASSWORD_ENV).ok(),
+        };
+        Ok(vrgps_storage::CatalogLocation::Postgres(vrgps_storage::PostgresCatalog {
+            url: c.url.clone(),
+            password,
+            connect_timeout_s: c.connect_timeout_s,
+        }))
+    }
+
     fn validate(&self) -> Result<(), ServerError> {
+        let url = &self.catalog.url;
+        if !url.is_empty() && !url.starts_with("postgres://") && !url.starts_with("postgresql://")
+        {
+            return Err(ServerError::Config(format!(
+                "catalog.url {url:?}: empty (SQLite in the data directory) or postgres://USER@HOST:PORT/DATABASE"
+            )));
+        }
         for (rig, rig_config) in &self.rigs {
             validate_rig_id(rig).map_err(|e| ServerError::Config(e.to_string()))?;
             if rig_config.token.len() < 8 {

@@ -400,12 +400,18 @@ pub(crate) fn run_job(job: &LabelJob, settings: &LabelSettings, catalog: &mut Ca
 
 /// Starts the labelling thread: it first labels what an earlier run left unlabelled, then
 /// each job sent. Ends when every sender is dropped.
+///
+/// What is left unlabelled is this server's rigs' only (`own_rigs`): in a lab's shared
+/// catalog the others are other servers' to label.
 pub(crate) fn spawn(
     data_dir: &Path,
+    location: &vrgps_storage::CatalogLocation,
+    own_rigs: &std::collections::BTreeSet<String>,
     settings: LabelSettings,
     capacity: usize,
 ) -> Result<(mpsc::SyncSender<LabelJob>, std::thread::JoinHandle<()>), StorageError> {
-    let mut catalog = Catalog::open(&vrgps_storage::catalog_path(data_dir))?;
+    let mut catalog = Catalog::connect(location)?;
+    let own_rigs = own_rigs.clone();
     remove_torn_rewrites(data_dir);
     let (tx, rx) = mpsc::sync_channel::<LabelJob>(capacity.max(1));
     let data_dir = data_dir.to_owned();
@@ -413,7 +419,7 @@ pub(crate) fn spawn(
         .name("labeller".into())
         .spawn(move || {
             let left = catalog.unlabelled().unwrap_or_default();
-            for row in left {
+            for row in left.into_iter().filter(|r| own_rigs.contains(&r.rig)) {
                 let job = LabelJob { id: row.id, path: data_dir.join(&row.file_path) };
                 if job.path.is_file() {
                     run_job(&job, &settings, &mut catalog);

@@ -117,9 +117,23 @@ impl Server {
     pub async fn bind(config: Config) -> Result<Server, ServerError> {
         std::fs::create_dir_all(&config.data_dir)
             .map_err(|source| ServerError::DataDir { path: config.data_dir.clone(), source })?;
-        // Torn episodes are recovered before anything new arrives.
+        // Torn episodes are recovered before anything new arrives. The catalog's work here
+        // runs off the async threads (a PostgreSQL catalog's client blocks).
         let outbox = Arc::new(outbox::HeadsetOutbox::default());
-        let (recorder, writer) = recorder::Recorder::start(&config, outbox.clone())?;
+        let location = config.catalog_location()?;
+        tracing::info!("catalog: {}", location.describe());
+        let (recorder, writer, review) = {
+            let config = config.clone();
+            let outbox = outbox.clone();
+            tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
+                let review = review::Review::connect(&location, &config.data_dir)?;
+                check_audit(&review);
+                let (recorder, writer) = recorder::Recorder::start(&config, &location, outbox)?;
+                Ok((recorder, writer, review))
+            })
+            .await
+            .map_err(|e| ServerError::Config(format!("start-up task: {e}")))??
+        };
         // With [zenoh.tls], zenoh itself enforces which rig may put and query what.
         let zenoh = vrgps_transport::open_with_access(&config.zenoh, &config.zenoh_access())
             .await
@@ -139,7 +153,6 @@ impl Server {
             None => None,
         };
         let rigs = Arc::new(rigs::RigRegistry::new(&config));
-        let data_dir_for_review = config.data_dir.clone();
         let (pipeline, pipeline_rx) = mpsc::channel(config.ingest.pipeline_capacity);
         let state = AppState {
             config: Arc::new(config),
@@ -148,7 +161,7 @@ impl Server {
             pipeline,
             outbox,
             shutdown: CancellationToken::new(),
-            review: Arc::new(review::Review::open(&data_dir_for_review)?),
+            review: Arc::new(review),
             metrics_token,
             http_tls,
         };
@@ -156,7 +169,6 @@ impl Server {
             tracing::info!("https certificate SHA-256 fingerprint {}", t.fingerprint);
         }
         state.review.count_failures_in(state.ingest.metrics().auth_failures.clone());
-        check_audit(&state.review);
         Ok(Server { state, listener, pipeline_rx, recorder, writer })
     }
 

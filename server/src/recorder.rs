@@ -2,7 +2,7 @@
 //! `vrgps-record`) fed from the pipeline, a pre-roll buffer, and one writer thread that
 //! owns the catalog and the open MCAP files (`vrgps-storage`), fed by a bounded channel.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -159,20 +159,30 @@ impl Recorder {
     /// and the thread's handle.
     pub(crate) fn start(
         config: &Config,
+        location: &vrgps_storage::CatalogLocation,
         outbox: Arc<HeadsetOutbox>,
     ) -> Result<(Recorder, std::thread::JoinHandle<()>), StorageError> {
         let data_dir = config.data_dir.clone();
-        let mut catalog = Catalog::open(&vrgps_storage::catalog_path(&data_dir))?;
+        let mut catalog = Catalog::connect(location)?;
         let limits = vrgps_storage::Limits {
             max_chunk_bytes: config.recording.max_chunk_mib.saturating_mul(1 << 20),
         };
-        recover_torn(&data_dir, &mut catalog, config.recording.flush_interval_ms, &limits);
+        let own_rigs: BTreeSet<String> = config.rigs.keys().cloned().collect();
+        recover_torn(
+            &data_dir,
+            &mut catalog,
+            &own_rigs,
+            config.recording.flush_interval_ms,
+            &limits,
+        );
         let (tx, rx) = mpsc::channel(config.recording.writer_capacity.max(1));
         let config_json = effective_config_json(config);
         let flush = Duration::from_millis(config.recording.flush_interval_ms.max(1));
         let labeller = if config.labels.enabled {
             Some(crate::labelling::spawn(
                 &data_dir,
+                location,
+                &own_rigs,
                 LabelSettings::from_config(config),
                 LABEL_QUEUE,
             )?)
@@ -660,14 +670,18 @@ fn writer_thread(
 /// catalog says `recovered` (with the most that can have been lost). A file with nothing
 /// usable (damaged, or torn before its first frame) is moved to `quarantine/<rig>/` and
 /// the catalog says `failed`, with the reason: no file can stop the server starting.
+///
+/// Only this server's rigs' episodes: in a lab's shared catalog, the others are other
+/// servers' (and their files are on those servers' disks).
 fn recover_torn(
     data_dir: &Path,
     catalog: &mut Catalog,
+    own_rigs: &BTreeSet<String>,
     flush_interval_ms: u64,
     limits: &vrgps_storage::Limits,
 ) {
     let torn = match catalog.recording() {
-        Ok(t) => t,
+        Ok(t) => t.into_iter().filter(|e| own_rigs.contains(&e.rig)).collect::<Vec<_>>(),
         Err(e) => {
             tracing::error!("catalog: {e}");
             return;

@@ -141,9 +141,18 @@ pub struct Review {
 const PREVIEW_CACHE: usize = 4;
 
 impl Review {
-    /// Opens the catalog of `data_dir`.
+    /// Opens the catalog of `data_dir` (its SQLite file).
     pub fn open(data_dir: &Path) -> Result<Review, StorageError> {
-        let catalog = Catalog::open(&vrgps_storage::catalog_path(data_dir))?;
+        Review::connect(&vrgps_storage::CatalogLocation::in_data_dir(data_dir), data_dir)
+    }
+
+    /// Opens the catalog at `location`, with episode files under `data_dir`. Not on an
+    /// async thread: a PostgreSQL catalog's client blocks.
+    pub fn connect(
+        location: &vrgps_storage::CatalogLocation,
+        data_dir: &Path,
+    ) -> Result<Review, StorageError> {
+        let catalog = Catalog::connect(location)?;
         Ok(Review {
             catalog: Mutex::new(catalog),
             data_dir: data_dir.to_owned(),

@@ -221,13 +221,39 @@ pub(crate) enum Conn {
 
 /// A PostgreSQL client and its prepared statements.
 pub(crate) struct Pg {
-    pub(crate) client: postgres::Client,
+    /// Always there until dropped (see `Drop`).
+    client: Option<postgres::Client>,
     statements: HashMap<(String, Vec<Type>), postgres::Statement>,
 }
 
+type Statements = HashMap<(String, Vec<Type>), postgres::Statement>;
+
 impl Pg {
     pub(crate) fn new(client: postgres::Client) -> Pg {
-        Pg { client, statements: HashMap::new() }
+        Pg { client: Some(client), statements: HashMap::new() }
+    }
+
+    fn parts(&mut self) -> Result<(&mut postgres::Client, &mut Statements), StorageError> {
+        match &mut self.client {
+            Some(client) => Ok((client, &mut self.statements)),
+            None => Err(StorageError::CatalogValue("the connection is closed".into())),
+        }
+    }
+}
+
+impl Drop for Pg {
+    /// The synchronous client runs a small tokio runtime of its own, and neither closing
+    /// the connection nor that runtime may happen on an async thread: a catalog dropped
+    /// there (a server's state, at its end) is closed on a thread of its own.
+    fn drop(&mut self) {
+        if let Some(client) = self.client.take() {
+            let closing = std::thread::Builder::new()
+                .name("catalog-close".into())
+                .spawn(move || drop(client));
+            if let Ok(thread) = closing {
+                let _ = thread.join();
+            }
+        }
     }
 }
 
@@ -236,7 +262,7 @@ pub(crate) enum Tx<'a> {
     Sqlite(rusqlite::Transaction<'a>),
     Postgres {
         tx: postgres::Transaction<'a>,
-        statements: &'a mut HashMap<(String, Vec<Type>), postgres::Statement>,
+        statements: &'a mut Statements,
     },
 }
 
@@ -269,7 +295,7 @@ impl Conn {
                 Ok(Tx::Sqlite(c.transaction_with_behavior(behavior)?))
             }
             Conn::Postgres(pg) => {
-                let Pg { client, statements } = &mut **pg;
+                let (client, statements) = pg.parts()?;
                 let mut tx = match kind {
                     TxKind::Snapshot => client
                         .build_transaction()
@@ -310,7 +336,7 @@ impl Sql for Conn {
         match self {
             Conn::Sqlite(c) => sqlite_execute(c, sql, params),
             Conn::Postgres(pg) => {
-                let Pg { client, statements } = &mut **pg;
+                let (client, statements) = pg.parts()?;
                 pg_execute(client, statements, sql, params)
             }
         }
@@ -320,7 +346,7 @@ impl Sql for Conn {
         match self {
             Conn::Sqlite(c) => sqlite_query(c, sql, params),
             Conn::Postgres(pg) => {
-                let Pg { client, statements } = &mut **pg;
+                let (client, statements) = pg.parts()?;
                 pg_query(client, statements, sql, params)
             }
         }
@@ -329,7 +355,7 @@ impl Sql for Conn {
     fn batch(&mut self, sql: &str) -> Result<(), StorageError> {
         match self {
             Conn::Sqlite(c) => c.execute_batch(sql)?,
-            Conn::Postgres(pg) => pg.client.batch_execute(sql)?,
+            Conn::Postgres(pg) => pg.parts()?.0.batch_execute(sql)?,
         }
         Ok(())
     }
@@ -420,7 +446,7 @@ pub(crate) fn postgres_placeholders(sql: &str) -> String {
 
 fn pg_statement<C: postgres::GenericClient>(
     c: &mut C,
-    statements: &mut HashMap<(String, Vec<Type>), postgres::Statement>,
+    statements: &mut Statements,
     sql: &str,
     params: &[Value],
 ) -> Result<postgres::Statement, StorageError> {
@@ -454,7 +480,7 @@ fn pg_params(params: &[Value]) -> Vec<&(dyn ToSql + Sync)> {
 
 fn pg_execute<C: postgres::GenericClient>(
     c: &mut C,
-    statements: &mut HashMap<(String, Vec<Type>), postgres::Statement>,
+    statements: &mut Statements,
     sql: &str,
     params: &[Value],
 ) -> Result<u64, StorageError> {
@@ -464,7 +490,7 @@ fn pg_execute<C: postgres::GenericClient>(
 
 fn pg_query<C: postgres::GenericClient>(
     c: &mut C,
-    statements: &mut HashMap<(String, Vec<Type>), postgres::Statement>,
+    statements: &mut Statements,
     sql: &str,
     params: &[Value],
 ) -> Result<Vec<Row>, StorageError> {
