@@ -56,7 +56,8 @@ fn run(data: &Path, out: &Path, label: &str) {
         out,
         &options,
         &mut |_| {},
-    ).expect("export");
+    )
+    .expect("export");
     let s = started.elapsed().as_secs_f64();
     let m = &report.manifest;
     let bytes: u64 = m.shards.iter().map(|(_, r)| r.bytes).sum();

@@ -6,7 +6,8 @@
 #   bash scripts/prereqs.sh test    that, and what the tests need (python3-venv, libusb for
 #                                   pyrealsense2, Chromium and npm for the review page's
 #                                   browser test, Mono for the headset client's C# core,
-#                                   iproute2 and tcpdump for the multi-host transport test)
+#                                   iproute2 and tcpdump for the multi-host transport test,
+#                                   PostgreSQL for the catalog's tests on that engine)
 #
 # Debian's packages, installed with apt-get as root (or through sudo without a password).
 # Where it cannot install, it prints the exact command to run and exits 1. With
@@ -40,6 +41,8 @@ if [ "$what" = test ]; then
   # The multi-host transport test: network namespaces (iproute2) and a capture (tcpdump).
   command -v ip >/dev/null || need iproute2
   command -v tcpdump >/dev/null || need tcpdump
+  # The catalog's tests on PostgreSQL start throwaway clusters of Debian's server.
+  ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || need postgresql
 elif [ "$what" != build ]; then
   echo "usage: bash scripts/prereqs.sh [build|test]" >&2
   exit 2

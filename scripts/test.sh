@@ -21,3 +21,5 @@ fi
 bash unity-client/build.sh test
 # With Rerun (`--format rerun`), which the default build leaves out.
 cargo test --workspace --locked --features rerun
+# The review API's tests again on a PostgreSQL catalog (a throwaway cluster per test).
+VRGPS_TEST_CATALOG=postgres cargo test --workspace --locked --features rerun --test review_api

@@ -353,8 +353,7 @@ impl Config {
 
     fn validate(&self) -> Result<(), ServerError> {
         let url = &self.catalog.url;
-        if !url.is_empty() && !url.starts_with("postgres://") && !url.starts_with("postgresql://")
-        {
+        if !url.is_empty() && !url.starts_with("postgres://") && !url.starts_with("postgresql://") {
             return Err(ServerError::Config(format!(
                 "catalog.url {url:?}: empty (SQLite in the data directory) or postgres://USER@HOST:PORT/DATABASE"
             )));

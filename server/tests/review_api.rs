@@ -1,5 +1,6 @@
 //! The review API, route by route, through `router().with_state(..).oneshot(..)` on a real
-//! SQLite catalog, and once over a real socket.
+//! catalog, and once over a real socket. The catalog is SQLite, or with
+//! `VRGPS_TEST_CATALOG=postgres` a throwaway PostgreSQL server (`scripts/test.sh` runs both).
 
 use std::sync::Arc;
 
@@ -10,10 +11,76 @@ use http_body_util::BodyExt as _;
 use serde_json::{Value, json};
 use tower::ServiceExt as _;
 use vrgps_server::review::{Review, add_user, router};
-use vrgps_storage::{Catalog, EpisodeFacts, EpisodeStats, Finished, LabelRecord, Role};
+use vrgps_storage::{
+    Catalog, CatalogLocation, EpisodeFacts, EpisodeStats, Finished, LabelRecord, PostgresCatalog,
+    Role,
+};
+
+/// A test's catalog, on the engine `VRGPS_TEST_CATALOG` names.
+struct TestCatalog {
+    dir: tempfile::TempDir,
+    postgres: Option<vrgps_testkit::Postgres>,
+}
+
+impl TestCatalog {
+    fn new() -> TestCatalog {
+        let postgres = match std::env::var("VRGPS_TEST_CATALOG").as_deref() {
+            Ok("postgres") => Some(vrgps_testkit::Postgres::start()),
+            Ok("sqlite") | Err(_) => None,
+            Ok(other) => panic!("VRGPS_TEST_CATALOG={other}: sqlite or postgres"),
+        };
+        TestCatalog { dir: tempfile::tempdir().expect("tempdir"), postgres }
+    }
+
+    fn location(&self) -> CatalogLocation {
+        match &self.postgres {
+            None => CatalogLocation::in_data_dir(self.dir.path()),
+            Some(pg) => CatalogLocation::Postgres(PostgresCatalog {
+                url: pg.url(),
+                password: Some(pg.password().into()),
+                connect_timeout_s: 5,
+            }),
+        }
+    }
+
+    /// A connection of its own, as another process's would be.
+    fn open(&self) -> Cli {
+        let location = self.location();
+        Cli(Some(off_runtime(move || Catalog::connect(&location).expect("catalog"))))
+    }
+
+    fn review(&self) -> Arc<Review> {
+        let location = self.location();
+        let dir = self.dir.path().to_owned();
+        Arc::new(off_runtime(move || Review::connect(&location, &dir).expect("review")))
+    }
+}
+
+/// Runs `f` on a plain thread: a PostgreSQL catalog's client blocks, which an async
+/// thread may not.
+fn off_runtime<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    std::thread::scope(|s| s.spawn(f).join().expect("catalog thread"))
+}
+
+/// A catalog connection used from async tests, each call on a plain thread.
+struct Cli(Option<Catalog>);
+
+impl Cli {
+    fn with<T: Send>(&mut self, f: impl FnOnce(&mut Catalog) -> T + Send) -> T {
+        let c = self.0.as_mut().expect("open");
+        off_runtime(move || f(c))
+    }
+}
+
+impl Drop for Cli {
+    fn drop(&mut self) {
+        let c = self.0.take();
+        off_runtime(move || drop(c));
+    }
+}
 
 struct Fixture {
-    _dir: tempfile::TempDir,
+    catalog: TestCatalog,
     app: Router,
     admin: String,
     reviewer: String,
@@ -24,13 +91,18 @@ struct Fixture {
 /// Six finished takes (quality 0.0–0.5; lid and drawer alternating; annotators `ann-0` and
 /// `ann-1`), and an admin, a reviewer and the annotator `ann-0`.
 fn fixture() -> Fixture {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
+    let catalog = TestCatalog::new();
+    let (admin, reviewer, annotator) = catalog.open().with(fill);
+    let review = catalog.review();
+    Fixture { catalog, app: router().with_state(review), admin, reviewer, annotator }
+}
+
+fn fill(c: &mut Catalog) -> (String, String, String) {
     for i in 0..6u32 {
         let id = format!("rig-1-100-t{i:03}");
         let class = if i % 2 == 0 { "lid" } else { "drawer" };
         let started = 1_800_000_000_000_000_000 + i64::from(i) * 1_000_000_000;
-        finished_take(&mut c, &id, i + 1, class, &format!("ann-{}", i % 2), started);
+        finished_take(c, &id, i + 1, class, &format!("ann-{}", i % 2), started);
         let record = LabelRecord {
             size_bytes: 1,
             sha256: "00",
@@ -42,12 +114,10 @@ fn fixture() -> Fixture {
         };
         c.set_labels(&id, &record).expect("labels");
     }
-    let admin = add_user(&mut c, "alice", Role::Admin, "test").expect("admin");
-    let reviewer = add_user(&mut c, "rob", Role::Reviewer, "test").expect("reviewer");
-    let annotator = add_user(&mut c, "ann-0", Role::Annotator, "test").expect("annotator");
-    drop(c);
-    let review = Arc::new(Review::open(dir.path()).expect("review"));
-    Fixture { _dir: dir, app: router().with_state(review), admin, reviewer, annotator }
+    let admin = add_user(c, "alice", Role::Admin, "test").expect("admin");
+    let reviewer = add_user(c, "rob", Role::Reviewer, "test").expect("reviewer");
+    let annotator = add_user(c, "ann-0", Role::Annotator, "test").expect("annotator");
+    (admin, reviewer, annotator)
 }
 
 /// A finished take of 100 frames in `c`: object `obj-<take % 3>`.
@@ -501,10 +571,10 @@ async fn a_rekey_or_removal_from_the_command_line_takes_effect_at_the_next_reque
         call(&f.app, "POST", ranges, Some(&f.reviewer), Some("\"1\""), Some(trim.clone())).await;
     assert_eq!(s, StatusCode::CREATED, "{body}");
     // `vrgps user rekey rob --role annotator`, from another process: its own connection.
-    let mut cli = Catalog::open(&vrgps_storage::catalog_path(f._dir.path())).expect("catalog");
-    let new_token =
-        vrgps_server::review::rekey_user(&mut cli, "rob", Some(Role::Annotator), 30, "cli")
-            .expect("rekey");
+    let mut cli = f.catalog.open();
+    let new_token = cli
+        .with(|c| vrgps_server::review::rekey_user(c, "rob", Some(Role::Annotator), 30, "cli"))
+        .expect("rekey");
     for (method, uri, if_match, body) in [
         ("POST", ranges, Some("\"2\""), Some(trim.clone())),
         ("POST", "/api/v1/episodes/review", None, Some(bulk.clone())),
@@ -523,14 +593,14 @@ async fn a_rekey_or_removal_from_the_command_line_takes_effect_at_the_next_reque
     // A role changed in place (same token) is the role of the next request.
     let (s, _, _) = call(&f.app, "GET", "/api/v1/users", Some(&f.admin), None, None).await;
     assert_eq!(s, StatusCode::OK);
-    vrgps_server::review::rekey_user(&mut cli, "alice", Some(Role::Reviewer), 30, "cli")
+    cli.with(|c| vrgps_server::review::rekey_user(c, "alice", Some(Role::Reviewer), 30, "cli"))
         .expect("rekey");
     let (s, _, _) = call(&f.app, "GET", "/api/v1/users", Some(&f.admin), None, None).await;
     assert_eq!(s, StatusCode::UNAUTHORIZED);
     // `vrgps user remove ann-0`.
     let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&f.annotator), None, None).await;
     assert_eq!(s, StatusCode::OK);
-    vrgps_server::review::remove_user(&mut cli, "ann-0", "cli").expect("remove");
+    cli.with(|c| vrgps_server::review::remove_user(c, "ann-0", "cli")).expect("remove");
     let (s, _, _) = call(&f.app, "GET", "/api/v1/episodes", Some(&f.annotator), None, None).await;
     assert_eq!(s, StatusCode::UNAUTHORIZED);
     // An expired token: 401 saying so.
@@ -542,12 +612,12 @@ async fn a_rekey_or_removal_from_the_command_line_takes_effect_at_the_next_reque
         created_ns: 1,
         expires_ns: Some(2),
     };
-    cli.create_user(&user, "test").expect("db").expect("create");
+    cli.with(|c| c.create_user(&user, "test")).expect("db").expect("create");
     let (s, _, body) = call(&f.app, "GET", "/api/v1/episodes", Some(&token), None, None).await;
     assert_eq!(s, StatusCode::UNAUTHORIZED);
     assert!(body["error"]["message"].as_str().is_some_and(|m| m.contains("expired")), "{body}");
     // Every change is in the log, and the log is intact.
-    let report = cli.verify_audit(None).expect("verify");
+    let report = cli.with(|c| c.verify_audit(None)).expect("verify");
     assert!(report.ok(), "{report:?}");
 }
 
@@ -573,11 +643,9 @@ async fn from(
 
 #[tokio::test]
 async fn wrong_secrets_are_limited_per_client_and_argon2_runs_two_at_a_time() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
-    let good = add_user(&mut c, "rob", Role::Reviewer, "test").expect("user");
-    drop(c);
-    let review = Arc::new(Review::open(dir.path()).expect("review"));
+    let catalog = TestCatalog::new();
+    let good = catalog.open().with(|c| add_user(c, "rob", Role::Reviewer, "test")).expect("user");
+    let review = catalog.review();
     let app = router().with_state(review.clone());
     let wrong = "rob.AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA";
     let mallory: std::net::SocketAddr = "10.0.0.66:5000".parse().expect("addr");
@@ -615,15 +683,15 @@ async fn wrong_secrets_are_limited_per_client_and_argon2_runs_two_at_a_time() {
 
 #[tokio::test]
 async fn a_bulk_decision_moves_up_to_its_documented_thousand() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
-    for i in 0..620u32 {
-        let started = 1_800_000_000_000_000_000 + i64::from(i);
-        finished_take(&mut c, &format!("rig-1-200-t{i:04}"), i + 1, "lid", "ann-0", started);
-    }
-    let rob = add_user(&mut c, "rob", Role::Reviewer, "test").expect("user");
-    drop(c);
-    let app = router().with_state(Arc::new(Review::open(dir.path()).expect("review")));
+    let catalog = TestCatalog::new();
+    let rob = catalog.open().with(|c| {
+        for i in 0..620u32 {
+            let started = 1_800_000_000_000_000_000 + i64::from(i);
+            finished_take(c, &format!("rig-1-200-t{i:04}"), i + 1, "lid", "ann-0", started);
+        }
+        add_user(c, "rob", Role::Reviewer, "test").expect("user")
+    });
+    let app = router().with_state(catalog.review());
     let bulk = json!({"filter": {}, "to": "in_review", "limit": 1000});
     let (s, _, result) =
         call(&app, "POST", "/api/v1/episodes/review", Some(&rob), None, Some(bulk)).await;

@@ -439,17 +439,19 @@ impl Catalog {
         self.conn.borrow().dialect()
     }
 
-    /// Runs `f` in one transaction of `kind`, committed if it returns `Ok`.
+    /// Runs `f` in one transaction of `kind`, committed if it returns `Ok`; run again on a
+    /// new connection if the PostgreSQL server was lost before it committed.
     pub(crate) fn in_tx<T>(
         &self,
         kind: TxKind,
-        f: impl FnOnce(&mut Tx<'_>) -> Result<T, StorageError>,
+        mut f: impl FnMut(&mut Tx<'_>) -> Result<T, StorageError>,
     ) -> Result<T, StorageError> {
-        let mut conn = self.conn.borrow_mut();
-        let mut tx = conn.transaction(kind)?;
-        let out = f(&mut tx)?;
-        tx.commit()?;
-        Ok(out)
+        self.conn.borrow_mut().retrying(|conn| {
+            let mut tx = conn.transaction(kind)?;
+            let out = f(&mut tx)?;
+            tx.commit()?;
+            Ok(out)
+        })
     }
 }
 
@@ -497,24 +499,8 @@ fn open_sqlite(path: &Path) -> Result<Conn, StorageError> {
 fn open_postgres(location: &PostgresCatalog) -> Result<Conn, StorageError> {
     let refused =
         |reason: String| StorageError::CatalogConfig { url: location.url.clone(), reason };
-    let mut config: postgres::Config = location
-        .url
-        .parse()
-        .map_err(|e: postgres::Error| refused(format!("not a PostgreSQL URL: {e}")))?;
-    if config.get_password().is_some() {
-        return Err(refused(
-            "the URL holds a password: give it in VRGPS_CATALOG_PASSWORD or [catalog] \
-             password_file instead, so it stays out of configuration and logs"
-                .into(),
-        ));
-    }
-    if let Some(password) = &location.password {
-        config.password(password);
-    }
-    config.connect_timeout(std::time::Duration::from_secs(location.connect_timeout_s.max(1)));
-    config.application_name("vrgps");
-    let client = config.connect(postgres::NoTls).map_err(|e| refused(postgres_reason(&e)))?;
-    let mut conn = Conn::Postgres(Box::new(Pg::new(client)));
+    let client = postgres_client(location)?;
+    let mut conn = Conn::Postgres(Box::new(Pg::new(client, location.clone())));
     // Several servers may open the catalog at once: migrations run one at a time, each
     // reading the version under the lock.
     let mut tx = conn.transaction(TxKind::Serialized)?;
@@ -539,6 +525,31 @@ fn open_postgres(location: &PostgresCatalog) -> Result<Conn, StorageError> {
     }
     tx.commit()?;
     Ok(conn)
+}
+
+/// A connection to the PostgreSQL catalog (no migrations).
+pub(crate) fn postgres_client(
+    location: &PostgresCatalog,
+) -> Result<postgres::Client, StorageError> {
+    let refused =
+        |reason: String| StorageError::CatalogConfig { url: location.url.clone(), reason };
+    let mut config: postgres::Config = location
+        .url
+        .parse()
+        .map_err(|e: postgres::Error| refused(format!("not a PostgreSQL URL: {e}")))?;
+    if config.get_password().is_some() {
+        return Err(refused(
+            "the URL holds a password: give it in VRGPS_CATALOG_PASSWORD or [catalog] \
+             password_file instead, so it stays out of configuration and logs"
+                .into(),
+        ));
+    }
+    if let Some(password) = &location.password {
+        config.password(password);
+    }
+    config.connect_timeout(std::time::Duration::from_secs(location.connect_timeout_s.max(1)));
+    config.application_name("vrgps");
+    config.connect(postgres::NoTls).map_err(|e| refused(postgres_reason(&e)))
 }
 
 /// A connection failure in words: the server's own message where there is one (a wrong
@@ -685,7 +696,7 @@ impl Catalog {
                     c.id.as_str(),
                     c.rig.as_str(),
                     c.created_ns,
-                    transform,
+                    transform.as_str(),
                     c.translation_residual_mm,
                     c.rotation_residual_deg,
                     c.report_json.as_str()

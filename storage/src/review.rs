@@ -1475,6 +1475,56 @@ mod tests {
     }
 
     #[test]
+    fn a_restarted_postgres_server_is_connected_again_and_nothing_is_lost() {
+        let mut pg = vrgps_testkit::Postgres::start();
+        let mut c = Catalog::connect(&postgres_location(&pg)).expect("connect");
+        let facts = EpisodeFacts {
+            episode_id: "ep-1".into(),
+            rig: "rig-1".into(),
+            take: 1,
+            object_id: "obj".into(),
+            part_class: "lid".into(),
+            view_index: 0,
+            annotator: "ann".into(),
+            camera_serial: String::new(),
+            headset_device: String::new(),
+            started_host_ns: 1,
+            calibration_id: String::new(),
+        };
+        c.begin(&facts, "episodes/rig-1/ep-1.mcap").expect("begin");
+        // The server restarts during the take: the connection is gone.
+        pg.stop();
+        pg.resume();
+        let finished = Finished {
+            path: "episodes/rig-1/ep-1.mcap".into(),
+            size_bytes: 10,
+            sha256: "ab".into(),
+            stats: EpisodeStats { frames: 3, messages: 9, first_ns: None, last_ns: None },
+        };
+        c.finish("ep-1", "complete", "pinch", "episodes/rig-1/ep-1.mcap", &finished, None)
+            .expect("finish after the restart");
+        let row = c.episode("ep-1").expect("read").expect("row");
+        assert_eq!((row.state.as_str(), row.frames), ("complete", 3));
+        // A transaction too (an audited decision), after another restart.
+        pg.stop();
+        pg.resume();
+        let d = Decision {
+            to: ReviewState::InReview,
+            expected_version: 1,
+            user: "rev",
+            reason: None,
+            at_ns: 2,
+        };
+        assert_eq!(c.decide("ep-1", &d).expect("db"), Ok(2));
+        assert!(c.verify_audit(None).expect("verify").ok());
+        // While the server is down, an operation fails with the reason (after the
+        // reconnection window) rather than hanging.
+        pg.stop();
+        let err = c.episode("ep-1").expect_err("the server is down");
+        assert!(err.to_string().contains("catalog"), "{err}");
+    }
+
+    #[test]
     fn the_state_machine_allows_what_the_issue_says() {
         use ReviewState::*;
         assert!(New.can_become(InReview));

@@ -219,18 +219,49 @@ pub(crate) enum Conn {
     Postgres(Box<Pg>),
 }
 
-/// A PostgreSQL client and its prepared statements.
+/// A PostgreSQL client, its prepared statements, and where it connects again.
 pub(crate) struct Pg {
     /// Always there until dropped (see `Drop`).
     client: Option<postgres::Client>,
     statements: HashMap<(String, Vec<Type>), postgres::Statement>,
+    location: crate::PostgresCatalog,
 }
+
+/// How long a lost PostgreSQL connection is tried again before an operation fails: a
+/// server restart takes a second or two.
+const RECONNECT_WINDOW: std::time::Duration = std::time::Duration::from_secs(15);
 
 type Statements = HashMap<(String, Vec<Type>), postgres::Statement>;
 
 impl Pg {
-    pub(crate) fn new(client: postgres::Client) -> Pg {
-        Pg { client: Some(client), statements: HashMap::new() }
+    pub(crate) fn new(client: postgres::Client, location: crate::PostgresCatalog) -> Pg {
+        Pg { client: Some(client), statements: HashMap::new(), location }
+    }
+
+    /// Whether the server went away (restarted, or the network dropped).
+    fn lost(&self) -> bool {
+        self.client.as_ref().is_none_or(postgres::Client::is_closed)
+    }
+
+    /// Connects again, trying for up to [`RECONNECT_WINDOW`].
+    fn reconnect(&mut self) -> Result<(), StorageError> {
+        let deadline = std::time::Instant::now() + RECONNECT_WINDOW;
+        let mut wait = std::time::Duration::from_millis(100);
+        loop {
+            match crate::catalog::postgres_client(&self.location) {
+                Ok(client) => {
+                    let old = self.client.replace(client);
+                    self.statements.clear();
+                    close_off_thread(old);
+                    return Ok(());
+                }
+                Err(e) if std::time::Instant::now() + wait > deadline => return Err(e),
+                Err(_) => {
+                    std::thread::sleep(wait);
+                    wait = (wait * 2).min(std::time::Duration::from_secs(1));
+                }
+            }
+        }
     }
 
     fn parts(&mut self) -> Result<(&mut postgres::Client, &mut Statements), StorageError> {
@@ -246,13 +277,16 @@ impl Drop for Pg {
     /// the connection nor that runtime may happen on an async thread: a catalog dropped
     /// there (a server's state, at its end) is closed on a thread of its own.
     fn drop(&mut self) {
-        if let Some(client) = self.client.take() {
-            let closing = std::thread::Builder::new()
-                .name("catalog-close".into())
-                .spawn(move || drop(client));
-            if let Ok(thread) = closing {
-                let _ = thread.join();
-            }
+        close_off_thread(self.client.take());
+    }
+}
+
+fn close_off_thread(client: Option<postgres::Client>) {
+    if let Some(client) = client {
+        let closing =
+            std::thread::Builder::new().name("catalog-close".into()).spawn(move || drop(client));
+        if let Ok(thread) = closing {
+            let _ = thread.join();
         }
     }
 }
@@ -260,10 +294,7 @@ impl Drop for Pg {
 /// An open transaction; dropped without `commit`, it rolls back.
 pub(crate) enum Tx<'a> {
     Sqlite(rusqlite::Transaction<'a>),
-    Postgres {
-        tx: postgres::Transaction<'a>,
-        statements: &'a mut Statements,
-    },
+    Postgres { tx: postgres::Transaction<'a>, statements: &'a mut Statements },
 }
 
 /// What both a connection and a transaction run.
@@ -284,6 +315,24 @@ pub(crate) trait Sql {
 }
 
 impl Conn {
+    /// Runs `op`; if it failed because a PostgreSQL connection was lost, connects again and
+    /// runs it once more (the failed attempt committed nothing: the connection was gone).
+    pub(crate) fn retrying<T>(
+        &mut self,
+        mut op: impl FnMut(&mut Conn) -> Result<T, StorageError>,
+    ) -> Result<T, StorageError> {
+        match op(self) {
+            Err(e) => match self {
+                Conn::Postgres(pg) if pg.lost() => {
+                    pg.reconnect().map_err(|_| e)?;
+                    op(self)
+                }
+                _ => Err(e),
+            },
+            ok => ok,
+        }
+    }
+
     /// Begins a transaction.
     pub(crate) fn transaction(&mut self, kind: TxKind) -> Result<Tx<'_>, StorageError> {
         match self {
@@ -333,31 +382,33 @@ impl Sql for Conn {
     }
 
     fn execute(&mut self, sql: &str, params: &[Value]) -> Result<u64, StorageError> {
-        match self {
+        self.retrying(|conn| match conn {
             Conn::Sqlite(c) => sqlite_execute(c, sql, params),
             Conn::Postgres(pg) => {
                 let (client, statements) = pg.parts()?;
                 pg_execute(client, statements, sql, params)
             }
-        }
+        })
     }
 
     fn query(&mut self, sql: &str, params: &[Value]) -> Result<Vec<Row>, StorageError> {
-        match self {
+        self.retrying(|conn| match conn {
             Conn::Sqlite(c) => sqlite_query(c, sql, params),
             Conn::Postgres(pg) => {
                 let (client, statements) = pg.parts()?;
                 pg_query(client, statements, sql, params)
             }
-        }
+        })
     }
 
     fn batch(&mut self, sql: &str) -> Result<(), StorageError> {
-        match self {
-            Conn::Sqlite(c) => c.execute_batch(sql)?,
-            Conn::Postgres(pg) => pg.parts()?.0.batch_execute(sql)?,
-        }
-        Ok(())
+        self.retrying(|conn| {
+            match conn {
+                Conn::Sqlite(c) => c.execute_batch(sql)?,
+                Conn::Postgres(pg) => pg.parts()?.0.batch_execute(sql)?,
+            }
+            Ok(())
+        })
     }
 }
 

@@ -200,7 +200,8 @@ impl Postgres {
         self.child = Some(child);
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
-            if self.connect().is_ok() {
+            // On a thread of its own: the client blocks, and the caller may be async.
+            if std::thread::scope(|s| s.spawn(|| self.connect().is_ok()).join().unwrap_or(false)) {
                 return;
             }
             if let Some(status) = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
@@ -242,7 +243,8 @@ impl Postgres {
         PASSWORD
     }
 
-    /// A client as the test user, for checks and for tampering.
+    /// A client as the test user, for checks and for tampering (not on an async thread:
+    /// the synchronous client blocks).
     pub fn connect(&self) -> Result<postgres::Client, postgres::Error> {
         let mut config: postgres::Config = self.url().parse()?;
         config.password(PASSWORD).connect_timeout(Duration::from_secs(5));
