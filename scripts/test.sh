@@ -12,6 +12,12 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt ./camera
 
+# The S3-compatible server the episode store's tests run against (crates.io; about three
+# minutes to build once, then found in ~/.cargo/bin).
+if ! command -v s3s-fs >/dev/null && [ ! -x "${CARGO_HOME:-$HOME/.cargo}/bin/s3s-fs" ]; then
+  cargo install s3s-fs --version 0.14.1 --features binary --locked
+fi
+
 # playwright-core for the review page's test in Debian's Chromium (tests/review.rs).
 (cd tests/browser && npm ci --no-audit --no-fund --silent)
 

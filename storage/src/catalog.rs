@@ -132,6 +132,24 @@ DROP TRIGGER audit_is_append_only_update;
 ALTER TABLE audit ADD COLUMN hash TEXT;
 ALTER TABLE users ADD COLUMN expires_ns INTEGER;
 "#,
+    // The episode store (issue 26): each episode's upload to the lab's object store, and
+    // the parts of an upload under way, so a restarted server resumes it.
+    r#"
+ALTER TABLE episodes ADD COLUMN upload_state TEXT CHECK (upload_state IN ('uploaded'));
+ALTER TABLE episodes ADD COLUMN object_key TEXT;
+ALTER TABLE episodes ADD COLUMN uploaded_ns INTEGER;
+ALTER TABLE episodes ADD COLUMN upload_attempts INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE episodes ADD COLUMN upload_error TEXT;
+ALTER TABLE episodes ADD COLUMN multipart_id TEXT;
+ALTER TABLE episodes ADD COLUMN local_removed_ns INTEGER;
+CREATE TABLE upload_parts (
+    episode_id TEXT NOT NULL REFERENCES episodes(id),
+    part INTEGER NOT NULL,
+    etag TEXT NOT NULL,
+    PRIMARY KEY (episode_id, part)
+);
+CREATE INDEX episodes_by_upload ON episodes (rig, upload_state, state);
+"#,
 ];
 
 /// PostgreSQL's migrations: the same steps as [`MIGRATIONS`], in its types (every integer
@@ -261,6 +279,22 @@ CREATE INDEX episodes_by_class_review ON episodes (part_class, review_state, sta
 DROP TRIGGER audit_is_append_only_update ON audit;
 ALTER TABLE audit ADD COLUMN hash TEXT;
 ALTER TABLE users ADD COLUMN expires_ns BIGINT;
+"#,
+    r#"
+ALTER TABLE episodes ADD COLUMN upload_state TEXT CHECK (upload_state IN ('uploaded'));
+ALTER TABLE episodes ADD COLUMN object_key TEXT;
+ALTER TABLE episodes ADD COLUMN uploaded_ns BIGINT;
+ALTER TABLE episodes ADD COLUMN upload_attempts BIGINT NOT NULL DEFAULT 0;
+ALTER TABLE episodes ADD COLUMN upload_error TEXT;
+ALTER TABLE episodes ADD COLUMN multipart_id TEXT;
+ALTER TABLE episodes ADD COLUMN local_removed_ns BIGINT;
+CREATE TABLE upload_parts (
+    episode_id TEXT NOT NULL REFERENCES episodes(id),
+    part BIGINT NOT NULL,
+    etag TEXT NOT NULL,
+    PRIMARY KEY (episode_id, part)
+);
+CREATE INDEX episodes_by_upload ON episodes (rig, upload_state, state);
 "#,
 ];
 
@@ -660,6 +694,8 @@ impl Catalog {
                  ON CONFLICT (episode_id) DO UPDATE SET summary = ?2",
                 params![id, labels.summary_json],
             )?;
+            // A rewritten file is a new object: uploaded again.
+            crate::uploads::forget_upload(tx, id)?;
             Ok(())
         })?;
         // Cheap unless the tables grew enough for new statistics to matter (PostgreSQL's

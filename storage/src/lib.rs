@@ -26,6 +26,7 @@ mod review;
 mod segments;
 mod sql;
 mod stream;
+mod uploads;
 
 pub use audit_chain::{AuditHead, AuditProblem, AuditReport, credential_digest};
 pub use catalog::{
@@ -52,6 +53,7 @@ pub use review::{
 };
 pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
 pub use stream::{FrameStream, StoredFrame, stream_frames};
+pub use uploads::{UploadCounts, UploadItem};
 
 /// The catalog's file in a data directory.
 pub fn catalog_path(data_dir: &std::path::Path) -> std::path::PathBuf {

@@ -5,10 +5,14 @@
 //!   `postgresql-15`: `initdb` once per test process into a template, then per server a
 //!   copy of it on a free loopback port, password authentication on, run as `nobody`
 //!   when the tests run as root, since PostgreSQL refuses root).
+//! - [`S3Server`]: `s3s-fs`, an S3-compatible server over a folder (crates.io), with its
+//!   access key, multipart uploads and ranged reads.
 
 mod postgres_cluster;
+mod s3;
 
 pub use postgres_cluster::Postgres;
+pub use s3::{ACCESS_KEY, S3Server, SECRET_KEY};
 
 /// A free TCP port on loopback (bound, then released for the server to take).
 pub fn free_port() -> u16 {
