@@ -24,6 +24,7 @@ mod read;
 mod recover;
 mod review;
 mod segments;
+mod source;
 mod sql;
 mod stream;
 mod uploads;
@@ -40,7 +41,7 @@ pub use episode::{
 pub use error::StorageError;
 pub use hash::hash_file;
 pub use labels::{GPS_LABEL_SCHEMA, label_channels};
-pub use preview::{FrameContact, Preview, PreviewFrame, read_preview};
+pub use preview::{FrameContact, Preview, PreviewFrame, read_preview, read_preview_from};
 pub use read::{TakeFile, read_take};
 pub use recover::{
     ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, recover_with,
@@ -52,7 +53,8 @@ pub use review::{
     ReviewError, ReviewState, ReviewStats, Role, User,
 };
 pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
-pub use stream::{FrameStream, StoredFrame, stream_frames};
+pub use source::{LocalFile, ReadAt};
+pub use stream::{FrameStream, StoredFrame, stream_frames, stream_frames_from};
 pub use uploads::{UploadCounts, UploadItem};
 
 /// The catalog's file in a data directory.

@@ -1,6 +1,7 @@
-//! What a reviewer's frame preview needs from an episode file, read once: each frame's
-//! colour image, its labels (q1, q2, p, camera frame) and its mask outlines, and the
-//! camera's intrinsics. Depth is skipped.
+//! What a reviewer's frame preview needs from an episode file, read once through its MCAP
+//! index (from a local file or the lab's store): each frame's colour image, its labels
+//! (q1, q2, p, camera frame) and its mask outlines, and the camera's intrinsics. Depth is
+//! skipped.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -12,6 +13,9 @@ use vrgps_protocol::{CameraInfo, ColourEncoding, ColourImage, Message, decode};
 
 use crate::StorageError;
 use crate::episode::{RAW_PREFIX, topics};
+use crate::source::{LocalFile, ReadAt, for_each_record, message_parts, read_chunk, read_index};
+use crate::stream::decompress_chunk;
+use mcap::records::op;
 
 /// One frame of a preview.
 #[derive(Debug, Clone, PartialEq)]
@@ -85,56 +89,75 @@ struct Parts {
 
 /// Reads the preview of the episode at `path`.
 pub fn read_preview(path: &Path) -> Result<Preview, StorageError> {
-    let bytes = std::fs::read(path).map_err(StorageError::io(path))?;
-    let unreadable =
-        |reason: String| StorageError::Unreadable { path: path.display().to_string(), reason };
+    read_preview_from(&LocalFile::open(path)?)
+}
+
+/// Reads the preview of the episode in `source` through its MCAP index: the summary, then
+/// each chunk with one ranged read (a preview never needs the file whole).
+pub fn read_preview_from(source: &dyn ReadAt) -> Result<Preview, StorageError> {
+    let name = source.name();
+    let unreadable = |reason: String| StorageError::Unreadable { path: name.clone(), reason };
     let camera_topic = format!("{RAW_PREFIX}{}", vrgps_protocol::MessageType::CameraInfo.name());
     let mut parts: BTreeMap<u64, Parts> = BTreeMap::new();
     let mut preview = Preview::default();
-    let stream = mcap::MessageStream::new(&bytes).map_err(|e| unreadable(e.to_string()))?;
-    for message in stream {
-        let m = message.map_err(|e| unreadable(e.to_string()))?;
-        let at = m.log_time;
-        let topic = m.channel.topic.as_str();
-        let bad = |e: &dyn std::fmt::Display| unreadable(format!("{topic} at {at}: {e}"));
-        match topic {
-            topics::COLOUR => {
-                let i = CompressedImage::decode(&*m.data).map_err(|e| bad(&e))?;
-                parts.entry(at).or_default().colour = Some(ColourImage {
-                    encoding: ColourEncoding::Jpeg,
-                    width: 0,
-                    height: 0,
-                    data: i.data,
-                });
+    let index = read_index(source)?;
+    let mut zstd = zstd::bulk::Decompressor::new().map_err(|e| unreadable(e.to_string()))?;
+    for at in &index.chunks {
+        let record = read_chunk(source, *at)?;
+        let chunk = decompress_chunk(&mut zstd, &record).map_err(unreadable)?;
+        let take = |opcode: u8, body: Bytes| -> Result<(), StorageError> {
+            if opcode != op::MESSAGE {
+                return Ok(());
             }
-            topics::COLOUR_RAW => {
-                let i = RawImage::decode(&*m.data).map_err(|e| bad(&e))?;
-                parts.entry(at).or_default().colour = Some(ColourImage {
-                    encoding: ColourEncoding::Rgb8,
-                    width: u16::try_from(i.width).unwrap_or(0),
-                    height: u16::try_from(i.height).unwrap_or(0),
-                    data: i.data,
-                });
-            }
-            topics::GPS_LABELS => {
-                parts.entry(at).or_default().label =
-                    Some(serde_json::from_slice(&m.data).map_err(|e| bad(&e))?);
-            }
-            topics::SEGMENT_OUTLINE => {
-                let a = ImageAnnotations::decode(&*m.data).map_err(|e| bad(&e))?;
-                parts.entry(at).or_default().outlines = a
-                    .points
-                    .iter()
-                    .map(|p| p.points.iter().map(|q| [q.x as f32, q.y as f32]).collect())
-                    .collect();
-            }
-            t if t == camera_topic => {
-                if let Ok(Message::CameraInfo(c)) = decode(Bytes::copy_from_slice(&m.data)) {
-                    preview.camera = Some(c);
+            let Some((channel, at, data)) = message_parts(&body) else {
+                return Err(unreadable("a message cut short".into()));
+            };
+            let Some(topic) = index.channels.get(&channel) else {
+                return Err(unreadable(format!("a message on unknown channel {channel}")));
+            };
+            let topic: &str = topic;
+            let bad = |e: &dyn std::fmt::Display| unreadable(format!("{topic} at {at}: {e}"));
+            match topic {
+                topics::COLOUR => {
+                    let i = CompressedImage::decode(data).map_err(|e| bad(&e))?;
+                    parts.entry(at).or_default().colour = Some(ColourImage {
+                        encoding: ColourEncoding::Jpeg,
+                        width: 0,
+                        height: 0,
+                        data: i.data,
+                    });
                 }
+                topics::COLOUR_RAW => {
+                    let i = RawImage::decode(data).map_err(|e| bad(&e))?;
+                    parts.entry(at).or_default().colour = Some(ColourImage {
+                        encoding: ColourEncoding::Rgb8,
+                        width: u16::try_from(i.width).unwrap_or(0),
+                        height: u16::try_from(i.height).unwrap_or(0),
+                        data: i.data,
+                    });
+                }
+                topics::GPS_LABELS => {
+                    parts.entry(at).or_default().label =
+                        Some(serde_json::from_slice(&data).map_err(|e| bad(&e))?);
+                }
+                topics::SEGMENT_OUTLINE => {
+                    let a = ImageAnnotations::decode(data).map_err(|e| bad(&e))?;
+                    parts.entry(at).or_default().outlines = a
+                        .points
+                        .iter()
+                        .map(|p| p.points.iter().map(|q| [q.x as f32, q.y as f32]).collect())
+                        .collect();
+                }
+                t if t == camera_topic => {
+                    if let Ok(Message::CameraInfo(c)) = decode(data) {
+                        preview.camera = Some(c);
+                    }
+                }
+                _ => {}
             }
-            _ => {}
-        }
+            Ok(())
+        };
+        for_each_record(&chunk, take, |at| unreadable(format!("a record cut short at {at}")))?;
     }
     let (w, h) = preview.camera.as_ref().map_or((0, 0), |c| (c.colour.width, c.colour.height));
     let point = |v: &serde_json::Value, k: &str| -> Option<[f64; 3]> {

@@ -22,6 +22,7 @@ use vrgps_protocol::{CameraInfo, Message, MessageType, RgbdFrame, decode};
 use crate::StorageError;
 use crate::episode::{RAW_PREFIX, topics};
 use crate::read::{FrameParts, rebuild};
+use crate::source::{ChunkAt, ReadAt, for_each_record, message_parts, read_chunk, read_index};
 
 /// How far behind the newest record a frame may still get parts: the label and
 /// segmentation channels are merged in at their frame's log time, so a frame is complete
@@ -53,11 +54,18 @@ struct Pending {
 /// The largest chunk this reader decompresses (the recorder closes chunks at 4 MB).
 const MAX_CHUNK: u64 = 1 << 30;
 
+/// Where a stream's records come from.
+enum Input {
+    /// A local file, read front to back.
+    File { file: File, reader: Box<LinearReader> },
+    /// Any [`ReadAt`], chunk by chunk through the MCAP index (one ranged read each).
+    Indexed { source: Arc<dyn ReadAt>, chunks: std::vec::IntoIter<ChunkAt> },
+}
+
 /// The frames of an episode file, in time order ([`stream_frames`]).
 pub struct FrameStream {
     path: PathBuf,
-    file: File,
-    reader: LinearReader,
+    input: Input,
     zstd: zstd::bulk::Decompressor<'static>,
     /// Topic by channel id.
     channels: HashMap<u16, Arc<str>>,
@@ -71,24 +79,42 @@ pub struct FrameStream {
 /// Streams the frames of the episode at `path`.
 pub fn stream_frames(path: &Path) -> Result<FrameStream, StorageError> {
     let file = File::open(path).map_err(StorageError::io(path))?;
-    let zstd = zstd::bulk::Decompressor::new().map_err(StorageError::io(path))?;
-    Ok(FrameStream {
-        path: path.to_owned(),
-        file,
-        reader: LinearReader::new_with_options(
-            LinearReaderOptions::default().with_emit_chunks(true),
-        ),
-        zstd,
-        channels: HashMap::new(),
-        pending: BTreeMap::new(),
-        ready: Default::default(),
-        camera: None,
-        next_index: 0,
-        done: false,
-    })
+    let reader = Box::new(LinearReader::new_with_options(
+        LinearReaderOptions::default().with_emit_chunks(true),
+    ));
+    FrameStream::new(path.to_owned(), Input::File { file, reader }, HashMap::new())
+}
+
+/// Streams the frames of the episode in `source` through its MCAP index: the summary, then
+/// each chunk with one ranged read (the same frames as [`stream_frames`] gives for the
+/// same bytes).
+pub fn stream_frames_from(source: Arc<dyn ReadAt>) -> Result<FrameStream, StorageError> {
+    let index = read_index(source.as_ref())?;
+    let name = PathBuf::from(source.name());
+    let chunks = index.chunks.into_iter();
+    FrameStream::new(name, Input::Indexed { source, chunks }, index.channels)
 }
 
 impl FrameStream {
+    fn new(
+        path: PathBuf,
+        input: Input,
+        channels: HashMap<u16, Arc<str>>,
+    ) -> Result<FrameStream, StorageError> {
+        let zstd = zstd::bulk::Decompressor::new().map_err(StorageError::io(&path))?;
+        Ok(FrameStream {
+            path,
+            input,
+            zstd,
+            channels,
+            pending: BTreeMap::new(),
+            ready: Default::default(),
+            camera: None,
+            next_index: 0,
+            done: false,
+        })
+    }
+
     /// The camera's description, once its `CameraInfo` has been read (episode files carry
     /// it before their first frame).
     pub fn camera(&self) -> Option<&CameraInfo> {
@@ -122,22 +148,33 @@ impl FrameStream {
     /// Reads on to the next chunk, channel or message record and takes it in; `false` at
     /// the end of the file.
     fn advance(&mut self) -> Result<bool, StorageError> {
+        let (file, reader) = match &mut self.input {
+            Input::File { file, reader } => (file, reader),
+            Input::Indexed { source, chunks } => {
+                let Some(at) = chunks.next() else { return Ok(false) };
+                let record = read_chunk(source.as_ref(), at)?;
+                let chunk = decompress_chunk(&mut self.zstd, &record)
+                    .map_err(|reason| unreadable(&self.path, reason))?;
+                self.take_chunk(&chunk)?;
+                return Ok(true);
+            }
+        };
         loop {
-            let event = match self.reader.next_event() {
+            let event = match reader.next_event() {
                 None => return Ok(false),
                 Some(e) => e.map_err(|e| unreadable(&self.path, e.to_string()))?,
             };
             let (opcode, body) = match event {
                 LinearReadEvent::ReadRequest(need) => {
-                    let buf = self.reader.insert(need);
+                    let buf = reader.insert(need);
                     let read = loop {
-                        match self.file.read(buf) {
+                        match file.read(buf) {
                             Ok(n) => break n,
                             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                             Err(e) => return Err(StorageError::io(&self.path)(e)),
                         }
                     };
-                    self.reader.notify_read(read);
+                    reader.notify_read(read);
                     continue;
                 }
                 LinearReadEvent::Record { opcode: op::CHUNK, data } => {
@@ -161,20 +198,12 @@ impl FrameStream {
 
     /// Takes in the records of a decompressed chunk.
     fn take_chunk(&mut self, chunk: &Bytes) -> Result<(), StorageError> {
-        let mut at = 0usize;
-        while at < chunk.len() {
-            let len = chunk
-                .get(at + 1..at + 9)
-                .map(|b| u64::from_le_bytes(b.try_into().unwrap_or_default()))
-                .and_then(|len| usize::try_from(len).ok());
-            let end = len.and_then(|len| (at + 9).checked_add(len)).filter(|e| *e <= chunk.len());
-            let Some(end) = end else {
-                return Err(self.unreadable(format!("a record cut short at {at} in a chunk")));
-            };
-            self.take_record(chunk[at], chunk.slice(at + 9..end))?;
-            at = end;
-        }
-        Ok(())
+        let path = self.path.clone();
+        for_each_record(
+            chunk,
+            |opcode, body| self.take_record(opcode, body),
+            |at| unreadable(&path, format!("a record cut short at {at} in a chunk")),
+        )
     }
 
     /// Takes in a channel (its topic) or a message (its part of a frame).
@@ -189,15 +218,15 @@ impl FrameStream {
             },
             // A message: channel (2 bytes), sequence (4), log time (8), publish time (8),
             // then its data.
-            op::MESSAGE if body.len() >= 22 => {
-                let channel = u16::from_le_bytes([body[0], body[1]]);
-                let at = u64::from_le_bytes(body[6..14].try_into().unwrap_or_default());
+            op::MESSAGE => {
+                let Some((channel, at, data)) = message_parts(&body) else {
+                    return Err(self.unreadable("a message cut short".into()));
+                };
                 let Some(topic) = self.channels.get(&channel).cloned() else {
                     return Err(self.unreadable(format!("a message on unknown channel {channel}")));
                 };
-                self.take(&topic, at, body.slice(22..))
+                self.take(&topic, at, data)
             }
-            op::MESSAGE => Err(self.unreadable("a message cut short".into())),
             _ => Ok(()),
         }
     }
@@ -258,7 +287,7 @@ fn unreadable(path: &Path, reason: String) -> StorageError {
 }
 
 /// A chunk record's records, decompressed whole into a buffer of their own.
-fn decompress_chunk(
+pub(crate) fn decompress_chunk(
     zstd: &mut zstd::bulk::Decompressor<'static>,
     record: &[u8],
 ) -> Result<Bytes, String> {
@@ -280,6 +309,10 @@ fn decompress_chunk(
     };
     if chunk.len() != size {
         return Err(format!("a chunk of {} bytes, not {size}", chunk.len()));
+    }
+    // 0: no CRC written (MCAP's convention).
+    if header.uncompressed_crc != 0 && crc32fast::hash(&chunk) != header.uncompressed_crc {
+        return Err("a chunk whose CRC does not match".into());
     }
     Ok(chunk)
 }
