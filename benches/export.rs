@@ -52,7 +52,7 @@ fn run(data: &Path, out: &Path, label: &str) {
     let started = Instant::now();
     let report = vrgps_export::export(
         &vrgps_storage::CatalogLocation::in_data_dir(data),
-        data,
+        &vrgps_export::LocalFiles(data),
         out,
         &options,
         &mut |_| {},

@@ -946,6 +946,52 @@ fn audit(command: AuditCommand) -> anyhow::Result<bool> {
     }
 }
 
+/// Where `vrgps export` reads episodes: the data directory, and for what is not there (a
+/// hub, or a rig that removed its uploaded copies) the lab's store, chunk by chunk.
+struct EpisodeFiles {
+    data_dir: PathBuf,
+    store: Option<(vrgps_store::EpisodeStore, tokio::runtime::Runtime)>,
+}
+
+impl EpisodeFiles {
+    fn new(config: &Config) -> anyhow::Result<EpisodeFiles> {
+        let store = match vrgps_store::EpisodeStore::open(&config.store)? {
+            Some(store) => {
+                let runtime = tokio::runtime::Builder::new_multi_thread()
+                    .worker_threads(2)
+                    .enable_all()
+                    .build()
+                    .context("starting the store's runtime")?;
+                Some((store, runtime))
+            }
+            None => None,
+        };
+        Ok(EpisodeFiles { data_dir: config.data_dir.clone(), store })
+    }
+}
+
+impl vrgps_export::EpisodeFiles for EpisodeFiles {
+    fn open(
+        &self,
+        episode: &vrgps_export::SourceEpisode,
+    ) -> Result<vrgps_storage::FrameStream, vrgps_export::ExportError> {
+        let local = self.data_dir.join(&episode.file_path);
+        match &self.store {
+            Some((store, runtime)) if !local.is_file() => {
+                let key = store.key(&episode.file_path);
+                let remote =
+                    vrgps_store::RemoteEpisode::open(store, &key, runtime.handle().clone())
+                        .map_err(|e| vrgps_export::ExportError::Episode {
+                            episode: episode.id.clone(),
+                            reason: e.to_string(),
+                        })?;
+                Ok(vrgps_storage::stream_frames_from(std::sync::Arc::new(remote))?)
+            }
+            _ => Ok(vrgps_storage::stream_frames(&local)?),
+        }
+    }
+}
+
 fn export(args: ExportArgs) -> anyhow::Result<()> {
     let overrides =
         vrgps_server::Overrides { data_dir: args.data_dir.clone(), ..Default::default() };
@@ -999,7 +1045,8 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let catalog = config.catalog_location()?;
-    let report = vrgps_export::export(&catalog, &config.data_dir, &args.out, &options, &mut |p| {
+    let files = EpisodeFiles::new(&config)?;
+    let report = vrgps_export::export(&catalog, &files, &args.out, &options, &mut |p| {
         bar.set_length(p.frames_total);
         bar.set_position(p.frames_done);
         bar.set_message(format!(

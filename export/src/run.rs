@@ -6,12 +6,12 @@
 //! the end, before the manifest: a sync per shard stalled the other shard's writes.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
 
 use serde::{Deserialize, Serialize};
-use vrgps_storage::{Catalog, CatalogLocation, EpisodeSort, stream_frames};
+use vrgps_storage::{Catalog, CatalogLocation, EpisodeSort, FrameStream, stream_frames};
 
 use crate::ExportError;
 use crate::files::{ShardRecord, ShardWriter, remove_any, sync_shard, verify_shard, write_atomic};
@@ -166,12 +166,27 @@ pub fn source_episodes(
     Ok(out)
 }
 
-/// Exports the episodes that `options` selects from the catalog at `catalog` (their files
-/// under `data_dir`) into `out`, resuming an interrupted export of the same plan there;
+/// Where an export reads episodes' frames: the data directory, the lab's store, or both.
+pub trait EpisodeFiles: Sync {
+    /// The frames of `episode`.
+    fn open(&self, episode: &SourceEpisode) -> Result<FrameStream, ExportError>;
+}
+
+/// Episode files in a data directory.
+pub struct LocalFiles<'a>(pub &'a Path);
+
+impl EpisodeFiles for LocalFiles<'_> {
+    fn open(&self, episode: &SourceEpisode) -> Result<FrameStream, ExportError> {
+        Ok(stream_frames(&self.0.join(&episode.file_path))?)
+    }
+}
+
+/// Exports the episodes that `options` selects from the catalog at `catalog` (their frames
+/// from `files`) into `out`, resuming an interrupted export of the same plan there;
 /// `progress` is called after every frame.
 pub fn export(
     catalog: &CatalogLocation,
-    data_dir: &Path,
+    files: &dyn EpisodeFiles,
     out: &Path,
     options: &ExportOptions,
     progress: &mut (dyn FnMut(&Progress) + Send),
@@ -246,7 +261,7 @@ pub fn export(
                     let Some(&i) = todo.get(k).filter(|_| !stop) else { return };
                     let shard = &plan.shards[i];
                     let result = make_shard(
-                        data_dir, out, folder, &plan, shard, options, workers, &reporter, &rays,
+                        files, out, folder, &plan, shard, options, workers, &reporter, &rays,
                     );
                     let fail = |e: ExportError| {
                         if let Ok(mut f) = failure.lock() {
@@ -345,7 +360,7 @@ type Made = (u64, Arc<EpisodeContext>, Result<Sample, Skip>);
 
 #[allow(clippy::too_many_arguments)]
 fn make_shard(
-    data_dir: &Path,
+    files: &dyn EpisodeFiles,
     out: &Path,
     folder: bool,
     plan: &Plan,
@@ -368,7 +383,7 @@ fn make_shard(
     }
     let jobs_rx = Arc::new(Mutex::new(jobs_rx));
     std::thread::scope(|scope| -> Result<(), ExportError> {
-        let reader = scope.spawn(|| read_shard(data_dir, plan, shard, rays, jobs_tx, tickets_rx));
+        let reader = scope.spawn(|| read_shard(files, plan, shard, rays, jobs_tx, tickets_rx));
         for _ in 0..workers {
             let (rx, tx) = (Arc::clone(&jobs_rx), made_tx.clone());
             scope.spawn(move || work(&rx, &tx, options));
@@ -417,7 +432,7 @@ fn make_shard(
 
 /// The reader: every frame of the shard's episodes, in order, as jobs.
 fn read_shard(
-    data_dir: &Path,
+    files: &dyn EpisodeFiles,
     plan: &Plan,
     shard: &PlannedShard,
     rays: &RayCache,
@@ -427,8 +442,7 @@ fn read_shard(
     let mut seq = 0u64;
     for i in &shard.episodes {
         let (episode, split) = &plan.episodes[*i];
-        let path: PathBuf = data_dir.join(&episode.file_path);
-        let mut frames = stream_frames(&path)?;
+        let mut frames = files.open(episode)?;
         let mut ctx: Option<Arc<EpisodeContext>> = None;
         while let Some(frame) = frames.next() {
             let frame = frame?;

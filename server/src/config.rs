@@ -39,6 +39,46 @@ pub struct Config {
     pub rigs: BTreeMap<String, RigConfig>,
     /// `[catalog]`: where the catalog is.
     pub catalog: CatalogConfig,
+    /// What this server does in a lab.
+    pub role: ServerRole,
+    /// `[store]`: where finished episodes go beyond this machine.
+    pub store: vrgps_store::StoreSettings,
+}
+
+/// What a server does (`role`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ServerRole {
+    /// Everything on one machine: ingest, record, label, review, export (the default).
+    #[default]
+    Laptop,
+    /// A rig's server in a lab: ingest, record, label and upload to `[store]`; review is at
+    /// the hub.
+    Rig,
+    /// A lab's hub: the review page and API and exports over the shared catalog and store;
+    /// no rig sends to it.
+    Hub,
+}
+
+impl ServerRole {
+    /// Its name in the configuration.
+    pub fn name(self) -> &'static str {
+        match self {
+            ServerRole::Laptop => "laptop",
+            ServerRole::Rig => "rig",
+            ServerRole::Hub => "hub",
+        }
+    }
+
+    /// Whether rigs send to it (it records and labels).
+    pub fn records(self) -> bool {
+        self != ServerRole::Hub
+    }
+
+    /// Whether it serves the review page and API.
+    pub fn reviews(self) -> bool {
+        self != ServerRole::Rig
+    }
 }
 
 /// `[catalog]`.
@@ -275,7 +315,9 @@ impl Overrides {
 
 /// The configuration's top-level keys; only `VRGPS_<KEY>...` variables are read, so other
 /// `VRGPS_` variables (`VRGPS_LOG`, `VRGPS_CONFIG`) do not trip the unknown-key check.
-const TOP_LEVEL_KEYS: [&str; 10] = [
+const TOP_LEVEL_KEYS: [&str; 12] = [
+    "role",
+    "store",
     "data_dir",
     "http",
     "zenoh",
@@ -309,7 +351,12 @@ impl Config {
             TOP_LEVEL_KEYS.iter().any(|k| first.eq_ignore_ascii_case(k))
         });
         let figment = overrides.apply(figment.merge(env));
-        let config: Config = figment.extract().map_err(|e| ServerError::Config(e.to_string()))?;
+        let mut config: Config =
+            figment.extract().map_err(|e| ServerError::Config(e.to_string()))?;
+        if config.role == ServerRole::Hub {
+            // No rig sends to a hub: the embedded rig (and any other) is not served.
+            config.rigs.clear();
+        }
         config.validate()?;
         Ok(config)
     }
@@ -352,6 +399,20 @@ impl Config {
     }
 
     fn validate(&self) -> Result<(), ServerError> {
+        if self.role != ServerRole::Laptop {
+            if self.catalog.url.is_empty() {
+                return Err(ServerError::Config(format!(
+                    "role = \"{}\" shares the lab's catalog: set [catalog] url = \"postgres://…\"",
+                    self.role.name()
+                )));
+            }
+            if self.store.url.is_empty() {
+                return Err(ServerError::Config(format!(
+                    "role = \"{}\" shares the lab's episode store: set [store] url = \"s3://…\"",
+                    self.role.name()
+                )));
+            }
+        }
         let url = &self.catalog.url;
         if !url.is_empty() && !url.starts_with("postgres://") && !url.starts_with("postgresql://") {
             return Err(ServerError::Config(format!(

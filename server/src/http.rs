@@ -165,9 +165,17 @@ pub async fn json_errors(
 /// The whole router.
 pub fn app(state: AppState) -> Router {
     let body_limit = state.config.http.max_body_bytes;
-    Router::new()
-        .route("/", get(page))
-        .route("/index.html", get(page))
+    let reviews = state.config.role.reviews();
+    let router = if reviews {
+        Router::new()
+            .route("/", get(page))
+            .route("/index.html", get(page))
+            .merge(crate::review::router().with_state(state.review.clone()))
+    } else {
+        // A rig server in a lab: review is the hub's.
+        Router::new().route("/", get(rig_page)).route("/api/v1/episodes", get(rig_page))
+    };
+    router
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
         .route("/api/v1/rigs", get(rigs))
@@ -178,11 +186,17 @@ pub fn app(state: AppState) -> Router {
                 no_plain_websocket_from_the_network,
             )),
         )
-        .merge(crate::review::router().with_state(state.review.clone()))
         .fallback(|| async { ApiError::not_found("no such route") })
         .layer(axum::middleware::from_fn(json_errors))
         .layer(DefaultBodyLimit::max(body_limit))
         .with_state(state)
+}
+
+/// What a rig server answers where a laptop serves the review page.
+async fn rig_page() -> ApiError {
+    ApiError::not_found(
+        "this is a rig server (role = \"rig\"): its takes are reviewed on the lab's hub",
+    )
 }
 
 /// The review page: one self-contained file, served as is (no install step).

@@ -77,6 +77,9 @@ pub enum ServerError {
     /// The catalog or episode storage could not be opened.
     #[error("storage: {0}")]
     Storage(#[from] vrgps_storage::StorageError),
+    /// The episode store (`[store]`) cannot be used.
+    #[error("{0}")]
+    Store(#[from] vrgps_store::StoreError),
 }
 
 /// What every handler shares.
@@ -101,6 +104,8 @@ pub struct AppState {
     pub metrics_token: Option<String>,
     /// HTTPS, when `[http.tls]` asks for it.
     pub http_tls: Option<tls::HttpTls>,
+    /// The lab's episode store, when `[store]` names one.
+    pub store: Option<vrgps_store::EpisodeStore>,
 }
 
 /// A bound, not yet serving server.
@@ -110,6 +115,8 @@ pub struct Server {
     pipeline_rx: mpsc::Receiver<Ingested>,
     recorder: recorder::Recorder,
     writer: std::thread::JoinHandle<()>,
+    /// The uploader's catalog connection, when this server uploads.
+    upload_catalog: Option<vrgps_storage::Catalog>,
 }
 
 impl Server {
@@ -121,15 +128,29 @@ impl Server {
         // runs off the async threads (a PostgreSQL catalog's client blocks).
         let outbox = Arc::new(outbox::HeadsetOutbox::default());
         let location = config.catalog_location()?;
-        tracing::info!("catalog: {}", location.describe());
-        let (recorder, writer, review) = {
+        tracing::info!(role = config.role.name(), "catalog: {}", location.describe());
+        // A store that cannot be used is one clear error now, not a failure per upload.
+        let store = vrgps_store::EpisodeStore::open(&config.store)?;
+        if let Some(store) = &store {
+            let probe = format!("{}-{}", config.role.name(), std::process::id());
+            store.check(&probe).await?;
+            tracing::info!("episode store: {}", store.url());
+        }
+        let runtime = tokio::runtime::Handle::current();
+        let (recorder, writer, review, upload_catalog) = {
             let config = config.clone();
             let outbox = outbox.clone();
+            let store = store.clone();
             tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
-                let review = review::Review::connect(&location, &config.data_dir)?;
+                let review = review::Review::connect(&location, &config.data_dir)?
+                    .with_store(store.clone(), runtime);
                 check_audit(&review);
                 let (recorder, writer) = recorder::Recorder::start(&config, &location, outbox)?;
-                Ok((recorder, writer, review))
+                let upload_catalog = match (&store, config.role.records()) {
+                    (Some(_), true) => Some(vrgps_storage::Catalog::connect(&location)?),
+                    _ => None,
+                };
+                Ok((recorder, writer, review, upload_catalog))
             })
             .await
             .map_err(|e| ServerError::Config(format!("start-up task: {e}")))??
@@ -164,12 +185,13 @@ impl Server {
             review: Arc::new(review),
             metrics_token,
             http_tls,
+            store,
         };
         if let Some(t) = &state.http_tls {
             tracing::info!("https certificate SHA-256 fingerprint {}", t.fingerprint);
         }
         state.review.count_failures_in(state.ingest.metrics().auth_failures.clone());
-        Ok(Server { state, listener, pipeline_rx, recorder, writer })
+        Ok(Server { state, listener, pipeline_rx, recorder, writer, upload_catalog })
     }
 
     /// The bound HTTP address (useful with port 0).
@@ -188,8 +210,20 @@ impl Server {
         self,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServerError> {
-        let Server { state, listener, pipeline_rx, recorder, writer } = self;
+        let Server { state, listener, pipeline_rx, recorder, writer, upload_catalog } = self;
         let cancel = state.shutdown.clone();
+        if let (Some(store), Some(catalog)) = (state.store.clone(), upload_catalog) {
+            let uploader = vrgps_store::Uploader {
+                store,
+                catalog: Arc::new(std::sync::Mutex::new(catalog)),
+                data_dir: state.config.data_dir.clone(),
+                rigs: state.config.rigs.keys().cloned().collect(),
+                labelled_only: state.config.labels.enabled,
+                observer: state.ingest.metrics().clone(),
+                poll: Duration::from_secs(1),
+            };
+            tokio::spawn(uploader.run(cancel.clone().cancelled_owned()));
+        }
         let queue = state.config.ingest.zenoh_queue;
         let mut intake = JoinSet::new();
         for key in vrgps_transport::ingest_wildcards() {

@@ -95,6 +95,35 @@ pub struct Metrics {
     pub websocket_connections: Family<RigLabels, Gauge>,
     /// `vrgps_auth_failures_total`: wrong, unknown or missing tokens, by surface.
     pub auth_failures: Family<SurfaceLabels, Counter>,
+    /// `vrgps_uploads_total`: episodes uploaded to the store and verified.
+    pub uploads: Counter,
+    /// `vrgps_upload_failures_total`: upload attempts that failed (each tried again).
+    pub upload_failures: Counter,
+    /// `vrgps_upload_bytes_total`: bytes of parts the store confirmed.
+    pub upload_bytes: Counter,
+    /// `vrgps_upload_pending_episodes`: this server's finished episodes not uploaded yet.
+    pub upload_pending: Gauge,
+    /// `vrgps_uploaded_episodes`: this server's episodes whose upload is confirmed.
+    pub uploaded: Gauge,
+    /// `vrgps_upload_seconds`: an episode's upload, read-back included.
+    pub upload_seconds: Histogram,
+}
+
+impl vrgps_store::UploadObserver for Metrics {
+    fn uploaded(&self, _bytes: u64, seconds: f64) {
+        self.uploads.inc();
+        self.upload_seconds.observe(seconds);
+    }
+    fn part(&self, bytes: u64) {
+        self.upload_bytes.inc_by(bytes);
+    }
+    fn failed(&self) {
+        self.upload_failures.inc();
+    }
+    fn queue(&self, pending: u64, uploaded: u64) {
+        self.upload_pending.set(i64::try_from(pending).unwrap_or(i64::MAX));
+        self.uploaded.set(i64::try_from(uploaded).unwrap_or(i64::MAX));
+    }
 }
 
 /// Where an authentication failed: `api` (the review API), `websocket` (a headset's rig
@@ -128,6 +157,13 @@ impl Metrics {
             last_seen_age: Family::default(),
             websocket_connections: Family::default(),
             auth_failures: Family::default(),
+            uploads: Counter::default(),
+            upload_failures: Counter::default(),
+            upload_bytes: Counter::default(),
+            upload_pending: Gauge::default(),
+            uploaded: Gauge::default(),
+            // 0.1 s to about 7 min.
+            upload_seconds: Histogram::new(exponential_buckets(0.1, 2.0, 12)),
             registry: Registry::default(),
         };
         registry.register("messages_received", "Messages accepted by intake", m.received.clone());
@@ -177,6 +213,36 @@ impl Metrics {
             "auth_failures",
             "Failed authentications (a wrong, unknown or missing token), by surface",
             m.auth_failures.clone(),
+        );
+        registry.register(
+            "uploads",
+            "Episodes uploaded to the store and verified",
+            m.uploads.clone(),
+        );
+        registry.register(
+            "upload_failures",
+            "Upload attempts that failed (each is tried again)",
+            m.upload_failures.clone(),
+        );
+        registry.register(
+            "upload_bytes",
+            "Bytes of upload parts the store confirmed",
+            m.upload_bytes.clone(),
+        );
+        registry.register(
+            "upload_pending_episodes",
+            "This server's finished episodes not uploaded yet",
+            m.upload_pending.clone(),
+        );
+        registry.register(
+            "uploaded_episodes",
+            "This server's episodes whose upload is confirmed",
+            m.uploaded.clone(),
+        );
+        registry.register(
+            "upload_seconds",
+            "An episode's upload, its read-back check included",
+            m.upload_seconds.clone(),
         );
         Metrics { registry, ..m }
     }

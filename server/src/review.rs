@@ -135,6 +135,9 @@ pub struct Review {
     failure_counter: std::sync::OnceLock<Family<SurfaceLabels, Counter>>,
     /// The previews of the episodes looked at last, newest last.
     previews: Mutex<Vec<(String, Arc<Preview>)>>,
+    /// The lab's store, for episodes whose file is not on this machine (a hub), and the
+    /// runtime its reads run on.
+    store: Option<(vrgps_store::EpisodeStore, tokio::runtime::Handle)>,
 }
 
 /// Episodes whose previews are kept in memory (a 30 s take's JPEG frames are ~45 MB).
@@ -161,7 +164,19 @@ impl Review {
             failures: Mutex::new(HashMap::new()),
             failure_counter: std::sync::OnceLock::new(),
             previews: Mutex::new(Vec::new()),
+            store: None,
         })
+    }
+
+    /// Reads episodes that are not in the data directory from `store` (with ranged reads
+    /// on `runtime`).
+    pub fn with_store(
+        mut self,
+        store: Option<vrgps_store::EpisodeStore>,
+        runtime: tokio::runtime::Handle,
+    ) -> Review {
+        self.store = store.map(|s| (s, runtime));
+        self
     }
 
     /// Checks the audit log against the catalog (at start-up and by `vrgps audit verify`).
@@ -232,12 +247,12 @@ impl Review {
         }
         let me = self.clone();
         let key = id.clone();
-        let file = self
+        let (file, object_key) = self
             .with_catalog(move |c| {
                 let row = c
                     .episode(&id)?
                     .ok_or_else(|| ApiError::not_found(format!("no episode {id}")))?;
-                Ok(row.file_path)
+                Ok((row.file_path, c.object_key(&id)?))
             })
             .await?;
         // Catalog paths are relative and stay inside the data directory.
@@ -250,10 +265,24 @@ impl Review {
             )));
         }
         let path = self.data_dir.join(relative);
-        let preview = tokio::task::spawn_blocking(move || vrgps_storage::read_preview(&path))
-            .await
-            .map_err(|e| ApiError::internal(format!("preview task: {e}")))?
-            .map_err(|e| ApiError::not_found(format!("episode file: {e}")))?;
+        let remote = self.store.clone();
+        let preview = tokio::task::spawn_blocking(move || match (remote, object_key) {
+            // Not on this machine (a hub): from the store, chunk by chunk.
+            (Some((store, runtime)), Some(key)) if !path.is_file() => {
+                let source =
+                    vrgps_store::RemoteEpisode::open(&store, &key, runtime).map_err(|e| {
+                        vrgps_storage::StorageError::Unreadable {
+                            path: key.clone(),
+                            reason: e.to_string(),
+                        }
+                    })?;
+                vrgps_storage::read_preview_from(&source)
+            }
+            _ => vrgps_storage::read_preview(&path),
+        })
+        .await
+        .map_err(|e| ApiError::internal(format!("preview task: {e}")))?
+        .map_err(|e| ApiError::not_found(format!("episode file: {e}")))?;
         let preview = Arc::new(preview);
         if let Ok(mut c) = me.previews.lock() {
             c.retain(|(i, _)| *i != key);
