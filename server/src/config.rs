@@ -356,6 +356,15 @@ impl Config {
         if config.role == ServerRole::Hub {
             // No rig sends to a hub: the embedded rig (and any other) is not served.
             config.rigs.clear();
+        } else if config.role == ServerRole::Rig {
+            // The embedded development rig (its token is in this file, public) is a
+            // laptop's: a lab's rig server serves only the rigs its own file names.
+            let embedded: Config = Figment::from(Toml::string(DEFAULT_CONFIG))
+                .extract()
+                .map_err(|e| ServerError::Config(e.to_string()))?;
+            config
+                .rigs
+                .retain(|id, rig| embedded.rigs.get(id).is_none_or(|e| e.token != rig.token));
         }
         config.validate()?;
         Ok(config)
@@ -412,6 +421,11 @@ impl Config {
                     self.role.name()
                 )));
             }
+        }
+        if self.role == ServerRole::Rig && self.rigs.is_empty() {
+            return Err(ServerError::Config(
+                "role = \"rig\" serves at least one rig: add [rigs.<id>] with its token".into(),
+            ));
         }
         let url = &self.catalog.url;
         if !url.is_empty() && !url.starts_with("postgres://") && !url.starts_with("postgresql://") {

@@ -218,6 +218,8 @@ async fn page() -> impl IntoResponse {
 #[derive(Serialize)]
 struct Health {
     status: &'static str,
+    /// `laptop`, `rig` or `hub`.
+    role: &'static str,
     version: &'static str,
     protocol_version: u16,
     /// The HTTPS certificate's SHA-256 fingerprint (what clients pin), or null without TLS.
@@ -227,6 +229,7 @@ struct Health {
 async fn healthz(State(state): State<AppState>) -> Json<Health> {
     Json(Health {
         status: "ok",
+        role: state.config.role.name(),
         version: env!("CARGO_PKG_VERSION"),
         protocol_version: vrgps_protocol::PROTOCOL_VERSION,
         tls_fingerprint_sha256: state.http_tls.as_ref().map(|t| t.fingerprint.clone()),

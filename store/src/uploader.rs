@@ -86,10 +86,7 @@ impl Uploader {
             let rigs = self.rigs.clone();
             let labelled_only = self.labelled_only;
             let queue = self.catalog(move |c| c.upload_queue(&rigs, labelled_only, 64)).await;
-            let rigs = self.rigs.clone();
-            if let Ok(counts) = self.catalog(move |c| c.upload_counts(&rigs)).await {
-                self.observer.queue(counts.pending, counts.uploaded);
-            }
+            self.report_counts().await;
             let queue = match queue {
                 Ok(q) => q,
                 Err(e) => {
@@ -138,10 +135,19 @@ impl Uploader {
                     }
                 }
             }
+            self.report_counts().await;
             tokio::select! {
                 () = tokio::time::sleep(self.poll) => {}
                 () = &mut shutdown => return,
             }
+        }
+    }
+
+    /// Tells the observer how many episodes wait and how many are uploaded.
+    async fn report_counts(&self) {
+        let rigs = self.rigs.clone();
+        if let Ok(counts) = self.catalog(move |c| c.upload_counts(&rigs)).await {
+            self.observer.queue(counts.pending, counts.uploaded);
         }
     }
 

@@ -1,0 +1,345 @@
+//! A lab deployment end to end (issue 26): one PostgreSQL catalog, one S3-compatible store
+//! (`s3s-fs`), three rig servers (`role = "rig"`, each with its own data folder, ports and
+//! simulated rig) and one hub (`role = "hub"`). Every take appears once in the hub's
+//! review API, its object has the catalog's SHA-256, the hub shows previews from the
+//! store, and an export from the hub is byte-identical to an export of the same episodes
+//! from a single SQLite laptop.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use common::RunningServer;
+use sha2::{Digest, Sha256};
+use vrgps_testkit::{ACCESS_KEY, Postgres, S3Server, SECRET_KEY};
+
+const BUCKET: &str = "episodes";
+const RIGS: [&str; 3] = ["rig-a", "rig-b", "rig-c"];
+const TAKES: usize = 2;
+
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+/// The environment every lab process gets: the catalog's password, the store's key.
+fn lab_env(pg: &Postgres) -> Vec<(String, String)> {
+    vec![
+        ("VRGPS_CATALOG_PASSWORD".into(), pg.password().into()),
+        ("AWS_ACCESS_KEY_ID".into(), ACCESS_KEY.into()),
+        ("AWS_SECRET_ACCESS_KEY".into(), SECRET_KEY.into()),
+    ]
+}
+
+/// `env K=V … ` as a wrapper for [`RunningServer::start_wrapped`].
+fn env_wrapper(env: &[(String, String)]) -> Vec<String> {
+    std::iter::once("env".to_owned()).chain(env.iter().map(|(k, v)| format!("{k}={v}"))).collect()
+}
+
+/// A server configuration file for `role` in this lab.
+fn lab_config(
+    dir: &Path,
+    name: &str,
+    role: &str,
+    pg: &Postgres,
+    s3: &S3Server,
+    rig: Option<&str>,
+) -> PathBuf {
+    let mut text = format!(
+        "role = \"{role}\"\n\n[catalog]\nurl = \"{}\"\n\n[store]\nurl = \"s3://{BUCKET}/lab\"\nendpoint = \"{}\"\n",
+        pg.url(),
+        s3.endpoint()
+    );
+    if let Some(rig) = rig {
+        text.push_str(&format!("\n[rigs.{rig}]\ntoken = \"{rig}-lab-token\"\n"));
+    }
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).expect("config");
+    path
+}
+
+fn start(env: &[(String, String)], dir: &Path, config: &Path) -> RunningServer {
+    let wrapper = env_wrapper(env);
+    let wrapper: Vec<&str> = wrapper.iter().map(String::as_str).collect();
+    let data_dir = tempfile::tempdir_in(dir).expect("tempdir");
+    let data = data_dir.path().join("data");
+    let zenoh_port = common::free_port();
+    let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
+    RunningServer::start_wrapped(
+        &wrapper,
+        data_dir,
+        &data,
+        ("127.0.0.1:0", &endpoint, zenoh_port),
+        &[OsStr::new("--config"), config.as_os_str()],
+    )
+}
+
+fn vrgps(env: &[(String, String)]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_vrgps"));
+    c.env("VRGPS_LOG", "warn");
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c
+}
+
+/// Every file under `dir` (but `.progress`) with its bytes.
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_owned()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("read dir").map(|e| e.expect("entry")) {
+            let path = e.path();
+            if e.file_name() == ".progress" {
+                continue;
+            }
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                let rel = path.strip_prefix(dir).expect("inside").display().to_string();
+                out.insert(rel, std::fs::read(&path).expect("read"));
+            }
+        }
+    }
+    out
+}
+
+/// The catalog's episodes: (id, file path, SHA-256, uploaded object key).
+fn catalogued(pg: &Postgres) -> Vec<(String, String, String, Option<String>)> {
+    let mut c = pg.connect().expect("connect");
+    c.query("SELECT id, file_path, sha256, object_key FROM episodes ORDER BY id", &[])
+        .expect("query")
+        .iter()
+        .map(|r| (r.get(0), r.get(1), r.get::<_, Option<String>>(2).unwrap_or_default(), r.get(3)))
+        .collect()
+}
+
+fn uploaded(pg: &Postgres) -> usize {
+    catalogued(pg).iter().filter(|e| e.3.is_some()).count()
+}
+
+#[test]
+fn three_rigs_one_catalog_one_store_one_hub() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let pg = Postgres::start();
+    let s3 = S3Server::start(BUCKET);
+    let env = lab_env(&pg);
+    let hub_config = lab_config(dir.path(), "hub", "hub", &pg, &s3, None);
+    let mut rigs = Vec::new();
+    for rig in RIGS {
+        let config = lab_config(dir.path(), rig, "rig", &pg, &s3, Some(rig));
+        rigs.push((rig, start(&env, dir.path(), &config)));
+    }
+    let hub = start(&env, dir.path(), &hub_config);
+    let (_, health) = hub.get("/healthz");
+    assert!(health.contains("\"role\":\"hub\""), "{health}");
+    // A rig server does not review.
+    let (status, body) = rigs[0].1.get("/api/v1/episodes");
+    assert_eq!(status, 404, "{body}");
+    assert!(body.contains("hub"), "{body}");
+
+    // Each rig records its takes, at the same time.
+    let sims: Vec<_> = rigs
+        .iter()
+        .enumerate()
+        .map(|(i, (rig, server))| {
+            vrgps(&[])
+                .args(["simulate", "--fast", "--width", "212", "--height", "120"])
+                .args(["--takes", &TAKES.to_string(), "--seed", &(31 + i).to_string()])
+                .args(["--rig", rig, "--token", &format!("{rig}-lab-token")])
+                .arg("--server")
+                .arg(server.http.to_string())
+                .arg("--zenoh-connect")
+                .arg(format!("tcp/127.0.0.1:{}", server.zenoh_port))
+                .spawn()
+                .expect("simulate")
+        })
+        .collect();
+    for mut sim in sims {
+        assert!(sim.wait().expect("simulate").success());
+    }
+    // Recorded, labelled and uploaded by each rig's server.
+    let want = RIGS.len() * TAKES;
+    let deadline = Instant::now() + Duration::from_secs(300);
+    while uploaded(&pg) < want && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    let rows = catalogued(&pg);
+    assert_eq!(
+        uploaded(&pg),
+        want,
+        "{rows:?}\n{}",
+        rigs.iter().map(|r| r.1.log()).collect::<String>()
+    );
+    for (id, file, sha, key) in &rows {
+        let key = key.as_deref().expect("uploaded");
+        assert_eq!(key, format!("lab/{file}"), "{id}");
+        let object = std::fs::read(s3.object_file(BUCKET, key)).expect("object");
+        assert_eq!(&hex(&Sha256::digest(&object)), sha, "{id}: the object has the catalog's hash");
+    }
+    assert_eq!(s3.objects(BUCKET).len(), want, "one object per take: {:?}", s3.objects(BUCKET));
+    for (rig, server) in &rigs {
+        let (_, metrics) = server.get("/metrics");
+        assert_eq!(common::metric(&metrics, "vrgps_uploaded_episodes "), TAKES as f64, "{rig}");
+        assert_eq!(common::metric(&metrics, "vrgps_upload_pending_episodes "), 0.0, "{rig}");
+    }
+
+    // The hub lists every take exactly once and shows its frames from the store.
+    let o = vrgps(&env)
+        .args(["user", "add", "rob", "--role", "reviewer", "--config"])
+        .arg(&hub_config)
+        .output()
+        .expect("user add");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let token = String::from_utf8_lossy(&o.stdout).trim().to_owned();
+    let (status, _, body) =
+        common::request(hub.http, "GET", "/api/v1/episodes?limit=500", &token, &[], "");
+    assert_eq!(status, 200);
+    let page: serde_json::Value = serde_json::from_slice(&body).expect("json");
+    let mut listed: Vec<String> = page["episodes"]
+        .as_array()
+        .expect("episodes")
+        .iter()
+        .map(|e| e["id"].as_str().expect("id").to_owned())
+        .collect();
+    listed.sort();
+    let ids: Vec<String> = rows.iter().map(|r| r.0.clone()).collect();
+    assert_eq!(listed, ids, "each take once");
+    for rig in RIGS {
+        assert_eq!(listed.iter().filter(|i| i.starts_with(rig)).count(), TAKES, "{rig}");
+    }
+    assert!(!hub.data_path().join("episodes").exists(), "the hub holds no episode file");
+    let (status, kind, jpeg) = common::request(
+        hub.http,
+        "GET",
+        &format!("/api/v1/episodes/{}/frames/10/preview.jpg", ids[0]),
+        &token,
+        &[],
+        "",
+    );
+    assert_eq!((status, kind.as_str()), (200, "image/jpeg"), "{}", String::from_utf8_lossy(&jpeg));
+    let accept = r#"{"filter": {}, "to": "accepted"}"#;
+    let (status, _, body) = common::request(
+        hub.http,
+        "POST",
+        "/api/v1/episodes/review",
+        &token,
+        &[("Content-Type", "application/json")],
+        accept,
+    );
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+
+    // An export from the hub (episodes read from the store)...
+    let options = ["--seed", "7", "--split", "0.34,0.33,0.33", "--crop", "96", "--points", "512"];
+    let from_hub = dir.path().join("from-hub");
+    let o = vrgps(&env)
+        .arg("export")
+        .arg("--out")
+        .arg(&from_hub)
+        .arg("--config")
+        .arg(&hub_config)
+        .args(options)
+        .output()
+        .expect("export");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // ... is byte for byte an export of the same episodes from one laptop's SQLite catalog.
+    let laptop = dir.path().join("laptop");
+    copy_to_laptop(&pg, &rigs, &laptop);
+    let from_laptop = dir.path().join("from-laptop");
+    let o = vrgps(&[])
+        .arg("export")
+        .arg("--out")
+        .arg(&from_laptop)
+        .arg("--data-dir")
+        .arg(&laptop)
+        .args(options)
+        .output()
+        .expect("export");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (a, b) = (files(&from_hub), files(&from_laptop));
+    assert!(a.len() > 1, "{:?}", a.keys());
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (name, bytes) in &a {
+        assert!(bytes == &b[name], "{name} differs");
+    }
+    for (_, server) in rigs {
+        server.terminate();
+    }
+    hub.terminate();
+}
+
+/// A laptop's data directory holding the lab's episodes: their files (from the rigs'
+/// folders) and a SQLite catalog with the same rows, made through the catalog's own
+/// interface.
+fn copy_to_laptop(pg: &Postgres, rigs: &[(&str, RunningServer)], laptop: &Path) {
+    let location = vrgps_storage::CatalogLocation::Postgres(vrgps_storage::PostgresCatalog {
+        url: pg.url(),
+        password: Some(pg.password().into()),
+        connect_timeout_s: 5,
+    });
+    let lab = vrgps_storage::Catalog::connect(&location).expect("lab catalog");
+    let mut copy =
+        vrgps_storage::Catalog::open(&vrgps_storage::catalog_path(laptop)).expect("laptop catalog");
+    let (page, _) = lab
+        .list_episodes(&Default::default(), vrgps_storage::EpisodeSort::Newest, None, 1000)
+        .expect("list");
+    for s in page {
+        let row = lab.episode(&s.id).expect("db").expect("row");
+        let extras = lab.episode_extras(&s.id).expect("db").expect("extras");
+        let (rig, server) = rigs.iter().find(|(r, _)| *r == row.rig).expect("its rig");
+        let _ = rig;
+        let from = server.data_path().join(&row.file_path);
+        let to = laptop.join(&row.file_path);
+        std::fs::create_dir_all(to.parent().expect("dir")).expect("mkdir");
+        std::fs::copy(&from, &to).expect("copy");
+        let facts = vrgps_storage::EpisodeFacts {
+            episode_id: s.id.clone(),
+            rig: row.rig.clone(),
+            take: row.take,
+            object_id: row.object_id.clone(),
+            part_class: row.part_class.clone(),
+            view_index: 0,
+            annotator: s.annotator.clone(),
+            camera_serial: String::new(),
+            headset_device: String::new(),
+            started_host_ns: s.started_ns,
+            calibration_id: String::new(),
+        };
+        copy.begin(&facts, &row.file_path).expect("begin");
+        let finished = vrgps_storage::Finished {
+            path: to.clone(),
+            size_bytes: row.size_bytes.unwrap_or(0),
+            sha256: row.sha256.clone().unwrap_or_default(),
+            stats: vrgps_storage::EpisodeStats {
+                frames: row.frames,
+                messages: row.messages,
+                first_ns: None,
+                last_ns: None,
+            },
+        };
+        copy.finish(&s.id, &row.state, "pinch", &row.file_path, &finished, None).expect("finish");
+        let flags = s.qa_flags.join(",");
+        let labels = vrgps_storage::LabelRecord {
+            size_bytes: row.size_bytes.unwrap_or(0),
+            sha256: row.sha256.as_deref().unwrap_or_default(),
+            summary_json: extras.label_summary.as_deref().unwrap_or("{}"),
+            labelled_ns: 1,
+            qa_score: s.qa_score.unwrap_or(0.0),
+            qa_flags: &flags,
+            dropped_frames: 0,
+        };
+        copy.set_labels(&s.id, &labels).expect("labels");
+        let d = vrgps_storage::Decision {
+            to: vrgps_storage::ReviewState::Accepted,
+            expected_version: 1,
+            user: "copy",
+            reason: None,
+            at_ns: 1,
+        };
+        copy.decide(&s.id, &d).expect("db").expect("accept");
+    }
+}
