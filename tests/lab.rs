@@ -48,10 +48,21 @@ fn lab_config(
     s3: &S3Server,
     rig: Option<&str>,
 ) -> PathBuf {
+    lab_config_at(dir, name, role, pg, &s3.endpoint(), rig)
+}
+
+/// As [`lab_config`], the store reached at `endpoint` (a relay, say).
+fn lab_config_at(
+    dir: &Path,
+    name: &str,
+    role: &str,
+    pg: &Postgres,
+    endpoint: &str,
+    rig: Option<&str>,
+) -> PathBuf {
     let mut text = format!(
-        "role = \"{role}\"\n\n[catalog]\nurl = \"{}\"\n\n[store]\nurl = \"s3://{BUCKET}/lab\"\nendpoint = \"{}\"\n",
+        "role = \"{role}\"\n\n[catalog]\nurl = \"{}\"\n\n[store]\nurl = \"s3://{BUCKET}/lab\"\nendpoint = \"{endpoint}\"\n",
         pg.url(),
-        s3.endpoint()
     );
     if let Some(rig) = rig {
         text.push_str(&format!("\n[rigs.{rig}]\ntoken = \"{rig}-lab-token\"\n"));
@@ -62,11 +73,20 @@ fn lab_config(
 }
 
 fn start(env: &[(String, String)], dir: &Path, config: &Path) -> RunningServer {
+    let data_dir = tempfile::tempdir_in(dir).expect("tempdir");
+    start_in(env, data_dir, config, common::free_port())
+}
+
+/// Starts a server on `data_dir` (again, after a kill) with zenoh on `zenoh_port`.
+fn start_in(
+    env: &[(String, String)],
+    data_dir: tempfile::TempDir,
+    config: &Path,
+    zenoh_port: u16,
+) -> RunningServer {
     let wrapper = env_wrapper(env);
     let wrapper: Vec<&str> = wrapper.iter().map(String::as_str).collect();
-    let data_dir = tempfile::tempdir_in(dir).expect("tempdir");
     let data = data_dir.path().join("data");
-    let zenoh_port = common::free_port();
     let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
     RunningServer::start_wrapped(
         &wrapper,
@@ -79,7 +99,7 @@ fn start(env: &[(String, String)], dir: &Path, config: &Path) -> RunningServer {
 
 fn vrgps(env: &[(String, String)]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_vrgps"));
-    c.env("VRGPS_LOG", "warn");
+    c.env("VRGPS_LOG", "warn").env("RUST_BACKTRACE", "0");
     for (k, v) in env {
         c.env(k, v);
     }
@@ -341,5 +361,179 @@ fn copy_to_laptop(pg: &Postgres, rigs: &[(&str, RunningServer)], laptop: &Path) 
             at_ns: 1,
         };
         copy.decide(&s.id, &d).expect("db").expect("accept");
+    }
+}
+
+/// `vrgps simulate` of `takes` takes into `server` as `rig`.
+fn simulate(server: &RunningServer, rig: &str, takes: usize, seed: usize) -> std::process::Child {
+    vrgps(&[])
+        .args(["simulate", "--fast", "--width", "212", "--height", "120"])
+        .args(["--takes", &takes.to_string(), "--seed", &seed.to_string()])
+        .args(["--rig", rig, "--token", &format!("{rig}-lab-token")])
+        .arg("--server")
+        .arg(server.http.to_string())
+        .arg("--zenoh-connect")
+        .arg(format!("tcp/127.0.0.1:{}", server.zenoh_port))
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("simulate")
+}
+
+/// One column of the catalog's episodes, by id.
+fn column(pg: &Postgres, sql: &str) -> Vec<(String, Option<String>)> {
+    let mut c = pg.connect().expect("connect");
+    c.query(sql, &[])
+        .expect("query")
+        .iter()
+        .map(|r| (r.get::<_, String>(0), r.get::<_, Option<String>>(1)))
+        .collect()
+}
+
+fn wait_until(what: &str, within: Duration, done: impl Fn() -> bool) {
+    let deadline = Instant::now() + within;
+    while !done() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The faults of a lab, one after another on one rig server: PostgreSQL restarted during a
+/// take, the store stopped while uploads wait (recording goes on), and the server killed
+/// in the middle of an upload (it resumes after the restart). Every take ends up
+/// catalogued, uploaded once and verified.
+#[test]
+fn a_rig_rides_out_a_catalog_restart_a_store_outage_and_its_own_kill() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut pg = Postgres::start();
+    let mut s3 = S3Server::start(BUCKET);
+    let s3_addr: std::net::SocketAddr =
+        s3.endpoint().trim_start_matches("http://").parse().expect("address");
+    let relay = vrgps_testkit::Relay::start(s3_addr, 0);
+    let env = lab_env(&pg);
+    let endpoint = format!("http://127.0.0.1:{}", relay.port());
+    let config = lab_config_at(dir.path(), "rig-a", "rig", &pg, &endpoint, Some("rig-a"));
+    let zenoh_port = common::free_port();
+    let server =
+        start_in(&env, tempfile::tempdir_in(dir.path()).expect("dir"), &config, zenoh_port);
+
+    // 1. PostgreSQL restarts while a take is being recorded.
+    let mut sim = simulate(&server, "rig-a", 1, 41);
+    wait_until("a take in recording", Duration::from_secs(60), || {
+        column(&pg, "SELECT id, state FROM episodes")
+            .iter()
+            .any(|e| e.1.as_deref() == Some("recording"))
+    });
+    pg.stop();
+    std::thread::sleep(Duration::from_millis(300));
+    pg.resume();
+    assert!(sim.wait().expect("simulate").success());
+    wait_until("the take uploaded", Duration::from_secs(120), || uploaded(&pg) == 1);
+    let states = column(&pg, "SELECT id, state FROM episodes");
+    assert_eq!(states.len(), 1);
+    assert_eq!(states[0].1.as_deref(), Some("complete"), "finished and catalogued");
+
+    // 2. The store goes away: the next take is recorded, labelled and kept; its upload waits.
+    s3.stop();
+    assert!(simulate(&server, "rig-a", 1, 42).wait().expect("simulate").success());
+    wait_until("the second take labelled", Duration::from_secs(120), || {
+        column(
+            &pg,
+            "SELECT id, CAST(labelled_ns AS TEXT) FROM episodes WHERE labelled_ns IS NOT NULL",
+        )
+        .len()
+            == 2
+    });
+    let text = common::wait_for_metric(
+        &server,
+        "vrgps_upload_failures_total",
+        1.0,
+        Duration::from_secs(30),
+    );
+    assert!(common::metric(&text, "vrgps_upload_failures_total") >= 1.0, "{text}");
+    assert_eq!(uploaded(&pg), 1, "nothing uploads while the store is down");
+    let local: Vec<_> = catalogued(&pg)
+        .into_iter()
+        .filter(|e| e.3.is_none())
+        .map(|e| server.data_path().join(e.1))
+        .collect();
+    assert!(local.len() == 1 && local[0].is_file(), "kept locally: {local:?}");
+    s3.resume();
+    wait_until("the second take uploaded", Duration::from_secs(120), || uploaded(&pg) == 2);
+
+    // 3. The server is killed while an upload is under way (a slow link to the store).
+    relay.set_rate(64 << 10);
+    assert!(simulate(&server, "rig-a", 1, 43).wait().expect("simulate").success());
+    wait_until("an upload under way", Duration::from_secs(120), || {
+        column(&pg, "SELECT id, multipart_id FROM episodes WHERE upload_state IS NULL")
+            .iter()
+            .any(|e| e.1.is_some())
+    });
+    let (data_dir, _) = server.kill();
+    relay.set_rate(0);
+    let server = start_in(&env, data_dir, &config, zenoh_port);
+    wait_until("the third take uploaded", Duration::from_secs(120), || uploaded(&pg) == 3);
+    assert!(server.log().contains("uploaded and verified"), "{}", server.log());
+    for (id, _, sha, key) in catalogued(&pg) {
+        let object =
+            std::fs::read(s3.object_file(BUCKET, &key.expect("uploaded"))).expect("object");
+        assert_eq!(hex(&Sha256::digest(&object)), sha, "{id}");
+    }
+    assert_eq!(s3.objects(BUCKET).len(), 3, "none lost, none twice: {:?}", s3.objects(BUCKET));
+    server.terminate();
+}
+
+/// A rig server whose catalog or store cannot be used says why, once, and does not start.
+#[test]
+fn bad_lab_configuration_is_one_clear_error_at_start_up() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let pg = Postgres::start();
+    let s3 = S3Server::start(BUCKET);
+    let config = lab_config(dir.path(), "rig-a", "rig", &pg, &s3, Some("rig-a"));
+    let serve = |env: &[(String, String)], config: &Path| {
+        let out = vrgps(env)
+            .args(["serve", "--http", "127.0.0.1:0", "--zenoh-listen"])
+            .arg(format!("tcp/127.0.0.1:{}", common::free_port()))
+            .arg("--data-dir")
+            .arg(dir.path().join("data"))
+            .arg("--config")
+            .arg(config)
+            .output()
+            .expect("serve");
+        assert!(!out.status.success(), "it must not start");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let with = |k: &str, v: &str| {
+        let mut env = lab_env(&pg);
+        env.retain(|(key, _)| key != k);
+        env.push((k.into(), v.into()));
+        env
+    };
+    let mut said = Vec::new();
+    let e = serve(&with("VRGPS_CATALOG_PASSWORD", "wrong"), &config);
+    assert!(e.contains("password authentication failed"), "{e}");
+    said.push(e);
+    let e = serve(&with("AWS_SECRET_ACCESS_KEY", "wrong-secret"), &config);
+    assert!(e.contains("s3://episodes/lab") && e.contains("403"), "{e}");
+    said.push(e);
+    let away = lab_config_at(
+        dir.path(),
+        "away",
+        "rig",
+        &pg,
+        &format!("http://127.0.0.1:{}", common::free_port()),
+        Some("rig-a"),
+    );
+    let e = serve(&lab_env(&pg), &away);
+    assert!(e.contains("Connection refused"), "{e}");
+    said.push(e);
+    let lone = dir.path().join("lone.toml");
+    std::fs::write(&lone, "role = \"rig\"\n").expect("config");
+    let e = serve(&lab_env(&pg), &lone);
+    assert!(e.contains("[catalog] url"), "{e}");
+    said.push(e);
+    for e in &said {
+        let errors = e.lines().filter(|l| l.starts_with("Error:") || l.contains(" ERROR ")).count();
+        assert_eq!(errors, 1, "one error: {e}");
+        eprintln!("{}", e.trim());
     }
 }

@@ -75,10 +75,10 @@ pub enum ServerError {
     #[error("http: {0}")]
     Http(std::io::Error),
     /// The catalog or episode storage could not be opened.
-    #[error("storage: {0}")]
+    #[error(transparent)]
     Storage(#[from] vrgps_storage::StorageError),
     /// The episode store (`[store]`) cannot be used.
-    #[error("{0}")]
+    #[error(transparent)]
     Store(#[from] vrgps_store::StoreError),
 }
 
