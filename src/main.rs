@@ -221,6 +221,15 @@ struct ExportArgs {
     /// Threads making samples.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// This worker's share of the shards, from 0 (with `--workers`): workers on many
+    /// machines write into one shared folder; a run without these flags then writes the
+    /// manifest (a Kubernetes indexed Job's `JOB_COMPLETION_INDEX`, a Slurm array's
+    /// `SLURM_ARRAY_TASK_ID`).
+    #[arg(long, requires = "workers", default_value_t = 0)]
+    worker: usize,
+    /// Workers sharing the export.
+    #[arg(long, default_value_t = 1)]
+    workers: usize,
     /// Also export frames without a trustworthy p (gps.p null, the reason in p_missing);
     /// by default they are left out and the manifest counts them per reason.
     #[arg(long)]
@@ -1046,18 +1055,33 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
     );
     let catalog = config.catalog_location()?;
     let files = EpisodeFiles::new(&config)?;
-    let report = vrgps_export::export(&catalog, &files, &args.out, &options, &mut |p| {
-        bar.set_length(p.frames_total);
-        bar.set_position(p.frames_done);
-        bar.set_message(format!(
-            "{} samples · shard {}/{}",
-            p.samples, p.shards_done, p.shards_total
-        ));
-    })?;
+    let share = vrgps_export::Share { worker: args.worker, workers: args.workers };
+    let report =
+        vrgps_export::export_share(&catalog, &files, &args.out, &options, share, &mut |p| {
+            bar.set_length(p.frames_total);
+            bar.set_position(p.frames_done);
+            bar.set_message(format!(
+                "{} samples · shard {}/{}",
+                p.samples, p.shards_done, p.shards_total
+            ));
+        })?;
     bar.finish_and_clear();
-    let m = &report.manifest;
-    let count = |s: vrgps_export::Split| m.splits.get(&s).map_or(0, |c| c.samples);
     use std::io::Write as _;
+    let Some(m) = &report.manifest else {
+        writeln!(
+            std::io::stdout(),
+            "worker {} of {}: {} shards written, {} resumed, of {} in the plan; once every \
+             worker is done, `vrgps export` with the same options and no --worker writes \
+             the manifest",
+            args.worker,
+            args.workers,
+            report.written,
+            report.resumed,
+            report.shards
+        )?;
+        return Ok(());
+    };
+    let count = |s: vrgps_export::Split| m.splits.get(&s).map_or(0, |c| c.samples);
     writeln!(
         std::io::stdout(),
         "exported {} samples from {} episodes into {} (train {}, val {}, test {}); {} shards written, {} resumed",

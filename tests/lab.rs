@@ -266,6 +266,61 @@ fn three_rigs_one_catalog_one_store_one_hub() {
         .expect("export");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
+    // The same export split across three workers at once (a job array on three machines),
+    // then the final step that writes the manifest: the same bytes.
+    let split = dir.path().join("split");
+    let workers: Vec<_> = (0..3)
+        .map(|i| {
+            vrgps(&env)
+                .arg("export")
+                .arg("--out")
+                .arg(&split)
+                .arg("--config")
+                .arg(&hub_config)
+                .args(options)
+                .args(["--shard-frames", "60", "--worker", &i.to_string(), "--workers", "3"])
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .expect("worker")
+        })
+        .collect();
+    let workers: Vec<_> =
+        workers.into_iter().map(|w| w.wait_with_output().expect("worker")).collect();
+    for w in &workers {
+        assert!(w.status.success(), "{}", String::from_utf8_lossy(&w.stderr));
+        assert!(String::from_utf8_lossy(&w.stdout).contains("writes the manifest"));
+    }
+    assert!(!split.join("manifest.json").exists(), "no manifest before the final step");
+    let o = vrgps(&env)
+        .arg("export")
+        .arg("--out")
+        .arg(&split)
+        .arg("--config")
+        .arg(&hub_config)
+        .args(options)
+        .args(["--shard-frames", "60"])
+        .output()
+        .expect("final step");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(said.contains("0 shards written"), "the final step makes nothing: {said}");
+    let one = dir.path().join("one-process");
+    let o = vrgps(&env)
+        .arg("export")
+        .arg("--out")
+        .arg(&one)
+        .arg("--config")
+        .arg(&hub_config)
+        .args(options)
+        .args(["--shard-frames", "60"])
+        .output()
+        .expect("one process");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (a, b) = (files(&split), files(&one));
+    assert!(a.len() > 3, "several shards: {:?}", a.keys());
+    assert!(a == b, "split export differs from one process: {:?} vs {:?}", a.keys(), b.keys());
+
     // ... is byte for byte an export of the same episodes from one laptop's SQLite catalog.
     let laptop = dir.path().join("laptop");
     copy_to_laptop(&pg, &rigs, &laptop);
@@ -300,6 +355,7 @@ fn copy_to_laptop(pg: &Postgres, rigs: &[(&str, RunningServer)], laptop: &Path) 
         url: pg.url(),
         password: Some(pg.password().into()),
         connect_timeout_s: 5,
+        ca: None,
     });
     let lab = vrgps_storage::Catalog::connect(&location).expect("lab catalog");
     let mut copy =

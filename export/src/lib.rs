@@ -26,8 +26,8 @@ pub use files::ShardRecord;
 pub use options::{ExportOptions, Format, SplitShares};
 pub use plan::{Plan, PlannedShard, SourceEpisode};
 pub use run::{
-    EpisodeFiles, ExportReport, LocalFiles, Manifest, ManifestEpisode, Progress, SplitCounts,
-    clean_partial, export, source_episodes,
+    EpisodeFiles, ExportReport, LocalFiles, Manifest, ManifestEpisode, Progress, Share,
+    ShareReport, SplitCounts, clean_partial, export, export_share, source_episodes,
 };
 pub use sample::{Sample, Skip};
 pub use split::Split;

@@ -191,7 +191,72 @@ pub fn export(
     options: &ExportOptions,
     progress: &mut (dyn FnMut(&Progress) + Send),
 ) -> Result<ExportReport, ExportError> {
+    let report = export_share(catalog, files, out, options, Share::default(), progress)?;
+    match report.manifest {
+        Some(manifest) => {
+            Ok(ExportReport { manifest, written: report.written, resumed: report.resumed })
+        }
+        None => Err(ExportError::Episode {
+            episode: String::new(),
+            reason: "shards are missing after a whole export".into(),
+        }),
+    }
+}
+
+/// One worker's share of an export's shards (`vrgps export --worker I --workers N`): the
+/// shards whose index is `I` modulo `N`. Workers on many machines write into one folder
+/// (a shared file system); then one run of the whole export (`Share::default()`) finds
+/// every shard made, checks each, and writes the manifest: the same bytes as one process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Share {
+    /// This worker, from 0.
+    pub worker: usize,
+    /// Workers in all.
+    pub workers: usize,
+}
+
+impl Default for Share {
+    fn default() -> Share {
+        Share { worker: 0, workers: 1 }
+    }
+}
+
+impl Share {
+    fn mine(self, shard: usize) -> bool {
+        shard % self.workers.max(1) == self.worker
+    }
+}
+
+/// What a share of an export did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShareReport {
+    /// The manifest, once every shard of the plan is made (always, for the whole export).
+    pub manifest: Option<Manifest>,
+    /// Shards made in this run.
+    pub written: usize,
+    /// Shards an earlier run (or another worker) had finished.
+    pub resumed: usize,
+    /// Shards of the plan.
+    pub shards: usize,
+}
+
+/// As [`export`], the shards of `share` only; the manifest is written when the plan's
+/// every shard is made.
+pub fn export_share(
+    catalog: &CatalogLocation,
+    files: &dyn EpisodeFiles,
+    out: &Path,
+    options: &ExportOptions,
+    share: Share,
+    progress: &mut (dyn FnMut(&Progress) + Send),
+) -> Result<ShareReport, ExportError> {
     options.check()?;
+    if share.workers == 0 || share.worker >= share.workers {
+        return Err(ExportError::Episode {
+            episode: String::new(),
+            reason: format!("worker {} of {}: workers are 0 to N-1", share.worker, share.workers),
+        });
+    }
     let plan = Plan::new(source_episodes(catalog, options)?, options);
     let state = out.join(PROGRESS_DIR);
     std::fs::create_dir_all(&state).map_err(ExportError::io(&state))?;
@@ -206,10 +271,15 @@ pub fn export(
         }
         Ok(_) => {}
         Err(_) => {
+            // Other workers' shards (made or being made) are this export's.
+            let ours = |name: &str| {
+                let name = name.strip_suffix(".part").unwrap_or(name);
+                plan.shards.iter().any(|s| s.name == name)
+            };
             let leftovers = std::fs::read_dir(out)
                 .map_err(ExportError::io(out))?
                 .filter_map(Result::ok)
-                .any(|e| e.file_name() != PROGRESS_DIR);
+                .any(|e| e.file_name() != PROGRESS_DIR && !ours(&e.file_name().to_string_lossy()));
             if leftovers {
                 return Err(ExportError::OtherExport {
                     dir: out.display().to_string(),
@@ -221,7 +291,15 @@ pub fn export(
         }
     }
 
-    clean_partial(out)?;
+    // Only this share's torn shards: another worker's `.part` may be being written.
+    for (i, shard) in plan.shards.iter().enumerate() {
+        if share.mine(i) {
+            let part = out.join(format!("{}.part", shard.name));
+            if std::fs::symlink_metadata(&part).is_ok() {
+                remove_any(&part)?;
+            }
+        }
+    }
     let folder = options.format == Format::Folder;
     let done_path = |s: &PlannedShard| state.join(format!("{}.json", s.name));
     // A recorded shard counts only if its bytes read back whole: it was not yet synced when
@@ -237,12 +315,19 @@ pub fn export(
         ..Default::default()
     };
     p.shards_done = p.shards_resumed;
-    p.frames_total =
-        plan.shards.iter().zip(&dones).filter(|(_, d)| d.is_none()).map(|(s, _)| s.frames).sum();
+    p.frames_total = plan
+        .shards
+        .iter()
+        .zip(&dones)
+        .enumerate()
+        .filter(|(i, (_, d))| share.mine(*i) && d.is_none())
+        .map(|(_, (s, _))| s.frames)
+        .sum();
     progress(&p);
     // Shards to make, shared by up to two pipelines (one reader each: reading an episode
     // file is serial, so two shards at once keep both cores busy).
-    let todo: Vec<usize> = (0..plan.shards.len()).filter(|i| dones[*i].is_none()).collect();
+    let todo: Vec<usize> =
+        (0..plan.shards.len()).filter(|i| share.mine(*i) && dones[*i].is_none()).collect();
     // Each pipeline has all the workers: when one shard is small, the other keeps them busy
     // (a worker waiting on an empty queue costs nothing).
     let pipelines = todo.len().clamp(1, 2);
@@ -291,6 +376,18 @@ pub fn export(
         dones[i] = Some(done);
     }
     let p = reporter.state.into_inner().map(|(p, _)| p).unwrap_or_default();
+    let written = p.shards_done - p.shards_resumed;
+    let shards = plan.shards.len();
+    if dones.iter().any(Option::is_none) {
+        // Other workers' shards are still to come: their own runs, then the final one.
+        for d in
+            dones.iter().enumerate().filter(|(i, _)| share.mine(*i)).filter_map(|(_, d)| d.as_ref())
+        {
+            sync_shard(out, &d.record)?;
+        }
+        std::fs::File::open(out).and_then(|d| d.sync_all()).map_err(ExportError::io(out))?;
+        return Ok(ShareReport { manifest: None, written, resumed: p.shards_resumed, shards });
+    }
     let dones: Vec<ShardDone> = dones.into_iter().flatten().collect();
     // Every shard on the disk, and their names in the directory, before the manifest says
     // the export is whole.
@@ -302,11 +399,7 @@ pub fn export(
     let mut bytes = serde_json::to_vec_pretty(&manifest).unwrap_or_default();
     bytes.push(b'\n');
     write_atomic(&out.join("manifest.json"), &bytes, true)?;
-    Ok(ExportReport {
-        manifest,
-        written: p.shards_done - p.shards_resumed,
-        resumed: p.shards_resumed,
-    })
+    Ok(ShareReport { manifest: Some(manifest), written, resumed: p.shards_resumed, shards })
 }
 
 /// Ray tables by camera, shared by every episode and shard of an export (a table takes

@@ -45,9 +45,8 @@ fn percentiles(mut v: Vec<f64>) -> (f64, f64) {
     (v[v.len() / 2], v[(v.len() * 99).div_ceil(100) - 1])
 }
 
-fn main() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
+/// Fills `c` with the benchmark's episodes; a reviewer's token.
+fn fill(c: &mut Catalog) -> String {
     let classes = ["lid", "lid-thin", "lid-book", "handle", "door", "drawer"];
     let t0 = Instant::now();
     for i in 0..EPISODES {
@@ -97,11 +96,13 @@ fn main() {
             c.decide(&id, &d).expect("db").expect("decide");
         }
     }
-    let token = add_user(&mut c, "rob", Role::Reviewer, "bench").expect("user");
-    drop(c);
+    let token = add_user(c, "rob", Role::Reviewer, "bench").expect("user");
     eprintln!("{EPISODES} episodes catalogued in {:.1} s", t0.elapsed().as_secs_f64());
-    let app = router().with_state(Arc::new(Review::open(dir.path()).expect("review")));
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("rt");
+    token
+}
+
+/// p50 and p99 of each listing query through the router.
+fn lists(app: &axum::Router, runtime: &tokio::runtime::Runtime, token: &str, engine: &str) {
     let queries = [
         "/api/v1/episodes?limit=50",
         "/api/v1/episodes?limit=50&part_class=drawer&min_qa=0.2&max_qa=0.8",
@@ -132,7 +133,33 @@ fn main() {
             }
         }
         let (p50, p99) = percentiles(times);
-        println!("review/list/10k_episodes {q}: p50 {p50:.2} ms, p99 {p99:.2} ms");
+        println!("review/list/10k_episodes/{engine} {q}: p50 {p50:.2} ms, p99 {p99:.2} ms");
+    }
+}
+
+fn main() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
+    let token = fill(&mut c);
+    drop(c);
+    let app = router().with_state(Arc::new(Review::open(dir.path()).expect("review")));
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("rt");
+    lists(&app, &runtime, &token, "sqlite");
+    // The same catalog on PostgreSQL (a throwaway cluster of Debian's server, on loopback).
+    {
+        let pg = vrgps_testkit::Postgres::start();
+        let location = vrgps_storage::CatalogLocation::Postgres(vrgps_storage::PostgresCatalog {
+            url: pg.url(),
+            password: Some(pg.password().into()),
+            connect_timeout_s: 5,
+            ca: None,
+        });
+        let mut c = Catalog::connect(&location).expect("catalog");
+        let pg_token = fill(&mut c);
+        drop(c);
+        let review = Review::connect(&location, dir.path()).expect("review");
+        let pg_app = router().with_state(Arc::new(review));
+        lists(&pg_app, &runtime, &pg_token, "postgres");
     }
 
     // 64 wrong secrets for a real name at once: Argon2's memory, bounded by the permits.

@@ -94,6 +94,10 @@ pub struct CatalogConfig {
     pub password_file: Option<PathBuf>,
     /// How long to wait for the PostgreSQL server when connecting, seconds.
     pub connect_timeout_s: u64,
+    /// The CA certificates (PEM) the PostgreSQL server's certificate chains to: the
+    /// connection is then TLS with the server's name checked. Required off loopback.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ca: Option<PathBuf>,
 }
 
 /// The environment variable a PostgreSQL catalog's password may come from.
@@ -404,6 +408,7 @@ impl Config {
             url: c.url.clone(),
             password,
             connect_timeout_s: c.connect_timeout_s,
+            ca: c.ca.clone(),
         }))
     }
 
@@ -453,6 +458,48 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_deploy_files_load_as_their_roles() {
+        let deploy = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy");
+        for (file, role) in [
+            ("laptop.toml", ServerRole::Laptop),
+            ("hub.toml", ServerRole::Hub),
+            ("hub-compose.toml", ServerRole::Hub),
+            ("rig.toml", ServerRole::Rig),
+        ] {
+            let c = Config::load(Some(&deploy.join(file)), &Overrides::default()).expect(file);
+            assert_eq!(c.role, role, "{file}");
+            match role {
+                ServerRole::Hub => assert!(c.rigs.is_empty(), "{file}: a hub serves no rig"),
+                ServerRole::Rig => assert_eq!(
+                    c.rigs.keys().collect::<Vec<_>>(),
+                    ["rig-a"],
+                    "only its own rig, not the embedded development rig"
+                ),
+                ServerRole::Laptop => assert!(c.catalog.url.is_empty() && c.store.url.is_empty()),
+            }
+        }
+    }
+
+    #[test]
+    fn a_lab_role_needs_the_shared_catalog_and_store() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let file = dir.path().join("rig.toml");
+        std::fs::write(&file, "role = \"rig\"\n[catalog]\nurl = \"postgres://v@h/v\"\n")
+            .expect("write");
+        let e = Config::load(Some(&file), &Overrides::default()).expect_err("no store");
+        assert!(e.to_string().contains("[store] url"), "{e}");
+        std::fs::write(
+            &file,
+            "role = \"rig\"\n[catalog]\nurl = \"postgres://v@h/v\"\n[store]\nurl = \"s3://b/p\"\n",
+        )
+        .expect("write");
+        let e = Config::load(Some(&file), &Overrides::default()).expect_err("no rig");
+        assert!(e.to_string().contains("at least one rig"), "{e}");
+        std::fs::write(&file, "[catalog]\nurl = \"mysql://x\"\n").expect("write");
+        assert!(Config::load(Some(&file), &Overrides::default()).is_err());
+    }
 
     #[test]
     fn default_file_parses_and_is_loopback_only() {

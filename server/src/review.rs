@@ -276,7 +276,7 @@ impl Review {
                             reason: e.to_string(),
                         }
                     })?;
-                vrgps_storage::read_preview_from(&source)
+                vrgps_storage::read_preview_from(Arc::new(source))
             }
             _ => vrgps_storage::read_preview(&path),
         })

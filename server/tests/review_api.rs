@@ -39,6 +39,7 @@ impl TestCatalog {
                 url: pg.url(),
                 password: Some(pg.password().into()),
                 connect_timeout_s: 5,
+                ca: None,
             }),
         }
     }

@@ -430,6 +430,9 @@ pub struct PostgresCatalog {
     pub password: Option<String>,
     /// Seconds to wait for the server before giving up on a connection.
     pub connect_timeout_s: u64,
+    /// A PEM file of the CA certificates the server's certificate must chain to: TLS,
+    /// with the server's name checked. Required for a server off loopback.
+    pub ca: Option<PathBuf>,
 }
 
 impl std::fmt::Debug for PostgresCatalog {
@@ -438,6 +441,7 @@ impl std::fmt::Debug for PostgresCatalog {
             .field("url", &self.url)
             .field("password", &self.password.as_ref().map(|_| "<set>"))
             .field("connect_timeout_s", &self.connect_timeout_s)
+            .field("ca", &self.ca)
             .finish()
     }
 }
@@ -583,7 +587,60 @@ pub(crate) fn postgres_client(
     }
     config.connect_timeout(std::time::Duration::from_secs(location.connect_timeout_s.max(1)));
     config.application_name("vrgps");
-    config.connect(postgres::NoTls).map_err(|e| refused(postgres_reason(&e)))
+    match &location.ca {
+        Some(ca) => {
+            config.ssl_mode(postgres::config::SslMode::Require);
+            let tls = postgres_tls(ca).map_err(refused)?;
+            config.connect(tls).map_err(|e| refused(postgres_reason(&e)))
+        }
+        None => {
+            if let Some(host) = off_loopback(&config) {
+                return Err(refused(format!(
+                    "{host} is off loopback: the catalog's traffic (review decisions, token \
+                     hashes) would cross the network in clear; give [catalog] ca, the CA \
+                     its server's certificate chains to"
+                )));
+            }
+            config.connect(postgres::NoTls).map_err(|e| refused(postgres_reason(&e)))
+        }
+    }
+}
+
+/// The first of the URL's hosts that is neither loopback nor a local socket.
+fn off_loopback(config: &postgres::Config) -> Option<String> {
+    config.get_hosts().iter().find_map(|h| match h {
+        postgres::config::Host::Tcp(name) => {
+            let local = name == "localhost"
+                || name.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback());
+            (!local).then(|| name.clone())
+        }
+        postgres::config::Host::Unix(_) => None,
+    })
+}
+
+/// TLS to the catalog's server: its certificate must chain to the CAs in `ca` and name the
+/// host connected to (rustls on ring, as the rest of the process).
+fn postgres_tls(ca: &Path) -> Result<tokio_postgres_rustls::MakeRustlsConnect, String> {
+    use rustls::pki_types::pem::PemObject as _;
+    let pem = std::fs::read(ca).map_err(|e| format!("ca {}: {e}", ca.display()))?;
+    let mut roots = rustls::RootCertStore::empty();
+    for cert in rustls::pki_types::CertificateDer::pem_slice_iter(&pem) {
+        let cert = cert.map_err(|e| format!("ca {}: {e}", ca.display()))?;
+        roots.add(cert).map_err(|e| format!("ca {}: {e}", ca.display()))?;
+    }
+    if roots.is_empty() {
+        return Err(format!("ca {}: no certificate in it", ca.display()));
+    }
+    // rustls marks ring's provider deprecated for want of post-quantum key exchange; it is
+    // the one provider the rest of the process links.
+    #[allow(deprecated)]
+    let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+    let config = rustls::ClientConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .map_err(|e| e.to_string())?
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    Ok(tokio_postgres_rustls::MakeRustlsConnect::new(config))
 }
 
 /// A connection failure in words: the server's own message where there is one (a wrong

@@ -13,7 +13,7 @@ use vrgps_protocol::{CameraInfo, ColourEncoding, ColourImage, Message, decode};
 
 use crate::StorageError;
 use crate::episode::{RAW_PREFIX, topics};
-use crate::source::{LocalFile, ReadAt, for_each_record, message_parts, read_chunk, read_index};
+use crate::source::{Chunks, LocalFile, ReadAt, for_each_record, message_parts, read_index};
 use crate::stream::decompress_chunk;
 use mcap::records::op;
 
@@ -89,22 +89,21 @@ struct Parts {
 
 /// Reads the preview of the episode at `path`.
 pub fn read_preview(path: &Path) -> Result<Preview, StorageError> {
-    read_preview_from(&LocalFile::open(path)?)
+    read_preview_from(std::sync::Arc::new(LocalFile::open(path)?))
 }
 
 /// Reads the preview of the episode in `source` through its MCAP index: the summary, then
 /// each chunk with one ranged read (a preview never needs the file whole).
-pub fn read_preview_from(source: &dyn ReadAt) -> Result<Preview, StorageError> {
+pub fn read_preview_from(source: std::sync::Arc<dyn ReadAt>) -> Result<Preview, StorageError> {
     let name = source.name();
     let unreadable = |reason: String| StorageError::Unreadable { path: name.clone(), reason };
     let camera_topic = format!("{RAW_PREFIX}{}", vrgps_protocol::MessageType::CameraInfo.name());
     let mut parts: BTreeMap<u64, Parts> = BTreeMap::new();
     let mut preview = Preview::default();
-    let index = read_index(source)?;
+    let index = read_index(source.as_ref())?;
     let mut zstd = zstd::bulk::Decompressor::new().map_err(|e| unreadable(e.to_string()))?;
-    for at in &index.chunks {
-        let record = read_chunk(source, *at)?;
-        let chunk = decompress_chunk(&mut zstd, &record).map_err(unreadable)?;
+    for record in Chunks::new(source.clone(), index.chunks.clone()) {
+        let chunk = decompress_chunk(&mut zstd, &record?).map_err(unreadable)?;
         let take = |opcode: u8, body: Bytes| -> Result<(), StorageError> {
             if opcode != op::MESSAGE {
                 return Ok(());

@@ -1043,6 +1043,7 @@ mod tests {
             url: pg.url(),
             password: Some(pg.password().into()),
             connect_timeout_s: 5,
+            ca: None,
         })
     }
 
@@ -1522,6 +1523,42 @@ mod tests {
         pg.stop();
         let err = c.episode("ep-1").expect_err("the server is down");
         assert!(err.to_string().contains("catalog"), "{err}");
+    }
+
+    #[test]
+    fn a_catalog_off_loopback_needs_tls_and_tls_checks_the_servers_certificate() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let lab = vrgps_credentials::Lab::open(&dir.path().join("lab")).expect("lab");
+        let server = lab
+            .issue(&vrgps_credentials::Role::Server {
+                name: "catalog".into(),
+                hosts: vec!["127.0.0.1".into()],
+            })
+            .expect("certificate");
+        let pg = vrgps_testkit::Postgres::start_tls(&server.certificate, &server.key);
+        let with_ca = |ca: Option<std::path::PathBuf>, url: String| {
+            Catalog::connect(&CatalogLocation::Postgres(PostgresCatalog {
+                url,
+                password: Some(pg.password().into()),
+                connect_timeout_s: 5,
+                ca,
+            }))
+        };
+        // With the lab's CA: TLS, and the server's own view says so.
+        let c = with_ca(Some(lab.ca_certificate()), pg.url()).expect("tls");
+        let ssl = c
+            .conn()
+            .query("SELECT ssl FROM pg_stat_ssl WHERE pid = pg_backend_pid()", &[])
+            .expect("query");
+        assert!(ssl[0].get::<bool>(0).expect("ssl"), "the session is encrypted");
+        // Another lab's CA: the server's certificate does not chain to it.
+        let other = vrgps_credentials::Lab::open(&dir.path().join("other")).expect("other");
+        let e = with_ca(Some(other.ca_certificate()), pg.url()).err().expect("refused");
+        assert!(e.to_string().to_lowercase().contains("certificate"), "{e}");
+        // Off loopback without a CA: refused before any byte is sent.
+        let far = pg.url().replace("127.0.0.1", "10.255.255.1");
+        let e = with_ca(None, far).err().expect("refused");
+        assert!(e.to_string().contains("off loopback"), "{e}");
     }
 
     #[test]

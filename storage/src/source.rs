@@ -157,15 +157,120 @@ pub(crate) fn read_index(source: &dyn ReadAt) -> Result<Index, StorageError> {
     Ok(Index { channels, chunks })
 }
 
-/// The body of the chunk record at `at` (after its opcode and length), one ranged read.
-pub(crate) fn read_chunk(source: &dyn ReadAt, at: ChunkAt) -> Result<Bytes, StorageError> {
-    let unreadable = |reason: String| StorageError::Unreadable { path: source.name(), reason };
-    let len = usize::try_from(at.length).map_err(|_| unreadable("a chunk too large".into()))?;
-    let record = source.read_at(at.offset, len)?;
-    if record.first() != Some(&mcap::records::op::CHUNK) {
-        return Err(unreadable(format!("no chunk record at {}", at.offset)));
+/// The body of a chunk record (after its opcode and length) from the bytes that hold it.
+fn chunk_body(source: &dyn ReadAt, at: ChunkAt, record: Bytes) -> Result<Bytes, StorageError> {
+    if record.first() != Some(&mcap::records::op::CHUNK) || record.len() < 9 {
+        return Err(StorageError::Unreadable {
+            path: source.name(),
+            reason: format!("no chunk record at {}", at.offset),
+        });
     }
     Ok(record.slice(9..))
+}
+
+/// Chunks read together in one ranged read: neighbours in the file, at most `SPAN` bytes
+/// from the first's start to the last's end (what lies between them, their message
+/// indexes, comes along).
+struct Span {
+    offset: u64,
+    length: u64,
+    chunks: Vec<ChunkAt>,
+}
+
+/// The most one read covers.
+const SPAN: u64 = 8 << 20;
+/// Reads in flight ahead of the reader.
+const AHEAD: usize = 3;
+
+fn spans(chunks: Vec<ChunkAt>) -> std::collections::VecDeque<Span> {
+    let mut out: std::collections::VecDeque<Span> = std::collections::VecDeque::new();
+    for c in chunks {
+        match out.back_mut() {
+            Some(s) if c.offset >= s.offset && c.offset + c.length - s.offset <= SPAN => {
+                s.length = c.offset + c.length - s.offset;
+                s.chunks.push(c);
+            }
+            _ => out.push_back(Span { offset: c.offset, length: c.length, chunks: vec![c] }),
+        }
+    }
+    out
+}
+
+type SpanRead = std::thread::JoinHandle<Result<(Span, Bytes), StorageError>>;
+
+/// The chunk records of an episode in file order, read through its index: neighbouring
+/// chunks in one ranged read of up to 8 MiB, three such reads ahead on threads of their
+/// own (a remote store's latency hidden behind the decompression of what came before).
+pub(crate) struct Chunks {
+    source: Arc<dyn ReadAt>,
+    spans: std::collections::VecDeque<Span>,
+    reading: std::collections::VecDeque<SpanRead>,
+    ready: std::collections::VecDeque<Bytes>,
+}
+
+impl Chunks {
+    pub(crate) fn new(source: Arc<dyn ReadAt>, chunks: Vec<ChunkAt>) -> Chunks {
+        Chunks {
+            source,
+            spans: spans(chunks),
+            reading: Default::default(),
+            ready: Default::default(),
+        }
+    }
+
+    fn start_reads(&mut self) {
+        while self.reading.len() < AHEAD {
+            let Some(span) = self.spans.pop_front() else { return };
+            let source = Arc::clone(&self.source);
+            self.reading.push_back(std::thread::spawn(move || {
+                let len = usize::try_from(span.length).map_err(|_| StorageError::Unreadable {
+                    path: source.name(),
+                    reason: "a span too large".into(),
+                })?;
+                let bytes = source.read_at(span.offset, len)?;
+                Ok((span, bytes))
+            }));
+        }
+    }
+}
+
+impl Iterator for Chunks {
+    type Item = Result<Bytes, StorageError>;
+
+    /// The next chunk record's body.
+    fn next(&mut self) -> Option<Self::Item> {
+        if let Some(chunk) = self.ready.pop_front() {
+            return Some(Ok(chunk));
+        }
+        self.start_reads();
+        let read = self.reading.pop_front()?;
+        self.start_reads();
+        let (span, bytes) = match read.join() {
+            Ok(Ok(done)) => done,
+            Ok(Err(e)) => return Some(Err(e)),
+            Err(_) => {
+                return Some(Err(StorageError::Unreadable {
+                    path: self.source.name(),
+                    reason: "a read thread panicked".into(),
+                }));
+            }
+        };
+        for at in span.chunks {
+            let from = usize::try_from(at.offset - span.offset).unwrap_or(usize::MAX);
+            let to = usize::try_from(at.offset + at.length - span.offset).unwrap_or(usize::MAX);
+            let Some(record) = (to <= bytes.len()).then(|| bytes.slice(from..to)) else {
+                return Some(Err(StorageError::Unreadable {
+                    path: self.source.name(),
+                    reason: format!("a short read at {}", span.offset),
+                }));
+            };
+            match chunk_body(self.source.as_ref(), at, record) {
+                Ok(body) => self.ready.push_back(body),
+                Err(e) => return Some(Err(e)),
+            }
+        }
+        self.ready.pop_front().map(Ok)
+    }
 }
 
 /// Calls `f` with each record (opcode, body) of a decompressed chunk; an error if one is

@@ -22,7 +22,7 @@ use vrgps_protocol::{CameraInfo, Message, MessageType, RgbdFrame, decode};
 use crate::StorageError;
 use crate::episode::{RAW_PREFIX, topics};
 use crate::read::{FrameParts, rebuild};
-use crate::source::{ChunkAt, ReadAt, for_each_record, message_parts, read_chunk, read_index};
+use crate::source::{Chunks, ReadAt, for_each_record, message_parts, read_index};
 
 /// How far behind the newest record a frame may still get parts: the label and
 /// segmentation channels are merged in at their frame's log time, so a frame is complete
@@ -58,8 +58,9 @@ const MAX_CHUNK: u64 = 1 << 30;
 enum Input {
     /// A local file, read front to back.
     File { file: File, reader: Box<LinearReader> },
-    /// Any [`ReadAt`], chunk by chunk through the MCAP index (one ranged read each).
-    Indexed { source: Arc<dyn ReadAt>, chunks: std::vec::IntoIter<ChunkAt> },
+    /// Any [`ReadAt`], chunk by chunk through the MCAP index (neighbours read together,
+    /// reads ahead).
+    Indexed { chunks: Chunks },
 }
 
 /// The frames of an episode file, in time order ([`stream_frames`]).
@@ -91,8 +92,8 @@ pub fn stream_frames(path: &Path) -> Result<FrameStream, StorageError> {
 pub fn stream_frames_from(source: Arc<dyn ReadAt>) -> Result<FrameStream, StorageError> {
     let index = read_index(source.as_ref())?;
     let name = PathBuf::from(source.name());
-    let chunks = index.chunks.into_iter();
-    FrameStream::new(name, Input::Indexed { source, chunks }, index.channels)
+    let chunks = Chunks::new(source, index.chunks);
+    FrameStream::new(name, Input::Indexed { chunks }, index.channels)
 }
 
 impl FrameStream {
@@ -150,10 +151,9 @@ impl FrameStream {
     fn advance(&mut self) -> Result<bool, StorageError> {
         let (file, reader) = match &mut self.input {
             Input::File { file, reader } => (file, reader),
-            Input::Indexed { source, chunks } => {
-                let Some(at) = chunks.next() else { return Ok(false) };
-                let record = read_chunk(source.as_ref(), at)?;
-                let chunk = decompress_chunk(&mut self.zstd, &record)
+            Input::Indexed { chunks } => {
+                let Some(record) = chunks.next() else { return Ok(false) };
+                let chunk = decompress_chunk(&mut self.zstd, &record?)
                     .map_err(|reason| unreadable(&self.path, reason))?;
                 self.take_chunk(&chunk)?;
                 return Ok(true);

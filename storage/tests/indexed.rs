@@ -55,12 +55,14 @@ fn frames_and_previews_through_the_index_are_those_of_the_file() {
         assert_eq!(a.frame, b.frame, "frame {}", a.index);
         assert_eq!((&a.label, &a.segment), (&b.label, &b.segment));
     }
-    // Ranged reads: the summary and one read per chunk, never much more than the file.
+    // Ranged reads: the summary, then neighbouring chunks together in reads of at most
+    // 8 MiB; never much more than the file.
     let reads = source.reads.load(Ordering::SeqCst);
     let read = source.bytes.load(Ordering::SeqCst);
-    assert!(reads >= 3 && read <= size + (512 << 10), "{reads} reads, {read} of {size} bytes");
+    assert!(read <= size + (512 << 10), "{reads} reads, {read} of {size} bytes");
+    assert!(reads >= 2 + size / (8 << 20), "{reads} reads of {size} bytes");
     let whole = vrgps_storage::read_preview(&path).expect("preview");
-    let through = vrgps_storage::read_preview_from(source.as_ref()).expect("preview");
+    let through = vrgps_storage::read_preview_from(source.clone()).expect("preview");
     assert_eq!(whole, through);
     assert_eq!(whole.frames.len(), linear.len());
 }

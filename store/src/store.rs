@@ -36,6 +36,10 @@ pub struct StoreSettings {
     /// A PEM file of CA certificates the endpoint's certificate may chain to (a lab's own).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ca: Option<PathBuf>,
+    /// Accept an `http://` endpoint off loopback (a private network, such as a compose
+    /// file's); episodes and credentials' signatures then cross it in clear.
+    #[serde(default)]
+    pub allow_http: bool,
     /// Remove an episode's local file once its upload is confirmed.
     pub remove_local_after_upload: bool,
     /// Part size of an upload, MiB (at least 5).
@@ -55,6 +59,7 @@ impl Default for StoreSettings {
             endpoint: None,
             region: "us-east-1".into(),
             ca: None,
+            allow_http: false,
             remove_local_after_upload: false,
             part_mib: 8,
             parts_in_flight: 4,
@@ -128,10 +133,11 @@ impl EpisodeStore {
             .with_timeout(Duration::from_secs(settings.request_timeout_s.max(5)));
         if let Some(endpoint) = &endpoint {
             if endpoint.starts_with("http://") {
-                if !loopback(endpoint) {
+                if !loopback(endpoint) && !settings.allow_http {
                     return Err(refused(format!(
                         "endpoint {endpoint}: http:// only on loopback (episodes would cross \
-                         the network in clear); use https://"
+                         the network in clear); use https://, or allow_http = true on a \
+                         private network"
                     )));
                 }
                 options = options.with_allow_http(true);
@@ -257,19 +263,26 @@ impl EpisodeStore {
             .map_err(|e| self.remote("abort upload", key, &e))
     }
 
-    /// The SHA-256 of the object at `key` and its size, read back whole (streamed, never
-    /// held), hex.
+    /// The SHA-256 of the object at `key` and its size, read back whole, hex: ranges of
+    /// `part_mib` fetched `parts_in_flight` at a time and hashed in order (at most that
+    /// many ranges held).
     pub async fn sha256(&self, key: &str) -> Result<(String, u64), StoreError> {
-        let got = self.s3.get(&Key::from(key)).await.map_err(|e| self.remote("read", key, &e))?;
-        let mut stream = got.into_stream();
+        let size = self.size(key).await?;
+        if size == 0 {
+            return Ok((hex(&Sha256::digest(b"")), 0));
+        }
+        let ranges = crate::plan::parts(size, self.settings.part_mib.saturating_mul(1 << 20));
+        let mut reads = futures_util::stream::iter(ranges)
+            .map(|r| self.read_range(key, r))
+            .buffered(self.settings.parts_in_flight.max(1));
         let mut hasher = Sha256::new();
-        let mut size = 0u64;
-        while let Some(bytes) = stream.next().await {
-            let bytes = bytes.map_err(|e| self.remote("read", key, &e))?;
-            size += bytes.len() as u64;
+        let mut read = 0u64;
+        while let Some(bytes) = reads.next().await {
+            let bytes = bytes?;
+            read += bytes.len() as u64;
             hasher.update(&bytes);
         }
-        Ok((hex(&hasher.finalize()), size))
+        Ok((hex(&hasher.finalize()), read))
     }
 
     /// The size of the object at `key`.

@@ -24,6 +24,8 @@ pub struct Postgres {
     dir: tempfile::TempDir,
     port: u16,
     child: Option<Child>,
+    /// Settings given to the server on every start (TLS).
+    settings: Vec<String>,
 }
 
 struct Template {
@@ -170,12 +172,35 @@ fn copy_tree(from: &Path, to: &Path) {
 impl Postgres {
     /// A fresh server with database [`DATABASE`], ready for connections.
     pub fn start() -> Postgres {
+        Postgres::start_with(&[])
+    }
+
+    /// A fresh server that also speaks TLS with `certificate` and `key` (PEM files; plain
+    /// connections are still accepted, as PostgreSQL's defaults do).
+    pub fn start_tls(certificate: &Path, key: &Path) -> Postgres {
+        Postgres::start_with(&[("server.crt", certificate), ("server.key", key)])
+    }
+
+    fn start_with(files: &[(&str, &Path)]) -> Postgres {
         let template = template();
         let dir = open_tempdir();
-        copy_tree(&template.dir.path().join("data"), &dir.path().join("data"));
+        let data = dir.path().join("data");
+        copy_tree(&template.dir.path().join("data"), &data);
         std::fs::create_dir(dir.path().join("socket")).expect("socket dir");
+        let mut settings = Vec::new();
+        for (name, from) in files {
+            let to = data.join(name);
+            std::fs::copy(from, &to).expect("copy a TLS file");
+            // PostgreSQL refuses a key others may read.
+            std::fs::set_permissions(&to, std::fs::Permissions::from_mode(0o600)).expect("chmod");
+        }
+        if !files.is_empty() {
+            settings = ["ssl=on", "ssl_cert_file=server.crt", "ssl_key_file=server.key"]
+                .map(String::from)
+                .to_vec();
+        }
         chown_tree(dir.path());
-        let mut pg = Postgres { dir, port: crate::free_port(), child: None };
+        let mut pg = Postgres { dir, port: crate::free_port(), child: None, settings };
         pg.resume();
         pg
     }
@@ -192,6 +217,7 @@ impl Postgres {
             .arg("-c")
             .arg(format!("unix_socket_directories={}", self.dir.path().join("socket").display()))
             .args(["-c", "fsync=off", "-c", "synchronous_commit=off", "-c", "full_page_writes=off"])
+            .args(self.settings.iter().flat_map(|s| ["-c", s.as_str()]))
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(log)
