@@ -105,13 +105,37 @@ fn open_tempdir() -> tempfile::TempDir {
     dir
 }
 
+/// The prefix of a template's folder; the process id follows it.
+const TEMPLATE_PREFIX: &str = "vrgps-pg-template-";
+
+/// Removes the templates of test processes that have ended (a static is never dropped).
+fn remove_stale_templates() {
+    let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else { return };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name.strip_prefix(TEMPLATE_PREFIX).and_then(|p| p.split('-').next()) else {
+            continue;
+        };
+        if !Path::new("/proc").join(pid).exists() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
 /// The cluster every server of this process copies: made once (`initdb` takes a second or
-/// two; a copy takes a few milliseconds).
+/// two; a copy takes a few milliseconds), in a folder named after the process, which the
+/// next test process removes once this one has ended.
 fn template() -> &'static Template {
     static TEMPLATE: OnceLock<Template> = OnceLock::new();
     TEMPLATE.get_or_init(|| {
+        remove_stale_templates();
         let bin = bin_dir();
-        let dir = open_tempdir();
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("{TEMPLATE_PREFIX}{}-", std::process::id()))
+            .tempdir()
+            .expect("tempdir");
+        std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755))
+            .expect("chmod");
         let data = dir.path().join("data");
         let pwfile = dir.path().join("pw");
         std::fs::write(&pwfile, PASSWORD).expect("password file");
