@@ -35,7 +35,8 @@ for dep in tokio zenoh axum opencv; do
   forbid vrgps-realsense "$dep" "realsense reads files into protocol messages, nothing more"
 done
 # A crate whose only way to tokio is the synchronous `postgres` client (which runs its
-# own small runtime inside): no async code and no network of its own.
+# own small runtime inside) and its TLS (tokio-postgres-rustls, tokio-rustls): no async
+# code and no network of its own.
 tokio_only_inside_postgres() { # crate, reason
   local dependents
   for dep in tokio tokio-util; do
@@ -44,6 +45,7 @@ tokio_only_inside_postgres() { # crate, reason
     for via in $dependents; do
       case "$dep:$via" in
         tokio:postgres | tokio:tokio-postgres | tokio:tokio-util | tokio-util:tokio-postgres) ;;
+        tokio:tokio-postgres-rustls | tokio:tokio-rustls) ;;
         *) echo "architecture: $1 reaches $dep through $via ($2)"; fail=1 ;;
       esac
     done
