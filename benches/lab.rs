@@ -10,7 +10,6 @@
 
 #![allow(clippy::print_stdout)]
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
@@ -20,26 +19,6 @@ mod common;
 
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_owned()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).expect("dir").map(|e| e.expect("entry")) {
-            let path = e.path();
-            if e.file_name() == ".progress" {
-                continue;
-            }
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                let rel = path.strip_prefix(dir).expect("inside").display().to_string();
-                out.insert(rel, std::fs::read(&path).expect("read"));
-            }
-        }
-    }
-    out
-}
 
 fn sizing(dir: &Path) {
     use vrgps_protocol::{ColourEncoding, Message};
@@ -188,7 +167,7 @@ fn main() {
         let store_out = dir.path().join(format!("store-{round}"));
         let (m, t) = export(&catalog, &remote, &store_out);
         results.push(("store", m, t));
-        let same = files(&local_out) == files(&store_out);
+        let same = common::files(&local_out) == common::files(&store_out);
         println!(
             "export/4_takes_848x480 round {round}: local disk {n} samples {:.0} samples/s; store \
              {m} samples {:.0} samples/s ({:.0} %); byte-identical: {same}",

@@ -25,27 +25,6 @@ fn vrgps() -> Command {
     c
 }
 
-/// Every file under `dir` (but `.progress`) with its bytes, by relative path.
-fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_owned()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).expect("read dir").map(|e| e.expect("entry")) {
-            let path = e.path();
-            if e.file_name() == ".progress" {
-                continue;
-            }
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                let rel = path.strip_prefix(dir).expect("inside").display().to_string();
-                out.insert(rel, std::fs::read(&path).expect("read"));
-            }
-        }
-    }
-    out
-}
-
 fn export(data: &Path, out: &Path, extra: &[&str]) -> String {
     let o = vrgps()
         .arg("export")
@@ -168,12 +147,12 @@ fn accepted_takes_export_load_in_python_and_repeat_byte_for_byte() {
     // Again: the same bytes. The folder format holds the same files as the tars.
     let second = dir.path().join("second");
     export(&data, &second, &options);
-    let (a, b) = (files(&first), files(&second));
+    let (a, b) = (common::files(&first), common::files(&second));
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     assert!(a == b, "a second export differs");
     let folder = dir.path().join("folder");
     export(&data, &folder, &[&options[..], &["--format", "folder"]].concat());
-    let in_folders: BTreeMap<String, Vec<u8>> = files(&folder)
+    let in_folders: BTreeMap<String, Vec<u8>> = common::files(&folder)
         .into_iter()
         .filter(|(k, _)| k != "manifest.json")
         .map(|(k, v)| (k.rsplit('/').next().unwrap_or_default().to_owned(), v))
@@ -258,7 +237,10 @@ fn an_export_killed_half_way_finishes_the_same_when_run_again() {
         .and_then(|n| n.parse().ok())
         .expect("resumed count");
     assert!(resumed >= 1, "{said}");
-    assert!(files(&out) == files(&reference), "the resumed export differs from one never stopped");
+    assert!(
+        common::files(&out) == common::files(&reference),
+        "the resumed export differs from one never stopped"
+    );
     assert!(
         !std::fs::read_dir(&out).expect("dir").any(|e| e
             .expect("e")

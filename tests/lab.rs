@@ -7,7 +7,6 @@
 
 mod common;
 
-use std::collections::BTreeMap;
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -104,27 +103,6 @@ fn vrgps(env: &[(String, String)]) -> Command {
         c.env(k, v);
     }
     c
-}
-
-/// Every file under `dir` (but `.progress`) with its bytes.
-fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_owned()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).expect("read dir").map(|e| e.expect("entry")) {
-            let path = e.path();
-            if e.file_name() == ".progress" {
-                continue;
-            }
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                let rel = path.strip_prefix(dir).expect("inside").display().to_string();
-                out.insert(rel, std::fs::read(&path).expect("read"));
-            }
-        }
-    }
-    out
 }
 
 /// The catalog's episodes: (id, file path, SHA-256, uploaded object key).
@@ -317,7 +295,7 @@ fn three_rigs_one_catalog_one_store_one_hub() {
         .output()
         .expect("one process");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let (a, b) = (files(&split), files(&one));
+    let (a, b) = (common::files(&split), common::files(&one));
     assert!(a.len() > 3, "several shards: {:?}", a.keys());
     assert!(a == b, "split export differs from one process: {:?} vs {:?}", a.keys(), b.keys());
 
@@ -335,7 +313,7 @@ fn three_rigs_one_catalog_one_store_one_hub() {
         .output()
         .expect("export");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let (a, b) = (files(&from_hub), files(&from_laptop));
+    let (a, b) = (common::files(&from_hub), common::files(&from_laptop));
     assert!(a.len() > 1, "{:?}", a.keys());
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     for (name, bytes) in &a {
