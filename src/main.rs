@@ -7,6 +7,8 @@
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+mod dataset_store;
+
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
@@ -159,10 +161,15 @@ struct ExportArgs {
     /// With `--format rerun`: the episode (an id, or an `.mcap` file) to write as a Rerun
     /// recording.
     episode: Option<String>,
-    /// The output directory (empty, or an interrupted export of the same plan); with
-    /// `--format rerun`, the `.rrd` file.
+    /// The output directory (empty, or an interrupted export of the same plan), or
+    /// `s3://BUCKET/PREFIX` in the lab's object store (`[store]`'s endpoint and the
+    /// environment's credentials); with `--format rerun`, the `.rrd` file.
     #[arg(long)]
     out: PathBuf,
+    /// With `--out s3://…`: the folder shards are made in before they are uploaded
+    /// (default: `export-staging/` in the data directory, one folder per worker).
+    #[arg(long)]
+    staging: Option<PathBuf>,
     /// webdataset (tar shards), folder, or rerun (one episode as an .rrd recording; needs
     /// a vrgps built with `--features rerun`).
     #[arg(long, default_value = "webdataset")]
@@ -222,8 +229,8 @@ struct ExportArgs {
     #[arg(long, default_value_t = 2)]
     threads: usize,
     /// This worker's share of the shards, from 0 (with `--workers`): workers on many
-    /// machines write into one shared folder; a run without these flags then writes the
-    /// manifest (a Kubernetes indexed Job's `JOB_COMPLETION_INDEX`, a Slurm array's
+    /// machines write into one shared folder or one store prefix; a run without these
+    /// flags then writes the manifest (a Kubernetes indexed Job's `JOB_COMPLETION_INDEX`, a Slurm array's
     /// `SLURM_ARRAY_TASK_ID`).
     #[arg(long, requires = "workers", default_value_t = 0)]
     worker: usize,
@@ -1045,7 +1052,40 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
         threads: args.threads,
         keep_without_p: args.keep_without_p,
     };
-    std::fs::create_dir_all(&args.out).with_context(|| format!("{}", args.out.display()))?;
+    let out_url = args.out.to_string_lossy().into_owned();
+    let into_store = out_url.starts_with("s3://");
+    let share = vrgps_export::Share { worker: args.worker, workers: args.workers };
+    let staging = match (&args.staging, into_store) {
+        (Some(dir), _) => dir.clone(),
+        (None, true) => {
+            let name: String = out_url
+                .trim_start_matches("s3://")
+                .chars()
+                .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+                .collect();
+            config
+                .data_dir
+                .join("export-staging")
+                .join(format!("{name}-{}of{}", share.worker, share.workers))
+        }
+        (None, false) => args.out.clone(),
+    };
+    std::fs::create_dir_all(&staging).with_context(|| format!("{}", staging.display()))?;
+    let destination = if into_store {
+        let settings = vrgps_store::StoreSettings { url: out_url.clone(), ..config.store.clone() };
+        let store = vrgps_store::EpisodeStore::open(&settings)?
+            .context("--out s3://BUCKET/PREFIX names no bucket")?;
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .context("starting the store's runtime")?;
+        runtime.block_on(store.check("export"))?;
+        let handle = runtime.handle().clone();
+        Some((dataset_store::StoreDestination::new(store, handle), runtime))
+    } else {
+        None
+    };
     let bar = indicatif::ProgressBar::new(0);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -1055,16 +1095,30 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
     );
     let catalog = config.catalog_location()?;
     let files = EpisodeFiles::new(&config)?;
-    let share = vrgps_export::Share { worker: args.worker, workers: args.workers };
-    let report =
-        vrgps_export::export_share(&catalog, &files, &args.out, &options, share, &mut |p| {
-            bar.set_length(p.frames_total);
-            bar.set_position(p.frames_done);
-            bar.set_message(format!(
-                "{} samples · shard {}/{}",
-                p.samples, p.shards_done, p.shards_total
-            ));
-        })?;
+    let mut show = |p: &vrgps_export::Progress| {
+        bar.set_length(p.frames_total);
+        bar.set_position(p.frames_done);
+        bar.set_message(format!(
+            "{} samples · shard {}/{}",
+            p.samples, p.shards_done, p.shards_total
+        ));
+    };
+    let report = match &destination {
+        Some((dest, _)) => {
+            let report = vrgps_export::export_share_to(
+                &catalog, &files, &staging, dest, &options, share, &mut show,
+            );
+            // A run refused before it made anything leaves no empty staging folder.
+            let report = report.inspect_err(|_| {
+                let _ = std::fs::remove_dir(&staging);
+            })?;
+            // Every shard of this run is in the store: the staging folder has done its job.
+            std::fs::remove_dir_all(&staging)
+                .with_context(|| format!("removing {}", staging.display()))?;
+            report
+        }
+        None => vrgps_export::export_share(&catalog, &files, &staging, &options, share, &mut show)?,
+    };
     bar.finish_and_clear();
     use std::io::Write as _;
     let Some(m) = &report.manifest else {

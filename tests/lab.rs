@@ -244,17 +244,20 @@ fn three_rigs_one_catalog_one_store_one_hub() {
         .expect("export");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
-    // The same export split across three workers at once (a job array on three machines),
-    // then the final step that writes the manifest: the same bytes.
-    let split = dir.path().join("split");
+    // The same export split across three workers at once (a job array on three machines)
+    // into the store, then the final step that writes the manifest: the same bytes as one
+    // process writes into a folder.
+    let split = format!("s3://{BUCKET}/datasets/split");
+    let hub_data = hub.data_path();
     let workers: Vec<_> = (0..3)
         .map(|i| {
             vrgps(&env)
                 .arg("export")
-                .arg("--out")
-                .arg(&split)
+                .args(["--out", &split])
                 .arg("--config")
                 .arg(&hub_config)
+                .arg("--data-dir")
+                .arg(&hub_data)
                 .args(options)
                 .args(["--shard-frames", "60", "--worker", &i.to_string(), "--workers", "3"])
                 .stdout(std::process::Stdio::piped())
@@ -269,13 +272,23 @@ fn three_rigs_one_catalog_one_store_one_hub() {
         assert!(w.status.success(), "{}", String::from_utf8_lossy(&w.stderr));
         assert!(String::from_utf8_lossy(&w.stdout).contains("writes the manifest"));
     }
-    assert!(!split.join("manifest.json").exists(), "no manifest before the final step");
+    let dataset = |s3: &S3Server| -> std::collections::BTreeMap<String, Vec<u8>> {
+        s3.objects(BUCKET)
+            .into_iter()
+            .filter_map(|key| {
+                let name = key.strip_prefix("datasets/split/")?.to_owned();
+                Some((name, std::fs::read(s3.object_file(BUCKET, &key)).expect("object")))
+            })
+            .collect()
+    };
+    assert!(!dataset(&s3).contains_key("manifest.json"), "no manifest before the final step");
     let o = vrgps(&env)
         .arg("export")
-        .arg("--out")
-        .arg(&split)
+        .args(["--out", &split])
         .arg("--config")
         .arg(&hub_config)
+        .arg("--data-dir")
+        .arg(&hub_data)
         .args(options)
         .args(["--shard-frames", "60"])
         .output()
@@ -283,6 +296,19 @@ fn three_rigs_one_catalog_one_store_one_hub() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let said = String::from_utf8_lossy(&o.stdout);
     assert!(said.contains("0 shards written"), "the final step makes nothing: {said}");
+    // A prefix holding anything but this export (the episodes' own) is refused.
+    let o = vrgps(&env)
+        .arg("export")
+        .args(["--out", &format!("s3://{BUCKET}/lab")])
+        .arg("--config")
+        .arg(&hub_config)
+        .arg("--data-dir")
+        .arg(&hub_data)
+        .args(options)
+        .output()
+        .expect("export over episodes");
+    let said = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && said.contains("holds another export"), "{said}");
     let one = dir.path().join("one-process");
     let o = vrgps(&env)
         .arg("export")
@@ -295,9 +321,13 @@ fn three_rigs_one_catalog_one_store_one_hub() {
         .output()
         .expect("one process");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let (a, b) = (common::files(&split), common::files(&one));
+    let (a, b) = (dataset(&s3), common::files(&one));
     assert!(a.len() > 3, "several shards: {:?}", a.keys());
     assert!(a == b, "split export differs from one process: {:?} vs {:?}", a.keys(), b.keys());
+    assert!(
+        !hub_data.join("export-staging").read_dir().is_ok_and(|mut d| d.next().is_some()),
+        "the workers' staging folders are gone"
+    );
 
     // ... is byte for byte an export of the same episodes from one laptop's SQLite catalog.
     let laptop = dir.path().join("laptop");

@@ -17,7 +17,7 @@ pub enum ExportError {
     },
     /// The output directory holds an export made with other options or other episodes.
     #[error(
-        "{dir} holds another export (its plan {found} is not this one's {wanted}): use an empty directory"
+        "{dir} holds another export (its plan {found} is not this one's {wanted}): use an empty directory or store prefix"
     )]
     OtherExport {
         /// The directory.
@@ -26,6 +26,14 @@ pub enum ExportError {
         found: String,
         /// This export's.
         wanted: String,
+    },
+    /// Where the export is kept (the lab's object store) failed.
+    #[error("{name}: {reason}")]
+    Destination {
+        /// The destination (`s3://bucket/prefix`).
+        name: String,
+        /// What failed.
+        reason: String,
     },
     /// The options make no sense.
     #[error("invalid export options: {0}")]

@@ -26,8 +26,9 @@ pub use files::ShardRecord;
 pub use options::{ExportOptions, Format, SplitShares};
 pub use plan::{Plan, PlannedShard, SourceEpisode};
 pub use run::{
-    EpisodeFiles, ExportReport, LocalFiles, Manifest, ManifestEpisode, Progress, Share,
-    ShareReport, SplitCounts, clean_partial, export, export_share, source_episodes,
+    Destination, EpisodeFiles, ExportReport, LocalFiles, Manifest, ManifestEpisode, Progress,
+    Share, ShareReport, SplitCounts, clean_partial, export, export_share, export_share_to,
+    source_episodes,
 };
 pub use sample::{Sample, Skip};
 pub use split::Split;

@@ -240,12 +240,67 @@ pub struct ShareReport {
     pub shards: usize,
 }
 
+/// Where an export is kept beyond the folder its shards are made in: the lab's object
+/// store (`vrgps export --out s3://…`), the folder then only staging. A finished shard's
+/// files go there, then its progress record, so a record there means a whole shard; the
+/// manifest goes last. Workers on many machines share a destination (each with its own
+/// staging folder), and a final run finds every shard's record there.
+pub trait Destination: Sync {
+    /// Its name in messages (`s3://bucket/prefix`).
+    fn name(&self) -> String;
+    /// The plan fingerprint kept there, if any.
+    fn plan(&self) -> Result<Option<String>, ExportError>;
+    /// Whether it holds anything but an export's files (`ours` knows a shard's name).
+    fn foreign(&self, ours: &dyn Fn(&str) -> bool) -> Result<bool, ExportError>;
+    /// Keeps the plan fingerprint there.
+    fn set_plan(&self, fingerprint: &str) -> Result<(), ExportError>;
+    /// The progress record kept there of the shard `name`, if any.
+    fn record(&self, name: &str) -> Result<Option<Vec<u8>>, ExportError>;
+    /// Whether the shard `record` describes is there whole (its objects' lengths).
+    fn whole(&self, record: &ShardRecord) -> Result<bool, ExportError>;
+    /// Keeps a finished shard (its files under `staging`, as `record` says), then its
+    /// progress record; the staged files may then go.
+    fn keep(
+        &self,
+        staging: &Path,
+        record: &ShardRecord,
+        progress: &[u8],
+    ) -> Result<(), ExportError>;
+    /// Keeps the manifest: the export is whole.
+    fn manifest(&self, bytes: &[u8]) -> Result<(), ExportError>;
+}
+
 /// As [`export`], the shards of `share` only; the manifest is written when the plan's
 /// every shard is made.
 pub fn export_share(
     catalog: &CatalogLocation,
     files: &dyn EpisodeFiles,
     out: &Path,
+    options: &ExportOptions,
+    share: Share,
+    progress: &mut (dyn FnMut(&Progress) + Send),
+) -> Result<ShareReport, ExportError> {
+    run_share(catalog, files, out, None, options, share, progress)
+}
+
+/// As [`export_share`], kept in `destination`; `staging` is where the shards are made.
+pub fn export_share_to(
+    catalog: &CatalogLocation,
+    files: &dyn EpisodeFiles,
+    staging: &Path,
+    destination: &dyn Destination,
+    options: &ExportOptions,
+    share: Share,
+    progress: &mut (dyn FnMut(&Progress) + Send),
+) -> Result<ShareReport, ExportError> {
+    run_share(catalog, files, staging, Some(destination), options, share, progress)
+}
+
+fn run_share(
+    catalog: &CatalogLocation,
+    files: &dyn EpisodeFiles,
+    out: &Path,
+    destination: Option<&dyn Destination>,
     options: &ExportOptions,
     share: Share,
     progress: &mut (dyn FnMut(&Progress) + Send),
@@ -258,6 +313,30 @@ pub fn export_share(
         });
     }
     let plan = Plan::new(source_episodes(catalog, options)?, options);
+    if let Some(dest) = destination {
+        match dest.plan()? {
+            Some(found) if found != plan.fingerprint => {
+                return Err(ExportError::OtherExport {
+                    dir: dest.name(),
+                    found,
+                    wanted: plan.fingerprint.clone(),
+                });
+            }
+            Some(_) => {}
+            None => {
+                let ours = |name: &str| plan.shards.iter().any(|s| s.name == name);
+                if dest.foreign(&ours)? {
+                    return Err(ExportError::OtherExport {
+                        dir: dest.name(),
+                        found: "none (objects that are not an export)".into(),
+                        wanted: plan.fingerprint.clone(),
+                    });
+                }
+                dest.set_plan(&plan.fingerprint)?;
+            }
+        }
+    }
+
     let state = out.join(PROGRESS_DIR);
     std::fs::create_dir_all(&state).map_err(ExportError::io(&state))?;
     let plan_file = state.join("plan.json");
@@ -290,7 +369,6 @@ pub fn export_share(
             write_atomic(&plan_file, plan.fingerprint.as_bytes(), true)?;
         }
     }
-
     // Only this share's torn shards: another worker's `.part` may be being written.
     for (i, shard) in plan.shards.iter().enumerate() {
         if share.mine(i) {
@@ -308,7 +386,33 @@ pub fn export_share(
         let done: ShardDone = serde_json::from_slice(&std::fs::read(done_path(s)).ok()?).ok()?;
         verify_shard(out, &done.record).then_some(done)
     };
-    let mut dones: Vec<Option<ShardDone>> = plan.shards.iter().map(finished).collect();
+    let mut dones: Vec<Option<ShardDone>> = match destination {
+        None => plan.shards.iter().map(finished).collect(),
+        // What counts is what the destination keeps; a shard staged whole but not kept
+        // (the run stopped between) is kept now.
+        Some(dest) => {
+            let mut dones = Vec::with_capacity(plan.shards.len());
+            for s in &plan.shards {
+                let kept = match dest.record(&s.name)? {
+                    Some(bytes) => serde_json::from_slice::<ShardDone>(&bytes).ok(),
+                    None => None,
+                };
+                let kept = match kept {
+                    Some(done) if dest.whole(&done.record)? => Some(done),
+                    _ => match finished(s) {
+                        Some(done) => {
+                            let record = serde_json::to_vec(&done).unwrap_or_default();
+                            dest.keep(out, &done.record, &record)?;
+                            Some(done)
+                        }
+                        None => None,
+                    },
+                };
+                dones.push(kept);
+            }
+            dones
+        }
+    };
     let mut p = Progress {
         shards_total: plan.shards.len(),
         shards_resumed: dones.iter().filter(|d| d.is_some()).count(),
@@ -361,6 +465,11 @@ pub fn export_share(
                     if let Err(e) = write_atomic(&done_path(shard), &record, false) {
                         return fail(e);
                     }
+                    if let Some(dest) = destination
+                        && let Err(e) = dest.keep(out, &done.record, &record)
+                    {
+                        return fail(e);
+                    }
                     if let Ok(mut m) = made.lock() {
                         m.push((i, done));
                     }
@@ -380,6 +489,9 @@ pub fn export_share(
     let shards = plan.shards.len();
     if dones.iter().any(Option::is_none) {
         // Other workers' shards are still to come: their own runs, then the final one.
+        if destination.is_some() {
+            return Ok(ShareReport { manifest: None, written, resumed: p.shards_resumed, shards });
+        }
         for d in
             dones.iter().enumerate().filter(|(i, _)| share.mine(*i)).filter_map(|(_, d)| d.as_ref())
         {
@@ -389,16 +501,22 @@ pub fn export_share(
         return Ok(ShareReport { manifest: None, written, resumed: p.shards_resumed, shards });
     }
     let dones: Vec<ShardDone> = dones.into_iter().flatten().collect();
-    // Every shard on the disk, and their names in the directory, before the manifest says
-    // the export is whole.
-    for d in &dones {
-        sync_shard(out, &d.record)?;
-    }
-    std::fs::File::open(out).and_then(|d| d.sync_all()).map_err(ExportError::io(out))?;
     let manifest = manifest(&plan, options, &dones);
     let mut bytes = serde_json::to_vec_pretty(&manifest).unwrap_or_default();
     bytes.push(b'\n');
-    write_atomic(&out.join("manifest.json"), &bytes, true)?;
+    match destination {
+        // Every shard kept (each object whole once written) before the manifest.
+        Some(dest) => dest.manifest(&bytes)?,
+        None => {
+            // Every shard on the disk, and their names in the directory, before the
+            // manifest says the export is whole.
+            for d in &dones {
+                sync_shard(out, &d.record)?;
+            }
+            std::fs::File::open(out).and_then(|d| d.sync_all()).map_err(ExportError::io(out))?;
+            write_atomic(&out.join("manifest.json"), &bytes, true)?;
+        }
+    }
     Ok(ShareReport { manifest: Some(manifest), written, resumed: p.shards_resumed, shards })
 }
 

@@ -308,6 +308,71 @@ impl EpisodeStore {
             .map_err(|e| self.remote("put", key, &e))
     }
 
+    /// Writes the local file at `path` to `key` (one request up to a part's size, else a
+    /// multipart upload of `part_mib` parts, `parts_in_flight` at once, abandoned on
+    /// failure), with `metadata`; its size. The object appears whole or not at all.
+    pub async fn put_file(
+        &self,
+        key: &str,
+        path: &Path,
+        metadata: &[(&str, &str)],
+    ) -> Result<u64, StoreError> {
+        let size = std::fs::metadata(path).map_err(StoreError::io(path))?.len();
+        let mut attributes = Attributes::new();
+        for (name, value) in metadata {
+            attributes
+                .insert(Attribute::Metadata((*name).to_owned().into()), (*value).to_owned().into());
+        }
+        let part_bytes = self.settings.part_mib.saturating_mul(1 << 20);
+        if size <= part_bytes {
+            let bytes = read_part(path, 0..size)?;
+            let options = object_store::PutOptions { attributes, ..Default::default() };
+            self.s3
+                .put_opts(&Key::from(key), PutPayload::from_bytes(bytes), options)
+                .await
+                .map_err(|e| self.remote("put", key, &e))?;
+            return Ok(size);
+        }
+        let options = PutMultipartOptions { attributes, ..Default::default() };
+        let upload = self
+            .s3
+            .create_multipart_opts(&Key::from(key), options)
+            .await
+            .map_err(|e| self.remote("start upload", key, &e))?;
+        let ranges = crate::plan::parts(size, part_bytes);
+        let etags: Result<Vec<String>, StoreError> = futures_util::stream::iter(ranges)
+            .enumerate()
+            .map(|(i, range)| {
+                let upload = &upload;
+                async move {
+                    let bytes = read_part(path, range)?;
+                    self.put_part(key, upload, i, bytes).await
+                }
+            })
+            .buffered(self.settings.parts_in_flight.max(1))
+            .try_collect()
+            .await;
+        let done = match etags {
+            Ok(etags) => self.complete(key, &upload, etags).await,
+            Err(e) => Err(e),
+        };
+        if let Err(e) = done {
+            let _ = self.abort(key, &upload).await;
+            return Err(e);
+        }
+        Ok(size)
+    }
+
+    /// The object at `key`, whole, or `None` when there is none (small objects: records,
+    /// manifests).
+    pub async fn get(&self, key: &str) -> Result<Option<Bytes>, StoreError> {
+        match self.s3.get(&Key::from(key)).await {
+            Ok(found) => found.bytes().await.map(Some).map_err(|e| self.remote("get", key, &e)),
+            Err(object_store::Error::NotFound { .. }) => Ok(None),
+            Err(e) => Err(self.remote("get", key, &e)),
+        }
+    }
+
     /// Removes the object at `key`.
     pub async fn delete(&self, key: &str) -> Result<(), StoreError> {
         self.s3.delete(&Key::from(key)).await.map_err(|e| self.remote("delete", key, &e))
