@@ -1,9 +1,10 @@
 //! Upload throughput against the same S3-compatible server (`s3s-fs` on loopback, its
 //! folder on this disk), side by side in one run: a plain `object_store` put of a file's
-//! bytes, and the uploader's whole path for the same file (multipart in 8 MiB parts, four
-//! in flight, each part recorded in the catalog, then the object read back and hashed
-//! against the catalog's SHA-256). The read-back alone is timed too, so the upload's own
-//! share is visible. Three rounds, alternating; prints MB/s per round and the ratios.
+//! bytes, object_store's own multipart upload, and the uploader's whole path for the same
+//! file (multipart in 8 MiB parts, four in flight, each part recorded in the catalog, the
+//! file's SHA-256 and parts' MD5s read beside it, the object's ETag checked against them).
+//! A read-back of the object (what verifies an upload on a store whose ETag is no MD5) is
+//! timed too. Three rounds, alternating; prints MB/s per round and the ratios.
 
 #![allow(clippy::print_stdout)]
 
@@ -176,16 +177,16 @@ fn main() {
     let m = median(&mut multipart);
     println!(
         "upload/{}MiB median: plain put {:.0} MB/s; object_store multipart {:.0} MB/s ({:.0} % \
-         of the put); uploader {:.0} MB/s = {:.0} % of the put with its read-back check, \
-         {:.0} % without (its time less the read-back's), {:.0} % of object_store's multipart \
-         without",
+         of the put); uploader {:.0} MB/s = {:.0} % of the put, {:.0} % of object_store's \
+         multipart; a read-back check would add {:.2} s ({:.0} % of the put with it)",
         BYTES >> 20,
         mb / p,
         mb / m,
         100.0 * p / m,
         mb / o,
         100.0 * p / o,
-        100.0 * p / (o - r).max(1e-9),
-        100.0 * m / (o - r).max(1e-9)
+        100.0 * m / o,
+        r,
+        100.0 * p / (o + r)
     );
 }

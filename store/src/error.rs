@@ -25,8 +25,8 @@ pub enum StoreError {
         /// The store no longer knows the multipart upload (start it again).
         upload_gone: bool,
     },
-    /// An uploaded object does not hash to the catalog's SHA-256.
-    #[error("store {key}: the object's SHA-256 is {found}, the catalog's {expected}")]
+    /// An uploaded object (or its local file) is not the catalog's episode.
+    #[error("store {key}: {found}, where the catalog has {expected}")]
     Mismatch {
         /// The object.
         key: String,

@@ -1,5 +1,6 @@
 //! The sans-IO part of uploading: an object's parts, which of them an upload under way
-//! still needs, and when a failed episode is tried again.
+//! still needs, the ETag the store will give the finished object, and when a failed
+//! episode is tried again.
 
 use std::ops::Range;
 use std::time::Duration;
@@ -24,6 +25,32 @@ pub fn missing(all: usize, done: &[u32]) -> Vec<usize> {
     (0..all).filter(|i| !done.iter().any(|d| *d as usize == *i)).collect()
 }
 
+/// The ETag an S3 store gives an object completed from parts with these MD5s: the MD5 of
+/// the parts' MD5s, `-` and the count (AWS's, MinIO's, Garage's and `s3s-fs`'s; stores
+/// that encrypt with their own keys give another, see [`is_multipart_md5_etag`]).
+pub fn multipart_etag(part_md5s: &[[u8; 16]]) -> String {
+    use md5::Digest as _;
+    let mut all = md5::Md5::new();
+    for m in part_md5s {
+        all.update(m);
+    }
+    let digest: [u8; 16] = all.finalize().into();
+    format!("{}-{}", crate::store::hex(&digest), part_md5s.len())
+}
+
+/// Whether `etag` (quotes allowed) has the shape of [`multipart_etag`]'s: 32 hex digits,
+/// `-`, a count. Another shape is no digest of the bytes, and the upload is verified by
+/// reading the object back.
+pub fn is_multipart_md5_etag(etag: &str) -> bool {
+    let etag = etag.trim_matches('"');
+    etag.split_once('-').is_some_and(|(md5, n)| {
+        md5.len() == 32
+            && md5.bytes().all(|b| b.is_ascii_hexdigit())
+            && !n.is_empty()
+            && n.bytes().all(|b| b.is_ascii_digit())
+    })
+}
+
 /// How long after its `attempts`-th failure an episode is tried again: doubling from
 /// `first`, at most `max`.
 pub fn backoff(attempts: u32, first: Duration, max: Duration) -> Duration {
@@ -34,6 +61,18 @@ pub fn backoff(attempts: u32, first: Duration, max: Duration) -> Duration {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_multipart_etag_is_the_md5_of_the_parts_md5s() {
+        // Two parts, "a" and "b" (`md5sum`: 0cc175b9…, 92eb5ffe…); the MD5 of their 32
+        // bytes from Python's hashlib.
+        let a = hex16("0cc175b9c0f1b6a831c399e269772661");
+        let b = hex16("92eb5ffee6ae2fec3ad71c777531578f");
+        assert_eq!(multipart_etag(&[a, b]), "96e024ba2074fe77e8e965ba43a704be-2");
+        assert!(is_multipart_md5_etag("\"0cc175b9c0f1b6a831c399e269772661-12\""));
+        assert!(!is_multipart_md5_etag("0cc175b9c0f1b6a831c399e269772661"));
+        assert!(!is_multipart_md5_etag("kms-0cc175b9c0f1b6a831c399e2697726-2"));
+    }
 
     #[test]
     fn parts_cover_the_file_once_at_the_minimum_size_or_more() {
@@ -61,5 +100,13 @@ mod tests {
         let d: Vec<u64> = (1..=8).map(|a| backoff(a, first, max).as_secs()).collect();
         assert_eq!(d, [1, 2, 4, 8, 16, 32, 60, 60]);
         assert_eq!(backoff(u32::MAX, first, max), max);
+    }
+
+    fn hex16(text: &str) -> [u8; 16] {
+        let mut out = [0u8; 16];
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = u8::from_str_radix(&text[2 * i..2 * i + 2], 16).expect("hex");
+        }
+        out
     }
 }

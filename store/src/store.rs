@@ -240,18 +240,19 @@ impl EpisodeStore {
             .map_err(|e| self.remote("upload part", key, &e))
     }
 
-    /// Completes an upload from its parts' ETags in order.
+    /// Completes an upload from its parts' ETags in order; the object's ETag, if the store
+    /// gave one.
     pub async fn complete(
         &self,
         key: &str,
         upload: &str,
         etags: Vec<String>,
-    ) -> Result<(), StoreError> {
+    ) -> Result<Option<String>, StoreError> {
         let parts = etags.into_iter().map(|content_id| PartId { content_id }).collect();
         self.s3
             .complete_multipart(&Key::from(key), &upload.to_owned(), parts)
             .await
-            .map(|_| ())
+            .map(|done| done.e_tag)
             .map_err(|e| self.remote("complete upload", key, &e))
     }
 
@@ -353,7 +354,7 @@ impl EpisodeStore {
             .try_collect()
             .await;
         let done = match etags {
-            Ok(etags) => self.complete(key, &upload, etags).await,
+            Ok(etags) => self.complete(key, &upload, etags).await.map(|_| ()),
             Err(e) => Err(e),
         };
         if let Err(e) = done {
@@ -396,6 +397,34 @@ impl EpisodeStore {
 /// Lower-case hex.
 pub(crate) fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The SHA-256 (hex) of the file at `path` and the MD5 of each of its `parts`, in one
+/// pass: what the catalog says of the file and what the store says of the object it
+/// assembled from those parts, both from the bytes on this disk.
+pub(crate) fn local_digests(
+    path: &Path,
+    parts: &[Range<u64>],
+) -> Result<(String, Vec<[u8; 16]>), StoreError> {
+    use md5::Digest as _;
+    use std::io::Read as _;
+    let mut file = std::fs::File::open(path).map_err(StoreError::io(path))?;
+    let mut whole = Sha256::new();
+    let mut md5s = Vec::with_capacity(parts.len());
+    let mut buf = vec![0u8; 1 << 20];
+    for range in parts {
+        let mut part = md5::Md5::new();
+        let mut left = range.end - range.start;
+        while left > 0 {
+            let n = usize::try_from(left).unwrap_or(usize::MAX).min(buf.len());
+            file.read_exact(&mut buf[..n]).map_err(StoreError::io(path))?;
+            whole.update(&buf[..n]);
+            part.update(&buf[..n]);
+            left -= n as u64;
+        }
+        md5s.push(part.finalize().into());
+    }
+    Ok((hex(&whole.finalize()), md5s))
 }
 
 /// Reads bytes `range` of the file at `path`.

@@ -15,7 +15,7 @@ use vrgps_storage::{Catalog, UploadItem};
 
 use crate::error::StoreError;
 use crate::plan;
-use crate::store::{EpisodeStore, read_part};
+use crate::store::{EpisodeStore, local_digests, read_part};
 
 /// What the uploader reports, for `/metrics`.
 pub trait UploadObserver: Send + Sync {
@@ -160,8 +160,8 @@ impl Uploader {
         if size != item.size_bytes {
             return Err(StoreError::Mismatch {
                 key: path.display().to_string(),
-                expected: format!("{} bytes (the catalog's)", item.size_bytes),
-                found: format!("{size} bytes"),
+                expected: format!("{} bytes", item.size_bytes),
+                found: format!("the local file has {size} bytes"),
             });
         }
         let ranges = plan::parts(size, self.store.settings().part_mib.saturating_mul(1 << 20));
@@ -183,6 +183,12 @@ impl Uploader {
                 *slot = Some(etag.clone());
             }
         }
+        // The local file's digests, read beside the parts' upload: its SHA-256 for the
+        // catalog's, its parts' MD5s for the ETag the store gives what it assembled.
+        let digests = {
+            let (file, ranges) = (path.clone(), ranges.clone());
+            tokio::task::spawn_blocking(move || local_digests(&file, &ranges))
+        };
         let done_parts: Vec<u32> = done.iter().map(|(p, _)| *p).collect();
         let missing = plan::missing(ranges.len(), &done_parts);
         let in_flight = self.store.settings().parts_in_flight.max(1);
@@ -195,14 +201,48 @@ impl Uploader {
         }
         drop(uploads);
         let etags: Vec<String> = etags.into_iter().flatten().collect();
-        if let Err(e) = self.store.complete(&key, &upload, etags).await {
-            let _ = self.store.abort(&key, &upload).await;
-            return Err(e);
-        }
-        let (sha256, stored) = self.store.sha256(&key).await?;
-        if sha256 != item.sha256 || stored != size {
+        let object_etag = match self.store.complete(&key, &upload, etags).await {
+            Ok(etag) => etag,
+            Err(e) => {
+                let _ = self.store.abort(&key, &upload).await;
+                return Err(e);
+            }
+        };
+        let (sha256, md5s) = digests.await.map_err(|e| StoreError::Io {
+            path: path.display().to_string(),
+            source: std::io::Error::other(e.to_string()),
+        })??;
+        let mismatch = |found: String| StoreError::Mismatch {
+            key: key.clone(),
+            expected: format!("SHA-256 {}", item.sha256),
+            found,
+        };
+        if sha256 != item.sha256 {
+            // The local file is no longer what was catalogued: neither copy is the episode.
             let _ = self.store.delete(&key).await;
-            return Err(StoreError::Mismatch { key, expected: item.sha256.clone(), found: sha256 });
+            return Err(mismatch(format!("the local file's SHA-256 is {sha256}")));
+        }
+        // The store's ETag of the assembled object is a digest of the bytes it holds, where
+        // it has the multipart-MD5 shape; else the object is read back and hashed.
+        match object_etag.filter(|e| plan::is_multipart_md5_etag(e)) {
+            Some(etag) => {
+                let expected = plan::multipart_etag(&md5s);
+                if etag.trim_matches('"') != expected {
+                    let _ = self.store.delete(&key).await;
+                    return Err(mismatch(format!(
+                        "the object's ETag is {etag}, not the local parts' {expected}"
+                    )));
+                }
+            }
+            None => {
+                let (stored_sha256, stored) = self.store.sha256(&key).await?;
+                if stored_sha256 != item.sha256 || stored != size {
+                    let _ = self.store.delete(&key).await;
+                    return Err(mismatch(format!(
+                        "the object read back has SHA-256 {stored_sha256} ({stored} bytes)"
+                    )));
+                }
+            }
         }
         let (id, k) = (item.id.clone(), key.clone());
         self.catalog(move |c| c.upload_done(&id, &k, now_ns())).await?;

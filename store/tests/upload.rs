@@ -1,6 +1,7 @@
 //! The uploader against a real S3-compatible server (`s3s-fs`) and a real catalog:
-//! uploads verified by the object's own SHA-256, resumed after a kill, through a store
-//! that goes away and comes back, and the start-up check's errors.
+//! uploads verified (the objects hashed here against the catalog's SHA-256, a corrupt part
+//! caught by the object's ETag), resumed after a kill, through a store that goes away and
+//! comes back, and the start-up check's errors.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -206,6 +207,36 @@ async fn an_upload_killed_after_its_first_part_resumes_with_the_rest() {
     .await;
     assert_eq!(counts.uploaded.load(Ordering::SeqCst), 1);
     assert_eq!(counts.part_bytes.load(Ordering::SeqCst), (16 << 20) - (5 << 20), "resumed");
+    let stored = std::fs::read(s3.object_file(BUCKET, &key)).expect("object");
+    assert_eq!(hex(&Sha256::digest(&stored)), item.sha256);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_part_that_is_not_the_files_bytes_is_caught_and_the_upload_made_again() {
+    let s3 = S3Server::start(BUCKET);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let ids = episodes(dir.path(), 1, 12 << 20);
+    let id = &ids[0];
+    // An earlier run's first part, one byte off (a disk or a bug), recorded as sent.
+    let store = store(&s3);
+    let key = store.key(&format!("episodes/rig-1/{id}.mcap"));
+    let mut c = Catalog::open(&vrgps_storage::catalog_path(dir.path())).expect("catalog");
+    let item = c.upload_queue(&["rig-1".into()], true, 10).expect("queue").remove(0);
+    let upload = store.start_upload(&key, &item.sha256).await.expect("start");
+    c.upload_started(id, &upload).expect("record");
+    let mut bad =
+        std::fs::read(dir.path().join(&item.file_path)).expect("file")[..5 << 20].to_vec();
+    bad[1000] ^= 0x40;
+    let etag = store.put_part(&key, &upload, 0, bytes::Bytes::from(bad)).await.expect("part 0");
+    c.upload_part(id, 0, &etag).expect("record part");
+    drop(c);
+    let counts = Arc::new(Counts::default());
+    run_until(uploader(&s3, dir.path(), counts.clone()), Duration::from_secs(60), || {
+        counts.uploaded.load(Ordering::SeqCst) == 1
+    })
+    .await;
+    assert!(counts.failed.load(Ordering::SeqCst) >= 1, "the assembled object was refused");
+    assert_eq!(counts.uploaded.load(Ordering::SeqCst), 1, "then uploaded again, whole");
     let stored = std::fs::read(s3.object_file(BUCKET, &key)).expect("object");
     assert_eq!(hex(&Sha256::digest(&stored)), item.sha256);
 }
