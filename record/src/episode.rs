@@ -6,7 +6,12 @@
 //! non-interacting hand, and the recording flag repeated in every pose. The first one
 //! toggles; the others that follow within `merge_ns` are the same gesture and are ignored,
 //! so one pinch is one transition however many of the three arrive. A headset or camera
-//! silent for longer than `silence_ns` ends a take as incomplete.
+//! silent for longer than `silence_ns` ends a take as incomplete. The headset may not know
+//! (a Wi-Fi dropout): until its poses stop saying "recording", what it sends belongs to the
+//! take that was ended, so neither the flag nor the server's pinch detector starts another.
+//! The first evidence of the user's stop (the flag going off, the stop command, the pinch)
+//! stands for that take's stop, so the rest of the same gesture is merged with it; a
+//! `StartRecording` command starts the next take at any time.
 //!
 //! Times: start/stop evidence is stamped with the headset's clock (so network jitter and a
 //! backlog cannot stretch or squeeze one gesture), liveness and ticks with the host's. The
@@ -122,6 +127,9 @@ pub struct EpisodeMachine {
     take_first_tick_ns: Option<i64>,
     headset_seen_ns: Option<i64>,
     camera_seen_ns: Option<i64>,
+    /// A take was ended by silence, and the headset's poses have not yet said "not
+    /// recording" since.
+    ended_under_headset: bool,
 }
 
 impl EpisodeMachine {
@@ -140,6 +148,7 @@ impl EpisodeMachine {
             take_first_tick_ns: None,
             headset_seen_ns: None,
             camera_seen_ns: None,
+            ended_under_headset: false,
         }
     }
 
@@ -197,6 +206,15 @@ impl EpisodeMachine {
         Some(Action::Stop { take: self.take, complete, trigger })
     }
 
+    /// Evidence of a stop after silence ended the take: the stop of that take, as far as
+    /// merging goes.
+    fn late_stop(&mut self, now_ns: i64) {
+        if self.ended_under_headset && !self.recording {
+            self.ended_under_headset = false;
+            self.last_transition_ns = Some(now_ns);
+        }
+    }
+
     /// Applies one input: `now_ns` is the headset clock for commands, points, pose flags and
     /// pinches, the host clock for liveness and ticks.
     pub fn apply(&mut self, now_ns: i64, input: Input) -> Option<Action> {
@@ -210,8 +228,17 @@ impl EpisodeMachine {
                     self.view_index = Some(view_index);
                     None
                 }
-                ControlCommand::StartRecording => self.start(now_ns, Trigger::Command),
-                ControlCommand::StopRecording => self.stop(now_ns, Trigger::Command, true),
+                ControlCommand::StartRecording => {
+                    let started = self.start(now_ns, Trigger::Command);
+                    if started.is_some() {
+                        self.ended_under_headset = false;
+                    }
+                    started
+                }
+                ControlCommand::StopRecording => {
+                    self.late_stop(now_ns);
+                    self.stop(now_ns, Trigger::Command, true)
+                }
                 ControlCommand::DiscardLastTake => {
                     if self.recording {
                         // Discarding the take in progress ends it, however young it is.
@@ -230,18 +257,29 @@ impl EpisodeMachine {
                 }
                 None
             }
+            // Still the take that silence ended, as far as the headset knows.
+            Input::PoseFlag(true) if self.ended_under_headset => None,
             Input::PoseFlag(true) => self.start(now_ns, Trigger::PoseFlag),
-            Input::PoseFlag(false) => self.stop(now_ns, Trigger::PoseFlag, true),
+            Input::PoseFlag(false) => {
+                self.late_stop(now_ns);
+                self.stop(now_ns, Trigger::PoseFlag, true)
+            }
             Input::Pinch => {
                 if self.recording {
                     self.stop(now_ns, Trigger::Pinch, true)
+                } else if self.ended_under_headset {
+                    // The user stopping the take the headset still shows.
+                    self.late_stop(now_ns);
+                    None
                 } else {
                     self.start(now_ns, Trigger::Pinch)
                 }
             }
             Input::HeadsetSession => {
-                // The last transition's time is on the old session's clock.
+                // The last transition's time is on the old session's clock, and a new
+                // session starts not recording.
                 self.last_transition_ns = None;
+                self.ended_under_headset = false;
                 None
             }
             Input::HeadsetAlive => {
@@ -266,6 +304,7 @@ impl EpisodeMachine {
                     || never(self.camera_seen_ns)
                     || never(self.headset_seen_ns);
                 if self.recording && gone {
+                    self.ended_under_headset = true;
                     self.stop(now_ns, Trigger::Silence, false)
                 } else {
                     None
@@ -364,5 +403,50 @@ mod tests {
         let discard = m.apply(8 * S, Input::Command(ControlCommand::DiscardLastTake));
         assert_eq!(discard, Some(Action::Discard { take: 1 }));
         assert_eq!(m.apply(9 * S, Input::Command(ControlCommand::DiscardLastTake)), None, "once");
+    }
+
+    #[test]
+    fn after_a_dropout_ends_a_take_the_headsets_late_evidence_starts_nothing() {
+        let mut m = armed();
+        assert!(matches!(m.apply(2 * S, Input::PoseFlag(true)), Some(Action::Start { .. })));
+        m.apply(4 * S, Input::HeadsetAlive);
+        m.apply(4 * S, Input::CameraAlive);
+        m.apply(8 * S, Input::CameraAlive);
+        let stop = m.apply(8 * S, Input::Tick);
+        assert!(matches!(stop, Some(Action::Stop { complete: false, .. })), "{stop:?}");
+        // The link is back: the poses held during the dropout (still "recording"), then
+        // the user's stop pinch, seen by the server's detector, and its command.
+        assert_eq!(m.apply(5 * S, Input::PoseFlag(true)), None);
+        assert_eq!(m.apply(6 * S, Input::PoseFlag(true)), None);
+        assert_eq!(m.apply(8 * S, Input::Pinch), None, "the stop pinch starts nothing");
+        assert_eq!(m.apply(8 * S, Input::Command(ControlCommand::StopRecording)), None);
+        assert_eq!(m.state(), RecState::Armed);
+        // After it, the next pinch is a new take.
+        assert_eq!(m.apply(9 * S, Input::PoseFlag(false)), None);
+        assert!(matches!(m.apply(12 * S, Input::Pinch), Some(Action::Start { take: 2, .. })));
+    }
+
+    #[test]
+    fn after_a_dropout_the_flag_going_off_and_the_pinch_are_one_late_stop() {
+        let mut m = armed();
+        m.apply(2 * S, Input::Pinch);
+        let stop = m.apply(9 * S, Input::Tick);
+        assert!(matches!(stop, Some(Action::Stop { complete: false, .. })), "{stop:?}");
+        assert_eq!(m.apply(8 * S, Input::PoseFlag(true)), None);
+        // The flag goes off with the stop command; the server's detector sees the pinch
+        // when the fingers part, a little later.
+        assert_eq!(m.apply(8 * S + S / 2, Input::PoseFlag(false)), None);
+        assert_eq!(m.apply(8 * S + S * 7 / 10, Input::Pinch), None, "the same gesture");
+        assert!(matches!(m.apply(15 * S, Input::Pinch), Some(Action::Start { take: 2, .. })));
+    }
+
+    #[test]
+    fn after_a_dropout_a_start_command_starts_the_next_take() {
+        let mut m = armed();
+        m.apply(2 * S, Input::Pinch);
+        let stop = m.apply(9 * S, Input::Tick);
+        assert!(matches!(stop, Some(Action::Stop { complete: false, .. })), "{stop:?}");
+        let start = m.apply(12 * S, Input::Command(ControlCommand::StartRecording));
+        assert!(matches!(start, Some(Action::Start { take: 2, trigger: Trigger::Command, .. })));
     }
 }

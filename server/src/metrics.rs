@@ -241,7 +241,7 @@ impl Metrics {
         );
         registry.register(
             "upload_seconds",
-            "An episode's upload, its read-back check included",
+            "An episode's upload, its verification included",
             m.upload_seconds.clone(),
         );
         Metrics { registry, ..m }

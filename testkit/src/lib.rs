@@ -7,14 +7,15 @@
 //!   when the tests run as root, since PostgreSQL refuses root).
 //! - [`S3Server`]: `s3s-fs`, an S3-compatible server over a folder (crates.io), with its
 //!   access key, multipart uploads and ranged reads.
-//! - [`Relay`]: a TCP relay that slows the link (no `tc netem` here).
+//! - [`Relay`]: a fault-injecting TCP relay (latency with jitter, stalls, cuts, refused
+//!   connections, bandwidth caps; no `tc netem` here).
 
 mod postgres_cluster;
 mod relay;
 mod s3;
 
 pub use postgres_cluster::Postgres;
-pub use relay::Relay;
+pub use relay::{Direction, Relay};
 pub use s3::{ACCESS_KEY, S3Server, SECRET_KEY};
 
 /// A free TCP port on loopback (bound, then released for the server to take).
