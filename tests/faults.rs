@@ -99,5 +99,15 @@ fn wifi_stalls_during_takes_lose_nothing_and_end_a_take_only_past_the_silence_li
             assert!((130..=195).contains(frames), "what came before the dropout: {found:?}");
         }
     }
+    // Each take handed to the labeller, labelled, and the backlog empty again.
+    let metrics = common::wait_for_metric(
+        &server,
+        "vrgps_labelling_delay_seconds_count ",
+        3.0,
+        Duration::from_secs(60),
+    );
+    assert_eq!(common::metric(&metrics, "vrgps_labelling_delay_seconds_count "), 3.0);
+    assert_eq!(common::metric(&metrics, "vrgps_labelling_queue_episodes "), 0.0, "{metrics}");
+    assert_eq!(common::metric(&metrics, "vrgps_labelling_behind_seconds "), 0.0, "{metrics}");
     server.terminate();
 }

@@ -152,6 +152,8 @@ fn the_review_page_in_headless_chromium() {
     assert!(result["overlay_pixels"]["yellow"].as_u64() > Some(50), "{result}");
     assert!(result["checks"].as_u64() > Some(5), "the quality checks in words: {result}");
     assert_eq!(result["app_visible_at_login"], false, "the queue is hidden at login: {result}");
+    // The demo's takes were labelled before the page opened.
+    assert_eq!(result["labelling"], "labelling: up to date", "{result}");
     // Each limit says which side is good.
     let checks: Vec<&str> =
         result["check_texts"].as_array().into_iter().flatten().filter_map(|c| c.as_str()).collect();

@@ -20,6 +20,47 @@ use vrgps_storage::{Catalog, LabelRecord, SegmentFrame, StorageError, TakeFile};
 
 use crate::config::{LabelsConfig, SegmentSettings};
 
+/// The takes waiting for the labeller or being labelled, in order, each with when it was
+/// handed over: what `/metrics` says of how far behind labelling is. Shared by the writer
+/// thread (which hands takes over) and the labeller (which finishes them).
+#[derive(Debug)]
+pub struct LabelBacklog {
+    waiting: std::sync::Mutex<std::collections::VecDeque<(String, std::time::Instant)>>,
+    /// Seconds from hand-over to labels in the catalog, per take.
+    delays: prometheus_client::metrics::histogram::Histogram,
+}
+
+impl LabelBacklog {
+    /// A backlog whose delays go into `delays`.
+    pub fn new(delays: prometheus_client::metrics::histogram::Histogram) -> LabelBacklog {
+        LabelBacklog { waiting: Default::default(), delays }
+    }
+
+    /// The take `id` is waiting to be labelled from now.
+    pub fn queued(&self, id: &str) {
+        if let Ok(mut w) = self.waiting.lock() {
+            w.push_back((id.to_owned(), std::time::Instant::now()));
+        }
+    }
+
+    /// The take `id` is labelled (or given up on): it waits no more.
+    pub fn done(&self, id: &str) {
+        let Ok(mut w) = self.waiting.lock() else { return };
+        if let Some(i) = w.iter().position(|(e, _)| e == id)
+            && let Some((_, since)) = w.remove(i)
+        {
+            self.delays.observe(since.elapsed().as_secs_f64());
+        }
+    }
+
+    /// Takes waiting or being labelled, and how long the longest of them has waited.
+    pub fn state(&self) -> (usize, std::time::Duration) {
+        let Ok(w) = self.waiting.lock() else { return (0, std::time::Duration::ZERO) };
+        let behind = w.iter().map(|(_, since)| since.elapsed()).max().unwrap_or_default();
+        (w.len(), behind)
+    }
+}
+
 /// How takes are segmented.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SegmentPlan {
@@ -409,6 +450,7 @@ pub(crate) fn spawn(
     own_rigs: &std::collections::BTreeSet<String>,
     settings: LabelSettings,
     capacity: usize,
+    backlog: std::sync::Arc<LabelBacklog>,
 ) -> Result<(mpsc::SyncSender<LabelJob>, std::thread::JoinHandle<()>), StorageError> {
     let mut catalog = Catalog::connect(location)?;
     let own_rigs = own_rigs.clone();
@@ -419,14 +461,22 @@ pub(crate) fn spawn(
         .name("labeller".into())
         .spawn(move || {
             let left = catalog.unlabelled().unwrap_or_default();
-            for row in left.into_iter().filter(|r| own_rigs.contains(&r.rig)) {
-                let job = LabelJob { id: row.id, path: data_dir.join(&row.file_path) };
-                if job.path.is_file() {
-                    run_job(&job, &settings, &mut catalog);
-                }
+            let left: Vec<LabelJob> = left
+                .into_iter()
+                .filter(|r| own_rigs.contains(&r.rig))
+                .map(|row| LabelJob { id: row.id, path: data_dir.join(&row.file_path) })
+                .filter(|job| job.path.is_file())
+                .collect();
+            for job in &left {
+                backlog.queued(&job.id);
+            }
+            for job in &left {
+                run_job(job, &settings, &mut catalog);
+                backlog.done(&job.id);
             }
             for job in rx {
                 run_job(&job, &settings, &mut catalog);
+                backlog.done(&job.id);
             }
         })
         .map_err(|e| StorageError::Io { path: "labeller thread".into(), source: e })?;

@@ -137,15 +137,18 @@ impl Server {
             tracing::info!("episode store: {}", store.url());
         }
         let runtime = tokio::runtime::Handle::current();
+        let metrics = Arc::new(Metrics::new());
         let (recorder, writer, review, upload_catalog) = {
             let config = config.clone();
             let outbox = outbox.clone();
             let store = store.clone();
+            let backlog = Arc::clone(&metrics.labelling);
             tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
                 let review = review::Review::connect(&location, &config.data_dir)?
                     .with_store(store.clone(), runtime);
                 check_audit(&review);
-                let (recorder, writer) = recorder::Recorder::start(&config, &location, outbox)?;
+                let (recorder, writer) =
+                    recorder::Recorder::start(&config, &location, outbox, backlog)?;
                 let upload_catalog = match (&store, config.role.records()) {
                     (Some(_), true) => Some(vrgps_storage::Catalog::connect(&location)?),
                     _ => None,
@@ -163,7 +166,6 @@ impl Server {
             .await
             .map_err(|source| ServerError::Bind { addr: config.http.listen, source })?;
         let http_tls = tls::load(&config.http, &config.data_dir)?;
-        let metrics = Arc::new(Metrics::new());
         let metrics_token = match &config.http.metrics_token_file {
             Some(path) => Some(
                 std::fs::read_to_string(path)

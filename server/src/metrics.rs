@@ -105,8 +105,14 @@ pub struct Metrics {
     pub upload_pending: Gauge,
     /// `vrgps_uploaded_episodes`: this server's episodes whose upload is confirmed.
     pub uploaded: Gauge,
-    /// `vrgps_upload_seconds`: an episode's upload, read-back included.
+    /// `vrgps_upload_seconds`: an episode's upload, its verification included.
     pub upload_seconds: Histogram,
+    /// The labeller's backlog, for `vrgps_labelling_queue_episodes` and
+    /// `vrgps_labelling_behind_seconds` (read when `/metrics` is) and
+    /// `vrgps_labelling_delay_seconds` (a take's hand-over to its labels).
+    pub labelling: std::sync::Arc<crate::labelling::LabelBacklog>,
+    labelling_queue: Gauge,
+    labelling_behind: Gauge<f64, std::sync::atomic::AtomicU64>,
 }
 
 impl vrgps_store::UploadObserver for Metrics {
@@ -144,6 +150,8 @@ impl Metrics {
     /// Creates and registers every metric.
     pub fn new() -> Self {
         let mut registry = Registry::with_prefix("vrgps");
+        // 0.5 s to about 17 min.
+        let delays = Histogram::new(exponential_buckets(0.5, 2.0, 12));
         let m = Metrics {
             received: Family::default(),
             received_bytes: Family::default(),
@@ -164,6 +172,9 @@ impl Metrics {
             uploaded: Gauge::default(),
             // 0.1 s to about 7 min.
             upload_seconds: Histogram::new(exponential_buckets(0.1, 2.0, 12)),
+            labelling: std::sync::Arc::new(crate::labelling::LabelBacklog::new(delays.clone())),
+            labelling_queue: Gauge::default(),
+            labelling_behind: Gauge::default(),
             registry: Registry::default(),
         };
         registry.register("messages_received", "Messages accepted by intake", m.received.clone());
@@ -244,11 +255,29 @@ impl Metrics {
             "An episode's upload, its verification included",
             m.upload_seconds.clone(),
         );
+        registry.register(
+            "labelling_queue_episodes",
+            "Finished takes waiting for the labeller or being labelled",
+            m.labelling_queue.clone(),
+        );
+        registry.register(
+            "labelling_behind_seconds",
+            "How long the longest-waiting of them has waited (0: labelling is up to date)",
+            m.labelling_behind.clone(),
+        );
+        registry.register(
+            "labelling_delay_seconds",
+            "From a take's hand-over to the labeller to its labels in the catalog",
+            delays,
+        );
         Metrics { registry, ..m }
     }
 
     /// The OpenMetrics text of every metric.
     pub fn render(&self) -> String {
+        let (queue, behind) = self.labelling.state();
+        self.labelling_queue.set(i64::try_from(queue).unwrap_or(i64::MAX));
+        self.labelling_behind.set(behind.as_secs_f64());
         let mut out = String::new();
         // Writing into a String cannot fail.
         let _ = prometheus_client::encoding::text::encode(&mut out, &self.registry);

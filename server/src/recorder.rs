@@ -161,6 +161,7 @@ impl Recorder {
         config: &Config,
         location: &vrgps_storage::CatalogLocation,
         outbox: Arc<HeadsetOutbox>,
+        backlog: Arc<crate::labelling::LabelBacklog>,
     ) -> Result<(Recorder, std::thread::JoinHandle<()>), StorageError> {
         let data_dir = config.data_dir.clone();
         let mut catalog = Catalog::connect(location)?;
@@ -185,6 +186,7 @@ impl Recorder {
                 &own_rigs,
                 LabelSettings::from_config(config),
                 LABEL_QUEUE,
+                Arc::clone(&backlog),
             )?)
         } else {
             None
@@ -201,6 +203,7 @@ impl Recorder {
                     zstd: config.recording.zstd,
                     labeller,
                     calibration: calibration_of(&config.labels),
+                    backlog,
                 };
                 move || writer_thread(rx, setup, &outbox)
             })
@@ -513,6 +516,7 @@ struct WriterSetup {
     labeller: Option<(std::sync::mpsc::SyncSender<LabelJob>, std::thread::JoinHandle<()>)>,
     /// `camera_from_headset` and its `calibration.json`.
     calibration: (vrgps_geometry::Iso3, String),
+    backlog: Arc<crate::labelling::LabelBacklog>,
 }
 
 fn writer_thread(
@@ -520,14 +524,24 @@ fn writer_thread(
     setup: WriterSetup,
     outbox: &HeadsetOutbox,
 ) {
-    let WriterSetup { mut catalog, data_dir, config_json, flush, zstd, labeller, calibration } =
-        setup;
+    let WriterSetup {
+        mut catalog,
+        data_dir,
+        config_json,
+        flush,
+        zstd,
+        labeller,
+        calibration,
+        backlog,
+    } = setup;
     let (label_tx, label_thread) = labeller.unzip();
     // A finished take goes to the labeller; if its queue is full, the take is labelled at
     // the next start instead (the catalog knows it is unlabelled).
     let label = |id: &str, rel_path: &str| {
         if let Some(tx) = &label_tx {
             let job = LabelJob { id: id.to_owned(), path: data_dir.join(rel_path) };
+            // Waiting from now, whether the labeller takes it or the next start does.
+            backlog.queued(id);
             if tx.try_send(job).is_err() {
                 tracing::warn!(episode = id, "labelling queue full: labelled at the next start");
             }

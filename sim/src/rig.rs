@@ -108,12 +108,18 @@ pub async fn run(
     kind: SessionKind,
     options: RigOptions,
 ) -> Result<RigReport, SimError> {
-    let started = std::time::Instant::now();
     let host_start_ns = host_now_ns();
-    let mut session = match kind {
+    let session = match kind {
         SessionKind::Annotate => Session::new(config, host_start_ns),
         SessionKind::Calibrate => Session::calibration(config, host_start_ns),
     };
+    run_session(session, options).await
+}
+
+/// Plays `session` (made just now: its host start is the clock's reading) into a server.
+pub async fn run_session(mut session: Session, options: RigOptions) -> Result<RigReport, SimError> {
+    let started = std::time::Instant::now();
+    let host_start_ns = session.host_start_ns;
     let mut report = RigReport::default();
 
     let zenoh =

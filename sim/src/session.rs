@@ -90,6 +90,9 @@ pub struct SimConfig {
     pub sensor: SensorConfig,
     /// Which parts of the hard world are on (all by default): to see what each breaks.
     pub hard: HardParts,
+    /// JPEG quality of the colour images, as the camera node sends them (its default is
+    /// 90); 0 sends rgb8.
+    pub colour_jpeg_quality: u8,
 }
 
 /// The parts of the hard world, each on or off.
@@ -189,6 +192,7 @@ impl Default for SimConfig {
             tracker: TrackerConfig::default(),
             sensor: SensorConfig::default(),
             hard: HardParts::default(),
+            colour_jpeg_quality: 0,
         }
     }
 }
@@ -306,6 +310,28 @@ impl Script {
     }
 }
 
+/// Frames rendered once and shared by sessions of one script (the same configuration): a
+/// load test's rigs and its repeated takes play identical sessions, so each frame index is
+/// rendered (and encoded) once and its bytes shared, and the simulator costs next to
+/// nothing beside the server it loads.
+#[derive(Clone, Default)]
+pub struct FrameCache(std::sync::Arc<std::sync::Mutex<std::collections::HashMap<u64, Made>>>);
+
+/// A frame's bytes as sent, and its labels for the truth.
+type Made = std::sync::Arc<(ColourImage, Bytes, Vec<u8>)>;
+
+impl FrameCache {
+    fn get(&self, k: u64) -> Option<Made> {
+        self.0.lock().ok()?.get(&k).cloned()
+    }
+
+    fn put(&self, k: u64, made: Made) {
+        if let Ok(mut c) = self.0.lock() {
+            c.insert(k, made);
+        }
+    }
+}
+
 /// The session: an iterator of [`Event`]s in delivery order.
 pub struct Session {
     /// The configuration.
@@ -327,6 +353,7 @@ pub struct Session {
     gain_error: f64,
     pending_frame: Option<Event>,
     frame: RenderedFrame,
+    cache: Option<FrameCache>,
     /// What was dropped or lost, by message type.
     pub dropped: Counts,
     /// Truth of dropped frames (they never become events).
@@ -439,6 +466,7 @@ impl Session {
             camera_rng: Rng::new(config.seed, 51),
             pending_frame: None,
             frame: RenderedFrame::default(),
+            cache: None,
             dropped: Counts::new(),
             dropped_truth: Vec::new(),
             headset: VecDeque::new(),
@@ -802,6 +830,53 @@ impl Session {
         }
     }
 
+    /// Shares rendered frames with the other sessions given `cache` (each of the same
+    /// configuration).
+    pub fn with_frame_cache(mut self, cache: FrameCache) -> Session {
+        self.cache = Some(cache);
+        self
+    }
+
+    /// Renders frame `k` and encodes it as sent.
+    fn render(&mut self, k: u64, state: &TrueState, exposure: &Exposure) -> Made {
+        let scene = self.state_scene(state);
+        let mut frame = std::mem::take(&mut self.frame);
+        self.renderer.render_exposed(
+            &scene,
+            &state.world_from_camera,
+            self.config.seed ^ (k << 20),
+            exposure,
+            &mut frame,
+        );
+        let depth: Vec<u8> = frame.depth_mm.iter().flat_map(|d| d.to_le_bytes()).collect();
+        let (width, height) = (frame.width as u16, frame.height as u16);
+        let quality = self.config.colour_jpeg_quality;
+        let jpeg = (quality > 0).then(|| {
+            let mut out = Vec::new();
+            jpeg_encoder::Encoder::new(&mut out, quality.min(100))
+                .encode(&frame.rgb, width, height, jpeg_encoder::ColorType::Rgb)
+                .ok()
+                .map(|()| out)
+        });
+        let colour = match jpeg.flatten() {
+            Some(out) => ColourImage {
+                encoding: ColourEncoding::Jpeg,
+                width,
+                height,
+                data: Bytes::from(out),
+            },
+            None => ColourImage {
+                encoding: ColourEncoding::Rgb8,
+                width,
+                height,
+                data: Bytes::copy_from_slice(&frame.rgb),
+            },
+        };
+        let made = std::sync::Arc::new((colour, Bytes::from(depth), frame.labels.clone()));
+        self.frame = frame;
+        made
+    }
+
     /// The next camera frame to deliver, rendering it; skips (and records) dropped frames.
     fn next_camera_event(&mut self) -> Option<Event> {
         while self.next_frame < self.frame_count {
@@ -818,38 +893,33 @@ impl Session {
                 self.count_drop("rgbd_frame");
                 continue;
             }
-            let scene = self.state_scene(&state);
             let exposure = self.exposure(t_s);
-            let mut frame = std::mem::take(&mut self.frame);
-            self.renderer.render_exposed(
-                &scene,
-                &state.world_from_camera,
-                self.config.seed ^ (k << 20),
-                &exposure,
-                &mut frame,
-            );
-            let truth = self.truth_of(k, t_s, &state, false, &frame.labels);
-            let depth: Vec<u8> = frame.depth_mm.iter().flat_map(|d| d.to_le_bytes()).collect();
+            let made = match self.cache.as_ref().and_then(|c| c.get(k)) {
+                Some(made) => made,
+                None => {
+                    let made = self.render(k, &state, &exposure);
+                    if let Some(cache) = &self.cache {
+                        cache.put(k, std::sync::Arc::clone(&made));
+                    }
+                    made
+                }
+            };
+            let truth = self.truth_of(k, t_s, &state, false, &made.2);
+            let (width, height) = (made.0.width, made.0.height);
             let message = Message::RgbdFrame(RgbdFrame {
                 host_ns: self.host_start_ns + ns(t_s),
                 sensor_timestamp_us: t_s * 1e6,
                 colour_frame_number: k,
                 depth_frame_number: k,
-                colour: ColourImage {
-                    encoding: ColourEncoding::Rgb8,
-                    width: frame.width as u16,
-                    height: frame.height as u16,
-                    data: Bytes::copy_from_slice(&frame.rgb),
-                },
+                colour: made.0.clone(),
                 depth: DepthImage {
                     encoding: DepthEncoding::Z16,
-                    width: frame.width as u16,
-                    height: frame.height as u16,
+                    width,
+                    height,
                     aligned_to_colour: true,
-                    data: Bytes::from(depth),
+                    data: made.1.clone(),
                 },
             });
-            self.frame = frame;
             self.last_camera_deliver_ns = self.last_camera_deliver_ns.max(ns(t_s + lag));
             return Some(Event {
                 deliver_ns: self.last_camera_deliver_ns,
@@ -884,6 +954,35 @@ mod tests {
 
     fn small() -> SimConfig {
         SimConfig { width: 106, height: 60, takes: 1, ..SimConfig::default() }
+    }
+
+    #[test]
+    fn sessions_sharing_a_frame_cache_send_the_same_frames_as_one_alone() {
+        let config = SimConfig { colour_jpeg_quality: 90, ..small() };
+        let alone: Vec<Event> = Session::new(config.clone(), 1_000_000_000_000).collect();
+        let cache = FrameCache::default();
+        let first: Vec<Event> = Session::new(config.clone(), 1_000_000_000_000)
+            .with_frame_cache(cache.clone())
+            .collect();
+        let rendered = cache.0.lock().expect("cache").len();
+        assert!(rendered > 200, "{rendered} frames cached");
+        let second: Vec<Event> =
+            Session::new(config, 1_000_000_000_000).with_frame_cache(cache.clone()).collect();
+        assert_eq!(cache.0.lock().expect("cache").len(), rendered, "nothing rendered again");
+        for events in [&first, &second] {
+            assert_eq!(events.len(), alone.len());
+            for (a, b) in alone.iter().zip(events.iter()) {
+                assert_eq!(a.message, b.message);
+                assert_eq!(a.deliver_ns, b.deliver_ns);
+            }
+        }
+        let Some(Message::RgbdFrame(f)) =
+            alone.iter().map(|e| &e.message).find(|m| matches!(m, Message::RgbdFrame(_)))
+        else {
+            panic!("no frame");
+        };
+        assert_eq!(f.colour.encoding, ColourEncoding::Jpeg);
+        assert_eq!(&f.colour.data[..2], &[0xff, 0xd8], "a JPEG's start of image");
     }
 
     #[test]

@@ -150,6 +150,12 @@ CREATE TABLE upload_parts (
 );
 CREATE INDEX episodes_by_upload ON episodes (rig, upload_state, state);
 "#,
+    // Load (issue 27): the finished takes still to be labelled, for the review page's and
+    // the stats' "how far behind is labelling".
+    r#"
+CREATE INDEX episodes_unlabelled ON episodes (last_ns)
+    WHERE labelled_ns IS NULL AND state IN ('complete', 'incomplete', 'recovered');
+"#,
 ];
 
 /// PostgreSQL's migrations: the same steps as [`MIGRATIONS`], in its types (every integer
@@ -295,6 +301,12 @@ CREATE TABLE upload_parts (
     PRIMARY KEY (episode_id, part)
 );
 CREATE INDEX episodes_by_upload ON episodes (rig, upload_state, state);
+"#,
+    // Load (issue 27): the finished takes still to be labelled, for the review page's and
+    // the stats' "how far behind is labelling".
+    r#"
+CREATE INDEX episodes_unlabelled ON episodes (last_ns)
+    WHERE labelled_ns IS NULL AND state IN ('complete', 'incomplete', 'recovered');
 "#,
 ];
 

@@ -49,8 +49,8 @@ pub use recover::{
 };
 pub use review::{
     AnnotatorDay, AuditEntry, ClassStateCount, Cursor, Decision, EpisodeExtras, EpisodeFilter,
-    EpisodeSort, EpisodeSummary, FrameRange, MAX_FLAG_FILTER, MAX_TEXT_FILTER, ReasonCount,
-    ReviewError, ReviewState, ReviewStats, Role, User,
+    EpisodeSort, EpisodeSummary, FrameRange, LabellingBacklog, MAX_FLAG_FILTER, MAX_TEXT_FILTER,
+    ReasonCount, ReviewError, ReviewState, ReviewStats, Role, User,
 };
 pub use segments::{SEGMENT_INFO_SCHEMA, SegmentFrame, mask_png, segment_channels};
 pub use source::{LocalFile, ReadAt};

@@ -388,6 +388,17 @@ pub struct ReviewStats {
     /// The audit log's chain head: note it, and `vrgps audit verify --head SEQ:HASH` later
     /// proves the log up to it was not rewritten.
     pub audit_head: AuditHead,
+    /// Finished takes not labelled yet: how far behind labelling is.
+    pub labelling: LabellingBacklog,
+}
+
+/// Finished takes waiting for their labels.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, ToSchema)]
+pub struct LabellingBacklog {
+    /// Takes finished and not labelled.
+    pub waiting: u64,
+    /// When the longest-waiting of them ended (its last message, host clock, ns).
+    pub oldest_finished_ns: Option<i64>,
 }
 
 /// Episodes of one part class in one review state.
@@ -800,7 +811,18 @@ impl Catalog {
             .iter()
             .map(|r| Ok(ReasonCount { reason: r.get(0)?, episodes: r.get(1)? }))
             .collect::<Result<_, StorageError>>()?;
-        Ok(ReviewStats { by_class_and_state, per_annotator_per_day, rejection_reasons, audit_head })
+        let rows = conn.query(STATS_UNLABELLED, &[])?;
+        let labelling = match rows.first() {
+            Some(r) => LabellingBacklog { waiting: r.get(0)?, oldest_finished_ns: r.get(1)? },
+            None => LabellingBacklog { waiting: 0, oldest_finished_ns: None },
+        };
+        Ok(ReviewStats {
+            by_class_and_state,
+            per_annotator_per_day,
+            rejection_reasons,
+            audit_head,
+            labelling,
+        })
     }
 }
 
@@ -818,6 +840,9 @@ fn stats_per_annotator_per_day(dialect: Dialect) -> String {
         dialect.day_of("d")
     )
 }
+/// Through `episodes_unlabelled`, a partial index of just those rows.
+const STATS_UNLABELLED: &str = "SELECT COUNT(*), MIN(last_ns) FROM episodes WHERE \
+    labelled_ns IS NULL AND state IN ('complete', 'incomplete', 'recovered')";
 const STATS_REJECTION_REASONS: &str = "SELECT review_reason, COUNT(*) FROM episodes WHERE \
     review_state IN ('rejected', 'needs_rerecord') AND review_reason IS NOT NULL \
     GROUP BY review_reason ORDER BY COUNT(*) DESC, review_reason";

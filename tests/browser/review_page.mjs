@@ -27,6 +27,8 @@ try {
   await page.click("#login-form button[type=submit]");
   await page.waitForSelector("#queue tr.row");
   result.queue_before = await page.locator("#queue tr.row").count();
+  await page.waitForFunction(() => document.getElementById("labelling").textContent.length > 0);
+  result.labelling = await page.textContent("#labelling");
   await page.selectOption("select[name=part_class]", "lid");
   await page.click("#filters button[type=submit]");
   await page.waitForFunction(() => [...document.querySelectorAll("#queue tr.row td:nth-child(2)")]

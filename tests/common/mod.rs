@@ -222,6 +222,11 @@ impl RunningServer {
         (dir, log)
     }
 
+    /// The server's process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     pub fn data_path(&self) -> PathBuf {
         self.data_dir.path().join("data")
     }
