@@ -289,6 +289,39 @@ fn run(rigs: usize, seconds: u64, (width, height): (u32, u32), jpeg: u8) {
         .collect();
     println!("server over time (every 10 s): {}", rss_line.join(", "));
     server.terminate();
+
+    // A take's post-processing (segmentation, labels, quality checks, the file rewritten)
+    // on the idle machine: `vrgps relabel` of the first take, three times, against the
+    // take's length.
+    let (id, first, last): (String, i64, i64) = c
+        .query_row(
+            "SELECT id, first_ns, last_ns FROM episodes WHERE state = 'complete' ORDER BY id",
+            [],
+            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
+        )
+        .expect("a complete take");
+    drop(c);
+    let take_s = (last - first) as f64 / 1e9;
+    let mut runs: Vec<f64> = (0..3)
+        .map(|_| {
+            let t = Instant::now();
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_vrgps"))
+                .args(["relabel", &id, "--data-dir"])
+                .arg(&data)
+                .env("VRGPS_LOG", "warn")
+                .output()
+                .expect("relabel");
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    runs.sort_by(f64::total_cmp);
+    println!(
+        "post-processing of one take on the idle machine (`vrgps relabel`, median of 3): \
+         {:.2} s for a {take_s:.1} s take = {:.1}x real time",
+        runs[1],
+        take_s / runs[1]
+    );
 }
 
 fn main() {
