@@ -232,33 +232,25 @@ fn three_rigs_one_catalog_one_store_one_hub() {
 
     // An export from the hub (episodes read from the store)...
     let options = ["--seed", "7", "--split", "0.34,0.33,0.33", "--crop", "96", "--points", "512"];
+    let hub_data = hub.data_path();
+    // `vrgps export --out OUT` on the hub, with the options above.
+    let export = |out: &OsStr| {
+        let mut c = vrgps(&env);
+        c.arg("export").arg("--out").arg(out).arg("--config").arg(&hub_config);
+        c.arg("--data-dir").arg(&hub_data).args(options);
+        c
+    };
     let from_hub = dir.path().join("from-hub");
-    let o = vrgps(&env)
-        .arg("export")
-        .arg("--out")
-        .arg(&from_hub)
-        .arg("--config")
-        .arg(&hub_config)
-        .args(options)
-        .output()
-        .expect("export");
+    let o = export(from_hub.as_os_str()).output().expect("export");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
     // The same export split across three workers at once (a job array on three machines)
     // into the store, then the final step that writes the manifest: the same bytes as one
     // process writes into a folder.
     let split = format!("s3://{BUCKET}/datasets/split");
-    let hub_data = hub.data_path();
     let workers: Vec<_> = (0..3)
         .map(|i| {
-            vrgps(&env)
-                .arg("export")
-                .args(["--out", &split])
-                .arg("--config")
-                .arg(&hub_config)
-                .arg("--data-dir")
-                .arg(&hub_data)
-                .args(options)
+            export(OsStr::new(&split))
                 .args(["--shard-frames", "60", "--worker", &i.to_string(), "--workers", "3"])
                 .stdout(std::process::Stdio::piped())
                 .stderr(std::process::Stdio::piped())
@@ -282,44 +274,16 @@ fn three_rigs_one_catalog_one_store_one_hub() {
             .collect()
     };
     assert!(!dataset(&s3).contains_key("manifest.json"), "no manifest before the final step");
-    let o = vrgps(&env)
-        .arg("export")
-        .args(["--out", &split])
-        .arg("--config")
-        .arg(&hub_config)
-        .arg("--data-dir")
-        .arg(&hub_data)
-        .args(options)
-        .args(["--shard-frames", "60"])
-        .output()
-        .expect("final step");
+    let o = export(OsStr::new(&split)).args(["--shard-frames", "60"]).output().expect("final");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let said = String::from_utf8_lossy(&o.stdout);
     assert!(said.contains("0 shards written"), "the final step makes nothing: {said}");
     // A prefix holding anything but this export (the episodes' own) is refused.
-    let o = vrgps(&env)
-        .arg("export")
-        .args(["--out", &format!("s3://{BUCKET}/lab")])
-        .arg("--config")
-        .arg(&hub_config)
-        .arg("--data-dir")
-        .arg(&hub_data)
-        .args(options)
-        .output()
-        .expect("export over episodes");
+    let o = export(OsStr::new(&format!("s3://{BUCKET}/lab"))).output().expect("over episodes");
     let said = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && said.contains("holds another export"), "{said}");
     let one = dir.path().join("one-process");
-    let o = vrgps(&env)
-        .arg("export")
-        .arg("--out")
-        .arg(&one)
-        .arg("--config")
-        .arg(&hub_config)
-        .args(options)
-        .args(["--shard-frames", "60"])
-        .output()
-        .expect("one process");
+    let o = export(one.as_os_str()).args(["--shard-frames", "60"]).output().expect("one process");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (a, b) = (dataset(&s3), common::files(&one));
     assert!(a.len() > 3, "several shards: {:?}", a.keys());

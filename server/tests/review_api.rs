@@ -121,7 +121,7 @@ fn fill(c: &mut Catalog) -> (String, String, String) {
     (admin, reviewer, annotator)
 }
 
-/// A finished take of 100 frames in `c`: object `obj-<take % 3>`.
+/// A finished take of 100 frames, 7 s from `started`, in `c`: object `obj-<take % 3>`.
 fn finished_take(c: &mut Catalog, id: &str, take: u32, class: &str, annotator: &str, started: i64) {
     let facts = EpisodeFacts {
         episode_id: id.into(),
@@ -142,7 +142,12 @@ fn finished_take(c: &mut Catalog, id: &str, take: u32, class: &str, annotator: &
         path: file.clone().into(),
         size_bytes: 1,
         sha256: "00".into(),
-        stats: EpisodeStats { frames: 100, messages: 300, first_ns: None, last_ns: None },
+        stats: EpisodeStats {
+            frames: 100,
+            messages: 300,
+            first_ns: Some(started),
+            last_ns: Some(started + 7_000_000_000),
+        },
     };
     c.finish(id, "complete", "pinch", &file, &finished, None).expect("finish");
 }
@@ -350,31 +355,7 @@ async fn decisions_need_the_current_version_a_reason_to_reject_and_the_right_rol
     // Every take of the fixture is labelled; one finished since is not yet.
     assert_eq!(stats["labelling"], json!({"waiting": 0, "oldest_finished_ns": null}));
     f.catalog.open().with(|c| {
-        let id = "rig-1-200-t007";
-        let facts = EpisodeFacts {
-            episode_id: id.into(),
-            rig: "rig-1".into(),
-            take: 7,
-            object_id: "obj-0".into(),
-            part_class: "lid".into(),
-            view_index: 0,
-            annotator: "ann-0".into(),
-            camera_serial: String::new(),
-            headset_device: String::new(),
-            started_host_ns: 1_800_000_100_000_000_000,
-            calibration_id: String::new(),
-        };
-        let file = format!("episodes/rig-1/{id}.mcap");
-        c.begin(&facts, &file).expect("begin");
-        let stats = EpisodeStats {
-            frames: 100,
-            messages: 300,
-            first_ns: Some(1_800_000_100_000_000_000),
-            last_ns: Some(1_800_000_107_000_000_000),
-        };
-        let done =
-            Finished { path: file.clone().into(), size_bytes: 1, sha256: "00".into(), stats };
-        c.finish(id, "complete", "pinch", &file, &done, None).expect("finish");
+        finished_take(c, "rig-1-200-t007", 7, "lid", "ann-0", 1_800_000_100_000_000_000);
     });
     let (_, _, stats) = call(&f.app, "GET", "/api/v1/stats", Some(&f.reviewer), None, None).await;
     assert_eq!(
