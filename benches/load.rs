@@ -288,7 +288,10 @@ fn run(rigs: usize, seconds: u64, (width, height): (u32, u32), jpeg: u8) {
         .map(|s| format!("{:.0}s {:.0}MiB {:.0}%", s.0, s.1, s.2))
         .collect();
     println!("server over time (every 10 s): {}", rss_line.join(", "));
-    server.terminate();
+    // Every take is finished and labelled: stopping the server loses nothing, and its data
+    // directory stays for the next step.
+    let (kept, _) = server.kill();
+    let data = kept.path().join("data");
 
     // A take's post-processing (segmentation, labels, quality checks, the file rewritten)
     // on the idle machine: `vrgps relabel` of the first take, three times, against the
