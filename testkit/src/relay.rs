@@ -350,6 +350,12 @@ mod tests {
         let took = t.elapsed();
         // 100 kB at 200 kB/s: half a second, give or take a chunk.
         assert!(took >= Duration::from_millis(400) && took < Duration::from_secs(3), "{took:?}");
+        // The writer counts a chunk once its write returns, a moment after the reader here
+        // has the bytes.
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while relay.delivered(Direction::Down) < 100_000 && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
         assert_eq!(relay.delivered(Direction::Down), 100_000);
     }
 }
