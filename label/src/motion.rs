@@ -305,42 +305,67 @@ fn score(
     (s, agree, seen)
 }
 
+/// What each frame's depth points say of every joint value on the grid: the cost (the
+/// negated share of the model's points that agree) of each value, per frame (`None`: no
+/// observation). It depends on the model and the frames only, so the two Viterbi passes
+/// of a take share it.
+struct PointCosts {
+    grid: Vec<f64>,
+    cost: Vec<Option<Vec<f64>>>,
+}
+
+impl PointCosts {
+    fn of(
+        model: &[Point3],
+        axis: &Axis,
+        camera: &CameraModel,
+        observations: &[Option<(Iso3, Depth<'_>)>],
+        config: &MotionConfig,
+    ) -> PointCosts {
+        let (lo, hi, step) = axis.range();
+        let grid: Vec<f64> =
+            (0..).map(|k| lo + f64::from(k) * step).take_while(|x| *x <= hi + 1e-12).collect();
+        let stride = (model.len() / 250).max(1);
+        let coarse: Vec<Point3> = model.iter().step_by(stride).copied().collect();
+        let motions: Vec<Iso3> = grid.iter().map(|x| axis.motion(*x)).collect();
+        let cost = observations
+            .iter()
+            .map(|o| {
+                let (camera_from_world, depth) = o.as_ref()?;
+                Some(
+                    motions
+                        .iter()
+                        .map(|motion| {
+                            let (sc, _, _) = score(
+                                &coarse,
+                                motion,
+                                camera_from_world,
+                                camera,
+                                depth,
+                                config.inlier_m,
+                            );
+                            -sc / coarse.len().max(1) as f64
+                        })
+                        .collect(),
+                )
+            })
+            .collect();
+        PointCosts { grid, cost }
+    }
+}
+
 /// The most likely joint value of every frame (Viterbi over a grid of values): each
 /// frame's points score every value, a holding hand's value pulls (σ 8° or 4 cm), and the
 /// part moves at most 240°/s (1 m/s) and pays a little for every step it moves.
-fn best_path(
-    model: &[Point3],
-    axis: &Axis,
-    camera: &CameraModel,
-    observations: &[Option<(Iso3, Depth<'_>)>],
-    hand: &[Option<f64>],
-    times_ns: &[i64],
-    config: &MotionConfig,
-) -> Vec<f64> {
-    let (lo, hi, step) = axis.range();
-    let grid: Vec<f64> =
-        (0..).map(|k| lo + f64::from(k) * step).take_while(|x| *x <= hi + 1e-12).collect();
+fn best_path(points: &PointCosts, axis: &Axis, hand: &[Option<f64>], times_ns: &[i64]) -> Vec<f64> {
+    let (_, _, step) = axis.range();
+    let grid = &points.grid;
     let m = grid.len();
-    let stride = (model.len() / 250).max(1);
-    let coarse: Vec<Point3> = model.iter().step_by(stride).copied().collect();
     let (sigma, speed) =
         if axis.prismatic { (0.04, 1.0) } else { (8f64.to_radians(), 240f64.to_radians()) };
     let move_cost = 0.01;
     let unary = |i: usize| -> Vec<f64> {
-        let mut cost = vec![0.0; m];
-        if let Some((camera_from_world, depth)) = &observations[i] {
-            for (s, x) in grid.iter().enumerate() {
-                let (sc, _, _) = score(
-                    &coarse,
-                    &axis.motion(*x),
-                    camera_from_world,
-                    camera,
-                    depth,
-                    config.inlier_m,
-                );
-                cost[s] = -sc / coarse.len().max(1) as f64;
-            }
-        }
+        let mut cost = points.cost[i].clone().unwrap_or_else(|| vec![0.0; m]);
         if let Some(hv) = hand[i] {
             for (s, x) in grid.iter().enumerate() {
                 cost[s] += (0.5 * ((x - hv) / sigma).powi(2)).min(4.0);
@@ -348,7 +373,7 @@ fn best_path(
         }
         cost
     };
-    let n = observations.len();
+    let n = points.cost.len();
     if n == 0 {
         return Vec::new();
     }
@@ -719,8 +744,8 @@ impl Labeller {
             let priors_of_hand: Vec<Option<f64>> =
                 (0..n).map(|i| if grasping[i] { hand_value(i) } else { None }).collect();
             let times: Vec<i64> = labels.frames.iter().map(|f| f.host_ns).collect();
-            let mut path =
-                best_path(&model, &axis, camera, &observations, &priors_of_hand, &times, config);
+            let costs = PointCosts::of(&model, &axis, camera, &observations, config);
+            let mut path = best_path(&costs, &axis, &priors_of_hand, &times);
             // The hand's values are relative to where it rested at the grasp, a few mm or
             // degrees off the part: once the path is known, its median offset from them is
             // taken out and the path found again.
@@ -729,7 +754,7 @@ impl Labeller {
             if let Some(offset) = median(offsets).filter(|o| o.abs() > 1e-9) {
                 let shifted: Vec<Option<f64>> =
                     priors_of_hand.iter().map(|h| h.map(|v| v + offset)).collect();
-                path = best_path(&model, &axis, camera, &observations, &shifted, &times, config);
+                path = best_path(&costs, &axis, &shifted, &times);
             }
             (0..n)
                 .map(|i| {

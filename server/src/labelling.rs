@@ -265,14 +265,25 @@ pub fn label_episode(
     path: &Path,
     settings: &LabelSettings,
 ) -> Result<(u64, String, LabelSummary), StorageError> {
-    vrgps_storage::amend_take(path, |take| {
+    let started = std::time::Instant::now();
+    let mut inner = std::time::Duration::ZERO;
+    let out = vrgps_storage::amend_take(path, |take| {
+        let t = std::time::Instant::now();
         let (labels, segments, summary) = label_take(path, take, settings)?;
+        inner = t.elapsed();
         let mut channels = vrgps_storage::label_channels(&labels);
         if !segments.is_empty() {
             channels.extend(vrgps_storage::segment_channels(&segments));
         }
         Ok((channels, summary))
-    })
+    });
+    tracing::debug!(
+        file = %path.display(),
+        label_s = inner.as_secs_f64(),
+        read_write_s = (started.elapsed() - inner).as_secs_f64(),
+        "labelling time"
+    );
+    out
 }
 
 /// The labels and summary of a take read from `path`.
@@ -299,18 +310,27 @@ fn label_take(
             Some(found) if !settings.override_file_calibration => found,
             _ => (settings.camera_from_headset, settings.calibration_source.clone()),
         };
+    let t0 = std::time::Instant::now();
     let mut labeller = Labeller::new(settings.config);
     for (t, m) in &take.messages {
         labeller.push(*t, m);
     }
     let facts = TakeFacts { part_class, interacting, camera_from_headset };
     let mut labels = labeller.label(&facts, Timing::ClockModel);
+    let t1 = std::time::Instant::now();
     let segments = match settings.segment {
         Some(plan) => segment_take(take, &labeller, &mut labels, plan),
         None => Vec::new(),
     };
+    let t2 = std::time::Instant::now();
     // After segmentation: a prismatic axis then passes through the mask's part centres.
     let motion = labeller.track_part(&mut labels, &MotionConfig::default());
+    tracing::debug!(
+        label_s = (t1 - t0).as_secs_f64(),
+        segment_s = (t2 - t1).as_secs_f64(),
+        track_s = t2.elapsed().as_secs_f64(),
+        "labelling stages"
+    );
     let mut summary = summarise(&labels, settings);
     summary.motion = Some(motion);
     summary.calibration = calibration;
