@@ -9,6 +9,8 @@
 //! silent for longer than `silence_ns` ends a take as incomplete. The headset may not know
 //! (a Wi-Fi dropout): until its poses stop saying "recording", what it sends belongs to the
 //! take that was ended, so neither the flag nor the server's pinch detector starts another.
+//! The same holds for a headset whose first pose in a session already says "recording" (a
+//! server restarted under a take): the rest of that take is not a take of its own.
 //! The first evidence of the user's stop (the flag going off, the stop command, the pinch)
 //! stands for that take's stop, so the rest of the same gesture is merged with it; a
 //! `StartRecording` command starts the next take at any time.
@@ -130,6 +132,8 @@ pub struct EpisodeMachine {
     /// A take was ended by silence, and the headset's poses have not yet said "not
     /// recording" since.
     ended_under_headset: bool,
+    /// A pose's recording flag was seen in this headset session.
+    flag_seen: bool,
 }
 
 impl EpisodeMachine {
@@ -149,6 +153,7 @@ impl EpisodeMachine {
             headset_seen_ns: None,
             camera_seen_ns: None,
             ended_under_headset: false,
+            flag_seen: false,
         }
     }
 
@@ -259,8 +264,18 @@ impl EpisodeMachine {
             }
             // Still the take that silence ended, as far as the headset knows.
             Input::PoseFlag(true) if self.ended_under_headset => None,
+            // The session's first flag says "recording": a take this machine never saw
+            // start (the server restarted under it, or a connection came back after
+            // silence ended it). Its rest is not a take of its own: as after a dropout,
+            // nothing starts until the headset's stop.
+            Input::PoseFlag(true) if !self.flag_seen && !self.recording => {
+                self.flag_seen = true;
+                self.ended_under_headset = true;
+                None
+            }
             Input::PoseFlag(true) => self.start(now_ns, Trigger::PoseFlag),
             Input::PoseFlag(false) => {
+                self.flag_seen = true;
                 self.late_stop(now_ns);
                 self.stop(now_ns, Trigger::PoseFlag, true)
             }
@@ -280,6 +295,7 @@ impl EpisodeMachine {
                 // session starts not recording.
                 self.last_transition_ns = None;
                 self.ended_under_headset = false;
+                self.flag_seen = false;
                 None
             }
             Input::HeadsetAlive => {
@@ -374,6 +390,7 @@ mod tests {
     #[test]
     fn a_lost_start_is_recovered_from_the_pose_flag() {
         let mut m = armed();
+        assert_eq!(m.apply(S, Input::PoseFlag(false)), None);
         let start = m.apply(2 * S, Input::PoseFlag(true));
         assert!(matches!(start, Some(Action::Start { trigger: Trigger::PoseFlag, .. })));
     }
@@ -408,6 +425,7 @@ mod tests {
     #[test]
     fn after_a_dropout_ends_a_take_the_headsets_late_evidence_starts_nothing() {
         let mut m = armed();
+        m.apply(S, Input::PoseFlag(false));
         assert!(matches!(m.apply(2 * S, Input::PoseFlag(true)), Some(Action::Start { .. })));
         m.apply(4 * S, Input::HeadsetAlive);
         m.apply(4 * S, Input::CameraAlive);
@@ -438,6 +456,25 @@ mod tests {
         assert_eq!(m.apply(8 * S + S / 2, Input::PoseFlag(false)), None);
         assert_eq!(m.apply(8 * S + S * 7 / 10, Input::Pinch), None, "the same gesture");
         assert!(matches!(m.apply(15 * S, Input::Pinch), Some(Action::Start { take: 2, .. })));
+    }
+
+    #[test]
+    fn a_headset_that_comes_recording_to_a_restarted_server_starts_nothing_until_its_stop() {
+        // A fresh machine (the server restarted): the headset's context comes again, then
+        // its poses, still in the take the old server was recording.
+        let mut m = armed();
+        m.apply(10 * S, Input::HeadsetSession);
+        assert_eq!(m.apply(11 * S, Input::PoseFlag(true)), None, "not a take of its own");
+        assert_eq!(m.apply(12 * S, Input::PoseFlag(true)), None);
+        assert_eq!(m.state(), RecState::Armed);
+        // The user's stop: the pinch, its command, the flag going off; one gesture.
+        assert_eq!(m.apply(15 * S, Input::Pinch), None, "the stop pinch starts nothing");
+        assert_eq!(m.apply(15 * S, Input::Command(ControlCommand::StopRecording)), None);
+        assert_eq!(m.apply(15 * S + S / 2, Input::PoseFlag(false)), None);
+        // The next take starts as any other.
+        assert!(matches!(m.apply(19 * S, Input::Pinch), Some(Action::Start { take: 1, .. })));
+        assert_eq!(m.apply(19 * S + S / 5, Input::PoseFlag(true)), None, "the same gesture");
+        assert!(matches!(m.apply(25 * S, Input::Pinch), Some(Action::Stop { take: 1, .. })));
     }
 
     #[test]
