@@ -5,6 +5,8 @@
 mod common;
 
 use std::process::Command;
+
+use sha2::Digest;
 use std::time::{Duration, Instant};
 
 use common::RunningServer;
@@ -109,5 +111,149 @@ fn wifi_stalls_during_takes_lose_nothing_and_end_a_take_only_past_the_silence_li
     assert_eq!(common::metric(&metrics, "vrgps_labelling_delay_seconds_count "), 3.0);
     assert_eq!(common::metric(&metrics, "vrgps_labelling_queue_episodes "), 0.0, "{metrics}");
     assert_eq!(common::metric(&metrics, "vrgps_labelling_behind_seconds "), 0.0, "{metrics}");
+    server.terminate();
+}
+
+/// One rig's episodes: `(state, stop_reason, frames, dropped_frames, first_ns, last_ns,
+/// file_path, sha256)` in the order they started.
+type Take = (String, String, i64, i64, i64, i64, String, String);
+
+fn takes_of(data: &std::path::Path, rig: &str) -> Vec<Take> {
+    let conn = rusqlite::Connection::open(data.join("catalog.sqlite")).expect("catalog");
+    let mut s = conn
+        .prepare(
+            "SELECT state, COALESCE(stop_reason, ''), frames, dropped_frames, \
+             COALESCE(first_ns, 0), COALESCE(last_ns, 0), file_path, COALESCE(sha256, '') \
+             FROM episodes WHERE rig = ?1 ORDER BY started_ns",
+        )
+        .expect("query");
+    s.query_map([rig], |r| {
+        Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?, r.get(5)?, r.get(6)?, r.get(7)?))
+    })
+    .expect("rows")
+    .map(|r| r.expect("row"))
+    .collect()
+}
+
+fn unix_ns() -> i64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock").as_nanos()
+        as i64
+}
+
+/// Three rigs record three takes each; the server is killed (SIGKILL) in the middle of
+/// everyone's second take and started again a second later on the same ports and data.
+/// Every first take (finished before the kill) is intact: its file hashes to what the
+/// catalog says and holds every frame. Every second take is recovered with at most the
+/// last second before the kill lost. The rigs reconnect by themselves (the headset's
+/// WebSocket and the camera's zenoh session), the rest of the second take (still
+/// "recording" on the headset) starts nothing, and every third take is recorded whole on
+/// the new server.
+#[test]
+fn the_server_killed_under_three_rigs_keeps_every_take_and_the_rigs_record_on() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("rigs.toml");
+    let token = |k: usize| format!("fault-token-{k}-0123456789abcdef");
+    let mut text = String::new();
+    for k in 1..=3 {
+        text.push_str(&format!("[rigs.rig-{k}]\ntoken = \"{}\"\n", token(k)));
+    }
+    std::fs::write(&config, text).expect("config");
+    let sim_config = dir.path().join("sim.toml");
+    std::fs::write(&sim_config, "camera_drop = 0.0\n").expect("sim config");
+    let (http_port, zenoh_port) = (common::free_port(), common::free_port());
+    let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
+    let start = |data_dir: tempfile::TempDir| {
+        let data = data_dir.path().join("data");
+        RunningServer::start_configured(
+            data_dir,
+            &data,
+            http_port,
+            (&endpoint, zenoh_port),
+            &[std::ffi::OsStr::new("--config"), config.as_os_str()],
+        )
+    };
+    let server = start(tempfile::tempdir().expect("data dir"));
+    let sims: Vec<_> = (1..=3)
+        .map(|k| {
+            let sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
+                .args(["simulate", "--takes", "3", "--width", "212", "--height", "120"])
+                .args(["--seed", &k.to_string(), "--rig", &format!("rig-{k}")])
+                .args(["--token", &token(k)])
+                .arg("--sim-config")
+                .arg(&sim_config)
+                .args(["--server", &server.http.to_string()])
+                .args(["--zenoh-connect", &endpoint])
+                .env("VRGPS_LOG", "warn")
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .expect("start a simulator");
+            std::thread::sleep(Duration::from_millis(300));
+            sim
+        })
+        .collect();
+    // Takes are 9 s: start pinch at 2.6 s, stop at 8.6 s. Every rig is in its second take
+    // from 12.2 s to 17.6 s after the first connected.
+    assert!(server.wait_for_log("take started", Duration::from_secs(30)), "{}", server.log());
+    let t0 = Instant::now() - Duration::from_millis(2600);
+    std::thread::sleep(Duration::from_secs(14).saturating_sub(t0.elapsed()));
+    let killed_ns = unix_ns();
+    let (data_dir, first_log) = server.kill();
+    std::thread::sleep(Duration::from_secs(1));
+    let server = start(data_dir);
+    let data = server.data_path();
+
+    for (k, sim) in sims.into_iter().enumerate() {
+        let out = sim.wait_with_output().expect("simulator");
+        assert!(out.status.success(), "rig-{}: {}", k + 1, String::from_utf8_lossy(&out.stderr));
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("report");
+        assert_eq!(report["connections"].as_u64(), Some(2), "reconnected once: {report}");
+        assert_eq!(report["unanswered"].as_u64(), Some(0), "every control answered: {report}");
+    }
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let settled = |rig: &str| {
+        let t = takes_of(&data, rig);
+        t.len() >= 3 && t.iter().all(|e| e.0 != "recording" && !e.7.is_empty())
+    };
+    while !(1..=3).all(|k| settled(&format!("rig-{k}"))) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // Labelling done: files no longer change under the hash check.
+    common::wait_for_metric(
+        &server,
+        "vrgps_labelling_queue_episodes ",
+        0.0,
+        Duration::from_secs(60),
+    );
+    let log = format!("{first_log}\n--- restarted ---\n{}", server.log());
+    for k in 1..=3 {
+        let rig = format!("rig-{k}");
+        let takes = takes_of(&data, &rig);
+        let states: Vec<&str> = takes.iter().map(|t| t.0.as_str()).collect();
+        assert_eq!(states, ["complete", "recovered", "complete"], "{rig}: {takes:?}\n{log}");
+        for (i, (state, _, frames, dropped, first_ns, last_ns, path, sha256)) in
+            takes.iter().enumerate()
+        {
+            let bytes = std::fs::read(data.join(path)).expect("episode file");
+            let digest = sha2::Sha256::digest(&bytes);
+            let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+            assert_eq!(&hex, sha256, "{rig} take {}: the file is what the catalog says", i + 1);
+            assert_eq!(*dropped, 0, "{rig} take {}: no frame lost: {takes:?}", i + 1);
+            if state == "complete" {
+                // 6 s between the pinches and 1 s of pre-roll at 30 fps.
+                assert!((195..=225).contains(frames), "{rig}: {takes:?}");
+            } else {
+                // Recovered: up to the last second before the kill (the sync interval).
+                let lost_s = (killed_ns - last_ns) as f64 / 1e9;
+                assert!(lost_s <= 1.0, "{rig}: {lost_s:.2} s lost before the kill: {takes:?}");
+                let span_s = (last_ns - first_ns) as f64 / 1e9;
+                let expected = span_s * 30.0;
+                assert!(
+                    (*frames as f64 - expected).abs() <= 6.0,
+                    "{rig}: {frames} frames over {span_s:.2} s: {takes:?}"
+                );
+            }
+        }
+    }
     server.terminate();
 }

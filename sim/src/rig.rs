@@ -49,6 +49,13 @@ pub struct RigReport {
     pub rejects: Vec<String>,
     /// Completed clock exchanges reported back to the server.
     pub clock_exchanges: u64,
+    /// Headset WebSocket connections made (more than one: it reconnected).
+    pub connections: u64,
+    /// Headset messages not sent because the WebSocket was down, by type (controls are
+    /// kept and sent again instead).
+    pub lost_offline: Counts,
+    /// Controls never answered (neither acknowledged nor rejected) by the end.
+    pub unanswered: u64,
     /// Wall time taken, seconds.
     pub wall_s: f64,
 }
@@ -129,21 +136,10 @@ pub async fn run_session(mut session: Session, options: RigOptions) -> Result<Ri
     let info = publisher(&zenoh, stream_key(&options.rig, Source::Camera, MessageType::CameraInfo))
         .await?;
 
-    let (mut ws_tx, mut ws_rx) = if options.headset {
-        let url = format!("ws://{}/v1/rigs/{}/headset", options.server, options.rig);
-        let mut request =
-            url.into_client_request().map_err(|e| SimError::WebSocket(e.to_string()))?;
-        let bearer = format!("Bearer {}", options.token)
-            .parse()
-            .map_err(|_| SimError::WebSocket("token is not a valid header".into()))?;
-        request.headers_mut().insert("Authorization", bearer);
-        let (ws, _) = tokio_tungstenite::connect_async(request)
-            .await
-            .map_err(|e| SimError::WebSocket(e.to_string()))?;
-        let (tx, rx) = ws.split();
-        (Some(tx), Some(rx))
+    let mut headset = if options.headset {
+        Some(HeadsetLink::connect(&options, session.headset_clock()).await?)
     } else {
-        (None, None)
+        None
     };
 
     let mut truth = match &options.truth_dir {
@@ -188,16 +184,17 @@ pub async fn run_session(mut session: Session, options: RigOptions) -> Result<Ri
     let mut next_ping_ns = 0i64;
     let mut ping_seq = 0u32;
     let elapsed_s = |t0: tokio::time::Instant| t0.elapsed().as_secs_f64();
-    // The server's replies are read as they arrive, as the headset app's receive loop does:
-    // a pong gets its T4 the moment it is read, not when the sender next looks.
-    let mut replies = ws_rx.take().map(|rx| read_replies(rx, session.headset_clock(), t0));
+    if let Some(h) = headset.as_mut() {
+        h.t0 = t0;
+        h.start_reading();
+    }
     loop {
         let Some(event) = session.next() else { break };
         if options.real_time {
             tokio::time::sleep_until(t0 + Duration::from_nanos(event.deliver_ns.max(0) as u64))
                 .await;
             // Clock sync every 0.5 s, as the headset app does, on the real host clock.
-            if let Some(ws_tx) = ws_tx.as_mut()
+            if let Some(h) = headset.as_mut()
                 && event.deliver_ns >= next_ping_ns
             {
                 next_ping_ns += 500_000_000;
@@ -206,7 +203,7 @@ pub async fn run_session(mut session: Session, options: RigOptions) -> Result<Ri
                     seq: ping_seq,
                     t1_headset_ns: session.headset_ns(elapsed_s(t0)),
                 });
-                send_ws(ws_tx, &ping, &mut report).await?;
+                h.send(&ping, &mut report).await;
             }
         }
         if event.deliver_ns >= next_info_ns {
@@ -217,8 +214,8 @@ pub async fn run_session(mut session: Session, options: RigOptions) -> Result<Ri
             });
             put(&info, &camera_info, &mut report).await?;
         }
-        match (event.target, ws_tx.as_mut()) {
-            (Target::Headset, Some(ws_tx)) => send_ws(ws_tx, &event.message, &mut report).await?,
+        match (event.target, headset.as_mut()) {
+            (Target::Headset, Some(h)) => h.send(&event.message, &mut report).await,
             (Target::Headset, None) => {}
             (Target::Camera, _) => put(&frames, &event.message, &mut report).await?,
         }
@@ -227,10 +224,8 @@ pub async fn run_session(mut session: Session, options: RigOptions) -> Result<Ri
             std::io::Write::write_all(out, b"\n")?;
         }
         // Take what the server said so far without waiting.
-        if let (Some(ws_tx), Some(replies)) = (ws_tx.as_mut(), replies.as_mut()) {
-            while let Ok(reply) = replies.try_recv() {
-                handle_reply(reply, ws_tx, &mut report).await?;
-            }
+        if let Some(h) = headset.as_mut() {
+            h.take_replies(&mut report).await;
         }
     }
     if let Some(out) = truth.as_mut() {
@@ -240,19 +235,11 @@ pub async fn run_session(mut session: Session, options: RigOptions) -> Result<Ri
         }
         std::io::Write::flush(out)?;
     }
-    // Wait for the acks of every control message, then close.
-    let controls = report.sent.get("session_control").copied().unwrap_or(0);
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    if let (Some(ws_tx), Some(replies)) = (ws_tx.as_mut(), replies.as_mut()) {
-        while report.acks + (report.rejects.len() as u64) < controls
-            && tokio::time::Instant::now() < deadline
-        {
-            match tokio::time::timeout_at(deadline, replies.recv()).await {
-                Ok(Some(reply)) => handle_reply(reply, ws_tx, &mut report).await?,
-                _ => break,
-            }
-        }
-        let _ = ws_tx.send(tungstenite::Message::Close(None)).await;
+    // Wait for the answers to every control message, then close.
+    if let Some(h) = headset.as_mut() {
+        h.finish(tokio::time::Instant::now() + Duration::from_secs(10), &mut report).await;
+        report.connections = h.connections;
+        report.unanswered = h.pending.len() as u64;
     }
     drop(frames);
     drop(info);
@@ -294,17 +281,283 @@ type WsSink = futures_util::stream::SplitSink<
     tungstenite::Message,
 >;
 
-async fn send_ws(
-    ws: &mut WsSink,
-    message: &Message,
-    report: &mut RigReport,
-) -> Result<(), SimError> {
-    let frame = encode(message).map_err(|e| SimError::WebSocket(e.to_string()))?;
-    ws.send(tungstenite::Message::Binary(frame.into()))
-        .await
-        .map_err(|e| SimError::WebSocket(e.to_string()))?;
-    count(report, message);
-    Ok(())
+type WsStream = futures_util::stream::SplitStream<
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>,
+>;
+
+/// Request ids of the controls a new connection carries again (object and view): far
+/// above the session's own.
+const REPLAY_IDS: u32 = 1 << 30;
+
+/// How often a dropped headset WebSocket is tried again.
+const RECONNECT_EVERY: Duration = Duration::from_millis(250);
+
+/// The headset's WebSocket as the headset app keeps it (`unity-client`'s `HeadsetClient`
+/// and `Session`): when it drops (a restarted server, a cut link) it is made again every
+/// [`RECONNECT_EVERY`], and each new connection carries the session's context first (the
+/// `Hello`, the object, the view, the two placed points), then every control not yet
+/// answered. While it is down, streams are lost (counted in `lost_offline`) and controls
+/// are kept.
+struct HeadsetLink {
+    url: String,
+    token: String,
+    clock: crate::session::HeadsetClock,
+    /// Session time 0, for the pongs' T4.
+    t0: tokio::time::Instant,
+    sink: Option<WsSink>,
+    /// The stream of a connection made, until its reader starts.
+    stream: Option<WsStream>,
+    replies: Option<tokio::sync::mpsc::Receiver<Reply>>,
+    retry_at: tokio::time::Instant,
+    connections: u64,
+    hello: Option<Message>,
+    object: Option<vrgps_protocol::ControlCommand>,
+    view: Option<vrgps_protocol::ControlCommand>,
+    points: std::collections::BTreeMap<u8, Message>,
+    /// Controls sent and not yet answered, by request id.
+    pending: std::collections::BTreeMap<u32, Message>,
+    replayed: u32,
+}
+
+impl HeadsetLink {
+    /// The first connection: failing it is an error (no server to play into).
+    async fn connect(
+        options: &RigOptions,
+        clock: crate::session::HeadsetClock,
+    ) -> Result<HeadsetLink, SimError> {
+        let mut link = HeadsetLink {
+            url: format!("ws://{}/v1/rigs/{}/headset", options.server, options.rig),
+            token: options.token.clone(),
+            clock,
+            t0: tokio::time::Instant::now(),
+            sink: None,
+            stream: None,
+            replies: None,
+            retry_at: tokio::time::Instant::now(),
+            connections: 0,
+            hello: None,
+            object: None,
+            view: None,
+            points: Default::default(),
+            pending: Default::default(),
+            replayed: 0,
+        };
+        let (sink, stream) = link.open().await?;
+        link.sink = Some(sink);
+        link.stream = Some(stream);
+        Ok(link)
+    }
+
+    async fn open(&mut self) -> Result<(WsSink, WsStream), SimError> {
+        let mut request = self
+            .url
+            .as_str()
+            .into_client_request()
+            .map_err(|e| SimError::WebSocket(e.to_string()))?;
+        let bearer = format!("Bearer {}", self.token)
+            .parse()
+            .map_err(|_| SimError::WebSocket("token is not a valid header".into()))?;
+        request.headers_mut().insert("Authorization", bearer);
+        let (ws, _) =
+            tokio::time::timeout(Duration::from_secs(2), tokio_tungstenite::connect_async(request))
+                .await
+                .map_err(|_| SimError::WebSocket("connecting timed out".into()))?
+                .map_err(|e| SimError::WebSocket(e.to_string()))?;
+        self.connections += 1;
+        Ok(ws.split())
+    }
+
+    /// Starts reading the connection's replies: as the headset app's receive loop does, a
+    /// pong gets its T4 the moment it is read, not when the sender next looks.
+    fn start_reading(&mut self) {
+        if let Some(stream) = self.stream.take() {
+            self.replies = Some(read_replies(stream, self.clock, self.t0));
+        }
+    }
+
+    fn drop_connection(&mut self) {
+        if self.sink.take().is_some() {
+            tracing::warn!(url = self.url, "headset WebSocket lost; reconnecting");
+        }
+        self.replies = None;
+        self.stream = None;
+        self.retry_at = tokio::time::Instant::now() + RECONNECT_EVERY;
+    }
+
+    /// Remembers what a new connection must carry again.
+    fn note(&mut self, message: &Message) {
+        match message {
+            Message::Hello(_) => self.hello = Some(message.clone()),
+            Message::SessionControl(c) => {
+                match &c.command {
+                    command @ vrgps_protocol::ControlCommand::SelectObject { .. } => {
+                        self.object = Some(command.clone())
+                    }
+                    command @ vrgps_protocol::ControlCommand::SetView { .. } => {
+                        self.view = Some(command.clone())
+                    }
+                    _ => {}
+                }
+                self.pending.insert(c.request_id, message.clone());
+            }
+            Message::VirtualPoint(v) => {
+                if v.action == vrgps_protocol::PointAction::Removed {
+                    self.points.remove(&(v.point as u8));
+                } else {
+                    self.points.insert(v.point as u8, message.clone());
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Tries to connect again when it is time; on success sends the context and the
+    /// unanswered controls.
+    async fn reconnect(&mut self, report: &mut RigReport) {
+        if self.sink.is_some() || tokio::time::Instant::now() < self.retry_at {
+            return;
+        }
+        let Ok((sink, stream)) = self.open().await else {
+            self.retry_at = tokio::time::Instant::now() + RECONNECT_EVERY;
+            return;
+        };
+        tracing::info!(url = self.url, connection = self.connections, "headset WebSocket back");
+        self.sink = Some(sink);
+        self.stream = Some(stream);
+        self.start_reading();
+        let now_ns = self.clock.at(self.t0.elapsed().as_secs_f64());
+        let mut replay: Vec<Message> = self.hello.iter().cloned().collect();
+        let pending_has = |p: &std::collections::BTreeMap<u32, Message>, object: bool| {
+            p.values().any(|m| {
+                matches!(m, Message::SessionControl(c) if matches!(
+                    (&c.command, object),
+                    (vrgps_protocol::ControlCommand::SelectObject { .. }, true)
+                        | (vrgps_protocol::ControlCommand::SetView { .. }, false)
+                ))
+            })
+        };
+        for (command, object) in [(self.object.clone(), true), (self.view.clone(), false)] {
+            if let Some(command) = command
+                && !pending_has(&self.pending, object)
+            {
+                self.replayed += 1;
+                let control = Message::SessionControl(vrgps_protocol::SessionControl {
+                    headset_ns: now_ns,
+                    request_id: REPLAY_IDS + self.replayed,
+                    command,
+                });
+                self.pending.insert(REPLAY_IDS + self.replayed, control.clone());
+                replay.push(control);
+            }
+        }
+        replay.extend(self.points.values().cloned());
+        replay.extend(
+            self.pending.values().filter(|m| !replay.contains(m)).cloned().collect::<Vec<_>>(),
+        );
+        for m in &replay {
+            if !self.write(m, report).await {
+                return;
+            }
+        }
+    }
+
+    /// Writes one frame on the connection; false (and the connection dropped) if it failed.
+    async fn write(&mut self, message: &Message, report: &mut RigReport) -> bool {
+        let Some(sink) = self.sink.as_mut() else { return false };
+        let Ok(frame) = encode(message) else { return false };
+        match sink.send(tungstenite::Message::Binary(frame.into())).await {
+            Ok(()) => {
+                count(report, message);
+                true
+            }
+            Err(_) => {
+                self.drop_connection();
+                false
+            }
+        }
+    }
+
+    /// Sends a headset message, reconnecting first if the link is down and it is time.
+    async fn send(&mut self, message: &Message, report: &mut RigReport) {
+        self.note(message);
+        if self.sink.is_none() {
+            self.reconnect(report).await;
+            if let Message::SessionControl(_) = message {
+                // Sent by the replay, or kept for the next one.
+                return;
+            }
+        }
+        if !self.write(message, report).await {
+            if let Message::SessionControl(_) = message {
+                return;
+            }
+            *report.lost_offline.entry(message.message_type().name()).or_default() += 1;
+        }
+    }
+
+    /// Handles what the server said so far, without waiting.
+    async fn take_replies(&mut self, report: &mut RigReport) {
+        loop {
+            let Some(replies) = self.replies.as_mut() else { return };
+            match replies.try_recv() {
+                Ok(reply) => self.handle(reply, report).await,
+                Err(tokio::sync::mpsc::error::TryRecvError::Empty) => return,
+                Err(tokio::sync::mpsc::error::TryRecvError::Disconnected) => {
+                    self.drop_connection();
+                    return;
+                }
+            }
+        }
+    }
+
+    async fn handle(&mut self, reply: Reply, report: &mut RigReport) {
+        match reply {
+            Reply::Pong(completed) => {
+                if self.write(&Message::ClockPong(completed), report).await {
+                    report.clock_exchanges += 1;
+                }
+            }
+            Reply::Other(message) => match *message {
+                Message::Ack(a) => {
+                    report.acks += 1;
+                    self.pending.remove(&a.request_id);
+                }
+                Message::Reject(r) => {
+                    tracing::warn!(
+                        code = r.code.name(),
+                        "server rejected a headset message: {}",
+                        r.reason
+                    );
+                    if r.request_id != 0 {
+                        self.pending.remove(&r.request_id);
+                    }
+                    report.rejects.push(r.reason);
+                }
+                _ => {}
+            },
+        }
+    }
+
+    /// Waits until every control is answered (reconnecting as needed) or `deadline`, then
+    /// closes the connection.
+    async fn finish(&mut self, deadline: tokio::time::Instant, report: &mut RigReport) {
+        while !self.pending.is_empty() && tokio::time::Instant::now() < deadline {
+            if self.sink.is_none() {
+                self.reconnect(report).await;
+                tokio::time::sleep(Duration::from_millis(20)).await;
+                continue;
+            }
+            let Some(replies) = self.replies.as_mut() else { break };
+            match tokio::time::timeout_at(deadline, replies.recv()).await {
+                Ok(Some(reply)) => self.handle(reply, report).await,
+                Ok(None) => self.drop_connection(),
+                Err(_) => break,
+            }
+        }
+        if let Some(sink) = self.sink.as_mut() {
+            let _ = sink.send(tungstenite::Message::Close(None)).await;
+        }
+    }
 }
 
 /// A message from the server, a pong already completed with its T4.
@@ -315,11 +568,7 @@ enum Reply {
 
 /// Reads the server's frames until the socket closes, completing each pong on arrival.
 fn read_replies(
-    mut rx: futures_util::stream::SplitStream<
-        tokio_tungstenite::WebSocketStream<
-            tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
-        >,
-    >,
+    mut rx: WsStream,
     clock: crate::session::HeadsetClock,
     t0: tokio::time::Instant,
 ) -> tokio::sync::mpsc::Receiver<Reply> {
@@ -344,30 +593,4 @@ fn read_replies(
         }
     });
     replies
-}
-
-async fn handle_reply(
-    reply: Reply,
-    ws: &mut WsSink,
-    report: &mut RigReport,
-) -> Result<(), SimError> {
-    match reply {
-        Reply::Pong(completed) => {
-            send_ws(ws, &Message::ClockPong(completed), report).await?;
-            report.clock_exchanges += 1;
-        }
-        Reply::Other(message) => match *message {
-            Message::Ack(_) => report.acks += 1,
-            Message::Reject(r) => {
-                tracing::warn!(
-                    code = r.code.name(),
-                    "server rejected a headset message: {}",
-                    r.reason
-                );
-                report.rejects.push(r.reason);
-            }
-            _ => {}
-        },
-    }
-    Ok(())
 }
