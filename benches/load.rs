@@ -167,6 +167,7 @@ fn run(rigs: usize, seconds: u64, (width, height): (u32, u32), jpeg: u8) {
                             real_time: true,
                             truth_dir: None,
                             headset: true,
+                            camera: true,
                         };
                         let session = Session::new(sim.clone(), vrgps_transport::host_now_ns())
                             .with_frame_cache(cache.clone());

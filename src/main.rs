@@ -355,8 +355,12 @@ struct SessionArgs {
     fast: bool,
     /// Play the camera only (CameraInfo and RGB-D frames over zenoh), for a headset client
     /// of its own, such as the Unity app or its headless core.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "headset_only")]
     camera_only: bool,
+    /// Play the headset only (its WebSocket), for a camera node of its own (a camera
+    /// restarted on its own in a test).
+    #[arg(long)]
+    headset_only: bool,
     /// Write the ground truth (session.json, frames.jsonl) into this directory.
     #[arg(long)]
     truth: Option<PathBuf>,
@@ -643,6 +647,7 @@ fn rig_options(
         real_time: !session.fast,
         truth_dir: session.truth.clone(),
         headset: !session.camera_only,
+        camera: !session.headset_only,
     }
 }
 

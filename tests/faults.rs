@@ -257,3 +257,121 @@ fn the_server_killed_under_three_rigs_keeps_every_take_and_the_rigs_record_on() 
     }
     server.terminate();
 }
+
+/// `vrgps simulate` of three takes at 212x120 with `sim_config`, quiet, one side of the
+/// rig only (`--camera-only` or `--headset-only`).
+fn half_rig(
+    server: &RunningServer,
+    side: &str,
+    sim_config: &std::path::Path,
+) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_vrgps"))
+        .args(["simulate", side, "--takes", "3", "--width", "212", "--height", "120"])
+        .arg("--sim-config")
+        .arg(sim_config)
+        .args(["--server", &server.http.to_string()])
+        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
+        .env("VRGPS_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start a simulator")
+}
+
+/// The camera node killed in the middle of the first take (as a USB unplug would take the
+/// camera away) and started again 2.5 s later, its frame numbers starting again. The
+/// rule (README "Recording"): a camera silent past the silence limit ends the take as
+/// incomplete, and so does a camera whose frame numbers start again, since its frames
+/// could not be told from the take's earlier ones; the headset's late evidence of that
+/// take starts nothing. The silence limit is 5 s here, so it is the restart that ends the
+/// take. The server marks the camera gone (2 s) and back; everything written before is in
+/// the file, and the next two takes are recorded whole.
+#[test]
+fn a_camera_killed_and_restarted_mid_take_ends_it_and_loses_nothing_written() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("silence.toml");
+    std::fs::write(&config, "[recording]\nsilence_ms = 5000\n").expect("config");
+    // No camera drops: a gap in a file's frame numbers is a frame lost at the server.
+    let sim_config = dir.path().join("sim.toml");
+    std::fs::write(&sim_config, "camera_drop = 0.0\n").expect("sim config");
+    let data_dir = tempfile::tempdir().expect("data dir");
+    let data = data_dir.path().join("data");
+    let zenoh_port = common::free_port();
+    let server = RunningServer::start_configured(
+        data_dir,
+        &data,
+        0,
+        (&format!("tcp/127.0.0.1:{zenoh_port}"), zenoh_port),
+        &[std::ffi::OsStr::new("--config"), config.as_os_str()],
+    );
+    let headset = half_rig(&server, "--headset-only", &sim_config);
+    let mut camera = half_rig(&server, "--camera-only", &sim_config);
+    assert!(server.wait_for_log("take started", Duration::from_secs(30)), "{}", server.log());
+    // 2.4 s into the take (start pinch at 2.6 s of 9).
+    std::thread::sleep(Duration::from_millis(2400));
+    let killed_ns = unix_ns();
+    let _ = camera.kill();
+    let _ = camera.wait();
+    assert!(
+        server.wait_for_log("stream gone", Duration::from_secs(5)),
+        "the camera marked gone: {}",
+        server.log()
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let mut camera = half_rig(&server, "--camera-only", &sim_config);
+    let out = headset.wait_with_output().expect("headset");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("report");
+    assert_eq!(report["unanswered"].as_u64(), Some(0), "{report}");
+    let _ = camera.kill();
+    let _ = camera.wait();
+
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let settled = || {
+        let t = takes_of(&data, "rig-1");
+        t.len() >= 3 && t.iter().all(|e| e.0 != "recording" && !e.7.is_empty())
+    };
+    while !settled() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    common::wait_for_metric(
+        &server,
+        "vrgps_labelling_queue_episodes ",
+        0.0,
+        Duration::from_secs(60),
+    );
+    let log = server.log();
+    let takes = takes_of(&data, "rig-1");
+    let states: Vec<(&str, &str)> = takes.iter().map(|t| (t.0.as_str(), t.1.as_str())).collect();
+    assert_eq!(
+        states,
+        [("incomplete", "camera_restart"), ("complete", "command"), ("complete", "command")],
+        "{takes:?}\n{log}"
+    );
+    for (i, (state, _, frames, dropped, first_ns, last_ns, path, sha256)) in
+        takes.iter().enumerate()
+    {
+        let bytes = std::fs::read(data.join(path)).expect("episode file");
+        let hex: String = sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(&hex, sha256, "take {}: the file is what the catalog says", i + 1);
+        assert_eq!(*dropped, 0, "take {}: {takes:?}", i + 1);
+        if state == "complete" {
+            assert!((195..=225).contains(frames), "{takes:?}");
+        } else {
+            // Every frame up to the kill: the pre-roll and 2.4 s of the take at 30 fps,
+            // and the take's last message is the restarted camera's first frame.
+            assert!((90..=110).contains(frames), "{frames} frames before the kill: {takes:?}");
+            let span_s = (last_ns - first_ns) as f64 / 1e9;
+            assert!(*last_ns > killed_ns, "ended after the kill: {takes:?}");
+            assert!(span_s < 7.0, "ended at the restart, {span_s:.1} s in: {takes:?}");
+        }
+    }
+    let (_, rigs) = server.get("/api/v1/rigs");
+    let rigs: serde_json::Value = serde_json::from_str(&rigs).expect("rigs json");
+    let rig = &rigs[0];
+    assert!(rig["camera"]["gone_count"].as_u64() >= Some(1), "camera marked gone: {rig}");
+    assert_eq!(rig["camera_frames"]["restarts"].as_u64(), Some(1), "{rig}");
+    let live = log.lines().filter(|l| l.contains("camera") && l.contains("stream is live")).count();
+    assert_eq!(live, 2, "the camera live, gone, and live again: {log}");
+    server.terminate();
+}

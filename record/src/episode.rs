@@ -9,7 +9,9 @@
 //! silent for longer than `silence_ns` ends a take as incomplete. The headset may not know
 //! (a Wi-Fi dropout): until its poses stop saying "recording", what it sends belongs to the
 //! take that was ended, so neither the flag nor the server's pinch detector starts another.
-//! The same holds for a headset whose first pose in a session already says "recording" (a
+//! A camera whose frame numbers start again (a restarted camera node, a replugged camera:
+//! its frames could not be told from the take's earlier ones) ends the take as incomplete
+//! too, and the same holds. The same holds for a headset whose first pose in a session already says "recording" (a
 //! server restarted under a take): the rest of that take is not a take of its own.
 //! The first evidence of the user's stop (the flag going off, the stop command, the pinch)
 //! stands for that take's stop, so the rest of the same gesture is merged with it; a
@@ -50,6 +52,9 @@ pub enum Trigger {
     PoseFlag,
     /// A stream went silent.
     Silence,
+    /// The camera started again (its frame numbers did: a restarted camera node, a
+    /// replugged camera).
+    CameraRestart,
 }
 
 /// What the machine is told.
@@ -76,6 +81,8 @@ pub enum Input {
     HeadsetAlive,
     /// The camera was heard from.
     CameraAlive,
+    /// The camera's frame numbers started again.
+    CameraRestarted,
     /// Time passes (checks silence).
     Tick,
 }
@@ -306,6 +313,15 @@ impl EpisodeMachine {
                 self.camera_seen_ns = Some(now_ns);
                 None
             }
+            Input::CameraRestarted => {
+                if !self.recording {
+                    return None;
+                }
+                // The headset still shows the take: as after silence, its late evidence
+                // starts nothing.
+                self.ended_under_headset = true;
+                self.stop(now_ns, Trigger::CameraRestart, false)
+            }
             Input::Tick => {
                 if !self.recording {
                     return None;
@@ -475,6 +491,24 @@ mod tests {
         assert!(matches!(m.apply(19 * S, Input::Pinch), Some(Action::Start { take: 1, .. })));
         assert_eq!(m.apply(19 * S + S / 5, Input::PoseFlag(true)), None, "the same gesture");
         assert!(matches!(m.apply(25 * S, Input::Pinch), Some(Action::Stop { take: 1, .. })));
+    }
+
+    #[test]
+    fn a_restarted_camera_ends_the_take_and_the_headsets_stop_starts_nothing() {
+        let mut m = armed();
+        m.apply(S, Input::PoseFlag(false));
+        assert!(matches!(m.apply(2 * S, Input::Pinch), Some(Action::Start { take: 1, .. })));
+        let stop = m.apply(4 * S, Input::CameraRestarted);
+        assert_eq!(
+            stop,
+            Some(Action::Stop { take: 1, complete: false, trigger: Trigger::CameraRestart })
+        );
+        assert_eq!(m.apply(5 * S, Input::PoseFlag(true)), None, "still the ended take");
+        assert_eq!(m.apply(8 * S, Input::Pinch), None, "the stop pinch starts nothing");
+        assert_eq!(m.apply(8 * S + S / 2, Input::PoseFlag(false)), None);
+        assert!(matches!(m.apply(12 * S, Input::Pinch), Some(Action::Start { take: 2, .. })));
+        assert_eq!(m.apply(13 * S, Input::CameraRestarted).map(|_| ()), Some(()));
+        assert_eq!(m.apply(14 * S, Input::CameraRestarted), None, "not recording");
     }
 
     #[test]

@@ -68,6 +68,8 @@ struct RigRecorder {
     headset_device: String,
     /// What a take needs from before its pre-roll.
     context: TakeContext,
+    /// The camera's last frame number: one not above it is a camera that started again.
+    last_frame_number: Option<u64>,
 }
 
 /// Messages from before a take that its file needs to be labelled from the file alone: the
@@ -231,6 +233,7 @@ impl Recorder {
             camera_serial: String::new(),
             headset_device: String::new(),
             context: TakeContext::default(),
+            last_frame_number: None,
         })
     }
 
@@ -254,6 +257,21 @@ impl Recorder {
                 inputs.push((Input::HeadsetSession, now));
             }
             Message::CameraInfo(info) => rig.camera_serial = info.serial.clone(),
+            Message::RgbdFrame(f) => {
+                let number = f.colour_frame_number;
+                if rig.last_frame_number.is_some_and(|last| number <= last) {
+                    tracing::warn!(
+                        rig = rig_id,
+                        number,
+                        last = rig.last_frame_number,
+                        "camera frame numbers started again (a restarted camera)"
+                    );
+                    // The old camera's frames are no pre-roll of the new one's.
+                    rig.pre_roll.retain(|(_, m)| !matches!(m, Message::RgbdFrame(_)));
+                    inputs.push((Input::CameraRestarted, now));
+                }
+                rig.last_frame_number = Some(number);
+            }
             Message::HeadsetPose(p) => inputs.push((Input::PoseFlag(p.recording), p.headset_ns)),
             Message::Hands(h) => {
                 // The pinch that starts and stops is made by the other hand.
@@ -433,7 +451,10 @@ impl Recorder {
                 WriterCommand::Close {
                     rig: rig_id.to_owned(),
                     state,
-                    reason: format!("{trigger:?}").to_lowercase(),
+                    reason: match trigger {
+                        vrgps_record::Trigger::CameraRestart => "camera_restart".into(),
+                        other => format!("{other:?}").to_lowercase(),
+                    },
                 }
             }
             Action::Discard { take } => {

@@ -34,6 +34,9 @@ pub struct RigOptions {
     /// Play the headset's streams too (false: the camera only, for a real or another
     /// headset client that brings its own).
     pub headset: bool,
+    /// Play the camera's streams too (false: the headset only, for a camera node of its
+    /// own).
+    pub camera: bool,
 }
 
 /// What the rig did.
@@ -129,12 +132,17 @@ pub async fn run_session(mut session: Session, options: RigOptions) -> Result<Ri
     let host_start_ns = session.host_start_ns;
     let mut report = RigReport::default();
 
-    let zenoh =
-        vrgps_transport::open(&options.zenoh).await.map_err(|e| SimError::Zenoh(e.to_string()))?;
-    let frames =
-        publisher(&zenoh, stream_key(&options.rig, Source::Camera, MessageType::RgbdFrame)).await?;
-    let info = publisher(&zenoh, stream_key(&options.rig, Source::Camera, MessageType::CameraInfo))
-        .await?;
+    let camera = if options.camera {
+        let zenoh = vrgps_transport::open(&options.zenoh)
+            .await
+            .map_err(|e| SimError::Zenoh(e.to_string()))?;
+        let key = |m| stream_key(&options.rig, Source::Camera, m);
+        let frames = publisher(&zenoh, key(MessageType::RgbdFrame)).await?;
+        let info = publisher(&zenoh, key(MessageType::CameraInfo)).await?;
+        Some((zenoh, frames, info))
+    } else {
+        None
+    };
 
     let mut headset = if options.headset {
         Some(HeadsetLink::connect(&options, session.headset_clock()).await?)
@@ -206,18 +214,22 @@ pub async fn run_session(mut session: Session, options: RigOptions) -> Result<Ri
                 h.send(&ping, &mut report).await;
             }
         }
-        if event.deliver_ns >= next_info_ns {
+        if let Some((_, _, info)) = &camera
+            && event.deliver_ns >= next_info_ns
+        {
             next_info_ns += 5_000_000_000;
             let camera_info = Message::CameraInfo(vrgps_protocol::CameraInfo {
                 host_ns: host_now_ns(),
                 ..session.camera_info()
             });
-            put(&info, &camera_info, &mut report).await?;
+            put(info, &camera_info, &mut report).await?;
         }
-        match (event.target, headset.as_mut()) {
-            (Target::Headset, Some(h)) => h.send(&event.message, &mut report).await,
-            (Target::Headset, None) => {}
-            (Target::Camera, _) => put(&frames, &event.message, &mut report).await?,
+        match (event.target, headset.as_mut(), &camera) {
+            (Target::Headset, Some(h), _) => h.send(&event.message, &mut report).await,
+            (Target::Camera, _, Some((_, frames, _))) => {
+                put(frames, &event.message, &mut report).await?
+            }
+            _ => {}
         }
         if let (Some(out), Some(t)) = (truth.as_mut(), &event.truth) {
             serde_json::to_writer(&mut *out, t).map_err(std::io::Error::other)?;
@@ -241,9 +253,11 @@ pub async fn run_session(mut session: Session, options: RigOptions) -> Result<Ri
         report.connections = h.connections;
         report.unanswered = h.pending.len() as u64;
     }
-    drop(frames);
-    drop(info);
-    let _ = zenoh.close().await;
+    if let Some((zenoh, frames, info)) = camera {
+        drop(frames);
+        drop(info);
+        let _ = zenoh.close().await;
+    }
     report.dropped = session.dropped.clone();
     report.wall_s = started.elapsed().as_secs_f64();
     Ok(report)
