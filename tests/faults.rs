@@ -375,3 +375,217 @@ fn a_camera_killed_and_restarted_mid_take_ends_it_and_loses_nothing_written() {
     assert_eq!(live, 2, "the camera live, gone, and live again: {log}");
     server.terminate();
 }
+
+/// `frame` damaged in the `i`-th of four ways in turn: a payload bit, the header's
+/// length, the magic, a truncation.
+fn damaged(frame: &[u8], i: u64) -> Vec<u8> {
+    let mut bad = frame.to_vec();
+    match i % 4 {
+        0 => bad[20 + (i as usize % 30)] ^= 0x10,
+        1 => bad[8] = bad[8].wrapping_add(1),
+        2 => bad[0] = b'X',
+        _ => bad.truncate(i as usize % 16),
+    }
+    bad
+}
+
+/// What the flooding rig sent, and the rejections its WebSocket was answered.
+#[derive(Debug, Default)]
+struct Flood {
+    over_zenoh: u64,
+    over_websocket: u64,
+    rejects_answered: u64,
+}
+
+/// One rig (`rig-3`, its own token) sends malformed frames at 1,000 a second, half of
+/// them damaged camera frames over zenoh and half damaged poses over its headset
+/// WebSocket, for as long as `running` holds.
+async fn flood(
+    server: std::net::SocketAddr,
+    zenoh_port: u16,
+    token: String,
+    running: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Flood {
+    use futures_util::{SinkExt, StreamExt};
+    use tokio_tungstenite::tungstenite::{self, client::IntoClientRequest};
+    use vrgps_protocol::{Message, MessageType, encode, samples};
+    use vrgps_transport::{Source, ZenohSettings, stream_key};
+
+    let session = vrgps_transport::open(&ZenohSettings::loopback(0, &[zenoh_port]))
+        .await
+        .expect("zenoh opens");
+    let key = stream_key("rig-3", Source::Camera, MessageType::RgbdFrame);
+    let publisher = vrgps_transport::matched_publisher(&session, key, Duration::from_secs(20))
+        .await
+        .expect("the server's subscriber");
+    let mut request =
+        format!("ws://{server}/v1/rigs/rig-3/headset").into_client_request().expect("request");
+    request
+        .headers_mut()
+        .insert("Authorization", format!("Bearer {token}").parse().expect("header"));
+    let (ws, _) = tokio_tungstenite::connect_async(request).await.expect("websocket");
+    let (mut sink, mut stream) = ws.split();
+    let answered = tokio::spawn(async move {
+        let mut rejects = 0u64;
+        while let Some(Ok(tungstenite::Message::Binary(b))) = stream.next().await {
+            if let Ok(Message::Reject(_)) = vrgps_protocol::decode(b) {
+                rejects += 1;
+            }
+        }
+        rejects
+    });
+    let frame = encode(&Message::RgbdFrame(samples::rgbd_frame(160, 120, 7))).expect("frame");
+    let pose = encode(&samples::headset_pose(1, false)).expect("pose");
+    let mut out = Flood::default();
+    let mut tick = tokio::time::interval(Duration::from_millis(1));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let mut i = 0u64;
+    while running.load(std::sync::atomic::Ordering::SeqCst) {
+        tick.tick().await;
+        i += 1;
+        if i % 2 == 0 {
+            publisher.put(damaged(&frame, i / 2)).await.expect("put");
+            out.over_zenoh += 1;
+        } else {
+            let bad = damaged(&pose, i / 2);
+            sink.send(tungstenite::Message::Binary(bad.into())).await.expect("send");
+            out.over_websocket += 1;
+        }
+    }
+    // The last rejections, then close.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let _ = sink.send(tungstenite::Message::Close(None)).await;
+    out.rejects_answered = tokio::time::timeout(Duration::from_secs(10), answered)
+        .await
+        .ok()
+        .and_then(Result::ok)
+        .unwrap_or(0);
+    let _ = session.close().await;
+    out
+}
+
+/// Two rigs record two takes each while a third sends malformed frames at 1,000 a second:
+/// their takes are unaffected (every frame in the files, every control answered), and
+/// every malformed frame is counted as rejected under the flooding rig, once.
+#[test]
+fn malformed_frames_at_a_thousand_a_second_leave_the_other_rigs_takes_whole() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("rigs.toml");
+    let token = |k: usize| format!("flood-token-{k}-0123456789abcdef");
+    let mut text = String::new();
+    for k in 1..=3 {
+        text.push_str(&format!("[rigs.rig-{k}]\ntoken = \"{}\"\n", token(k)));
+    }
+    std::fs::write(&config, text).expect("config");
+    let sim_config = dir.path().join("sim.toml");
+    std::fs::write(&sim_config, "camera_drop = 0.0\n").expect("sim config");
+    let data_dir = tempfile::tempdir().expect("data dir");
+    let data = data_dir.path().join("data");
+    let zenoh_port = common::free_port();
+    let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
+    let server = RunningServer::start_configured(
+        data_dir,
+        &data,
+        0,
+        (&endpoint, zenoh_port),
+        &[std::ffi::OsStr::new("--config"), config.as_os_str()],
+    );
+    let running = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let flooder = {
+        let (running, http, token) = (running.clone(), server.http, token(3));
+        std::thread::spawn(move || {
+            tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .enable_all()
+                .build()
+                .expect("runtime")
+                .block_on(flood(http, zenoh_port, token, running))
+        })
+    };
+    // The flood is on before the rigs start.
+    common::wait_for_metric(
+        &server,
+        r#"vrgps_messages_rejected_total{rig="rig-3",kind="rgbd_frame",transport="Zenoh",reason="bad_checksum"}"#,
+        1.0,
+        Duration::from_secs(20),
+    );
+    let sims: Vec<_> = (1..=2)
+        .map(|k| {
+            Command::new(env!("CARGO_BIN_EXE_vrgps"))
+                .args(["simulate", "--takes", "2", "--width", "212", "--height", "120"])
+                .args(["--seed", &k.to_string(), "--rig", &format!("rig-{k}")])
+                .args(["--token", &token(k)])
+                .arg("--sim-config")
+                .arg(&sim_config)
+                .args(["--server", &server.http.to_string()])
+                .args(["--zenoh-connect", &endpoint])
+                .env("VRGPS_LOG", "warn")
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .expect("start a simulator")
+        })
+        .collect();
+    let started = Instant::now();
+    let reports: Vec<serde_json::Value> = sims
+        .into_iter()
+        .map(|sim| {
+            let out = sim.wait_with_output().expect("simulator");
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            serde_json::from_slice(&out.stdout).expect("report")
+        })
+        .collect();
+    let flooded_s = started.elapsed().as_secs_f64();
+    running.store(false, std::sync::atomic::Ordering::SeqCst);
+    let flood = flooder.join().expect("flooder");
+    let sent = flood.over_zenoh + flood.over_websocket;
+    assert!(
+        sent as f64 >= 900.0 * flooded_s,
+        "{sent} malformed frames in {flooded_s:.0} s is not 1,000 a second: {flood:?}"
+    );
+
+    let rejected_of = |text: &str, rig: &str| -> f64 {
+        let prefix = format!("vrgps_messages_rejected_total{{rig=\"{rig}\"");
+        text.lines()
+            .filter(|l| l.starts_with(&prefix))
+            .filter_map(|l| l.rsplit(' ').next().and_then(|v| v.parse::<f64>().ok()))
+            .sum()
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut metrics = server.get("/metrics").1;
+    while rejected_of(&metrics, "rig-3") < sent as f64 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+        metrics = server.get("/metrics").1;
+    }
+    assert_eq!(rejected_of(&metrics, "rig-3"), sent as f64, "each counted once: {flood:?}");
+    assert_eq!(flood.rejects_answered, flood.over_websocket, "each answered: {flood:?}");
+    for rig in ["rig-1", "rig-2"] {
+        assert_eq!(rejected_of(&metrics, rig), 0.0, "{rig}: nothing of its refused");
+    }
+    for report in &reports {
+        let controls = report["sent"]["session_control"].as_u64().expect("controls");
+        assert_eq!(report["acks"].as_u64(), Some(controls), "{report}");
+        assert_eq!(report["unanswered"].as_u64(), Some(0), "{report}");
+    }
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let settled = |rig: &str| {
+        let t = takes_of(&data, rig);
+        t.len() >= 2 && t.iter().all(|e| e.0 != "recording")
+    };
+    while !(settled("rig-1") && settled("rig-2")) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let log = server.log();
+    for rig in ["rig-1", "rig-2"] {
+        let takes = takes_of(&data, rig);
+        let states: Vec<&str> = takes.iter().map(|t| t.0.as_str()).collect();
+        assert_eq!(states, ["complete", "complete"], "{rig}: {takes:?}\n{log}");
+        for (_, _, frames, dropped, ..) in &takes {
+            assert_eq!(*dropped, 0, "{rig}: frames lost 0: {takes:?}");
+            assert!((195..=225).contains(frames), "{rig}: {takes:?}");
+        }
+    }
+    let warnings = log.matches("rejected message").count();
+    assert!(warnings < 60, "rejections logged once per rig and reason per 10 s: {warnings}");
+    server.terminate();
+}
