@@ -443,7 +443,7 @@ async fn flood(
     while running.load(std::sync::atomic::Ordering::SeqCst) {
         tick.tick().await;
         i += 1;
-        if i % 2 == 0 {
+        if i.is_multiple_of(2) {
             publisher.put(damaged(&frame, i / 2)).await.expect("put");
             out.over_zenoh += 1;
         } else {

@@ -435,8 +435,8 @@ pub(crate) struct LabelJob {
 }
 
 /// Labels `job` and records it in `catalog`; failures are logged (the episode stays
-/// unlabelled and is retried at the next start).
-pub(crate) fn run_job(job: &LabelJob, settings: &LabelSettings, catalog: &mut Catalog) {
+/// unlabelled and is retried at the next start). False when it failed.
+pub(crate) fn run_job(job: &LabelJob, settings: &LabelSettings, catalog: &mut Catalog) -> bool {
     match label_episode(&job.path, settings) {
         Ok((size, sha256, summary)) => {
             let json = serde_json::to_string(&summary).unwrap_or_default();
@@ -445,6 +445,7 @@ pub(crate) fn run_job(job: &LabelJob, settings: &LabelSettings, catalog: &mut Ca
                 catalog.set_labels(&job.id, &summary.record(size, &sha256, &json, &flags))
             {
                 tracing::error!(episode = job.id, "catalog: {e}");
+                return false;
             }
             tracing::info!(
                 episode = job.id,
@@ -454,8 +455,12 @@ pub(crate) fn run_job(job: &LabelJob, settings: &LabelSettings, catalog: &mut Ca
                 qa_flags = summary.qa.flags().join(","),
                 "episode labelled"
             );
+            true
         }
-        Err(e) => tracing::error!(episode = job.id, "labelling failed: {e}"),
+        Err(e) => {
+            tracing::error!(episode = job.id, "labelling failed: {e}");
+            false
+        }
     }
 }
 
@@ -480,22 +485,56 @@ pub(crate) fn spawn(
     let handle = std::thread::Builder::new()
         .name("labeller".into())
         .spawn(move || {
-            let left = catalog.unlabelled().unwrap_or_default();
-            let left: Vec<LabelJob> = left
-                .into_iter()
-                .filter(|r| own_rigs.contains(&r.rig))
-                .map(|row| LabelJob { id: row.id, path: data_dir.join(&row.file_path) })
-                .filter(|job| job.path.is_file())
-                .collect();
+            // Takes in the catalog that no job brings: what an earlier run left, and takes
+            // that found the queue full. Looked for at the start and whenever the queue is
+            // empty; a take whose labelling failed is not tried again in this run.
+            let mut given_up: std::collections::HashSet<String> = Default::default();
+            let mut labelled_unqueued: std::collections::HashSet<String> = Default::default();
+            let left_over =
+                |catalog: &mut Catalog, given_up: &std::collections::HashSet<String>| {
+                    let rows = catalog.unlabelled().unwrap_or_default();
+                    rows.into_iter()
+                        .filter(|r| own_rigs.contains(&r.rig) && !given_up.contains(&r.id))
+                        .map(|row| LabelJob { id: row.id, path: data_dir.join(&row.file_path) })
+                        .filter(|job| job.path.is_file())
+                        .collect::<Vec<_>>()
+                };
+            let left = left_over(&mut catalog, &given_up);
             for job in &left {
                 backlog.queued(&job.id);
             }
-            for job in &left {
-                run_job(job, &settings, &mut catalog);
-                backlog.done(&job.id);
-            }
-            for job in rx {
-                run_job(&job, &settings, &mut catalog);
+            let mut pending: std::collections::VecDeque<LabelJob> = left.into();
+            loop {
+                let (job, queued) = match pending.pop_front() {
+                    Some(job) => (job, false),
+                    None => match rx.try_recv() {
+                        Ok(job) => (job, true),
+                        Err(mpsc::TryRecvError::Disconnected) => break,
+                        Err(mpsc::TryRecvError::Empty) => {
+                            // The queue is empty: anything unlabelled now found the queue
+                            // full (or failed, and is skipped).
+                            pending.extend(left_over(&mut catalog, &given_up));
+                            if !pending.is_empty() {
+                                continue;
+                            }
+                            match rx.recv_timeout(std::time::Duration::from_secs(5)) {
+                                Ok(job) => (job, true),
+                                Err(mpsc::RecvTimeoutError::Timeout) => continue,
+                                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+                            }
+                        }
+                    },
+                };
+                // A queued take labelled already, when it was found unlabelled before its
+                // job arrived.
+                if queued && labelled_unqueued.remove(&job.id) {
+                    continue;
+                }
+                if !run_job(&job, &settings, &mut catalog) {
+                    given_up.insert(job.id.clone());
+                } else if !queued {
+                    labelled_unqueued.insert(job.id.clone());
+                }
                 backlog.done(&job.id);
             }
         })

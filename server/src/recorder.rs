@@ -556,15 +556,18 @@ fn writer_thread(
         backlog,
     } = setup;
     let (label_tx, label_thread) = labeller.unzip();
-    // A finished take goes to the labeller; if its queue is full, the take is labelled at
-    // the next start instead (the catalog knows it is unlabelled).
+    // A finished take goes to the labeller; if its queue is full, the labeller finds it in
+    // the catalog (unlabelled) once the queue is empty.
     let label = |id: &str, rel_path: &str| {
         if let Some(tx) = &label_tx {
             let job = LabelJob { id: id.to_owned(), path: data_dir.join(rel_path) };
-            // Waiting from now, whether the labeller takes it or the next start does.
+            // Waiting from now, whether its job brings it to the labeller or the catalog.
             backlog.queued(id);
             if tx.try_send(job).is_err() {
-                tracing::warn!(episode = id, "labelling queue full: labelled at the next start");
+                tracing::warn!(
+                    episode = id,
+                    "labelling queue full: labelled once the queue is empty"
+                );
             }
         }
     };
