@@ -32,11 +32,18 @@ pub struct EpisodeConfig {
     pub merge_ns: i64,
     /// A stream silent this long ends a take as incomplete.
     pub silence_ns: i64,
+    /// A take longer than this (host clock, from its first tick) is ended as incomplete;
+    /// 0: no limit.
+    pub max_take_ns: i64,
 }
 
 impl Default for EpisodeConfig {
     fn default() -> Self {
-        EpisodeConfig { merge_ns: 1_500_000_000, silence_ns: 3_000_000_000 }
+        EpisodeConfig {
+            merge_ns: 1_500_000_000,
+            silence_ns: 3_000_000_000,
+            max_take_ns: 60_000_000_000,
+        }
     }
 }
 
@@ -55,6 +62,8 @@ pub enum Trigger {
     /// The camera started again (its frame numbers did: a restarted camera node, a
     /// replugged camera).
     CameraRestart,
+    /// The take reached the longest a take may be.
+    TooLong,
 }
 
 /// What the machine is told.
@@ -335,9 +344,12 @@ impl EpisodeMachine {
                     || silent(self.camera_seen_ns)
                     || never(self.camera_seen_ns)
                     || never(self.headset_seen_ns);
-                if self.recording && gone {
+                let too_long = self.config.max_take_ns > 0 && now_ns - start > self.config.max_take_ns;
+                if self.recording && (gone || too_long) {
+                    // The headset still shows the take: its late evidence starts nothing.
                     self.ended_under_headset = true;
-                    self.stop(now_ns, Trigger::Silence, false)
+                    let trigger = if gone { Trigger::Silence } else { Trigger::TooLong };
+                    self.stop(now_ns, trigger, false)
                 } else {
                     None
                 }
@@ -509,6 +521,33 @@ mod tests {
         assert!(matches!(m.apply(12 * S, Input::Pinch), Some(Action::Start { take: 2, .. })));
         assert_eq!(m.apply(13 * S, Input::CameraRestarted).map(|_| ()), Some(()));
         assert_eq!(m.apply(14 * S, Input::CameraRestarted), None, "not recording");
+    }
+
+    #[test]
+    fn a_take_past_the_longest_is_ended_and_its_stop_pinch_starts_nothing() {
+        let mut m = EpisodeMachine::new(EpisodeConfig { max_take_ns: 10 * S, ..Default::default() });
+        let select =
+            ControlCommand::SelectObject { object_id: "box-1".into(), part_class: PartClass::Lid };
+        m.apply(0, Input::Command(select));
+        m.apply(0, Input::Command(ControlCommand::SetView { view_index: 0 }));
+        m.apply(0, Input::Point { point: AxisPoint::Q1, action: PointAction::Placed });
+        m.apply(0, Input::Point { point: AxisPoint::Q2, action: PointAction::Placed });
+        m.apply(S, Input::PoseFlag(false));
+        assert!(matches!(m.apply(2 * S, Input::Pinch), Some(Action::Start { take: 1, .. })));
+        for t in 2..=12 {
+            m.apply(t * S, Input::HeadsetAlive);
+            m.apply(t * S, Input::CameraAlive);
+            assert_eq!(m.apply(t * S, Input::Tick), None, "{t} s: within the limit");
+        }
+        m.apply(13 * S, Input::HeadsetAlive);
+        m.apply(13 * S, Input::CameraAlive);
+        assert_eq!(
+            m.apply(13 * S, Input::Tick),
+            Some(Action::Stop { take: 1, complete: false, trigger: Trigger::TooLong })
+        );
+        assert_eq!(m.apply(14 * S, Input::PoseFlag(true)), None, "still the ended take");
+        assert_eq!(m.apply(20 * S, Input::Pinch), None, "its stop pinch starts nothing");
+        assert!(matches!(m.apply(25 * S, Input::Pinch), Some(Action::Start { take: 2, .. })));
     }
 
     #[test]

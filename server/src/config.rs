@@ -115,6 +115,9 @@ pub struct RecordingConfig {
     pub silence_ms: u64,
     /// Start/stop evidence this close to the last transition is the same gesture, ms.
     pub merge_ms: u64,
+    /// A take longer than this is ended as incomplete (`too_long`), milliseconds; 0: no
+    /// limit.
+    pub max_take_ms: u64,
     /// Capacity of the channel to the episode writer thread, messages.
     pub writer_capacity: usize,
     /// Compress episode chunks with zstd.

@@ -222,6 +222,7 @@ impl Recorder {
             machine: EpisodeMachine::new(EpisodeConfig {
                 merge_ns: ms_to_ns(c.merge_ms),
                 silence_ns: ms_to_ns(c.silence_ms),
+                max_take_ns: ms_to_ns(c.max_take_ms),
             }),
             pinch: PinchDetector::new(PinchConfig::default()),
             interacting: Handedness::Right,
@@ -453,6 +454,7 @@ impl Recorder {
                     state,
                     reason: match trigger {
                         vrgps_record::Trigger::CameraRestart => "camera_restart".into(),
+                        vrgps_record::Trigger::TooLong => "too_long".into(),
                         other => format!("{other:?}").to_lowercase(),
                     },
                 }
