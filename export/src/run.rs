@@ -388,17 +388,19 @@ fn run_share(
     };
     let mut dones: Vec<Option<ShardDone>> = match destination {
         None => plan.shards.iter().map(finished).collect(),
-        // What counts is what the destination keeps; a shard staged whole but not kept
-        // (the run stopped between) is kept now.
+        // What counts is what the destination keeps; a shard of this share staged whole
+        // but not kept (the run stopped between) is kept now. Another share's is left to
+        // its worker (workers given one staging folder would race on it).
         Some(dest) => {
             let mut dones = Vec::with_capacity(plan.shards.len());
-            for s in &plan.shards {
+            for (i, s) in plan.shards.iter().enumerate() {
                 let kept = match dest.record(&s.name)? {
                     Some(bytes) => serde_json::from_slice::<ShardDone>(&bytes).ok(),
                     None => None,
                 };
                 let kept = match kept {
                     Some(done) if dest.whole(&done.record)? => Some(done),
+                    _ if !share.mine(i) => None,
                     _ => match finished(s) {
                         Some(done) => {
                             let record = serde_json::to_vec(&done).unwrap_or_default();

@@ -344,7 +344,8 @@ impl EpisodeMachine {
                     || silent(self.camera_seen_ns)
                     || never(self.camera_seen_ns)
                     || never(self.headset_seen_ns);
-                let too_long = self.config.max_take_ns > 0 && now_ns - start > self.config.max_take_ns;
+                let too_long =
+                    self.config.max_take_ns > 0 && now_ns - start > self.config.max_take_ns;
                 if self.recording && (gone || too_long) {
                     // The headset still shows the take: its late evidence starts nothing.
                     self.ended_under_headset = true;
@@ -525,7 +526,8 @@ mod tests {
 
     #[test]
     fn a_take_past_the_longest_is_ended_and_its_stop_pinch_starts_nothing() {
-        let mut m = EpisodeMachine::new(EpisodeConfig { max_take_ns: 10 * S, ..Default::default() });
+        let mut m =
+            EpisodeMachine::new(EpisodeConfig { max_take_ns: 10 * S, ..Default::default() });
         let select =
             ControlCommand::SelectObject { object_id: "box-1".into(), part_class: PartClass::Lid };
         m.apply(0, Input::Command(select));
