@@ -135,9 +135,71 @@ fn takes_of(data: &std::path::Path, rig: &str) -> Vec<Take> {
     .collect()
 }
 
+/// A file's SHA-256, hex, as the catalog keeps it.
+fn sha256_of(path: &std::path::Path) -> String {
+    let bytes = std::fs::read(path).expect("episode file");
+    sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 fn unix_ns() -> i64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock").as_nanos()
         as i64
+}
+
+/// A test's three configured rigs (`rig-1` … `rig-3`, each with its own token) and a
+/// simulator setting without camera drops, so a gap in a file's frame numbers is a frame
+/// lost at the server.
+struct Rigs {
+    dir: tempfile::TempDir,
+    prefix: &'static str,
+}
+
+impl Rigs {
+    fn new(prefix: &'static str) -> Rigs {
+        let rigs = Rigs { dir: tempfile::tempdir().expect("tempdir"), prefix };
+        let text: String =
+            (1..=3).map(|k| format!("[rigs.rig-{k}]\ntoken = \"{}\"\n", rigs.token(k))).collect();
+        std::fs::write(rigs.config(), text).expect("config");
+        std::fs::write(rigs.sim_config(), "camera_drop = 0.0\n").expect("sim config");
+        rigs
+    }
+
+    fn token(&self, k: usize) -> String {
+        format!("{}-token-{k}-0123456789abcdef", self.prefix)
+    }
+
+    /// The server's `--config`.
+    fn config(&self) -> std::path::PathBuf {
+        self.dir.path().join("rigs.toml")
+    }
+
+    fn sim_config(&self) -> std::path::PathBuf {
+        self.dir.path().join("sim.toml")
+    }
+
+    /// `vrgps simulate` of rig `k`'s `takes` takes at 212x120 into the server at `http`
+    /// and zenoh `endpoint`; its report on stdout.
+    fn simulate(
+        &self,
+        k: usize,
+        takes: u32,
+        http: std::net::SocketAddr,
+        endpoint: &str,
+    ) -> std::process::Child {
+        Command::new(env!("CARGO_BIN_EXE_vrgps"))
+            .args(["simulate", "--takes", &takes.to_string(), "--width", "212", "--height", "120"])
+            .args(["--seed", &k.to_string(), "--rig", &format!("rig-{k}")])
+            .args(["--token", &self.token(k)])
+            .arg("--sim-config")
+            .arg(self.sim_config())
+            .args(["--server", &http.to_string()])
+            .args(["--zenoh-connect", endpoint])
+            .env("VRGPS_LOG", "warn")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("start a simulator")
+    }
 }
 
 /// Three rigs record three takes each; the server is killed (SIGKILL) in the middle of
@@ -150,16 +212,8 @@ fn unix_ns() -> i64 {
 /// the new server.
 #[test]
 fn the_server_killed_under_three_rigs_keeps_every_take_and_the_rigs_record_on() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let config = dir.path().join("rigs.toml");
-    let token = |k: usize| format!("fault-token-{k}-0123456789abcdef");
-    let mut text = String::new();
-    for k in 1..=3 {
-        text.push_str(&format!("[rigs.rig-{k}]\ntoken = \"{}\"\n", token(k)));
-    }
-    std::fs::write(&config, text).expect("config");
-    let sim_config = dir.path().join("sim.toml");
-    std::fs::write(&sim_config, "camera_drop = 0.0\n").expect("sim config");
+    let rigs = Rigs::new("fault");
+    let config = rigs.config();
     let (http_port, zenoh_port) = (common::free_port(), common::free_port());
     let endpoint = format!("tcp/127.0.0.1:{zenoh_port}");
     let start = |data_dir: tempfile::TempDir| {
@@ -175,19 +229,7 @@ fn the_server_killed_under_three_rigs_keeps_every_take_and_the_rigs_record_on() 
     let server = start(tempfile::tempdir().expect("data dir"));
     let sims: Vec<_> = (1..=3)
         .map(|k| {
-            let sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
-                .args(["simulate", "--takes", "3", "--width", "212", "--height", "120"])
-                .args(["--seed", &k.to_string(), "--rig", &format!("rig-{k}")])
-                .args(["--token", &token(k)])
-                .arg("--sim-config")
-                .arg(&sim_config)
-                .args(["--server", &server.http.to_string()])
-                .args(["--zenoh-connect", &endpoint])
-                .env("VRGPS_LOG", "warn")
-                .stdout(std::process::Stdio::piped())
-                .stderr(std::process::Stdio::piped())
-                .spawn()
-                .expect("start a simulator");
+            let sim = rigs.simulate(k, 3, server.http, &endpoint);
             std::thread::sleep(Duration::from_millis(300));
             sim
         })
@@ -234,9 +276,7 @@ fn the_server_killed_under_three_rigs_keeps_every_take_and_the_rigs_record_on() 
         for (i, (state, _, frames, dropped, first_ns, last_ns, path, sha256)) in
             takes.iter().enumerate()
         {
-            let bytes = std::fs::read(data.join(path)).expect("episode file");
-            let digest = sha2::Sha256::digest(&bytes);
-            let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+            let hex = sha256_of(&data.join(path));
             assert_eq!(&hex, sha256, "{rig} take {}: the file is what the catalog says", i + 1);
             assert_eq!(*dropped, 0, "{rig} take {}: no frame lost: {takes:?}", i + 1);
             if state == "complete" {
@@ -351,8 +391,7 @@ fn a_camera_killed_and_restarted_mid_take_ends_it_and_loses_nothing_written() {
     for (i, (state, _, frames, dropped, first_ns, last_ns, path, sha256)) in
         takes.iter().enumerate()
     {
-        let bytes = std::fs::read(data.join(path)).expect("episode file");
-        let hex: String = sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        let hex = sha256_of(&data.join(path));
         assert_eq!(&hex, sha256, "take {}: the file is what the catalog says", i + 1);
         assert_eq!(*dropped, 0, "take {}: {takes:?}", i + 1);
         if state == "complete" {
@@ -374,19 +413,6 @@ fn a_camera_killed_and_restarted_mid_take_ends_it_and_loses_nothing_written() {
     let live = log.lines().filter(|l| l.contains("camera") && l.contains("stream is live")).count();
     assert_eq!(live, 2, "the camera live, gone, and live again: {log}");
     server.terminate();
-}
-
-/// `frame` damaged in the `i`-th of four ways in turn: a payload bit, the header's
-/// length, the magic, a truncation.
-fn damaged(frame: &[u8], i: u64) -> Vec<u8> {
-    let mut bad = frame.to_vec();
-    match i % 4 {
-        0 => bad[20 + (i as usize % 30)] ^= 0x10,
-        1 => bad[8] = bad[8].wrapping_add(1),
-        2 => bad[0] = b'X',
-        _ => bad.truncate(i as usize % 16),
-    }
-    bad
 }
 
 /// What the flooding rig sent, and the rejections its WebSocket was answered.
@@ -444,10 +470,10 @@ async fn flood(
         tick.tick().await;
         i += 1;
         if i.is_multiple_of(2) {
-            publisher.put(damaged(&frame, i / 2)).await.expect("put");
+            publisher.put(common::damaged(&frame, i / 2)).await.expect("put");
             out.over_zenoh += 1;
         } else {
-            let bad = damaged(&pose, i / 2);
+            let bad = common::damaged(&pose, i / 2);
             sink.send(tungstenite::Message::Binary(bad.into())).await.expect("send");
             out.over_websocket += 1;
         }
@@ -469,16 +495,8 @@ async fn flood(
 /// every malformed frame is counted as rejected under the flooding rig, once.
 #[test]
 fn malformed_frames_at_a_thousand_a_second_leave_the_other_rigs_takes_whole() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let config = dir.path().join("rigs.toml");
-    let token = |k: usize| format!("flood-token-{k}-0123456789abcdef");
-    let mut text = String::new();
-    for k in 1..=3 {
-        text.push_str(&format!("[rigs.rig-{k}]\ntoken = \"{}\"\n", token(k)));
-    }
-    std::fs::write(&config, text).expect("config");
-    let sim_config = dir.path().join("sim.toml");
-    std::fs::write(&sim_config, "camera_drop = 0.0\n").expect("sim config");
+    let rigs = Rigs::new("flood");
+    let config = rigs.config();
     let data_dir = tempfile::tempdir().expect("data dir");
     let data = data_dir.path().join("data");
     let zenoh_port = common::free_port();
@@ -492,7 +510,7 @@ fn malformed_frames_at_a_thousand_a_second_leave_the_other_rigs_takes_whole() {
     );
     let running = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
     let flooder = {
-        let (running, http, token) = (running.clone(), server.http, token(3));
+        let (running, http, token) = (running.clone(), server.http, rigs.token(3));
         std::thread::spawn(move || {
             tokio::runtime::Builder::new_multi_thread()
                 .worker_threads(1)
@@ -509,23 +527,7 @@ fn malformed_frames_at_a_thousand_a_second_leave_the_other_rigs_takes_whole() {
         1.0,
         Duration::from_secs(20),
     );
-    let sims: Vec<_> = (1..=2)
-        .map(|k| {
-            Command::new(env!("CARGO_BIN_EXE_vrgps"))
-                .args(["simulate", "--takes", "2", "--width", "212", "--height", "120"])
-                .args(["--seed", &k.to_string(), "--rig", &format!("rig-{k}")])
-                .args(["--token", &token(k)])
-                .arg("--sim-config")
-                .arg(&sim_config)
-                .args(["--server", &server.http.to_string()])
-                .args(["--zenoh-connect", &endpoint])
-                .env("VRGPS_LOG", "warn")
-                .stdout(std::process::Stdio::piped())
-                .stderr(std::process::Stdio::piped())
-                .spawn()
-                .expect("start a simulator")
-        })
-        .collect();
+    let sims: Vec<_> = (1..=2).map(|k| rigs.simulate(k, 2, server.http, &endpoint)).collect();
     let started = Instant::now();
     let reports: Vec<serde_json::Value> = sims
         .into_iter()

@@ -375,15 +375,8 @@ async fn a_flood_of_malformed_frames_is_counted_and_the_server_goes_on() {
     let good = frame(&samples::headset_pose(1, false));
     let n = 3000u32;
     for i in 0..n {
-        let mut bad = good.clone();
         // Every kind of damage in turn: payload bit, header length, magic, truncation.
-        match i % 4 {
-            0 => bad[20 + (i as usize % 30)] ^= 0x10,
-            1 => bad[8] = bad[8].wrapping_add(1),
-            2 => bad[0] = b'X',
-            _ => bad.truncate(i as usize % 16),
-        }
-        pose.put(bad).await.expect("put");
+        pose.put(common::damaged(&good, u64::from(i))).await.expect("put");
     }
     pose.put(good).await.expect("put");
     let received =

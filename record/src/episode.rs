@@ -366,7 +366,11 @@ mod tests {
     const S: i64 = 1_000_000_000;
 
     fn armed() -> EpisodeMachine {
-        let mut m = EpisodeMachine::new(EpisodeConfig::default());
+        armed_with(EpisodeConfig::default())
+    }
+
+    fn armed_with(config: EpisodeConfig) -> EpisodeMachine {
+        let mut m = EpisodeMachine::new(config);
         let select =
             ControlCommand::SelectObject { object_id: "box-1".into(), part_class: PartClass::Lid };
         assert_eq!(m.apply(0, Input::Command(select)), None);
@@ -526,14 +530,7 @@ mod tests {
 
     #[test]
     fn a_take_past_the_longest_is_ended_and_its_stop_pinch_starts_nothing() {
-        let mut m =
-            EpisodeMachine::new(EpisodeConfig { max_take_ns: 10 * S, ..Default::default() });
-        let select =
-            ControlCommand::SelectObject { object_id: "box-1".into(), part_class: PartClass::Lid };
-        m.apply(0, Input::Command(select));
-        m.apply(0, Input::Command(ControlCommand::SetView { view_index: 0 }));
-        m.apply(0, Input::Point { point: AxisPoint::Q1, action: PointAction::Placed });
-        m.apply(0, Input::Point { point: AxisPoint::Q2, action: PointAction::Placed });
+        let mut m = armed_with(EpisodeConfig { max_take_ns: 10 * S, ..Default::default() });
         m.apply(S, Input::PoseFlag(false));
         assert!(matches!(m.apply(2 * S, Input::Pinch), Some(Action::Start { take: 1, .. })));
         for t in 2..=12 {

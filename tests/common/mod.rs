@@ -325,3 +325,16 @@ pub fn wait_for_metric(
         std::thread::sleep(Duration::from_millis(50));
     }
 }
+
+/// `frame` damaged in the `i`-th of four ways in turn: a payload bit, the header's
+/// length, the magic, a truncation.
+pub fn damaged(frame: &[u8], i: u64) -> Vec<u8> {
+    let mut bad = frame.to_vec();
+    match i % 4 {
+        0 => bad[20 + (i as usize % 30)] ^= 0x10,
+        1 => bad[8] = bad[8].wrapping_add(1),
+        2 => bad[0] = b'X',
+        _ => bad.truncate(i as usize % 16),
+    }
+    bad
+}
