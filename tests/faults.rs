@@ -28,6 +28,27 @@ fn episodes(server: &RunningServer) -> Vec<(String, String, i64, i64)> {
         .collect()
 }
 
+/// `vrgps simulate` of `takes` takes at 212x120 with `sim_config`, its headset on `http`
+/// and its camera on zenoh `endpoint`, quiet, its report on stdout.
+fn simulate(
+    takes: u32,
+    sim_config: &std::path::Path,
+    http: std::net::SocketAddr,
+    endpoint: &str,
+) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_vrgps"));
+    command
+        .args(["simulate", "--takes", &takes.to_string(), "--width", "212", "--height", "120"])
+        .arg("--sim-config")
+        .arg(sim_config)
+        .args(["--server", &http.to_string()])
+        .args(["--zenoh-connect", endpoint])
+        .env("VRGPS_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    command
+}
+
 /// Three takes with a Wi-Fi stall between the headset and the server in the middle of
 /// each (0.5 s, 2 s, 5 s, four seconds into the take, after its start pinch), and 30 % of
 /// the pose and hands packets lost all along. TCP keeps what the stall holds, so every
@@ -44,17 +65,9 @@ fn wifi_stalls_during_takes_lose_nothing_and_end_a_take_only_past_the_silence_li
     // Lossy Wi-Fi for poses and hands; no camera drops, so a gap in a file's frame numbers
     // is a frame lost at the server.
     std::fs::write(&sim_config, "wifi_loss = 0.3\ncamera_drop = 0.0\n").expect("sim config");
-    let sim = Command::new(env!("CARGO_BIN_EXE_vrgps"))
-        .args(["simulate", "--takes", "3", "--width", "212", "--height", "120"])
-        .arg("--sim-config")
-        .arg(&sim_config)
-        .args(["--server", &relay.addr().to_string()])
-        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
-        .env("VRGPS_LOG", "warn")
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("start the simulator");
+    let endpoint = format!("tcp/127.0.0.1:{}", server.zenoh_port);
+    let sim =
+        simulate(3, &sim_config, relay.addr(), &endpoint).spawn().expect("start the simulator");
     // The session's clock starts about when the headset connects.
     let deadline = Instant::now() + Duration::from_secs(20);
     while relay.connections() == 0 && Instant::now() < deadline {
@@ -186,17 +199,9 @@ impl Rigs {
         http: std::net::SocketAddr,
         endpoint: &str,
     ) -> std::process::Child {
-        Command::new(env!("CARGO_BIN_EXE_vrgps"))
-            .args(["simulate", "--takes", &takes.to_string(), "--width", "212", "--height", "120"])
+        simulate(takes, &self.sim_config(), http, endpoint)
             .args(["--seed", &k.to_string(), "--rig", &format!("rig-{k}")])
             .args(["--token", &self.token(k)])
-            .arg("--sim-config")
-            .arg(self.sim_config())
-            .args(["--server", &http.to_string()])
-            .args(["--zenoh-connect", endpoint])
-            .env("VRGPS_LOG", "warn")
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
             .spawn()
             .expect("start a simulator")
     }
@@ -305,17 +310,8 @@ fn half_rig(
     side: &str,
     sim_config: &std::path::Path,
 ) -> std::process::Child {
-    Command::new(env!("CARGO_BIN_EXE_vrgps"))
-        .args(["simulate", side, "--takes", "3", "--width", "212", "--height", "120"])
-        .arg("--sim-config")
-        .arg(sim_config)
-        .args(["--server", &server.http.to_string()])
-        .args(["--zenoh-connect", &format!("tcp/127.0.0.1:{}", server.zenoh_port)])
-        .env("VRGPS_LOG", "warn")
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("start a simulator")
+    let endpoint = format!("tcp/127.0.0.1:{}", server.zenoh_port);
+    simulate(3, sim_config, server.http, &endpoint).arg(side).spawn().expect("start a simulator")
 }
 
 /// The camera node killed in the middle of the first take (as a USB unplug would take the

@@ -441,19 +441,13 @@ impl HeadsetLink {
         self.start_reading();
         let now_ns = self.clock.at(self.t0.elapsed().as_secs_f64());
         let mut replay: Vec<Message> = self.hello.iter().cloned().collect();
-        let pending_has = |p: &std::collections::BTreeMap<u32, Message>, object: bool| {
-            p.values().any(|m| {
-                matches!(m, Message::SessionControl(c) if matches!(
-                    (&c.command, object),
-                    (vrgps_protocol::ControlCommand::SelectObject { .. }, true)
-                        | (vrgps_protocol::ControlCommand::SetView { .. }, false)
-                ))
-            })
-        };
-        for (command, object) in [(self.object.clone(), true), (self.view.clone(), false)] {
-            if let Some(command) = command
-                && !pending_has(&self.pending, object)
-            {
+        // The object and the view, unless a control waiting for its answer carries them.
+        for command in [self.object.clone(), self.view.clone()].into_iter().flatten() {
+            let kind = std::mem::discriminant(&command);
+            let carried = self.pending.values().any(|m| {
+                matches!(m, Message::SessionControl(c) if std::mem::discriminant(&c.command) == kind)
+            });
+            if !carried {
                 self.replayed += 1;
                 let control = Message::SessionControl(vrgps_protocol::SessionControl {
                     headset_ns: now_ns,
