@@ -148,6 +148,40 @@ fn takes_of(data: &std::path::Path, rig: &str) -> Vec<Take> {
     .collect()
 }
 
+/// Waits (up to 60 s) until each of `rigs` has `takes` takes finished and hashed, then
+/// until labelling is idle, so files no longer change under a hash check.
+fn settle(server: &RunningServer, rigs: &[&str], takes: usize) {
+    let data = server.data_path();
+    let settled = |rig: &&str| {
+        let t = takes_of(&data, rig);
+        t.len() >= takes && t.iter().all(|e| e.0 != "recording" && !e.7.is_empty())
+    };
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !rigs.iter().all(settled) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    common::wait_for_metric(
+        server,
+        "vrgps_labelling_queue_episodes ",
+        0.0,
+        Duration::from_secs(60),
+    );
+}
+
+/// Every take of `rig` is what the catalog says (its file's SHA-256) with no frame lost,
+/// and a complete one holds every frame: 6 s between the pinches and 1 s of pre-roll at
+/// 30 fps.
+fn check_takes(data: &std::path::Path, rig: &str, takes: &[Take]) {
+    for (i, (state, _, frames, dropped, _, _, path, sha256)) in takes.iter().enumerate() {
+        let hex = sha256_of(&data.join(path));
+        assert_eq!(&hex, sha256, "{rig} take {}: the file is what the catalog says", i + 1);
+        assert_eq!(*dropped, 0, "{rig} take {}: no frame lost: {takes:?}", i + 1);
+        if state == "complete" {
+            assert!((195..=225).contains(frames), "{rig}: {takes:?}");
+        }
+    }
+}
+
 /// A file's SHA-256, hex, as the catalog keeps it.
 fn sha256_of(path: &std::path::Path) -> String {
     let bytes = std::fs::read(path).expect("episode file");
@@ -257,37 +291,16 @@ fn the_server_killed_under_three_rigs_keeps_every_take_and_the_rigs_record_on() 
         assert_eq!(report["connections"].as_u64(), Some(2), "reconnected once: {report}");
         assert_eq!(report["unanswered"].as_u64(), Some(0), "every control answered: {report}");
     }
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let settled = |rig: &str| {
-        let t = takes_of(&data, rig);
-        t.len() >= 3 && t.iter().all(|e| e.0 != "recording" && !e.7.is_empty())
-    };
-    while !(1..=3).all(|k| settled(&format!("rig-{k}"))) && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(200));
-    }
-    // Labelling done: files no longer change under the hash check.
-    common::wait_for_metric(
-        &server,
-        "vrgps_labelling_queue_episodes ",
-        0.0,
-        Duration::from_secs(60),
-    );
+    settle(&server, &["rig-1", "rig-2", "rig-3"], 3);
     let log = format!("{first_log}\n--- restarted ---\n{}", server.log());
     for k in 1..=3 {
         let rig = format!("rig-{k}");
         let takes = takes_of(&data, &rig);
         let states: Vec<&str> = takes.iter().map(|t| t.0.as_str()).collect();
         assert_eq!(states, ["complete", "recovered", "complete"], "{rig}: {takes:?}\n{log}");
-        for (i, (state, _, frames, dropped, first_ns, last_ns, path, sha256)) in
-            takes.iter().enumerate()
-        {
-            let hex = sha256_of(&data.join(path));
-            assert_eq!(&hex, sha256, "{rig} take {}: the file is what the catalog says", i + 1);
-            assert_eq!(*dropped, 0, "{rig} take {}: no frame lost: {takes:?}", i + 1);
-            if state == "complete" {
-                // 6 s between the pinches and 1 s of pre-roll at 30 fps.
-                assert!((195..=225).contains(frames), "{rig}: {takes:?}");
-            } else {
+        check_takes(&data, &rig, &takes);
+        for (state, _, frames, _, first_ns, last_ns, ..) in &takes {
+            if state != "complete" {
                 // Recovered: up to the last second before the kill (the sync interval).
                 let lost_s = (killed_ns - last_ns) as f64 / 1e9;
                 assert!(lost_s <= 1.0, "{rig}: {lost_s:.2} s lost before the kill: {takes:?}");
@@ -362,20 +375,7 @@ fn a_camera_killed_and_restarted_mid_take_ends_it_and_loses_nothing_written() {
     let _ = camera.kill();
     let _ = camera.wait();
 
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let settled = || {
-        let t = takes_of(&data, "rig-1");
-        t.len() >= 3 && t.iter().all(|e| e.0 != "recording" && !e.7.is_empty())
-    };
-    while !settled() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(200));
-    }
-    common::wait_for_metric(
-        &server,
-        "vrgps_labelling_queue_episodes ",
-        0.0,
-        Duration::from_secs(60),
-    );
+    settle(&server, &["rig-1"], 3);
     let log = server.log();
     let takes = takes_of(&data, "rig-1");
     let states: Vec<(&str, &str)> = takes.iter().map(|t| (t.0.as_str(), t.1.as_str())).collect();
@@ -384,15 +384,9 @@ fn a_camera_killed_and_restarted_mid_take_ends_it_and_loses_nothing_written() {
         [("incomplete", "camera_restart"), ("complete", "command"), ("complete", "command")],
         "{takes:?}\n{log}"
     );
-    for (i, (state, _, frames, dropped, first_ns, last_ns, path, sha256)) in
-        takes.iter().enumerate()
-    {
-        let hex = sha256_of(&data.join(path));
-        assert_eq!(&hex, sha256, "take {}: the file is what the catalog says", i + 1);
-        assert_eq!(*dropped, 0, "take {}: {takes:?}", i + 1);
-        if state == "complete" {
-            assert!((195..=225).contains(frames), "{takes:?}");
-        } else {
+    check_takes(&data, "rig-1", &takes);
+    for (state, _, frames, _, first_ns, last_ns, ..) in &takes {
+        if state != "complete" {
             // Every frame up to the kill: the pre-roll and 2.4 s of the take at 30 fps,
             // and the take's last message is the restarted camera's first frame.
             assert!((90..=110).contains(frames), "{frames} frames before the kill: {takes:?}");
