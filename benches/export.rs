@@ -11,7 +11,7 @@
 use std::path::Path;
 use std::time::Instant;
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/e2e/common/mod.rs"]
 mod common;
 
 /// What the `vrgps` binary allocates with.

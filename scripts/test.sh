@@ -18,12 +18,12 @@ if ! command -v s3s-fs >/dev/null && [ ! -x "${CARGO_HOME:-$HOME/.cargo}/bin/s3s
   cargo install s3s-fs --version 0.14.1 --features binary --locked
 fi
 
-# playwright-core for the review page's test in Debian's Chromium (tests/review.rs).
+# playwright-core for the review page's test in Debian's Chromium (tests/e2e/review.rs).
 (cd tests/browser && npm ci --no-audit --no-fund --silent)
 
 .venv/bin/python -m unittest discover -s camera/tests
 # The headset client's C# core under Mono: its tests (every golden fixture) and the
-# headless headset that tests/unity_client.rs drives.
+# headless headset that tests/e2e/unity_client.rs drives.
 bash unity-client/build.sh test
 # With Rerun (`--format rerun`), which the default build leaves out.
 cargo test --workspace --locked --features rerun

@@ -3,7 +3,7 @@
 a new random GUID, as Unity would on import; existing .meta files (and their GUIDs, which
 scenes and prefabs reference) are never changed. Unity skips hidden names and names
 ending in "~"; a sample's files (Samples~/*) are copied into a project on import, so they
-carry .meta files too. tests/unity_package.rs checks the result.
+carry .meta files too. tests/e2e/unity_package.rs checks the result.
 
 usage: python3 scripts/unity-meta.py [unity-client]
 """

@@ -1,6 +1,7 @@
 //! Segmenting 848×480 frames of a simulated take (door, hand in view) on one core, against
-//! the 60 frames per second target; and a lid's frames where the hand holds it, with and
-//! without the cut above its hinge (its cost).
+//! the 60 frames per second target, at full size and at the server's working width; and a
+//! lid's frames where the hand holds it, with and without the cut above its hinge (its
+//! cost).
 
 use std::collections::{HashMap, HashSet};
 
@@ -8,7 +9,9 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use vrgps_geometry::CameraModel;
 use vrgps_label::{FramePrior, LabelConfig, Labeller, TakeFacts, Timing};
 use vrgps_protocol::{Message, PartClass, RgbdFrame};
-use vrgps_segment::{GeometricSegmenter, SegmentConfig, TakeCamera, segment_frame};
+use vrgps_segment::{
+    DEFAULT_MAX_WIDTH_PX, GeometricSegmenter, SegmentConfig, TakeCamera, segment_frame,
+};
 use vrgps_sim::session::{Session, SimConfig};
 
 /// 60 recorded frames of a simulated take of `class` (hard world) with their priors, from
@@ -71,6 +74,13 @@ fn bench(c: &mut Criterion) {
     // Without the check of the mask's rim for missing depth (its cost).
     let no_rim = SegmentConfig { max_rim_without_depth: 1.0, ..SegmentConfig::default() };
     runs.push((format!("{name}/no_rim_check"), no_rim, &take, &camera));
+    // At the server's default working width (every second pixel of every second row of
+    // an 848-wide frame), the mask scaled back to the frame.
+    let working =
+        TakeCamera::at_most(camera.camera.clone(), camera.depth_scale_m, DEFAULT_MAX_WIDTH_PX);
+    let working_name =
+        format!("{name}/working_{}x{}", working.working.width, working.working.height);
+    runs.push((working_name, SegmentConfig::default(), &take, &working));
     // A lid while the hand holds it (its part point is p): the cut above its hinge, and
     // without it.
     let held = |p: &FramePrior| p.part_point.zip(p.p).is_some_and(|(a, b)| (a - b).norm() < 0.005);

@@ -24,8 +24,8 @@ pub use overlay::{Overlay, preview_jpeg, strip_jpeg};
 pub use segmenter::{FrameInput, SegmentFlag, Segmentation, Segmenter};
 pub use still::{Still, StillLimits, session_views, still_stretches};
 pub use take::{
-    TakeCamera, colour_of, depth_bytes, depth_of, mask_from_runs, mask_runs, rgb_pixels,
-    segment_frame, segment_take,
+    DEFAULT_MAX_WIDTH_PX, TakeCamera, colour_of, depth_bytes, depth_of, mask_from_runs, mask_runs,
+    rgb_pixels, segment_frame, segment_take,
 };
 
 /// Errors of this crate.

@@ -78,22 +78,100 @@ pub fn rgb_pixels(colour: &ColourImage) -> Result<Cow<'_, [u8]>, SegmentError> {
     Ok(pixels)
 }
 
+/// Frames wider than this are segmented at a whole fraction of their size (README,
+/// "Segmentation"): 848×480 at 424×240, a quarter of the pixels.
+pub const DEFAULT_MAX_WIDTH_PX: u32 = 424;
+
 /// The camera a take's frames are segmented with.
+///
+/// A frame wider than the largest width asked for is segmented at `1/step` of its size:
+/// every `step`-th pixel of every `step`-th row, which is a camera of `fx/step`,
+/// `cx/step` (pixel `u` of the working image is pixel `step·u` of the frame, and its ray
+/// is that pixel's ray, so every point is where the full frame puts it). The mask and
+/// outlines are scaled back to the frame's size; points, boxes and part centres are
+/// 3-D and need nothing.
 #[derive(Debug, Clone)]
 pub struct TakeCamera {
-    /// The colour camera.
+    /// The colour camera (the frames' size).
     pub camera: CameraModel,
-    /// Its rays.
+    /// The camera of the working image (`camera` when `step` is 1).
+    pub working: CameraModel,
+    /// The working camera's rays.
     pub rays: RayTable,
     /// Metres per depth unit.
     pub depth_scale_m: f32,
+    /// Pixels of the frame per pixel of the working image, along each axis.
+    pub step: u32,
 }
 
 impl TakeCamera {
-    /// The camera and its ray table.
+    /// The camera, segmented at full size.
     pub fn new(camera: CameraModel, depth_scale_m: f32) -> TakeCamera {
-        let rays = RayTable::new(&camera);
-        TakeCamera { camera, rays, depth_scale_m }
+        TakeCamera::at_most(camera, depth_scale_m, 0)
+    }
+
+    /// The camera, segmented at no more than `max_width_px` wide (0: at full size).
+    pub fn at_most(camera: CameraModel, depth_scale_m: f32, max_width_px: u32) -> TakeCamera {
+        let step = if max_width_px == 0 { 1 } else { camera.width.div_ceil(max_width_px).max(1) };
+        let k = f64::from(step);
+        let working = CameraModel {
+            width: camera.width / step,
+            height: camera.height / step,
+            fx: camera.fx / k,
+            fy: camera.fy / k,
+            cx: camera.cx / k,
+            cy: camera.cy / k,
+            ..camera.clone()
+        };
+        let rays = RayTable::new(&working);
+        TakeCamera { camera, working, rays, depth_scale_m, step }
+    }
+
+    /// Every `step`-th value of every `step`-th row of a frame-sized image of `channels`
+    /// values a pixel.
+    fn subsample<T: Copy>(&self, image: &[T], channels: usize) -> Vec<T> {
+        let (step, w) = (self.step as usize, self.camera.width as usize);
+        let (ww, wh) = (self.working.width as usize, self.working.height as usize);
+        let mut out = Vec::with_capacity(ww * wh * channels);
+        for y in 0..wh {
+            let row = &image[y * step * w * channels..];
+            for x in 0..ww {
+                out.extend_from_slice(&row[x * step * channels..(x * step + 1) * channels]);
+            }
+        }
+        out
+    }
+
+    /// A working-size segmentation at the frame's size: each pixel takes its working
+    /// pixel's value (the one whose sample it is or follows), outlines are scaled.
+    fn to_frame(&self, mut seg: Segmentation) -> Segmentation {
+        if self.step == 1 {
+            return seg;
+        }
+        let (step, w, h) =
+            (self.step as usize, self.camera.width as usize, self.camera.height as usize);
+        let ww = self.working.width as usize;
+        let wh = self.working.height as usize;
+        if !seg.mask.is_empty() {
+            let mut mask = vec![0u8; w * h];
+            for (y, row) in mask.chunks_exact_mut(w).enumerate() {
+                let from = &seg.mask[(y / step).min(wh - 1) * ww..][..ww];
+                for (x, v) in row.iter_mut().enumerate() {
+                    *v = from[(x / step).min(ww - 1)];
+                }
+            }
+            seg.pixels = mask.iter().filter(|v| **v != 0).count();
+            seg.mask = mask;
+        }
+        let k = step as f32;
+        for outline in &mut seg.contours {
+            for p in outline.iter_mut() {
+                *p = [p[0] * k, p[1] * k];
+            }
+        }
+        seg.width = self.camera.width;
+        seg.height = self.camera.height;
+        seg
     }
 }
 
@@ -107,18 +185,27 @@ pub fn segment_frame(
     with_colour: bool,
 ) -> Segmentation {
     let (w, h) = (camera.camera.width, camera.camera.height);
-    let Ok(depth) = depth_of(frame) else {
+    let Ok(mut depth) = depth_of(frame) else {
         return Segmentation::failed(w, h, SegmentFlag::BadInput);
     };
-    let colour = if with_colour { colour_of(&frame.colour).ok() } else { None };
-    segmenter.segment(&FrameInput {
-        camera: &camera.camera,
+    if depth.len() != (w * h) as usize {
+        return Segmentation::failed(w, h, SegmentFlag::BadInput);
+    }
+    let mut colour = if with_colour { colour_of(&frame.colour).ok() } else { None };
+    if camera.step > 1 {
+        depth = camera.subsample(&depth, 1);
+        colour =
+            colour.filter(|c| c.len() == 3 * (w * h) as usize).map(|c| camera.subsample(&c, 3));
+    }
+    let seg = segmenter.segment(&FrameInput {
+        camera: &camera.working,
         rays: &camera.rays,
         depth: &depth,
         depth_scale_m: camera.depth_scale_m,
         colour: colour.as_deref(),
         prior,
-    })
+    });
+    camera.to_frame(seg)
 }
 
 /// Segments `frames` (in time order, each with its prior) on `threads` threads, each with
@@ -197,5 +284,63 @@ mod tests {
             assert_eq!(mask_from_runs(&mask_runs(&mask)), mask, "{mask:?}");
         }
         assert_eq!(mask_runs(&[1, 1, 0]), vec![0, 2, 1]);
+    }
+
+    fn d435(width: u32, height: u32) -> CameraModel {
+        CameraModel {
+            width,
+            height,
+            fx: 615.2 * f64::from(width) / 848.0,
+            fy: 615.9 * f64::from(width) / 848.0,
+            cx: 421.7 * f64::from(width) / 848.0,
+            cy: 243.1 * f64::from(width) / 848.0,
+            model: vrgps_protocol::DistortionModel::BrownConrady,
+            coeffs: [0.12, -0.25, 0.001, -0.002, 0.1],
+        }
+    }
+
+    #[test]
+    fn a_working_pixel_sees_along_its_frame_pixels_ray() {
+        let camera = TakeCamera::at_most(d435(848, 480), 0.001, 424);
+        assert_eq!((camera.step, camera.working.width, camera.working.height), (2, 424, 240));
+        let full = RayTable::new(&camera.camera);
+        for (u, v) in [(0, 0), (211, 17), (423, 239), (100, 200)] {
+            let working = camera.rays.rays[v * 424 + u];
+            let frame = full.rays[(2 * v) * 848 + 2 * u];
+            let d = (working[0] - frame[0]).abs().max((working[1] - frame[1]).abs());
+            assert!(d < 1e-6, "({u}, {v}): {working:?} against {frame:?}");
+        }
+        // Narrow enough: every pixel; 0: every pixel whatever the width.
+        assert_eq!(TakeCamera::at_most(d435(424, 240), 0.001, 424).step, 1);
+        assert_eq!(TakeCamera::at_most(d435(848, 480), 0.001, 0).step, 1);
+        assert_eq!(TakeCamera::at_most(d435(1280, 720), 0.001, 424).working.width, 320);
+    }
+
+    #[test]
+    fn a_working_mask_scales_back_to_the_frame() {
+        let camera = TakeCamera::at_most(d435(8, 4), 0.001, 4);
+        let depth: Vec<u16> = (0..32).collect();
+        assert_eq!(camera.subsample(&depth, 1), vec![0, 2, 4, 6, 16, 18, 20, 22]);
+        let seg = Segmentation {
+            width: 4,
+            height: 2,
+            mask: vec![0, 1, 1, 0, 0, 0, 1, 0],
+            pixels: 3,
+            contours: vec![vec![[1.0, 0.5], [2.5, 1.0]]],
+            ..Default::default()
+        };
+        let seg = camera.to_frame(seg);
+        assert_eq!((seg.width, seg.height, seg.pixels), (8, 4, 12));
+        #[rustfmt::skip]
+        assert_eq!(seg.mask, vec![
+            0, 0, 1, 1, 1, 1, 0, 0,
+            0, 0, 1, 1, 1, 1, 0, 0,
+            0, 0, 0, 0, 1, 1, 0, 0,
+            0, 0, 0, 0, 1, 1, 0, 0,
+        ]);
+        assert_eq!(seg.contours, vec![vec![[2.0, 1.0], [5.0, 2.0]]]);
+        // A failed frame stays empty, at the frame's size.
+        let failed = camera.to_frame(Segmentation::failed(4, 2, SegmentFlag::NoDepth));
+        assert_eq!((failed.width, failed.height, failed.mask.len()), (8, 4, 0));
     }
 }

@@ -165,7 +165,15 @@ fn take_in(
             t.recording.then_some((f, prior, t))
         })
         .collect();
-    Take { frames, camera: TakeCamera::new(model, info.depth_scale_m), axes }
+    Take { frames, camera: TakeCamera::at_most(model, info.depth_scale_m, max_width()), axes }
+}
+
+/// The widest frame segmented at full size: the server's default, or
+/// `VRGPS_SEGMENT_MAX_WIDTH` (0: every frame at full size).
+fn max_width() -> u32 {
+    std::env::var("VRGPS_SEGMENT_MAX_WIDTH")
+        .map(|v| v.parse().expect("VRGPS_SEGMENT_MAX_WIDTH"))
+        .unwrap_or(vrgps_segment::DEFAULT_MAX_WIDTH_PX)
 }
 
 /// The plain baseline: every pixel whose depth is within the object's reach (0.15 m) of

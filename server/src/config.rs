@@ -236,6 +236,9 @@ pub struct SegmentSettings {
     pub enabled: bool,
     /// Threads a take's frames are split over.
     pub threads: usize,
+    /// Frames wider than this are segmented at a whole fraction of their size (every
+    /// second pixel of every second row at 848×480), their masks scaled back; 0: full size.
+    pub max_width_px: u32,
     /// `[segment.geometric]`: the geometric segmenter's settings.
     pub geometric: vrgps_segment::SegmentConfig,
 }

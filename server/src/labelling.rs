@@ -68,12 +68,18 @@ pub struct SegmentPlan {
     pub config: SegmentConfig,
     /// Threads a take's frames are split over.
     pub threads: usize,
+    /// Frames wider than this are segmented at a whole fraction of their size (0: full).
+    pub max_width_px: u32,
 }
 
 impl SegmentPlan {
     /// From the `[segment]` table: `None` when segmentation is off.
     pub fn from_config(c: &SegmentSettings) -> Option<SegmentPlan> {
-        c.enabled.then_some(SegmentPlan { config: c.geometric, threads: c.threads.max(1) })
+        c.enabled.then_some(SegmentPlan {
+            config: c.geometric,
+            threads: c.threads.max(1),
+            max_width_px: c.max_width_px,
+        })
     }
 }
 
@@ -355,7 +361,7 @@ fn segment_take(
         return Vec::new();
     };
     let Ok(model) = CameraModel::from_intrinsics(&info.colour) else { return Vec::new() };
-    let camera = TakeCamera::new(model, info.depth_scale_m);
+    let camera = TakeCamera::at_most(model, info.depth_scale_m, plan.max_width_px);
     let by_number: HashMap<u64, &RgbdFrame> = take
         .messages
         .iter()

@@ -3,7 +3,7 @@
 //! failed authentications from one address are rate-limited, and `/metrics` counts them.
 //! The real server's router with a real zenoh session and catalog, driven in process with
 //! the peer's address set as the server sets it. (The headset WebSocket's one answer for
-//! an unknown rig and a wrong token is checked on a real socket, in `tests/serve.rs`.)
+//! an unknown rig and a wrong token is checked on a real socket, in `tests/e2e/serve.rs`.)
 
 use std::net::SocketAddr;
 

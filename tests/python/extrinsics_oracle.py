@@ -1,5 +1,5 @@
 """An unregistered RealSense recording, and what librealsense's own playback makes of it:
-the oracle for the depth-to-colour convention (tests/camera_node.rs).
+the oracle for the depth-to-colour convention (tests/e2e/camera_node.rs).
 
 Usage: extrinsics_oracle.py OUT.db3 [--no-extrinsics]
 

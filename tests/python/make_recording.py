@@ -4,7 +4,7 @@ numbers and timestamps.
 
 Usage: make_recording.py OUT.db3 WIDTH HEIGHT FRAMES [--uncompressed]
 
-Pixel values follow formulas that tests/camera_node.rs recomputes:
+Pixel values follow formulas that tests/e2e/camera_node.rs recomputes:
   depth_mm[v][u] = 0 if (u + v + i) % 29 == 0 else 300 + (7u + 13v + 17i) % 2000
   colour[v][u]   = ((3u + i) % 256, (5v) % 256, (u + v + 9i) % 256)
 Frame i has colour frame number 1000 + i, depth frame number 5000 + i, global time

@@ -1,5 +1,5 @@
 // A headless headset: the C# core under Mono playing an annotator against a real server,
-// for tests/unity_client.rs. It connects, syncs its clock, selects the object and view,
+// for tests/e2e/unity_client.rs. It connects, syncs its clock, selects the object and view,
 // places q1 and q2, streams poses at 72 Hz and both hands at 30 Hz, and records a take by
 // pinching the left hand (the right one interacts). Then it waits for the server to go away,
 // selects a second object while the server is down, and once reconnected records a second

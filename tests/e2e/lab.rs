@@ -5,7 +5,7 @@
 //! store, and an export from the hub is byte-identical to an export of the same episodes
 //! from a single SQLite laptop.
 
-mod common;
+use crate::common;
 
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};

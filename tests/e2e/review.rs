@@ -3,7 +3,7 @@
 //! `vrgps serve` over HTTP: the queue, the episode, a frame preview with its overlay, the
 //! thumbnail strip, a rejection and the audit log.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

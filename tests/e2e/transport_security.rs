@@ -5,7 +5,7 @@
 //! server's counters show nothing of it); with a certificate from another lab, nothing at
 //! all arrives.
 
-mod common;
+use crate::common;
 
 use std::ffi::OsStr;
 use std::path::Path;

@@ -4,7 +4,7 @@
 //! documented PyTorch example run on it, exported again to the same bytes (tar and folder
 //! alike), and an export killed half way finished by running it again.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

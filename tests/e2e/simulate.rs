@@ -3,7 +3,7 @@
 //! pose, hand packet and frame the rig sent, and the script's totals less what the
 //! simulator reports it dropped.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 use std::time::Duration;

@@ -3,7 +3,7 @@
 //! each of the ways issue 22 names. `vrgps audit verify` must exit 1 and name the row; the
 //! server must say so at start-up.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

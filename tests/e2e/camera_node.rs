@@ -2,7 +2,7 @@
 //! software device and recorder is played through the camera node (`camera/`) into a running
 //! server, and imported by `vrgps import-realsense`; both give the frames that were written.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -5,7 +5,7 @@
 //! under it; a control message sent while it is down must be acknowledged by the new
 //! server after the client reconnects on its own, and a second take recorded with it.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};

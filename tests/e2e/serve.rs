@@ -1,7 +1,7 @@
 //! End-to-end: the real `vrgps serve` binary on loopback, fed over a real zenoh session and a
 //! real WebSocket, watched through `/healthz`, `/metrics` and its log.
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
 

@@ -2,7 +2,7 @@
 //! recorded off zenoh by `vrgps record-session`, solved by `vrgps calibrate` and stored in
 //! the catalog; the next take is recorded and labelled with it.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead as _, BufReader};
 use std::process::{Command, Stdio};

@@ -2,7 +2,7 @@
 //! process speaking only the protocol, in real time so the clock exchanges run over the
 //! real WebSocket), compared with the simulator's truth on seeds no other test uses.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

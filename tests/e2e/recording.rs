@@ -2,7 +2,7 @@
 //! reader opens with Foxglove's schemas, counted in the catalog; a SIGKILL mid-take loses at
 //! most the last second, and the restarted server recovers the torn episode.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

@@ -4,7 +4,7 @@
 //! Needs the project's Python environment (`scripts/test.sh` creates `.venv`); set
 //! `VRGPS_PYTHON` to use another interpreter that has `eclipse-zenoh==1.10.2`.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

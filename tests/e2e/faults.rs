@@ -2,7 +2,7 @@
 //! of `vrgps-testkit` (no `tc netem` here), each asserting that nothing is lost or
 //! doubled.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 
