@@ -142,9 +142,13 @@ impl TakeCamera {
         out
     }
 
-    /// A working-size segmentation at the frame's size: each pixel takes its working
-    /// pixel's value (the one whose sample it is or follows), outlines are scaled.
-    fn to_frame(&self, mut seg: Segmentation) -> Segmentation {
+    /// A working-size segmentation at the frame's size, `depth` the frame's (its
+    /// samples' and every other pixel's). A pixel whose nearest samples (up to two along
+    /// each axis) agree takes their value; where they differ (the mask's edge), the value
+    /// of the sample nearest it in depth, since an object's edge is mostly a step in
+    /// depth (the hand in front of it, the room behind it). A pixel without depth takes
+    /// the sample it follows. Outlines are scaled.
+    fn to_frame(&self, mut seg: Segmentation, depth: &[u16]) -> Segmentation {
         if self.step == 1 {
             return seg;
         }
@@ -152,12 +156,29 @@ impl TakeCamera {
             (self.step as usize, self.camera.width as usize, self.camera.height as usize);
         let ww = self.working.width as usize;
         let wh = self.working.height as usize;
-        if !seg.mask.is_empty() {
+        if !seg.mask.is_empty() && depth.len() == w * h {
             let mut mask = vec![0u8; w * h];
-            for (y, row) in mask.chunks_exact_mut(w).enumerate() {
-                let from = &seg.mask[(y / step).min(wh - 1) * ww..][..ww];
-                for (x, v) in row.iter_mut().enumerate() {
-                    *v = from[(x / step).min(ww - 1)];
+            for y in 0..h {
+                let y0 = (y / step).min(wh - 1);
+                let y1 = if y % step == 0 { y0 } else { (y0 + 1).min(wh - 1) };
+                for x in 0..w {
+                    let x0 = (x / step).min(ww - 1);
+                    let x1 = if x % step == 0 { x0 } else { (x0 + 1).min(ww - 1) };
+                    let near = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)];
+                    let first = seg.mask[y0 * ww + x0];
+                    let agree = near.iter().all(|(sx, sy)| seg.mask[sy * ww + sx] == first);
+                    let d = depth[y * w + x];
+                    mask[y * w + x] = if agree || d == 0 {
+                        first
+                    } else {
+                        let gap = |&(sx, sy): &(usize, usize)| {
+                            let ds = depth[sy * step * w + sx * step];
+                            if ds == 0 { u16::MAX } else { ds.abs_diff(d) }
+                        };
+                        near.iter()
+                            .min_by_key(|s| gap(s))
+                            .map_or(first, |(sx, sy)| seg.mask[sy * ww + sx])
+                    };
                 }
             }
             seg.pixels = mask.iter().filter(|v| **v != 0).count();
@@ -185,27 +206,32 @@ pub fn segment_frame(
     with_colour: bool,
 ) -> Segmentation {
     let (w, h) = (camera.camera.width, camera.camera.height);
-    let Ok(mut depth) = depth_of(frame) else {
+    let n = (w * h) as usize;
+    let Ok(depth) = depth_of(frame).and_then(|d| {
+        if d.len() == n {
+            Ok(d)
+        } else {
+            Err(SegmentError::BadImage { len: d.len(), width: w, height: h })
+        }
+    }) else {
         return Segmentation::failed(w, h, SegmentFlag::BadInput);
     };
-    if depth.len() != (w * h) as usize {
-        return Segmentation::failed(w, h, SegmentFlag::BadInput);
-    }
-    let mut colour = if with_colour { colour_of(&frame.colour).ok() } else { None };
-    if camera.step > 1 {
-        depth = camera.subsample(&depth, 1);
-        colour =
-            colour.filter(|c| c.len() == 3 * (w * h) as usize).map(|c| camera.subsample(&c, 3));
-    }
+    let colour = if with_colour { colour_of(&frame.colour).ok() } else { None };
+    let colour = colour.filter(|c| c.len() == 3 * n);
+    let (working_depth, working_colour) = if camera.step > 1 {
+        (Cow::Owned(camera.subsample(&depth, 1)), colour.map(|c| camera.subsample(&c, 3)))
+    } else {
+        (Cow::Borrowed(&depth[..]), colour)
+    };
     let seg = segmenter.segment(&FrameInput {
         camera: &camera.working,
         rays: &camera.rays,
-        depth: &depth,
+        depth: &working_depth,
         depth_scale_m: camera.depth_scale_m,
-        colour: colour.as_deref(),
+        colour: working_colour.as_deref(),
         prior,
     });
-    camera.to_frame(seg)
+    camera.to_frame(seg, &depth)
 }
 
 /// Segments `frames` (in time order, each with its prior) on `threads` threads, each with
@@ -329,7 +355,7 @@ mod tests {
             contours: vec![vec![[1.0, 0.5], [2.5, 1.0]]],
             ..Default::default()
         };
-        let seg = camera.to_frame(seg);
+        let seg = camera.to_frame(seg, &[1; 32]);
         assert_eq!((seg.width, seg.height, seg.pixels), (8, 4, 12));
         #[rustfmt::skip]
         assert_eq!(seg.mask, vec![
@@ -339,8 +365,25 @@ mod tests {
             0, 0, 0, 0, 1, 1, 0, 0,
         ]);
         assert_eq!(seg.contours, vec![vec![[2.0, 1.0], [5.0, 2.0]]]);
+        // At the edge, a pixel between samples takes the one nearest it in depth: the
+        // object (mask 1) at 500, the room behind it at 900.
+        let mut depth = vec![900u16; 32];
+        for (i, d) in depth.iter_mut().enumerate() {
+            if (2..=5).contains(&(i % 8)) || i % 8 == 1 && i / 8 == 0 {
+                *d = 500;
+            }
+        }
+        let edge = Segmentation {
+            width: 4,
+            height: 2,
+            mask: vec![0, 1, 1, 0, 0, 1, 1, 0],
+            ..Default::default()
+        };
+        let edge = camera.to_frame(edge, &depth);
+        assert_eq!(&edge.mask[..8], &[0, 1, 1, 1, 1, 1, 0, 0], "row 0");
+        assert_eq!(&edge.mask[8..16], &[0, 0, 1, 1, 1, 1, 0, 0], "row 1");
         // A failed frame stays empty, at the frame's size.
-        let failed = camera.to_frame(Segmentation::failed(4, 2, SegmentFlag::NoDepth));
+        let failed = camera.to_frame(Segmentation::failed(4, 2, SegmentFlag::NoDepth), &[1; 32]);
         assert_eq!((failed.width, failed.height, failed.mask.len()), (8, 4, 0));
     }
 }

@@ -399,15 +399,30 @@ fn masks_on_the_hard_world_meet_the_targets() {
     check_classes(hard_world(), &PartClass::ALL);
 }
 
+/// The server's working size: 848×480 frames segmented at 424×240 (every second pixel of
+/// every second row), their masks scaled back to 848×480 guided by its depth. The thin lid
+/// is the class whose edge is the largest share of its mask (0.922 at full size, 0.909
+/// this way; README, "Segmentation").
+#[test]
+fn an_848_frame_segmented_at_half_its_size_meets_the_targets() {
+    assert_eq!(848u32.div_ceil(vrgps_segment::DEFAULT_MAX_WIDTH_PX), 2, "half size at 848");
+    check_classes_at(KIND, &[PartClass::LidThin], (848, 480));
+}
+
 /// Every class's table row in `world`, and the targets held: median IoU ≥ 0.9 (frames with
 /// the hand in view, and all frames), 10th percentile ≥ 0.8, at most 2 % of the hand's
 /// pixels inside the mask, and every frame below 0.8 in doubt.
 fn check_classes(world: (World, HardParts), classes: &[PartClass]) {
     // 424×240 keeps the debug test quick; the README's table is this test's output.
-    let (width, height) = match std::env::var("VRGPS_SEGMENT_SIZE").as_deref() {
+    let size = match std::env::var("VRGPS_SEGMENT_SIZE").as_deref() {
         Ok("848x480") => (848, 480),
         _ => (424, 240),
     };
+    check_classes_at(world, classes, size);
+}
+
+/// [`check_classes`] at `width`×`height`.
+fn check_classes_at(world: (World, HardParts), classes: &[PartClass], (width, height): (u32, u32)) {
     println!(
         "| class | frames | median IoU | p10 IoU | hand inside | baseline median IoU | all frames | all median IoU | all p10 IoU | IoU < 0.8: frames, in doubt | IoU ≥ 0.8: in doubt |"
     );
