@@ -19,7 +19,7 @@ pub use clock::{ClockConfig, ClockFit, ClockModel, ClockSample};
 pub use gps::{FrameLabel, LabelConfig, Labeller, TakeFacts, TakeLabels, Timing};
 pub use motion::{
     Contact, ContactEvidence, MAX_LOST_HOLD_NS, MotionConfig, MotionSummary, NoPartPoint,
-    PartPointSource,
+    PartPointSource, Split, in_order,
 };
 pub use prior::{AxisCentre, FramePrior, FrameSegment, HAND_BONES, apply_segments};
 pub use qa::{

@@ -305,6 +305,21 @@ fn score(
     (s, agree, seen)
 }
 
+/// How the tracker's per-frame work is run: `split(n, each)` returns `each(0)` to
+/// `each(n - 1)` in order. This crate starts no threads; a caller with cores to spare
+/// passes one that spreads the calls over them ([`in_order`] runs them one by one).
+pub type Split<'s> = &'s (
+        dyn Fn(usize, &(dyn Fn(usize) -> Option<Vec<f64>> + Sync)) -> Vec<Option<Vec<f64>>> + Sync
+    );
+
+/// A [`Split`] that runs every call on the caller's thread, in order.
+pub fn in_order(
+    n: usize,
+    each: &(dyn Fn(usize) -> Option<Vec<f64>> + Sync),
+) -> Vec<Option<Vec<f64>>> {
+    (0..n).map(each).collect()
+}
+
 /// What each frame's depth points say of every joint value on the grid: the cost (the
 /// negated share of the model's points that agree) of each value, per frame (`None`: no
 /// observation). It depends on the model and the frames only, so the two Viterbi passes
@@ -321,6 +336,7 @@ impl PointCosts {
         camera: &CameraModel,
         observations: &[Option<(Iso3, Depth<'_>)>],
         config: &MotionConfig,
+        split: Split<'_>,
     ) -> PointCosts {
         let (lo, hi, step) = axis.range();
         let grid: Vec<f64> =
@@ -328,28 +344,25 @@ impl PointCosts {
         let stride = (model.len() / 250).max(1);
         let coarse: Vec<Point3> = model.iter().step_by(stride).copied().collect();
         let motions: Vec<Iso3> = grid.iter().map(|x| axis.motion(*x)).collect();
-        let cost = observations
-            .iter()
-            .map(|o| {
-                let (camera_from_world, depth) = o.as_ref()?;
-                Some(
-                    motions
-                        .iter()
-                        .map(|motion| {
-                            let (sc, _, _) = score(
-                                &coarse,
-                                motion,
-                                camera_from_world,
-                                camera,
-                                depth,
-                                config.inlier_m,
-                            );
-                            -sc / coarse.len().max(1) as f64
-                        })
-                        .collect(),
-                )
-            })
-            .collect();
+        let cost = split(observations.len(), &|i| {
+            let (camera_from_world, depth) = observations[i].as_ref()?;
+            Some(
+                motions
+                    .iter()
+                    .map(|motion| {
+                        let (sc, _, _) = score(
+                            &coarse,
+                            motion,
+                            camera_from_world,
+                            camera,
+                            depth,
+                            config.inlier_m,
+                        );
+                        -sc / coarse.len().max(1) as f64
+                    })
+                    .collect(),
+            )
+        });
         PointCosts { grid, cost }
     }
 }
@@ -464,6 +477,18 @@ impl Labeller {
     /// Follows the moving part through the take and decides contact, p and m in every
     /// frame (see the module's description); returns what it found.
     pub fn track_part(&self, labels: &mut TakeLabels, config: &MotionConfig) -> MotionSummary {
+        self.track_part_split(labels, config, &in_order)
+    }
+
+    /// [`Labeller::track_part`] with the scoring of every frame against every joint value
+    /// (most of its work) run by `split`; the result is the same whatever `split` does
+    /// with the calls, as long as it returns their results in order.
+    pub fn track_part_split(
+        &self,
+        labels: &mut TakeLabels,
+        config: &MotionConfig,
+        split: Split<'_>,
+    ) -> MotionSummary {
         let mut summary = MotionSummary {
             reference_frame: None,
             model_points: 0,
@@ -744,7 +769,7 @@ impl Labeller {
             let priors_of_hand: Vec<Option<f64>> =
                 (0..n).map(|i| if grasping[i] { hand_value(i) } else { None }).collect();
             let times: Vec<i64> = labels.frames.iter().map(|f| f.host_ns).collect();
-            let costs = PointCosts::of(&model, &axis, camera, &observations, config);
+            let costs = PointCosts::of(&model, &axis, camera, &observations, config, split);
             let mut path = best_path(&costs, &axis, &priors_of_hand, &times);
             // The hand's values are relative to where it rested at the grasp, a few mm or
             // degrees off the part: once the path is known, its median offset from them is

@@ -142,6 +142,28 @@ impl TakeCamera {
         out
     }
 
+    /// The value at frame pixel `(x, y)` of the working `mask` where its nearest samples
+    /// differ: the sample's nearest it in depth (the one it follows when it has none).
+    fn edge_pixel(&self, mask: &[u8], depth: &[u16], x: usize, y: usize) -> u8 {
+        let (step, w) = (self.step as usize, self.camera.width as usize);
+        let (ww, wh) = (self.working.width as usize, self.working.height as usize);
+        let (x0, y0) = ((x / step).min(ww - 1), (y / step).min(wh - 1));
+        let x1 = if x % step == 0 { x0 } else { (x0 + 1).min(ww - 1) };
+        let y1 = if y % step == 0 { y0 } else { (y0 + 1).min(wh - 1) };
+        let d = depth[y * w + x];
+        if d == 0 {
+            return mask[y0 * ww + x0];
+        }
+        let gap = |&(sx, sy): &(usize, usize)| {
+            let ds = depth[sy * step * w + sx * step];
+            if ds == 0 { u16::MAX } else { ds.abs_diff(d) }
+        };
+        [(x0, y0), (x1, y0), (x0, y1), (x1, y1)]
+            .iter()
+            .min_by_key(|s| gap(s))
+            .map_or(0, |&(sx, sy)| mask[sy * ww + sx])
+    }
+
     /// A working-size segmentation at the frame's size, `depth` the frame's (its
     /// samples' and every other pixel's). A pixel whose nearest samples (up to two along
     /// each axis) agree takes their value; where they differ (the mask's edge), the value
@@ -158,27 +180,22 @@ impl TakeCamera {
         let wh = self.working.height as usize;
         if !seg.mask.is_empty() && depth.len() == w * h {
             let mut mask = vec![0u8; w * h];
-            for y in 0..h {
-                let y0 = (y / step).min(wh - 1);
-                let y1 = if y % step == 0 { y0 } else { (y0 + 1).min(wh - 1) };
-                for x in 0..w {
-                    let x0 = (x / step).min(ww - 1);
-                    let x1 = if x % step == 0 { x0 } else { (x0 + 1).min(ww - 1) };
-                    let near = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)];
-                    let first = seg.mask[y0 * ww + x0];
-                    let agree = near.iter().all(|(sx, sy)| seg.mask[sy * ww + sx] == first);
-                    let d = depth[y * w + x];
-                    mask[y * w + x] = if agree || d == 0 {
-                        first
-                    } else {
-                        let gap = |&(sx, sy): &(usize, usize)| {
-                            let ds = depth[sy * step * w + sx * step];
-                            if ds == 0 { u16::MAX } else { ds.abs_diff(d) }
-                        };
-                        near.iter()
-                            .min_by_key(|s| gap(s))
-                            .map_or(first, |(sx, sy)| seg.mask[sy * ww + sx])
-                    };
+            let at = |sx: usize, sy: usize| seg.mask[sy.min(wh - 1) * ww + sx.min(ww - 1)];
+            // A block of pixels from one sample up to the next: its pixels' nearest
+            // samples are the block's four corners.
+            let blocks_x = w.div_ceil(step);
+            for by in 0..h.div_ceil(step) {
+                for bx in 0..blocks_x {
+                    let corners = [(bx, by), (bx + 1, by), (bx, by + 1), (bx + 1, by + 1)];
+                    let first = at(bx, by);
+                    let agree = corners.iter().all(|&(sx, sy)| at(sx, sy) == first);
+                    for y in by * step..((by + 1) * step).min(h) {
+                        let row = &mut mask[y * w..(y + 1) * w];
+                        for x in bx * step..((bx + 1) * step).min(w) {
+                            row[x] =
+                                if agree { first } else { self.edge_pixel(&seg.mask, depth, x, y) };
+                        }
+                    }
                 }
             }
             seg.pixels = mask.iter().filter(|v| **v != 0).count();

@@ -99,6 +99,9 @@ pub struct LabelSettings {
     pub override_file_calibration: bool,
     /// Segmentation, when on.
     pub segment: Option<SegmentPlan>,
+    /// Threads the tracker's scoring of a take's frames is split over (`[segment]
+    /// threads`, the machine's cores).
+    pub threads: usize,
 }
 
 impl LabelSettings {
@@ -112,6 +115,7 @@ impl LabelSettings {
             qa: QaLimits::default(),
             override_file_calibration: false,
             segment: SegmentPlan::from_config(&config.segment),
+            threads: config.segment.threads.max(1),
         }
     }
 }
@@ -330,7 +334,11 @@ fn label_take(
     };
     let t2 = std::time::Instant::now();
     // After segmentation: a prismatic axis then passes through the mask's part centres.
-    let motion = labeller.track_part(&mut labels, &MotionConfig::default());
+    let threads = settings.threads;
+    let split = move |n: usize, each: &(dyn Fn(usize) -> Option<Vec<f64>> + Sync)| {
+        split_over(threads, n, each)
+    };
+    let motion = labeller.track_part_split(&mut labels, &MotionConfig::default(), &split);
     tracing::debug!(
         label_s = (t1 - t0).as_secs_f64(),
         segment_s = (t2 - t1).as_secs_f64(),
@@ -344,6 +352,29 @@ fn label_take(
         summary.segmentation = Some(SegmentationSummary::of(&segments));
     }
     Ok((labels, segments, summary))
+}
+
+/// `each(0)` to `each(n - 1)` in order, computed on `threads` threads (each a run of
+/// consecutive indices): the tracker's [`vrgps_label::Split`].
+fn split_over<T: Send>(threads: usize, n: usize, each: &(dyn Fn(usize) -> T + Sync)) -> Vec<T> {
+    let threads = threads.clamp(1, n.max(1));
+    if threads == 1 {
+        return (0..n).map(each).collect();
+    }
+    let chunk = n.div_ceil(threads);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..n)
+            .step_by(chunk)
+            .map(|start| {
+                scope.spawn(move || (start..(start + chunk).min(n)).map(each).collect::<Vec<T>>())
+            })
+            .collect();
+        // A panic in the tracker is a bug; it propagates.
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    })
 }
 
 /// Segments every labelled frame of `take` (on `plan.threads` threads) and puts what the
@@ -563,6 +594,25 @@ fn remove_torn_rewrites(data_dir: &Path) {
                         tracing::error!(file = %path.display(), "removing a torn rewrite: {e}")
                     }
                 }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_split_over_threads_returns_every_result_in_order() {
+        for threads in [1, 2, 3, 8] {
+            for n in [0, 1, 2, 5, 207] {
+                let out = split_over(threads, n, &|i| i * i);
+                assert_eq!(
+                    out,
+                    (0..n).map(|i| i * i).collect::<Vec<_>>(),
+                    "{threads} threads, {n}"
+                );
             }
         }
     }
