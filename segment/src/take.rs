@@ -148,8 +148,8 @@ impl TakeCamera {
         let (step, w) = (self.step as usize, self.camera.width as usize);
         let (ww, wh) = (self.working.width as usize, self.working.height as usize);
         let (x0, y0) = ((x / step).min(ww - 1), (y / step).min(wh - 1));
-        let x1 = if x % step == 0 { x0 } else { (x0 + 1).min(ww - 1) };
-        let y1 = if y % step == 0 { y0 } else { (y0 + 1).min(wh - 1) };
+        let x1 = if x.is_multiple_of(step) { x0 } else { (x0 + 1).min(ww - 1) };
+        let y1 = if y.is_multiple_of(step) { y0 } else { (y0 + 1).min(wh - 1) };
         let d = depth[y * w + x];
         if d == 0 {
             return mask[y0 * ww + x0];
@@ -190,10 +190,14 @@ impl TakeCamera {
                     let first = at(bx, by);
                     let agree = corners.iter().all(|&(sx, sy)| at(sx, sy) == first);
                     for y in by * step..((by + 1) * step).min(h) {
-                        let row = &mut mask[y * w..(y + 1) * w];
-                        for x in bx * step..((bx + 1) * step).min(w) {
-                            row[x] =
-                                if agree { first } else { self.edge_pixel(&seg.mask, depth, x, y) };
+                        let x0 = bx * step;
+                        let run = &mut mask[y * w + x0..y * w + ((bx + 1) * step).min(w)];
+                        for (dx, v) in run.iter_mut().enumerate() {
+                            *v = if agree {
+                                first
+                            } else {
+                                self.edge_pixel(&seg.mask, depth, x0 + dx, y)
+                            };
                         }
                     }
                 }
