@@ -194,6 +194,10 @@ struct Channels {
     points: u16,
 }
 
+/// Bytes a record adds to a chunk beside its data (about): its opcode, length and header,
+/// and its message index entry.
+const RECORD_OVERHEAD: usize = 64;
+
 /// Bytes gathered before a write to the file.
 const WRITE_BUFFER: usize = 64 << 10;
 
@@ -250,12 +254,10 @@ pub struct EpisodeWriter {
     chunk_bytes: usize,
     /// The chunk limit.
     chunk_limit: usize,
-    flush_every: Duration,
     stats: EpisodeStats,
     q1: Option<[f32; 3]>,
     q2: Option<[f32; 3]>,
     interacting_right: bool,
-    buf: Vec<u8>,
     /// SHA-256 of the file, computed on another thread as chunks are closed.
     hash: BackgroundHash,
     /// The file again, to sync it and read its length.
@@ -265,6 +267,44 @@ pub struct EpisodeWriter {
     /// The publish time of the records being written, when it is not their log time
     /// ([`write_context`](Self::write_context)).
     publish_ns: Option<i64>,
+    /// The records of the message being written.
+    group: Vec<HeldRecord>,
+    /// Messages held to be written in log-time order, by log time and arrival.
+    held: BTreeMap<(u64, u64), Held>,
+    /// Messages written so far (the tie-break of `held`).
+    arrivals: u64,
+    /// The latest arrival time seen, host ns.
+    latest_arrival_ns: i64,
+    /// How long a message is held, host ns.
+    hold_ns: i64,
+    /// How often the file is synced: `flush_every` less the hold.
+    sync_every: Duration,
+}
+
+/// How long the writer holds a message before writing it, so that a frame (logged at
+/// mid-exposure, arriving 15–50 ms later) goes before the poses logged after it: every
+/// message is then written in log-time order, and the labelling rewrite can copy the
+/// chunks whole ([`crate::splice`]). A frame later than this is written when it arrives,
+/// out of order, and that take's rewrite re-sorts every message instead. Never more than
+/// half of `flush_every`: what a crash can lose stays within `flush_every`.
+pub(crate) const HOLD: Duration = Duration::from_millis(150);
+
+/// One record of a held message.
+struct HeldRecord {
+    channel: u16,
+    log_ns: u64,
+    publish_ns: u64,
+    data: Vec<u8>,
+}
+
+/// One message's records, held.
+struct Held {
+    records: Vec<HeldRecord>,
+    /// Bytes they add to a chunk (about).
+    size: usize,
+    /// They are a frame's: the chunk is closed after them, so that a chunk ends at a frame
+    /// time (where the labelling rewrite puts that frame's labels).
+    is_frame: bool,
 }
 
 /// q1 and q2 (red, joined by the axis line) and p (green) in `frame_id`, metres.
@@ -443,6 +483,7 @@ impl EpisodeWriter {
                 .attach(&attach("calibration.json", "application/json", c.as_bytes()))
                 .map_err(StorageError::mcap(p))?;
         }
+        let hold = HOLD.min(flush_every / 2);
         Ok(EpisodeWriter {
             writer,
             part_path,
@@ -452,16 +493,20 @@ impl EpisodeWriter {
             last_flush: Instant::now(),
             chunk_bytes: 0,
             chunk_limit: chunk_bytes.min(CHUNK_BYTES),
-            flush_every,
             stats: EpisodeStats::default(),
             q1: None,
             q2: None,
             interacting_right,
-            buf: Vec::new(),
             hash,
             sync,
             headset_from_camera: camera_from_headset.map(|c| c.inverse()),
             publish_ns: None,
+            group: Vec::new(),
+            held: BTreeMap::new(),
+            arrivals: 0,
+            latest_arrival_ns: i64::MIN,
+            hold_ns: hold.as_nanos() as i64,
+            sync_every: flush_every - hold,
         })
     }
 
@@ -470,18 +515,11 @@ impl EpisodeWriter {
         &self.stats
     }
 
-    fn put(&mut self, channel_id: u16, log_ns: i64, data: &[u8]) -> Result<(), StorageError> {
-        self.sequence += 1;
+    /// Adds a record to the message being written.
+    fn put(&mut self, channel: u16, log_ns: i64, data: Vec<u8>) {
         let t = log_ns.max(0) as u64;
-        let header = mcap::records::MessageHeader {
-            channel_id,
-            sequence: self.sequence,
-            log_time: t,
-            publish_time: self.publish_ns.map_or(t, |p| p.max(0) as u64),
-        };
-        self.writer
-            .write_to_known_channel(&header, data)
-            .map_err(StorageError::mcap(&self.part_path))
+        let publish_ns = self.publish_ns.map_or(t, |p| p.max(0) as u64);
+        self.group.push(HeldRecord { channel, log_ns: t, publish_ns, data });
     }
 
     fn put_foxglove(
@@ -490,18 +528,13 @@ impl EpisodeWriter {
         log_ns: i64,
         m: &impl foxglove::Encode,
     ) -> Result<(), StorageError> {
-        let mut buf = std::mem::take(&mut self.buf);
-        buf.clear();
-        let encoded = m.encode(&mut buf);
-        let result = match encoded {
-            Ok(()) => self.put(channel_id, log_ns, &buf),
-            Err(e) => Err(StorageError::Mcap {
-                path: self.part_path.display().to_string(),
-                reason: e.to_string(),
-            }),
-        };
-        self.buf = buf;
-        result
+        let mut buf = Vec::with_capacity(m.encoded_len().unwrap_or(0));
+        m.encode(&mut buf).map_err(|e| StorageError::Mcap {
+            path: self.part_path.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        self.put(channel_id, log_ns, buf);
+        Ok(())
     }
 
     /// Writes one message received at `host_ns` (its raw frame, and its Foxglove views).
@@ -519,18 +552,8 @@ impl EpisodeWriter {
                 reason: format!("re-encoding a {}: {e}", message.message_type().name()),
             })?,
         };
-        // All records of one message go into one chunk, so a torn file never holds half a
-        // frame: close the chunk first if this message would overflow it (mcap's own limit
-        // is set far above `CHUNK_BYTES`, so it never splits one).
-        let size = match message {
-            Message::RgbdFrame(f) => f.colour.data.len() + f.depth.data.len() + 1024,
-            _ => frame.len() * 3 + 512,
-        };
-        if self.chunk_bytes > 0 && self.chunk_bytes + size > self.chunk_limit {
-            self.close_chunk()?;
-        }
-        self.chunk_bytes += size;
         // The views first, the raw message last: a frame's index never lacks its images.
+        self.group.clear();
         match message {
             Message::RgbdFrame(f) => self.write_rgbd(f)?,
             Message::CameraInfo(info) => self.write_calibration(log_ns, info)?,
@@ -540,10 +563,50 @@ impl EpisodeWriter {
             _ => {}
         }
         let raw = self.channels.raw[&message.message_type()];
-        self.put(raw, log_ns, &frame)?;
-        self.stats.add(matches!(message, Message::RgbdFrame(_)), log_ns);
-        if self.last_flush.elapsed() >= self.flush_every {
+        self.put(raw, log_ns, frame);
+        let is_frame = matches!(message, Message::RgbdFrame(_));
+        self.stats.add(is_frame, log_ns);
+        let records = std::mem::take(&mut self.group);
+        let size = records.iter().map(|r| r.data.len() + RECORD_OVERHEAD).sum();
+        self.arrivals += 1;
+        self.held.insert((log_ns.max(0) as u64, self.arrivals), Held { records, size, is_frame });
+        self.latest_arrival_ns = self.latest_arrival_ns.max(host_ns);
+        self.release(self.latest_arrival_ns.saturating_sub(self.hold_ns))?;
+        if self.last_flush.elapsed() >= self.sync_every {
             self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Writes the held messages logged up to `upto_ns`, oldest first.
+    fn release(&mut self, upto_ns: i64) -> Result<(), StorageError> {
+        while let Some(entry) = self.held.first_entry() {
+            if entry.key().0 as i64 > upto_ns {
+                break;
+            }
+            let held = entry.remove();
+            // All records of one message go into one chunk, so a torn file never holds
+            // half a frame: close the chunk first if they would overflow it (mcap's own
+            // limit is set far above `CHUNK_BYTES`, so it never splits one).
+            if self.chunk_bytes > 0 && self.chunk_bytes + held.size > self.chunk_limit {
+                self.close_chunk()?;
+            }
+            self.chunk_bytes += held.size;
+            for r in held.records {
+                self.sequence += 1;
+                let header = mcap::records::MessageHeader {
+                    channel_id: r.channel,
+                    sequence: self.sequence,
+                    log_time: r.log_ns,
+                    publish_time: r.publish_ns,
+                };
+                self.writer
+                    .write_to_known_channel(&header, &r.data)
+                    .map_err(StorageError::mcap(&self.part_path))?;
+            }
+            if held.is_frame {
+                self.close_chunk()?;
+            }
         }
         Ok(())
     }
@@ -564,8 +627,8 @@ impl EpisodeWriter {
         result
     }
 
-    /// Closes the current chunk and syncs the file to the disk: everything so far survives a
-    /// crash of this process or of the machine.
+    /// Closes the current chunk and syncs the file to the disk: everything so far but the
+    /// messages still held ([`HOLD`]) survives a crash of this process or of the machine.
     pub fn flush(&mut self) -> Result<(), StorageError> {
         self.close_chunk()?;
         self.sync.sync_data().map_err(StorageError::io(&self.part_path))?;
@@ -721,6 +784,7 @@ impl EpisodeWriter {
 
     /// Writes the summary, syncs, renames `.part` to `.mcap`, and hashes the result.
     pub fn finish(mut self) -> Result<Finished, StorageError> {
+        self.release(i64::MAX)?;
         self.writer.finish().map_err(StorageError::mcap(&self.part_path))?;
         let file = self.writer.into_inner().into_inner().map_err(|e| StorageError::Io {
             path: self.part_path.display().to_string(),

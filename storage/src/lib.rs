@@ -25,6 +25,7 @@ mod recover;
 mod review;
 mod segments;
 mod source;
+mod splice;
 mod sql;
 mod stream;
 mod uploads;

@@ -188,12 +188,22 @@ pub fn amend_take<T>(
     let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
     let (extra, out) = channels(&crate::read::parse_take(input, &bytes)?)?;
     let output = input.with_extension("mcap.amend");
-    if let Err(e) = rewrite(input, &bytes, &output, &extra, false, &Limits::default()) {
-        let _ = std::fs::remove_file(&output);
-        return Err(e);
-    }
+    // The input's chunks copied whole where the splice can prove the result in order,
+    // else every message re-sorted.
+    let written =
+        crate::splice::splice(&bytes, &output, &extra).and_then(|spliced| match spliced {
+            Ok(size_sha) => Ok(size_sha),
+            Err(_unfit) => rewrite(input, &bytes, &output, &extra, false, &Limits::default())
+                .and_then(|_| crate::hash_file(&output)),
+        });
+    let (size, sha256) = match written {
+        Ok(w) => w,
+        Err(e) => {
+            let _ = std::fs::remove_file(&output);
+            return Err(e);
+        }
+    };
     std::fs::rename(&output, input).map_err(StorageError::io(input))?;
-    let (size, sha256) = crate::hash_file(input)?;
     Ok((size, sha256, out))
 }
 
@@ -202,7 +212,7 @@ pub fn amend_take<T>(
 const REORDER_NS: u64 = 2_000_000_000;
 
 /// Channel and schema ids of added channels start here (episode writers use far fewer).
-const EXTRA_IDS: u16 = 1000;
+pub(crate) const EXTRA_IDS: u16 = 1000;
 
 /// Bytes a message adds to a chunk beside its data: its record's opcode, length and
 /// header, and its entry in the chunk's message index.

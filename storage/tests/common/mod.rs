@@ -10,14 +10,34 @@ use vrgps_storage::{EpisodeFacts, EpisodeWriter, WriterOptions};
 /// with `options` (every message in the order a server receives it); the finished file.
 pub(crate) fn simulated_take(
     dir: &Path,
+    size: (u32, u32),
+    seconds: f64,
+    options: &WriterOptions,
+) -> PathBuf {
+    simulated_take_with_late_frames(dir, size, seconds, options, &[])
+}
+
+/// [`simulated_take`] with frames that arrive late: frame `k` of `late` (counted from 0)
+/// `delay_ns` after its time.
+#[allow(dead_code)] // not every test binary has one
+pub(crate) fn simulated_take_with_late_frames(
+    dir: &Path,
     (width, height): (u32, u32),
     seconds: f64,
     options: &WriterOptions,
+    late: &[(usize, i64)],
 ) -> PathBuf {
     let config = SimConfig { width, height, takes: 1, ..SimConfig::default() };
     let t0 = 1_800_000_000_000_000_000i64;
     let mut session = Session::new(config, t0);
-    let (messages, _) = session.received_messages();
+    let (mut messages, _) = session.received_messages();
+    // In arrival order (the clock exchanges come first in the list, each at its own time).
+    let frames =
+        messages.iter_mut().filter(|(_, m)| matches!(m, vrgps_protocol::Message::RgbdFrame(_)));
+    for (k, (t, _)) in frames.enumerate() {
+        *t += late.iter().filter(|(at, _)| *at == k).map(|(_, delay)| delay).sum::<i64>();
+    }
+    messages.sort_by_key(|(t, _)| *t);
     let facts = EpisodeFacts {
         episode_id: "take".into(),
         rig: "rig-1".into(),
