@@ -186,7 +186,10 @@ pub fn amend_take<T>(
     channels: impl FnOnce(&TakeFile) -> Result<(Vec<ExtraChannel>, T), StorageError>,
 ) -> Result<(u64, String, T), StorageError> {
     let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
-    let (extra, out) = channels(&crate::read::parse_take(input, &bytes)?)?;
+    let parsed = crate::read::parse_take(input, &bytes)?;
+    let (extra, out) = channels(&parsed)?;
+    // The frames' pixels are not needed any more.
+    drop(parsed);
     let output = input.with_extension("mcap.amend");
     // The input's chunks copied whole where the splice can prove the result in order,
     // else every message re-sorted.

@@ -14,11 +14,13 @@
 //! with labels inside them, a file without message indexes) is [`Unfit`], and the caller
 //! falls back to the full rewrite, which re-sorts every message.
 
+use std::borrow::Cow;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::ops::Range;
 use std::path::Path;
+use std::sync::mpsc::SyncSender;
 
 use mcap::records::{ChunkIndex, Record, op};
 use sha2::{Digest, Sha256};
@@ -380,29 +382,33 @@ fn sized(out: &mut Vec<u8>, items: impl FnOnce(&mut Vec<u8>)) {
 }
 
 /// The output: every byte goes through the data section's CRC (until the data end), the
-/// summary's CRC (after it) and the file's SHA-256.
-struct Out<'p> {
+/// summary's CRC (after it), and to the thread that hashes the file (SHA-256 costs as
+/// much as the copy: on the other core, it costs no time).
+struct Out<'p, 'b> {
     path: &'p Path,
     file: BufWriter<File>,
     at: u64,
     crc: crc32fast::Hasher,
-    sha: Sha256,
+    hash: SyncSender<Cow<'b, [u8]>>,
 }
 
-impl Out<'_> {
-    fn put(&mut self, bytes: &[u8]) -> Result<(), StorageError> {
-        self.file.write_all(bytes).map_err(StorageError::io(self.path))?;
-        self.crc.update(bytes);
-        self.sha.update(bytes);
+impl<'b> Out<'_, 'b> {
+    fn put(&mut self, bytes: impl Into<Cow<'b, [u8]>>) -> Result<(), StorageError> {
+        let bytes = bytes.into();
+        self.file.write_all(&bytes).map_err(StorageError::io(self.path))?;
+        self.crc.update(&bytes);
         self.at += bytes.len() as u64;
-        Ok(())
+        self.hash.send(bytes).map_err(|_| StorageError::Io {
+            path: self.path.display().to_string(),
+            source: std::io::Error::other("the hashing thread stopped"),
+        })
     }
 }
 
 /// Writes the added messages of one slot as a chunk with its message indexes; returns its
 /// index. The first added chunk also defines the added schemas and channels.
 fn write_added(
-    out: &mut Out<'_>,
+    out: &mut Out<'_, '_>,
     messages: &[Added<'_>],
     definitions: Option<&[u8]>,
     compression: &str,
@@ -437,7 +443,8 @@ fn write_added(
         b.extend_from_slice(&compressed);
     });
     let chunk_start_offset = out.at;
-    out.put(&chunk)?;
+    let chunk_length = chunk.len() as u64;
+    out.put(chunk)?;
     let mut indexes = Vec::new();
     let mut message_index_offsets = BTreeMap::new();
     for (id, list) in &entries {
@@ -452,14 +459,15 @@ fn write_added(
             });
         });
     }
-    out.put(&indexes)?;
+    let message_index_length = indexes.len() as u64;
+    out.put(indexes)?;
     Ok(ChunkIndex {
         message_start_time: start,
         message_end_time: end,
         chunk_start_offset,
-        chunk_length: chunk.len() as u64,
+        chunk_length,
         message_index_offsets,
-        message_index_length: indexes.len() as u64,
+        message_index_length,
         compression: if compression == "zstd" { "zstd".into() } else { String::new() },
         compressed_size: compressed.len() as u64,
         uncompressed_size: records.len() as u64,
@@ -497,13 +505,36 @@ pub(crate) fn splice(
         Err(unfit) => return Ok(Err(unfit)),
     };
     let file = File::create(output).map_err(StorageError::io(output))?;
-    let mut out = Out {
-        path: output,
-        file: BufWriter::with_capacity(1 << 20, file),
-        at: 0,
-        crc: crc32fast::Hasher::new(),
-        sha: Sha256::new(),
-    };
+    std::thread::scope(|scope| {
+        let (hash, to_hash) = std::sync::mpsc::sync_channel::<Cow<'_, [u8]>>(64);
+        let hasher = scope.spawn(move || {
+            let mut sha = Sha256::new();
+            for bytes in to_hash {
+                sha.update(&bytes);
+            }
+            sha.finalize().iter().map(|b| format!("{b:02x}")).collect::<String>()
+        });
+        let out = Out {
+            path: output,
+            file: BufWriter::with_capacity(1 << 20, file),
+            at: 0,
+            crc: crc32fast::Hasher::new(),
+            hash,
+        };
+        let size = write(&plan, bytes, extra, out)?;
+        let sha256 = hasher.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+        Ok(Ok((size, sha256)))
+    })
+}
+
+/// Writes the file `plan` says, synced; its size.
+fn write<'b>(
+    plan: &Plan<'b>,
+    bytes: &'b [u8],
+    extra: &[ExtraChannel],
+    mut out: Out<'_, 'b>,
+) -> Result<u64, StorageError> {
+    let output = out.path;
     // The added schemas and channels, defined in the first added chunk and the summary.
     let mut added_schemas = Vec::new();
     let mut added_channels = Vec::new();
@@ -571,7 +602,7 @@ pub(crate) fn splice(
     let data_crc = out.crc.clone().finalize();
     let mut data_end = Vec::new();
     record(&mut data_end, op::DATA_END, |b| b.extend_from_slice(&data_crc.to_le_bytes()));
-    out.put(&data_end)?;
+    out.put(data_end)?;
 
     // The summary, with an offset record per group.
     let summary_start = out.at;
@@ -645,16 +676,17 @@ pub(crate) fn splice(
     footer.extend_from_slice(&20u64.to_le_bytes());
     footer.extend_from_slice(&summary_start.to_le_bytes());
     footer.extend_from_slice(&summary_offset_start.to_le_bytes());
-    out.put(&summary)?;
-    out.put(&footer)?;
+    out.put(summary)?;
+    out.put(footer)?;
     let summary_crc = out.crc.clone().finalize();
-    out.put(&summary_crc.to_le_bytes())?;
-    out.put(MAGIC)?;
-    let Out { file, at, sha, .. } = out;
+    out.put(summary_crc.to_le_bytes().to_vec())?;
+    out.put(&MAGIC[..])?;
+    // Dropping `out` ends the hashing thread's input.
+    let Out { file, at, .. } = out;
     let file = file.into_inner().map_err(|e| StorageError::Io {
         path: output.display().to_string(),
         source: e.into_error(),
     })?;
     file.sync_all().map_err(StorageError::io(output))?;
-    Ok(Ok((at, sha.finalize().iter().map(|b| format!("{b:02x}")).collect())))
+    Ok(at)
 }
