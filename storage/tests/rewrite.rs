@@ -84,6 +84,7 @@ fn the_splice_gives_the_messages_of_the_full_rewrite() {
     // labels cannot go between frames and the full rewrite labels it.
     let whole = dir.path().join("whole.mcap");
     vrgps_storage::recover(&path, &whole).expect("recover");
+    assert!(messages_of(&path).1, "the writer wrote every message in log-time order");
     let frames = label(&path);
     assert_eq!(label(&whole), frames);
     assert_eq!(added_chunks(&path), frames, "one chunk of labels per frame");
