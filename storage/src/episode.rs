@@ -1,9 +1,11 @@
 //! One take as an MCAP file: Foxglove channels (protobuf, Foxglove's own schemas) to view
 //! it as it is, and every raw protocol message on its own channel to relabel it later.
 //!
-//! Written as `<id>.mcap.part`, chunked (zstd, CRCs, message indexes), each chunk closed
-//! and synced to the disk at least every `flush_every`, so a crash (of the process or the
-//! machine) loses at most that much; renamed to `<id>.mcap` when finished.
+//! Written as `<id>.mcap.part`, chunked (zstd, CRCs, message indexes), every message in
+//! log-time order (each held for [`HOLD`] first), a chunk closed after each frame, and the
+//! file synced to the disk at least every `flush_every` less the hold, so a crash (of the
+//! process or the machine) loses at most `flush_every`; renamed to `<id>.mcap` when
+//! finished.
 
 use std::collections::BTreeMap;
 use std::fs::File;

@@ -226,10 +226,11 @@ const MESSAGE_OVERHEAD: usize = 9 + 22 + 16;
 /// it), each group inside one chunk, and a chunk closed before a group would take it past
 /// [`CHUNK_BYTES`](crate::episode::CHUNK_BYTES), as the episode writer does.
 ///
-/// Groups go out in log-time order: the recorder writes in arrival order, where a frame
-/// (logged at mid-exposure) arrives after poses logged up to the camera's lag later, so
-/// groups are held for [`REORDER_NS`] of log time and released oldest first. The rewritten
-/// file's messages are then in log-time order, as `mcap doctor` asks.
+/// Groups go out in log-time order: the recorder writes in log-time order only what arrives
+/// within its hold (a frame, logged at mid-exposure, arrives after poses logged up to the
+/// camera's lag later), and files from before it wrote in arrival order, so groups are
+/// held for [`REORDER_NS`] of log time and released oldest first. The rewritten file's
+/// messages are then in log-time order, as `mcap doctor` asks.
 struct Output<'x> {
     path: &'x Path,
     writer: mcap::Writer<BufWriter<File>>,
