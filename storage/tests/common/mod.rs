@@ -17,8 +17,8 @@ pub(crate) fn simulated_take(
     simulated_take_with_late_frames(dir, size, seconds, options, &[])
 }
 
-/// [`simulated_take`] with frames that arrive late: frame `k` of `late` (counted from 0)
-/// `delay_ns` after its time.
+/// [`simulated_take`] with frames that arrive late: for each `(k, delay_ns)` of `late`,
+/// frame `k` (counted from 0) arrives `delay_ns` after its time.
 #[allow(dead_code)] // not every test binary has one
 pub(crate) fn simulated_take_with_late_frames(
     dir: &Path,
@@ -31,12 +31,12 @@ pub(crate) fn simulated_take_with_late_frames(
     let t0 = 1_800_000_000_000_000_000i64;
     let mut session = Session::new(config, t0);
     let (mut messages, _) = session.received_messages();
-    // In arrival order (the clock exchanges come first in the list, each at its own time).
     let frames =
         messages.iter_mut().filter(|(_, m)| matches!(m, vrgps_protocol::Message::RgbdFrame(_)));
     for (k, (t, _)) in frames.enumerate() {
         *t += late.iter().filter(|(at, _)| *at == k).map(|(_, delay)| delay).sum::<i64>();
     }
+    // In arrival order (the clock exchanges come first in the list, each at its own time).
     messages.sort_by_key(|(t, _)| *t);
     let facts = EpisodeFacts {
         episode_id: "take".into(),
