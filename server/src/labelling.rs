@@ -293,7 +293,14 @@ pub fn label_episode(
         read_write_s = (started.elapsed() - inner).as_secs_f64(),
         "labelling time"
     );
-    out
+    let amended = out?;
+    match &amended.resorted_because {
+        // The slow path, and why: a camera link that often lags past the writer's hold
+        // shows here.
+        Some(why) => tracing::info!(file = %path.display(), why, "every message re-sorted"),
+        None => tracing::debug!(file = %path.display(), "the recorded chunks copied whole"),
+    }
+    Ok((amended.size_bytes, amended.sha256, amended.out))
 }
 
 /// The labels and summary of a take read from `path`.

@@ -45,8 +45,8 @@ pub use labels::{GPS_LABEL_SCHEMA, label_channels};
 pub use preview::{FrameContact, Preview, PreviewFrame, read_preview, read_preview_from};
 pub use read::{TakeFile, read_take};
 pub use recover::{
-    ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover, recover_with,
-    verify, verify_with,
+    Amended, ExtraChannel, REQUIRED_TOPICS, RecoverReport, VerifyReport, amend_take, recover,
+    recover_with, verify, verify_with,
 };
 pub use review::{
     AnnotatorDay, AuditEntry, ClassStateCount, Cursor, Decision, EpisodeExtras, EpisodeFilter,

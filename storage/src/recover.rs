@@ -179,12 +179,11 @@ pub fn recover_with(
 /// holds, and writes it with them merged in by log time (and any earlier channel of the
 /// same topic left out, so labelling twice replaces the labels) to `<input>.amend`, then
 /// renames that over `input`: a crash leaves either the old file or the new one. `input`
-/// must be a complete file that verifies whole. Returns the new size, its SHA-256 and what
-/// `channels` returned beside the channels.
+/// must be a complete file that verifies whole.
 pub fn amend_take<T>(
     input: &Path,
     channels: impl FnOnce(&TakeFile) -> Result<(Vec<ExtraChannel>, T), StorageError>,
-) -> Result<(u64, String, T), StorageError> {
+) -> Result<Amended<T>, StorageError> {
     let bytes = std::fs::read(input).map_err(StorageError::io(input))?;
     let parsed = crate::read::parse_take(input, &bytes)?;
     let (extra, out) = channels(&parsed)?;
@@ -195,11 +194,12 @@ pub fn amend_take<T>(
     // else every message re-sorted.
     let written =
         crate::splice::splice(&bytes, &output, &extra).and_then(|spliced| match spliced {
-            Ok(size_sha) => Ok(size_sha),
-            Err(_unfit) => rewrite(input, &bytes, &output, &extra, false, &Limits::default())
-                .and_then(|_| crate::hash_file(&output)),
+            Ok((size, sha256)) => Ok((size, sha256, None)),
+            Err(unfit) => rewrite(input, &bytes, &output, &extra, false, &Limits::default())
+                .and_then(|_| crate::hash_file(&output))
+                .map(|(size, sha256)| (size, sha256, Some(unfit.0))),
         });
-    let (size, sha256) = match written {
+    let (size_bytes, sha256, resorted_because) = match written {
         Ok(w) => w,
         Err(e) => {
             let _ = std::fs::remove_file(&output);
@@ -207,7 +207,22 @@ pub fn amend_take<T>(
         }
     };
     std::fs::rename(&output, input).map_err(StorageError::io(input))?;
-    Ok((size, sha256, out))
+    Ok(Amended { size_bytes, sha256, out, resorted_because })
+}
+
+/// What [`amend_take`] wrote.
+#[derive(Debug, Clone)]
+pub struct Amended<T> {
+    /// The new file's size.
+    pub size_bytes: u64,
+    /// Its SHA-256, hex.
+    pub sha256: String,
+    /// What `channels` returned beside the channels.
+    pub out: T,
+    /// Why every message was re-sorted (the full rewrite), when the input's indexes did not
+    /// prove the splice in order (a frame written out of order, a file from before the
+    /// writer's hold); `None`: the recorded chunks were copied whole.
+    pub resorted_because: Option<String>,
 }
 
 /// How far behind the latest log time a rewrite holds messages to write them in log-time

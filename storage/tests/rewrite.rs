@@ -17,6 +17,11 @@ const FOUR_MIB: u64 = 4 << 20;
 /// Labels and a mask-sized channel at every frame's time, as the labeller adds them; the
 /// number of frames.
 fn label(path: &Path) -> usize {
+    labelled(path).out
+}
+
+/// [`label`], with how the file was rewritten.
+fn labelled(path: &Path) -> vrgps_storage::Amended<usize> {
     vrgps_storage::amend_take(path, |take| {
         let times: Vec<u64> = take
             .messages
@@ -35,7 +40,6 @@ fn label(path: &Path) -> usize {
         Ok((vec![channel("/gps/labels", 900), channel("/segment/info", 60_000)], times.len()))
     })
     .expect("amend")
-    .2
 }
 
 /// A message: log time, topic, publish time, data.
@@ -85,8 +89,13 @@ fn the_splice_gives_the_messages_of_the_full_rewrite() {
     let whole = dir.path().join("whole.mcap");
     vrgps_storage::recover(&path, &whole).expect("recover");
     assert!(messages_of(&path).1, "the writer wrote every message in log-time order");
-    let frames = label(&path);
-    assert_eq!(label(&whole), frames);
+    let spliced = labelled(&path);
+    let frames = spliced.out;
+    assert_eq!(spliced.resorted_because, None);
+    let resorted = labelled(&whole);
+    assert_eq!(resorted.out, frames);
+    let why = resorted.resorted_because.expect("re-sorted");
+    assert!(why.contains("falls inside a chunk"), "{why}");
     assert_eq!(added_chunks(&path), frames, "one chunk of labels per frame");
     assert_eq!(added_chunks(&whole), 0);
     let (spliced, spliced_in_order) = messages_of(&path);
@@ -110,7 +119,10 @@ fn a_frame_later_than_the_hold_is_labelled_by_the_full_rewrite_in_order() {
         common::simulated_take_with_late_frames(dir.path(), (212, 120), 3.0, &options, &late);
     let (before, in_order) = messages_of(&path);
     assert!(!in_order, "the late frame was written where it arrived");
-    let frames = label(&path);
+    let amended = labelled(&path);
+    let frames = amended.out;
+    let why = amended.resorted_because.expect("re-sorted");
+    assert!(why.contains("not in log-time order") || why.contains("starts before"), "{why}");
     assert_eq!(added_chunks(&path), 0, "not spliced");
     let (after, in_order) = messages_of(&path);
     assert!(in_order);
@@ -125,8 +137,9 @@ fn a_rewritten_episode_keeps_each_frame_in_one_chunk_and_chunks_under_4_mib() {
     let options = WriterOptions::new(std::time::Duration::from_secs(1), true, true);
     let path = common::simulated_take(dir.path(), (424, 240), 4.0, &options);
     let frames = label(&path);
-    // Labelled twice: one set of labels, the first set replaced.
-    assert_eq!(label(&path), frames);
+    // Labelled twice: one set of labels, the first set replaced (its chunks dropped).
+    let again = labelled(&path);
+    assert_eq!((again.out, again.resorted_because), (frames, None));
     let report = vrgps_storage::verify(&path).expect("verify");
     assert!(report.problems.is_empty(), "{:?}", report.problems);
     assert_eq!(report.channels["/gps/labels"], frames as u64);
