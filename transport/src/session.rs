@@ -127,8 +127,14 @@ impl ZenohSettings {
         set(&mut config, "listen/endpoints", &self.listen)?;
         set(&mut config, "connect/endpoints", &self.connect)?;
         set(&mut config, "scouting/multicast/enabled", &self.multicast_scouting)?;
-        // Keep trying configured peers instead of failing at start-up when one is not up yet.
+        // Keep trying configured peers instead of failing at start-up when one is not up yet,
+        // every second (zenoh backs off to 4 s by default): a camera is back within a second
+        // of a restarted server, before the next take's pre-roll.
         set(&mut config, "connect/exit_on_failure", &false)?;
+        let retry = serde_json::json!({
+            "period_init_ms": 1000, "period_max_ms": 1000, "period_increase_factor": 1.0
+        });
+        set(&mut config, "connect/retry", &retry)?;
         // Bound the memory one incoming message can take (zenoh's default is 1 GiB): no
         // valid frame is larger than the protocol's limit.
         let max_message = vrgps_protocol::HEADER_LEN + vrgps_protocol::MAX_PAYLOAD_LEN + 64 * 1024;
@@ -248,6 +254,9 @@ mod tests {
         let config = s.to_zenoh_config().expect("default config is valid");
         let text = format!("{config}");
         assert!(text.contains("127.0.0.1:7447"), "{text}");
+        // Retried every second, never backed off past it.
+        let retry = config.get_json("connect/retry").expect("retry");
+        assert!(retry.contains("\"period_max_ms\":1000"), "{retry}");
     }
 
     #[test]
