@@ -17,7 +17,7 @@ use mcap::records::op;
 pub(crate) const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
 /// Opcode and length before every record's body.
-const RECORD_HEAD: usize = 9;
+pub(crate) const RECORD_HEAD: usize = 9;
 /// A footer record: opcode, length, summary start, summary offset start, summary CRC.
 const FOOTER_LEN: usize = RECORD_HEAD + 20;
 /// A data end record: opcode, length, data section CRC.
@@ -101,11 +101,11 @@ impl Walk {
     }
 }
 
-fn u32_at(b: &[u8], at: usize) -> Option<u32> {
+pub(crate) fn u32_at(b: &[u8], at: usize) -> Option<u32> {
     Some(u32::from_le_bytes(b.get(at..at.checked_add(4)?)?.try_into().ok()?))
 }
 
-fn u64_at(b: &[u8], at: usize) -> Option<u64> {
+pub(crate) fn u64_at(b: &[u8], at: usize) -> Option<u64> {
     Some(u64::from_le_bytes(b.get(at..at.checked_add(8)?)?.try_into().ok()?))
 }
 
@@ -118,14 +118,14 @@ pub(crate) fn string_at(b: &[u8], at: usize) -> Option<(&[u8], usize)> {
 }
 
 /// A chunk record's fields, every length checked against the record.
-struct ChunkFields<'a> {
-    uncompressed_size: u64,
+pub(crate) struct ChunkFields<'a> {
+    pub(crate) uncompressed_size: u64,
     uncompressed_crc: u32,
-    compression: &'a [u8],
-    compressed: &'a [u8],
+    pub(crate) compression: &'a [u8],
+    pub(crate) compressed: &'a [u8],
 }
 
-fn chunk_fields(body: &[u8]) -> Result<ChunkFields<'_>, String> {
+pub(crate) fn chunk_fields(body: &[u8]) -> Result<ChunkFields<'_>, String> {
     // start time (8), end time (8), uncompressed size (8), CRC (4), compression, records
     // length (8), records.
     let uncompressed_size = u64_at(body, 16).ok_or("a chunk header cut short")?;

@@ -43,7 +43,7 @@ fn hash_until(file: &mut File, hasher: &mut Sha256, from: u64, until: u64) -> st
     Ok(at)
 }
 
-fn hex(hasher: Sha256) -> String {
+pub(crate) fn hex(hasher: Sha256) -> String {
     hasher.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 

@@ -26,7 +26,7 @@ use mcap::records::{ChunkIndex, Record, op};
 use sha2::{Digest, Sha256};
 
 use crate::StorageError;
-use crate::check::{ChunkRecords, MAGIC};
+use crate::check::{ChunkRecords, MAGIC, RECORD_HEAD, chunk_fields, u32_at, u64_at};
 use crate::recover::{EXTRA_IDS, ExtraChannel};
 
 /// Why an input cannot be spliced (it is rewritten whole instead).
@@ -37,18 +37,8 @@ fn unfit<T>(why: impl Into<String>) -> Result<T, Unfit> {
     Err(Unfit(why.into()))
 }
 
-const RECORD_HEAD: usize = 9;
-
 fn u16_at(b: &[u8], at: usize) -> Option<u16> {
     Some(u16::from_le_bytes(b.get(at..at.checked_add(2)?)?.try_into().ok()?))
-}
-
-fn u32_at(b: &[u8], at: usize) -> Option<u32> {
-    Some(u32::from_le_bytes(b.get(at..at.checked_add(4)?)?.try_into().ok()?))
-}
-
-fn u64_at(b: &[u8], at: usize) -> Option<u64> {
-    Some(u64::from_le_bytes(b.get(at..at.checked_add(8)?)?.try_into().ok()?))
 }
 
 /// Top-level records from `from` to `to`: `(opcode, whole record's range)`.
@@ -122,15 +112,14 @@ fn message_index(bytes: &[u8], at: usize, channel: u16) -> Result<Vec<(u64, u64)
 
 /// The decompressed records of the chunk record at `range`.
 fn chunk_records(bytes: &[u8], range: &Range<usize>) -> Result<Vec<u8>, Unfit> {
-    let body = &bytes[range.start + RECORD_HEAD..range.end];
-    let bad = || Unfit(format!("a chunk at {} cut short", range.start));
-    let size = u64_at(body, 16).ok_or_else(bad)? as usize;
-    let clen = u32_at(body, 28).ok_or_else(bad)? as usize;
-    let compression = body.get(32..32 + clen).ok_or_else(bad)?;
-    let data = body.get(32 + clen + 8..).ok_or_else(bad)?;
-    match compression {
-        b"" => Ok(data.to_vec()),
-        b"zstd" => zstd::bulk::decompress(data, size).map_err(|e| Unfit(e.to_string())),
+    let body = bytes.get(range.start + RECORD_HEAD..range.end).unwrap_or_default();
+    let fields = chunk_fields(body).map_err(Unfit)?;
+    let size = fields.uncompressed_size as usize;
+    match fields.compression {
+        b"" => Ok(fields.compressed.to_vec()),
+        b"zstd" => {
+            zstd::bulk::decompress(fields.compressed, size).map_err(|e| Unfit(e.to_string()))
+        }
         other => unfit(format!("a chunk compressed with {}", String::from_utf8_lossy(other))),
     }
 }
@@ -512,7 +501,7 @@ pub(crate) fn splice(
             for bytes in to_hash {
                 sha.update(&bytes);
             }
-            sha.finalize().iter().map(|b| format!("{b:02x}")).collect::<String>()
+            crate::hash::hex(sha)
         });
         let out = Out {
             path: output,
