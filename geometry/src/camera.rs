@@ -73,6 +73,7 @@ impl CameraModel {
         }
     }
 
+    #[inline]
     fn brown_conrady(&self, x: Real, y: Real) -> (Real, Real) {
         let [k1, k2, p1, p2, k3] = self.coeffs;
         let r2 = x * x + y * y;
@@ -99,6 +100,7 @@ impl CameraModel {
     }
 
     /// The pixel of a point in the camera frame, or `None` behind (or on) the image plane.
+    #[inline]
     pub fn project(&self, p: &Point3) -> Option<[Real; 2]> {
         if p.z <= 0.0 {
             return None;

@@ -16,6 +16,7 @@ pub struct Capsule {
 
 impl Capsule {
     /// The point of the capsule's segment nearest `q`.
+    #[inline]
     pub fn closest_point(&self, q: &Point3) -> Point3 {
         let ab = self.b - self.a;
         let len2 = ab.norm_squared();
@@ -25,6 +26,7 @@ impl Capsule {
     }
 
     /// Distance from `q` to the capsule's segment (not its surface), metres.
+    #[inline]
     pub fn segment_distance(&self, q: &Point3) -> Real {
         (q - self.closest_point(q)).norm()
     }
@@ -35,12 +37,14 @@ impl Capsule {
     }
 
     /// Whether `q` lies inside the capsule grown by `margin_m`.
+    #[inline]
     pub fn contains(&self, q: &Point3, margin_m: Real) -> bool {
         self.segment_distance(q) <= self.radius_m + margin_m
     }
 
     /// Smallest distance between the ray from the origin along `dir` (any length, not
     /// necessarily unit; the ray is `t·dir` for `t ≥ 0`) and the capsule's segment, metres.
+    #[inline]
     pub fn ray_distance(&self, dir: &Vec3) -> Real {
         // Closest points of two segments: the ray is clipped to a generous length, since a
         // camera ray beyond 100 m never matters here.

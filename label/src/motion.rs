@@ -265,9 +265,12 @@ impl<'a> Depth<'a> {
     }
 
     /// Depth at a pixel, metres (None: no depth or outside).
+    #[inline]
     pub(crate) fn at(&self, u: f64, v: f64) -> Option<f64> {
-        let (x, y) = (u.round(), v.round());
-        if x < 0.0 || y < 0.0 || x >= self.width as f64 || y >= self.height as f64 {
+        // The nearest pixel: `(u + 0.5)` truncated is `u.round()` for u ≥ −0.5, without
+        // the libm call (the tracker asks this some ten million times a take).
+        let (x, y) = (u + 0.5, v + 0.5);
+        if !(x >= 0.0 && y >= 0.0 && x < self.width as f64 && y < self.height as f64) {
             return None;
         }
         let i = (y as usize * self.width + x as usize) * 2;
@@ -286,9 +289,12 @@ fn score(
     inlier_m: f64,
 ) -> (f64, usize, usize) {
     let to_camera = camera_from_world * motion;
+    // A matrix rotates a point in about half the operations of a unit quaternion.
+    let rotation = to_camera.rotation.to_rotation_matrix();
+    let translation = to_camera.translation.vector;
     let (mut s, mut agree, mut seen) = (0.0, 0usize, 0usize);
     for m in model {
-        let c = to_camera * m;
+        let c = Point3::from(rotation * m.coords + translation);
         let Some([u, v]) = camera.project(&c) else { continue };
         let Some(z) = depth.at(u, v) else { continue };
         let r = z - c.z;

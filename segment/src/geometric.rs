@@ -839,12 +839,14 @@ impl GeometricSegmenter {
             inliers = 0;
             for q in &points {
                 let moved = q - offset;
-                let Some((c, r)) = bones
+                // The nearest bone's surface (each distance taken once).
+                let Some((c, r, _)) = bones
                     .iter()
-                    .map(|bone| (bone.closest_point(&moved), bone.radius_m))
-                    .min_by(|x, y| {
-                        ((moved - x.0).norm() - x.1).total_cmp(&((moved - y.0).norm() - y.1))
+                    .map(|bone| {
+                        let c = bone.closest_point(&moved);
+                        (c, bone.radius_m, (moved - c).norm() - bone.radius_m)
                     })
+                    .min_by(|x, y| x.2.total_cmp(&y.2))
                 else {
                     continue;
                 };
