@@ -1137,10 +1137,15 @@ impl GeometricSegmenter {
         // A point's cluster (1-based, 0 none): its voxel's, or (a sparse voxel) a
         // neighbouring voxel's.
         let voxels = &self.voxels;
-        let cluster_of = |c: usize| -> usize {
-            voxel_cluster(voxels[c])
-                .or_else(|| neighbours(c).find_map(|n| voxel_cluster(voxels[n])))
-                .unwrap_or(0)
+        // Each voxel's answer found once (a voxel holds many points), `u32::MAX` not yet.
+        let mut found = vec![u32::MAX; voxels.len()];
+        let mut cluster_of = |c: usize| -> usize {
+            if found[c] == u32::MAX {
+                found[c] = voxel_cluster(voxels[c])
+                    .or_else(|| neighbours(c).find_map(|n| voxel_cluster(voxels[n])))
+                    .unwrap_or(0) as u32;
+            }
+            found[c] as usize
         };
         for m in &mut members {
             m.1 = cluster_of(m.1 as usize) as u32;

@@ -180,6 +180,7 @@ impl TakeCamera {
         let wh = self.working.height as usize;
         if !seg.mask.is_empty() && depth.len() == w * h {
             let mut mask = vec![0u8; w * h];
+            let mut pixels = 0usize;
             let at = |sx: usize, sy: usize| seg.mask[sy.min(wh - 1) * ww + sx.min(ww - 1)];
             // A block of pixels from one sample up to the next: its pixels' nearest
             // samples are the block's four corners.
@@ -189,20 +190,26 @@ impl TakeCamera {
                     let corners = [(bx, by), (bx + 1, by), (bx, by + 1), (bx + 1, by + 1)];
                     let first = at(bx, by);
                     let agree = corners.iter().all(|&(sx, sy)| at(sx, sy) == first);
+                    // Most blocks agree, and are left zero (the mask's background).
+                    if agree && first == 0 {
+                        continue;
+                    }
                     for y in by * step..((by + 1) * step).min(h) {
                         let x0 = bx * step;
                         let run = &mut mask[y * w + x0..y * w + ((bx + 1) * step).min(w)];
+                        if agree {
+                            run.fill(first);
+                            pixels += run.len();
+                            continue;
+                        }
                         for (dx, v) in run.iter_mut().enumerate() {
-                            *v = if agree {
-                                first
-                            } else {
-                                self.edge_pixel(&seg.mask, depth, x0 + dx, y)
-                            };
+                            *v = self.edge_pixel(&seg.mask, depth, x0 + dx, y);
+                            pixels += usize::from(*v != 0);
                         }
                     }
                 }
             }
-            seg.pixels = mask.iter().filter(|v| **v != 0).count();
+            seg.pixels = pixels;
             seg.mask = mask;
         }
         let k = step as f32;

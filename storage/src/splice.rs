@@ -379,14 +379,25 @@ struct Out<'p, 'b> {
     at: u64,
     crc: crc32fast::Hasher,
     hash: SyncSender<Cow<'b, [u8]>>,
+    /// Asks the syncing thread to write back what the OS holds so far, every
+    /// [`SYNC_EVERY`] bytes (a request while it is still syncing is dropped).
+    sync: SyncSender<()>,
 }
+
+/// How often the file's pages are written back while it is written: the final sync then
+/// waits only for the last of them, not the whole file.
+const SYNC_EVERY: u64 = 16 << 20;
 
 impl<'b> Out<'_, 'b> {
     fn put(&mut self, bytes: impl Into<Cow<'b, [u8]>>) -> Result<(), StorageError> {
         let bytes = bytes.into();
         self.file.write_all(&bytes).map_err(StorageError::io(self.path))?;
         self.crc.update(&bytes);
+        let before = self.at;
         self.at += bytes.len() as u64;
+        if before / SYNC_EVERY != self.at / SYNC_EVERY {
+            let _ = self.sync.try_send(());
+        }
         self.hash.send(bytes).map_err(|_| StorageError::Io {
             path: self.path.display().to_string(),
             source: std::io::Error::other("the hashing thread stopped"),
@@ -494,6 +505,7 @@ pub(crate) fn splice(
         Err(unfit) => return Ok(Err(unfit)),
     };
     let file = File::create(output).map_err(StorageError::io(output))?;
+    let early = file.try_clone().map_err(StorageError::io(output))?;
     std::thread::scope(|scope| {
         let (hash, to_hash) = std::sync::mpsc::sync_channel::<Cow<'_, [u8]>>(64);
         let hasher = scope.spawn(move || {
@@ -503,12 +515,21 @@ pub(crate) fn splice(
             }
             crate::hash::hex(sha)
         });
+        // Early write-back only saves time; the final sync_all is what makes the file
+        // durable, so an error here is left to it.
+        let (sync, to_sync) = std::sync::mpsc::sync_channel::<()>(1);
+        scope.spawn(move || {
+            for () in to_sync {
+                let _ = early.sync_data();
+            }
+        });
         let out = Out {
             path: output,
             file: BufWriter::with_capacity(1 << 20, file),
             at: 0,
             crc: crc32fast::Hasher::new(),
             hash,
+            sync,
         };
         let size = write(&plan, bytes, extra, out)?;
         let sha256 = hasher.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
