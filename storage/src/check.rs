@@ -46,20 +46,29 @@ pub(crate) struct Damage {
     pub what: String,
 }
 
-/// What a walk delivers, in file order.
-pub(crate) enum Event<'a> {
+/// What a walk delivers, in file order: `'r` borrows the walker's buffer, `'b` the file.
+pub(crate) enum Event<'r, 'b> {
     /// A chunk whose records verified (its CRC matched, or it records none), with its
     /// decompressed records.
     Chunk {
         /// Its records, decompressed.
-        records: &'a [u8],
+        records: &'r [u8],
+    },
+    /// A chunk left for the caller to decompress and check
+    /// ([`Walker::chunk_records`]), from a walker made [`Walker::deferring_chunks`] only:
+    /// its record's lengths checked, nothing else.
+    Deferred {
+        /// Its fields.
+        chunk: ChunkFields<'b>,
+        /// Its record's offset in the file.
+        offset: u64,
     },
     /// A whole record outside chunks (lengths checked; an attachment's CRC checked).
     Record {
         /// Its opcode.
         opcode: u8,
         /// Its body.
-        body: &'a [u8],
+        body: &'b [u8],
         /// It lies in the summary section (after `DataEnd`).
         in_summary: bool,
     },
@@ -147,6 +156,8 @@ pub(crate) struct Walker {
     limits: Limits,
     zstd: Option<zstd::bulk::Decompressor<'static>>,
     buffer: Vec<u8>,
+    /// Chunks are delivered as [`Event::Deferred`], not decompressed.
+    defer_chunks: bool,
 }
 
 /// What became of one chunk.
@@ -158,7 +169,33 @@ enum ChunkResult {
 
 impl Walker {
     pub(crate) fn new(limits: Limits) -> Self {
-        Walker { limits, zstd: zstd::bulk::Decompressor::new().ok(), buffer: Vec::new() }
+        Walker {
+            limits,
+            zstd: zstd::bulk::Decompressor::new().ok(),
+            buffer: Vec::new(),
+            defer_chunks: false,
+        }
+    }
+
+    /// A walker that leaves chunks to its caller ([`Event::Deferred`]), which can then
+    /// decompress them on several threads, each with a walker of its own. A deferred chunk
+    /// counts as delivered; one that [`Walker::chunk_records`] finds bad is the caller's
+    /// to report.
+    pub(crate) fn deferring_chunks(mut self) -> Self {
+        self.defer_chunks = true;
+        self
+    }
+
+    /// A chunk's records, decompressed and checked as a walk checks them, in a buffer of
+    /// their own.
+    pub(crate) fn chunk_records(&mut self, fields: &ChunkFields<'_>) -> Result<Vec<u8>, String> {
+        match self.chunk(fields) {
+            ChunkResult::Verified if fields.compression.is_empty() => {
+                Ok(fields.compressed.to_vec())
+            }
+            ChunkResult::Verified => Ok(std::mem::take(&mut self.buffer)),
+            ChunkResult::Bad(e) => Err(e),
+        }
     }
 
     /// Decompresses and checks a chunk's records (into `self.buffer` when compressed).
@@ -263,10 +300,10 @@ impl Walker {
 
     /// Walks `bytes`, a whole MCAP file or the start of a torn one, calling `visit` with
     /// every chunk and record that verifies, in file order.
-    pub(crate) fn walk<E>(
+    pub(crate) fn walk<'b, E>(
         &mut self,
-        bytes: &[u8],
-        visit: &mut dyn FnMut(Event<'_>) -> Result<(), E>,
+        bytes: &'b [u8],
+        visit: &mut dyn FnMut(Event<'_, 'b>) -> Result<(), E>,
     ) -> Result<Walk, E> {
         let mut walk = Walk::default();
         let len = bytes.len();
@@ -363,6 +400,12 @@ impl Walker {
                             resync_or_end!(format!("chunk at {pos}: {e}"))
                         }
                     };
+                    if self.defer_chunks {
+                        walk.chunks_ok += 1;
+                        visit(Event::Deferred { chunk: fields, offset: pos as u64 })?;
+                        pos = next;
+                        continue;
+                    }
                     match self.chunk(&fields) {
                         ChunkResult::Verified => {
                             walk.chunks_ok += 1;

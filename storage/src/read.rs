@@ -15,7 +15,7 @@ use vrgps_protocol::{
 use mcap::records::{Record, op};
 
 use crate::StorageError;
-use crate::check::{ChunkRecords, Event, Limits, Walker};
+use crate::check::{ChunkFields, ChunkRecords, Event, Limits, Walker};
 use crate::episode::{RAW_PREFIX, topics};
 
 /// What an episode file holds, decoded.
@@ -49,12 +49,41 @@ pub fn read_take(path: &Path) -> Result<TakeFile, StorageError> {
 pub(crate) fn parse_take(path: &Path, bytes: &[u8]) -> Result<TakeFile, StorageError> {
     let unreadable =
         |reason: String| StorageError::Unreadable { path: path.display().to_string(), reason };
+    // The file's records in file order, its chunks left to decompress below.
+    let mut items: Vec<Item<'_>> = Vec::new();
+    let mut chunks: Vec<(ChunkFields<'_>, u64)> = Vec::new();
+    let walk =
+        Walker::new(Limits::default()).deferring_chunks().walk::<String>(bytes, &mut |event| {
+            match event {
+                Event::Deferred { chunk, offset } => {
+                    items.push(Item::Chunk(chunks.len()));
+                    chunks.push((chunk, offset));
+                }
+                Event::Record { opcode, body, in_summary: false } => {
+                    items.push(Item::Record(opcode, body));
+                }
+                Event::Record { .. } | Event::Chunk { .. } => {}
+            }
+            Ok(())
+        });
+    let walk = walk.map_err(unreadable)?;
+    if !walk.is_clean() {
+        let mut damage: Vec<String> =
+            walk.damage.iter().map(|d| format!("at {}: {}", d.offset, d.what)).collect();
+        if let Some(at) = walk.torn_at {
+            damage.push(format!("at {at}: the file ends before its footer"));
+        }
+        return Err(unreadable(damage.join("; ")));
+    }
+    let records = decompress(&chunks);
     let raw_kind: BTreeMap<String, MessageType> =
         MessageType::ALL.iter().map(|k| (format!("{RAW_PREFIX}{}", k.name()), *k)).collect();
     let mut take = TakeFile::default();
     let mut frames: BTreeMap<u64, FrameParts> = BTreeMap::new();
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-    let mut record = |opcode: u8, body: &[u8]| -> Result<(), String> {
+    // A record's message data as a view of its chunk's buffer when it lies in one (an
+    // image is not copied), else copied.
+    let mut record = |opcode: u8, body: &[u8], chunk: Option<&Bytes>| -> Result<(), String> {
         let parsed = match opcode {
             op::CHANNEL | op::MESSAGE | op::METADATA | op::ATTACHMENT => {
                 mcap::parse_record(opcode, body).map_err(|e| e.to_string())?
@@ -79,6 +108,7 @@ pub(crate) fn parse_take(path: &Path, bytes: &[u8]) -> Result<TakeFile, StorageE
         };
         let topic =
             topics.get(&channel_id).ok_or(format!("a message on unknown channel {channel_id}"))?;
+        let data = share(chunk, &data);
         match raw_kind.get(topic) {
             Some(MessageType::RgbdFrame) => {
                 let index = serde_json::from_slice(&data)
@@ -86,14 +116,13 @@ pub(crate) fn parse_take(path: &Path, bytes: &[u8]) -> Result<TakeFile, StorageE
                 frames.entry(at).or_default().index = Some(index);
             }
             Some(_) => {
-                let decoded = decode(Bytes::copy_from_slice(&data))
-                    .map_err(|e| format!("{topic} at {at}: {e}"))?;
+                let decoded = decode(data).map_err(|e| format!("{topic} at {at}: {e}"))?;
                 take.messages.push((at as i64, decoded));
             }
             None => {
                 let image = match topic.as_str() {
-                    topics::COLOUR => CompressedImage::decode(&*data).map(|i| i.data),
-                    topics::COLOUR_RAW | topics::DEPTH => RawImage::decode(&*data).map(|i| i.data),
+                    topics::COLOUR => CompressedImage::decode(data).map(|i| i.data),
+                    topics::COLOUR_RAW | topics::DEPTH => RawImage::decode(data).map(|i| i.data),
                     _ => return Ok(()),
                 }
                 .map_err(|e| format!("{topic} at {at}: {e}"))?;
@@ -107,25 +136,20 @@ pub(crate) fn parse_take(path: &Path, bytes: &[u8]) -> Result<TakeFile, StorageE
         }
         Ok(())
     };
-    let walk = Walker::new(Limits::default()).walk::<String>(bytes, &mut |event| match event {
-        Event::Chunk { records } => {
-            for item in ChunkRecords(records, 0) {
-                let (opcode, body) = item?;
-                record(opcode, body)?;
+    for item in items {
+        match item {
+            Item::Chunk(k) => {
+                let offset = chunks[k].1;
+                let buffer = records[k].as_ref().map_err(|e| {
+                    unreadable(format!("at {offset}: chunk at {offset} dropped: {e}"))
+                })?;
+                for item in ChunkRecords(buffer, 0) {
+                    let (opcode, body) = item.map_err(&unreadable)?;
+                    record(opcode, body, Some(buffer)).map_err(&unreadable)?;
+                }
             }
-            Ok(())
+            Item::Record(opcode, body) => record(opcode, body, None).map_err(&unreadable)?,
         }
-        Event::Record { opcode, body, in_summary: false } => record(opcode, body),
-        Event::Record { .. } => Ok(()),
-    });
-    let walk = walk.map_err(unreadable)?;
-    if !walk.is_clean() {
-        let mut damage: Vec<String> =
-            walk.damage.iter().map(|d| format!("at {}: {}", d.offset, d.what)).collect();
-        if let Some(at) = walk.torn_at {
-            damage.push(format!("at {at}: the file ends before its footer"));
-        }
-        return Err(unreadable(damage.join("; ")));
     }
     for (at, parts) in frames {
         if let Some(frame) = rebuild(parts) {
@@ -134,6 +158,58 @@ pub(crate) fn parse_take(path: &Path, bytes: &[u8]) -> Result<TakeFile, StorageE
     }
     take.messages.sort_by_key(|(t, _)| *t);
     Ok(take)
+}
+
+/// One of a file's records in file order, for [`parse_take`].
+enum Item<'a> {
+    /// The chunk of this index in the list of chunks.
+    Chunk(usize),
+    /// A record outside chunks.
+    Record(u8, &'a [u8]),
+}
+
+/// Every chunk's records decompressed and checked, in order, on up to
+/// [`DECOMPRESS_THREADS`] threads (each a run of consecutive chunks).
+fn decompress(chunks: &[(ChunkFields<'_>, u64)]) -> Vec<Result<Bytes, String>> {
+    let threads = std::thread::available_parallelism()
+        .map_or(1, std::num::NonZeroUsize::get)
+        .clamp(1, DECOMPRESS_THREADS)
+        .min(chunks.len().max(1));
+    let run = |part: &[(ChunkFields<'_>, u64)]| {
+        let mut walker = Walker::new(Limits::default());
+        part.iter().map(|(c, _)| walker.chunk_records(c).map(Bytes::from)).collect::<Vec<_>>()
+    };
+    if threads <= 1 {
+        return run(chunks);
+    }
+    let per = chunks.len().div_ceil(threads);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> =
+            chunks.chunks(per).map(|part| scope.spawn(move || run(part))).collect();
+        // A panic in zstd or the checks is a bug; it propagates.
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    })
+}
+
+/// At most this many threads decompress a file's chunks.
+const DECOMPRESS_THREADS: usize = 4;
+
+/// `data` as a view of `chunk` when it lies inside it, else a copy.
+fn share(chunk: Option<&Bytes>, data: &[u8]) -> Bytes {
+    match chunk {
+        Some(c)
+            if {
+                let (inside, end) = (c.as_ptr_range(), data.as_ptr_range());
+                inside.start <= end.start && end.end <= inside.end
+            } =>
+        {
+            c.slice_ref(data)
+        }
+        _ => Bytes::copy_from_slice(data),
+    }
 }
 
 /// An `RgbdFrame` from its index and images; `None` when a part is missing (a torn tail).

@@ -85,7 +85,8 @@ pub(crate) fn verify_bytes(bytes: &[u8], limits: &Limits) -> VerifyReport {
                 }
             }
             Event::Record { opcode, body, in_summary: false } => take(opcode, body, &mut problems),
-            Event::Record { .. } => {}
+            // This walker does not defer chunks.
+            Event::Record { .. } | Event::Deferred { .. } => {}
         }
         Ok(())
     });
@@ -558,7 +559,8 @@ fn rewrite(
                 op::SCHEMA | op::CHANNEL | op::MESSAGE | op::METADATA => records_dropped += 1,
                 _ => {}
             },
-            Event::Record { .. } => {}
+            // This walker does not defer chunks.
+            Event::Record { .. } | Event::Deferred { .. } => {}
         }
         Ok(())
     });
