@@ -275,6 +275,8 @@ pub struct GeometricSegmenter {
     stack: Vec<u32>,
     /// Points per voxel, then each voxel's cluster (clustering's scratch).
     voxels: Vec<u32>,
+    /// Each voxel's points' cluster once found, `u32::MAX` not yet (clustering's scratch).
+    voxel_clusters: Vec<u32>,
 }
 
 impl GeometricSegmenter {
@@ -1137,8 +1139,10 @@ impl GeometricSegmenter {
         // A point's cluster (1-based, 0 none): its voxel's, or (a sparse voxel) a
         // neighbouring voxel's.
         let voxels = &self.voxels;
-        // Each voxel's answer found once (a voxel holds many points), `u32::MAX` not yet.
-        let mut found = vec![u32::MAX; voxels.len()];
+        // Each voxel's answer found once (a voxel holds many points).
+        let found = &mut self.voxel_clusters;
+        found.clear();
+        found.resize(voxels.len(), u32::MAX);
         let mut cluster_of = |c: usize| -> usize {
             if found[c] == u32::MAX {
                 found[c] = voxel_cluster(voxels[c])

@@ -361,26 +361,25 @@ fn label_take(
     Ok((labels, segments, summary))
 }
 
-/// `each(0)` to `each(n - 1)` in order, computed on `threads` threads (each a run of
-/// consecutive indices): the tracker's [`vrgps_label::Split`].
+/// `each(0)` to `each(n - 1)` in order, computed on `threads` threads: the tracker's
+/// [`vrgps_label::Split`]. Thread `k` takes every `threads`-th index from `k`, so a stretch
+/// of costly frames (the part moving, the hands in view) is shared, not one thread's.
 fn split_over<T: Send>(threads: usize, n: usize, each: &(dyn Fn(usize) -> T + Sync)) -> Vec<T> {
     let threads = threads.clamp(1, n.max(1));
     if threads == 1 {
         return (0..n).map(each).collect();
     }
-    let chunk = n.div_ceil(threads);
     std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..n)
-            .step_by(chunk)
-            .map(|start| {
-                scope.spawn(move || (start..(start + chunk).min(n)).map(each).collect::<Vec<T>>())
-            })
+        let handles: Vec<_> = (0..threads)
+            .map(|k| scope.spawn(move || (k..n).step_by(threads).map(each).collect::<Vec<T>>()))
             .collect();
         // A panic in the tracker is a bug; it propagates.
-        handles
+        let mut parts: Vec<std::vec::IntoIter<T>> = handles
             .into_iter()
-            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-            .collect()
+            .map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)).into_iter())
+            .collect();
+        // Index i is part i % threads's next.
+        (0..n).filter_map(|i| parts[i % threads].next()).collect()
     })
 }
 
