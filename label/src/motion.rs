@@ -267,7 +267,7 @@ impl<'a> Depth<'a> {
     /// Depth at a pixel, metres (None: no depth or outside).
     #[inline]
     pub(crate) fn at(&self, u: f64, v: f64) -> Option<f64> {
-        // The nearest pixel: `(u + 0.5)` truncated is `u.round()` for u ≥ −0.5, without
+        // The nearest pixel: `(u + 0.5)` truncated is `u.round()` for u > −0.5, without
         // the libm call (the tracker asks this some ten million times a take).
         let (x, y) = (u + 0.5, v + 0.5);
         if !(x >= 0.0 && y >= 0.0 && x < self.width as f64 && y < self.height as f64) {
