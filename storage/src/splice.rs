@@ -26,7 +26,9 @@ use mcap::records::{ChunkIndex, Record, op};
 use sha2::{Digest, Sha256};
 
 use crate::StorageError;
-use crate::check::{ChunkRecords, MAGIC, RECORD_HEAD, chunk_fields, u32_at, u64_at};
+use crate::check::{
+    ChunkRecords, Limits, MAGIC, RECORD_HEAD, Walker, chunk_fields, u32_at, u64_at,
+};
 use crate::recover::{EXTRA_IDS, ExtraChannel};
 
 /// Why an input cannot be spliced (it is rewritten whole instead).
@@ -110,18 +112,11 @@ fn message_index(bytes: &[u8], at: usize, channel: u16) -> Result<Vec<(u64, u64)
     Ok(entries.chunks_exact(16).filter_map(|e| Some((u64_at(e, 0)?, u64_at(e, 8)?))).collect())
 }
 
-/// The decompressed records of the chunk record at `range`.
+/// The decompressed records of the chunk record at `range`, checked as a walk checks them.
 fn chunk_records(bytes: &[u8], range: &Range<usize>) -> Result<Vec<u8>, Unfit> {
     let body = bytes.get(range.start + RECORD_HEAD..range.end).unwrap_or_default();
     let fields = chunk_fields(body).map_err(Unfit)?;
-    let size = fields.uncompressed_size as usize;
-    match fields.compression {
-        b"" => Ok(fields.compressed.to_vec()),
-        b"zstd" => {
-            zstd::bulk::decompress(fields.compressed, size).map_err(|e| Unfit(e.to_string()))
-        }
-        other => unfit(format!("a chunk compressed with {}", String::from_utf8_lossy(other))),
-    }
+    Walker::new(Limits::default()).chunk_records(&fields).map_err(Unfit)
 }
 
 impl<'b> Plan<'b> {
